@@ -1,0 +1,301 @@
+"""The three controllers, with one step interface (arc-math.md).
+
+Errors, per axis i, with x̄ the mean measured position over the axes:
+
+    e_i  = x_d - x_i                     es_i = x̄ - x_i
+    Z_i  = ė_i + kp_i e_i + ks_i es_i     α_i  = ẍ_d + kp_i ė_i + ks_i ės_i
+
+- :class:`PidController`: independent PID per axis on e (the baseline an engineer tries first),
+  with an optional cross-coupling gain on es (0 by default: no coupling).
+- :class:`AdaptiveController` with ``robust=False, projection=False`` is AC (paper eq. 8/12):
+  v = θ̂1 α + θ̂2 ẋ + d̂ + K Z,  dθ̂/dt = γ ⊙ Z φ,  φ = (α, ẋ, 1).
+- The same class with ``robust=True, projection=True`` is ARC (eq. 13-20): the robust term
+  vs = h Z / 4 with h = Σ_j θM_j² φ_j² / ε_j, and the update projected into the box.
+
+Every controller is a frozen parameter object with ``init(position_mm)`` and a pure
+``step(state, measurement, reference, dt_s) -> (command_v, state)``; arrays have trials first
+and axes last, shape ``(n, 3)``, so one implementation runs a batch of trials and the live
+loop's single trial.  Estimates are shaped ``(n, 3, 3)``: trial, axis, parameter (θ1, θ2, d).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, Union
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+ControllerKind = Literal["pid", "ac", "arc"]
+CONTROLLERS: tuple[ControllerKind, ...] = ("pid", "ac", "arc")
+PARAMETER_NAMES = ("theta1", "theta2", "d")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the controller sees: measured position [mm] and estimated velocity [mm/s], (n, 3)."""
+
+    position_mm: FloatArray
+    velocity_mm_s: FloatArray
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The desired motion at this sample: position [mm], velocity [mm/s], acceleration [mm/s²].
+
+    Each shape ``(3,)`` (all trials follow the same reference) or ``(n, 3)``.
+    """
+
+    position_mm: FloatArray
+    velocity_mm_s: FloatArray
+    acceleration_mm_s2: FloatArray
+
+
+@dataclass(frozen=True)
+class ErrorTerms:
+    """Tracking and synchronisation errors and their rates, shape ``(n, 3)`` each."""
+
+    tracking_mm: FloatArray
+    tracking_rate_mm_s: FloatArray
+    sync_mm: FloatArray
+    sync_rate_mm_s: FloatArray
+
+
+def axis_mean(values: FloatArray) -> FloatArray:
+    """The mean over the three axes, kept as a trailing axis of length 1: shape (n, 1).
+
+    Written out because numpy's reduction over a length-3 last axis costs ~10× more.
+    """
+    return (values[..., 0:1] + values[..., 1:2] + values[..., 2:3]) * (1.0 / 3.0)
+
+
+def error_terms(measurement: Measurement, reference: Reference) -> ErrorTerms:
+    """e, ė, es, ės from a measurement and the reference (cross-coupling through the mean)."""
+    x = measurement.position_mm
+    v = measurement.velocity_mm_s
+    e = reference.position_mm - x
+    de = reference.velocity_mm_s - v
+    es = axis_mean(x) - x
+    des = axis_mean(v) - v
+    return ErrorTerms(e, de, es, des)
+
+
+def _vector(name: str, value: object, *, minimum: float | None = None, strict: bool = False) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(3, float(arr))
+    if arr.shape != (3,):
+        raise ParameterError(f"{name}: expected 3 values (one per axis), got shape {arr.shape}")
+    for axis, x in enumerate(arr):
+        if not np.isfinite(x):
+            raise ParameterError(f"{name}[{axis}]: {x} must be finite")
+        if minimum is not None and (x <= minimum if strict else x < minimum):
+            raise ParameterError(f"{name}[{axis}]: {x} must be {'>' if strict else '>='} {minimum}")
+    arr = arr.copy()
+    arr.setflags(write=False)
+    return arr
+
+
+def _matrix(name: str, value: object, *, minimum: float | None = None, strict: bool = False) -> FloatArray:
+    """A per-axis, per-parameter array of shape (3, 3); a (3,) input is shared by every axis."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape == (3,):
+        arr = np.broadcast_to(arr, (3, 3))
+    if arr.shape != (3, 3):
+        raise ParameterError(f"{name}: expected shape (3 axes, 3 parameters), got {arr.shape}")
+    for axis in range(3):
+        for j, pname in enumerate(PARAMETER_NAMES):
+            x = arr[axis, j]
+            where = f"{name}[{axis}].{pname}"
+            if not np.isfinite(x):
+                raise ParameterError(f"{where}: {x} must be finite")
+            if minimum is not None and (x <= minimum if strict else x < minimum):
+                raise ParameterError(f"{where}: {x} must be {'>' if strict else '>='} {minimum}")
+    arr = arr.copy()
+    arr.setflags(write=False)
+    return arr
+
+
+class Controller(Protocol):
+    """The step interface every controller offers."""
+
+    kind: ControllerKind
+    command_limit_v: float
+
+    def init(self, position_mm: FloatArray) -> ControllerState: ...
+
+    def step(
+        self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
+    ) -> tuple[FloatArray, ControllerState]: ...
+
+
+@dataclass(frozen=True)
+class PidState:
+    """The integral of tracking error [mm·s], shape ``(n, 3)``."""
+
+    integral_mm_s: FloatArray
+
+
+@dataclass(frozen=True)
+class AdaptiveState:
+    """The parameter estimates θ̂ = (θ̂1, θ̂2, d̂) per axis, shape ``(n, 3, 3)``."""
+
+    estimates: FloatArray
+
+
+ControllerState = Union[PidState, AdaptiveState]
+
+
+@dataclass(frozen=True)
+class PidController:
+    """Independent PID per axis: v = kp e + ki ∫e + kd ė (+ ks es, off by default).
+
+    Gains: ``kp_v_mm`` [V/mm], ``ki_v_mm_s`` [V/(mm·s)], ``kd_v_s_mm`` [V·s/mm],
+    ``ks_v_mm`` [V/mm] on the synchronisation error.  The integral stops while the command is
+    saturated in the direction that would wind it up further.
+    """
+
+    kp_v_mm: FloatArray
+    ki_v_mm_s: FloatArray
+    kd_v_s_mm: FloatArray
+    ks_v_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
+    command_limit_v: float = 10.0
+    kind: ControllerKind = "pid"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kp_v_mm", _vector("pid.kp_v_mm", self.kp_v_mm, minimum=0.0))
+        object.__setattr__(self, "ki_v_mm_s", _vector("pid.ki_v_mm_s", self.ki_v_mm_s, minimum=0.0))
+        object.__setattr__(self, "kd_v_s_mm", _vector("pid.kd_v_s_mm", self.kd_v_s_mm, minimum=0.0))
+        object.__setattr__(self, "ks_v_mm", _vector("pid.ks_v_mm", self.ks_v_mm, minimum=0.0))
+        if not (np.isfinite(self.command_limit_v) and self.command_limit_v > 0):
+            raise ParameterError(f"command_limit_v: {self.command_limit_v} must be finite and > 0")
+
+    def init(self, position_mm: FloatArray) -> PidState:
+        return PidState(np.zeros(np.shape(position_mm)))
+
+    def step(
+        self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
+    ) -> tuple[FloatArray, PidState]:
+        assert isinstance(state, PidState)
+        err = error_terms(measurement, reference)
+        raw = (
+            self.kp_v_mm * err.tracking_mm
+            + self.ki_v_mm_s * state.integral_mm_s
+            + self.kd_v_s_mm * err.tracking_rate_mm_s
+            + self.ks_v_mm * err.sync_mm
+        )
+        command = np.clip(raw, -self.command_limit_v, self.command_limit_v)
+        # Conditional integration: hold the integral where saturation and error agree in sign.
+        winding = (raw != command) & (np.sign(err.tracking_mm) == np.sign(raw))
+        integral = np.where(winding, state.integral_mm_s, state.integral_mm_s + dt_s * err.tracking_mm)
+        return command, PidState(integral)
+
+
+@dataclass(frozen=True)
+class AdaptiveController:
+    """AC (``robust=False, projection=False``) or ARC (both True); see the module docstring.
+
+    Per-axis (3,): ``kp_1_s`` [1/s], ``ks_1_s`` [1/s], ``k_v_s_mm`` [V·s/mm].
+    Per axis and parameter (3, 3), columns (θ1 [V·s²/mm], θ2 [V·s/mm], d [V]):
+    ``gamma`` (adaptation rates), ``theta_min``, ``theta_max`` (the box), ``theta0`` (initial
+    estimates), ``epsilon`` (ARC's ε_j, in V·mm/s since Z·vs has those units).
+    """
+
+    kp_1_s: FloatArray
+    ks_1_s: FloatArray
+    k_v_s_mm: FloatArray
+    gamma: FloatArray
+    theta_min: FloatArray
+    theta_max: FloatArray
+    theta0: FloatArray
+    epsilon: FloatArray
+    robust: bool = True
+    projection: bool = True
+    command_limit_v: float = 10.0
+    kind: ControllerKind = "arc"
+
+    def __post_init__(self) -> None:
+        name = self.kind
+        object.__setattr__(self, "kp_1_s", _vector(f"{name}.kp_1_s", self.kp_1_s, minimum=0.0, strict=True))
+        object.__setattr__(self, "ks_1_s", _vector(f"{name}.ks_1_s", self.ks_1_s, minimum=0.0))
+        object.__setattr__(self, "k_v_s_mm", _vector(f"{name}.k_v_s_mm", self.k_v_s_mm, minimum=0.0, strict=True))
+        object.__setattr__(self, "gamma", _matrix(f"{name}.gamma", self.gamma, minimum=0.0))
+        object.__setattr__(self, "theta_min", _matrix(f"{name}.theta_min", self.theta_min))
+        object.__setattr__(self, "theta_max", _matrix(f"{name}.theta_max", self.theta_max))
+        object.__setattr__(self, "theta0", _matrix(f"{name}.theta0", self.theta0))
+        object.__setattr__(self, "epsilon", _matrix(f"{name}.epsilon", self.epsilon, minimum=0.0, strict=True))
+        for axis in range(3):
+            for j, pname in enumerate(PARAMETER_NAMES):
+                lo, hi, x0 = self.theta_min[axis, j], self.theta_max[axis, j], self.theta0[axis, j]
+                if lo > hi:
+                    raise ParameterError(f"{name}.theta_min[{axis}].{pname}: {lo} is above theta_max {hi}")
+                if not lo <= x0 <= hi:
+                    raise ParameterError(f"{name}.theta0[{axis}].{pname}: {x0} is outside its box [{lo}, {hi}]")
+            if self.theta_min[axis, 0] <= 0:
+                raise ParameterError(f"{name}.theta_min[{axis}].theta1: {self.theta_min[axis, 0]} must be > 0")
+        if not (np.isfinite(self.command_limit_v) and self.command_limit_v > 0):
+            raise ParameterError(f"command_limit_v: {self.command_limit_v} must be finite and > 0")
+        # Precomputed once: h = Σ_j (θM_j² / ε_j) φ_j².
+        weight = (self.theta_max - self.theta_min) ** 2 / self.epsilon
+        weight.setflags(write=False)
+        object.__setattr__(self, "_robust_weight", weight)
+
+    def init(self, position_mm: FloatArray) -> AdaptiveState:
+        n = np.shape(position_mm)[0]
+        return AdaptiveState(np.broadcast_to(self.theta0, (n, 3, 3)).copy())
+
+    def sliding(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:
+        """(Z [mm/s], α [mm/s²]), each shape (n, 3)."""
+        err = error_terms(measurement, reference)
+        z = err.tracking_rate_mm_s + self.kp_1_s * err.tracking_mm + self.ks_1_s * err.sync_mm
+        alpha = reference.acceleration_mm_s2 + self.kp_1_s * err.tracking_rate_mm_s + self.ks_1_s * err.sync_rate_mm_s
+        return z, alpha
+
+    def regressor(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:
+        """(Z, φ): the sliding variable [mm/s], shape (n, 3), and φ = (α, ẋ, 1), (n, 3, 3)."""
+        z, alpha = self.sliding(measurement, reference)
+        phi = np.stack((alpha, measurement.velocity_mm_s, np.ones_like(alpha)), axis=-1)
+        return z, phi
+
+    def robust_gain(self, alpha: FloatArray, velocity_mm_s: FloatArray) -> FloatArray:
+        """h of eq. (19) [V·s/mm], shape (n, 3): Σ_j θM_j² φ_j² / ε_j."""
+        weight: FloatArray = getattr(self, "_robust_weight")
+        return weight[:, 0] * alpha * alpha + weight[:, 1] * velocity_mm_s * velocity_mm_s + weight[:, 2]
+
+    def step(
+        self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
+    ) -> tuple[FloatArray, AdaptiveState]:
+        assert isinstance(state, AdaptiveState)
+        theta = state.estimates
+        velocity = measurement.velocity_mm_s
+        z, alpha = self.sliding(measurement, reference)
+        # Written per regressor column rather than with einsum: this runs every period.
+        raw = theta[..., 0] * alpha + theta[..., 1] * velocity + theta[..., 2] + self.k_v_s_mm * z
+        if self.robust:
+            raw = raw + 0.25 * self.robust_gain(alpha, velocity) * z
+        command = np.clip(raw, -self.command_limit_v, self.command_limit_v)
+        # The plant did not receive a saturated axis's command: adapting on it would wind up.
+        rate = (dt_s * z) * (raw == command)
+        gamma = self.gamma
+        updated = np.empty_like(theta)
+        updated[..., 0] = theta[..., 0] + gamma[:, 0] * rate * alpha
+        updated[..., 1] = theta[..., 1] + gamma[:, 1] * rate * velocity
+        updated[..., 2] = theta[..., 2] + gamma[:, 2] * rate
+        if self.projection:
+            # Discrete eq. (18): the projected Euler step then the clamp equals a clip into the box.
+            np.minimum(np.maximum(updated, self.theta_min, out=updated), self.theta_max, out=updated)
+        return command, AdaptiveState(updated)
+
+
+def project_update(
+    estimate: FloatArray, update: FloatArray, lower: FloatArray, upper: FloatArray
+) -> FloatArray:
+    """Eq. (18) of the paper: zero the update where it pushes an estimate past its bound."""
+    blocked = ((estimate >= upper) & (update > 0)) | ((estimate <= lower) & (update < 0))
+    return np.where(blocked, 0.0, update)
+
+
+AnyController = Union[PidController, AdaptiveController]

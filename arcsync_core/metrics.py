@@ -1,0 +1,142 @@
+"""Run metrics, accumulated sample by sample so that large batches need no full trace.
+
+Per trial and axis: max |e| and |es| [mm], their RMS, the final errors, peak and RMS command
+[V], the fraction of samples whose command saturated, and the range every estimate took.
+Overall figures take the max (or RMS) over trials, axes and time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Per trial and axis arrays (n, 3), the estimates' ranges (n, 3, 3), and overall figures."""
+
+    max_tracking_error_mm: FloatArray
+    max_sync_error_mm: FloatArray
+    rms_tracking_error_mm: FloatArray
+    rms_sync_error_mm: FloatArray
+    final_tracking_error_mm: FloatArray
+    final_sync_error_mm: FloatArray
+    peak_command_v: FloatArray
+    rms_command_v: FloatArray
+    saturation_fraction: FloatArray
+    estimate_min: FloatArray | None
+    estimate_max: FloatArray | None
+    estimates_in_bounds: BoolArray | None
+    n_samples: int
+
+    @property
+    def finite(self) -> bool:
+        """No NaN or infinity in any error or command figure."""
+        return bool(
+            np.all(np.isfinite(self.max_tracking_error_mm))
+            and np.all(np.isfinite(self.max_sync_error_mm))
+            and np.all(np.isfinite(self.peak_command_v))
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """The overall figures as plain numbers (mm, V, fractions), plus per-axis maxima."""
+        def rms(a: FloatArray) -> float:
+            return float(np.sqrt(np.mean(a**2)))
+
+        in_bounds = None if self.estimates_in_bounds is None else bool(np.all(self.estimates_in_bounds))
+        return {
+            "max_tracking_error_mm": float(np.max(self.max_tracking_error_mm)),
+            "max_sync_error_mm": float(np.max(self.max_sync_error_mm)),
+            "rms_tracking_error_mm": rms(self.rms_tracking_error_mm),
+            "rms_sync_error_mm": rms(self.rms_sync_error_mm),
+            "max_final_error_mm": float(np.max(np.abs(self.final_tracking_error_mm))),
+            "max_final_sync_error_mm": float(np.max(np.abs(self.final_sync_error_mm))),
+            "peak_command_v": float(np.max(self.peak_command_v)),
+            "rms_command_v": rms(self.rms_command_v),
+            "saturation_fraction": float(np.mean(self.saturation_fraction)),
+            "estimates_in_bounds": in_bounds,
+            "per_axis": {
+                "max_tracking_error_mm": np.max(self.max_tracking_error_mm, axis=0).tolist(),
+                "max_sync_error_mm": np.max(self.max_sync_error_mm, axis=0).tolist(),
+                "rms_tracking_error_mm": np.sqrt(np.mean(self.rms_tracking_error_mm**2, axis=0)).tolist(),
+                "rms_sync_error_mm": np.sqrt(np.mean(self.rms_sync_error_mm**2, axis=0)).tolist(),
+                "peak_command_v": np.max(self.peak_command_v, axis=0).tolist(),
+                "saturation_fraction": np.mean(self.saturation_fraction, axis=0).tolist(),
+            },
+        }
+
+
+class MetricsAccumulator:
+    """Accumulates :class:`RunMetrics` one sample at a time for ``n_trials`` trials."""
+
+    def __init__(
+        self, n_trials: int, box: tuple[FloatArray, FloatArray] | None, command_limit_v: float
+    ) -> None:
+        # The controllers clip at exactly the limit, so equality marks a saturated sample.
+        self._limit_v = command_limit_v
+        shape = (n_trials, 3)
+        self._max_e = np.zeros(shape)
+        self._max_es = np.zeros(shape)
+        self._sum_e2 = np.zeros(shape)
+        self._sum_es2 = np.zeros(shape)
+        self._peak_u = np.zeros(shape)
+        self._sum_u2 = np.zeros(shape)
+        self._saturated = np.zeros(shape)
+        self._box = box
+        self._est_min: FloatArray | None = None
+        self._est_max: FloatArray | None = None
+        self._n = 0
+
+    def add(
+        self,
+        tracking_mm: FloatArray,
+        sync_mm: FloatArray,
+        drive_v: FloatArray,
+        command_v: FloatArray,
+        estimates: FloatArray | None,
+    ) -> None:
+        """One sample: errors, the DAC output, the controller's command, and the estimates."""
+        np.maximum(self._max_e, np.abs(tracking_mm), out=self._max_e)
+        np.maximum(self._max_es, np.abs(sync_mm), out=self._max_es)
+        self._sum_e2 += tracking_mm * tracking_mm
+        self._sum_es2 += sync_mm * sync_mm
+        np.maximum(self._peak_u, np.abs(drive_v), out=self._peak_u)
+        self._sum_u2 += drive_v * drive_v
+        self._saturated += np.abs(command_v) >= self._limit_v
+        if estimates is not None:
+            if self._est_min is None or self._est_max is None:
+                self._est_min = estimates.copy()
+                self._est_max = estimates.copy()
+            else:
+                np.minimum(self._est_min, estimates, out=self._est_min)
+                np.maximum(self._est_max, estimates, out=self._est_max)
+        self._n += 1
+
+    def finish(self, final_tracking_mm: FloatArray, final_sync_mm: FloatArray) -> RunMetrics:
+        n = max(self._n, 1)
+        in_bounds = None
+        if self._box is not None and self._est_min is not None and self._est_max is not None:
+            lo, hi = self._box
+            tol = 1e-12
+            in_bounds = np.all((self._est_min >= lo - tol) & (self._est_max <= hi + tol), axis=(1, 2))
+        return RunMetrics(
+            self._max_e,
+            self._max_es,
+            np.sqrt(self._sum_e2 / n),
+            np.sqrt(self._sum_es2 / n),
+            np.abs(final_tracking_mm),
+            np.abs(final_sync_mm),
+            self._peak_u,
+            np.sqrt(self._sum_u2 / n),
+            self._saturated / n,
+            self._est_min,
+            self._est_max,
+            in_bounds,
+            self._n,
+        )

@@ -1,0 +1,182 @@
+"""The closed loop over N trials × 3 axes, trials as an array dimension.
+
+Per sample k (period Ts): read the encoder → estimate velocity → controller step → DAC → plant
+for one period.  The controller, estimator and plant are the same objects the live loop uses;
+this module only strings them together in time.  Metrics are accumulated as the run goes, so
+a 1,000-trial batch needs no full trace; full traces are kept for the first ``record_trials``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.controllers import (
+    AdaptiveController,
+    AdaptiveState,
+    AnyController,
+    Measurement,
+    Reference,
+    axis_mean,
+)
+from arcsync_core.errors import ParameterError
+from arcsync_core.estimators import VelocityEstimator
+from arcsync_core.metrics import MetricsAccumulator, RunMetrics
+from arcsync_core.plant import (
+    PlantParams,
+    PlantState,
+    PlantTruth,
+    dac_output,
+    draw_plants,
+    encoder_read,
+    plant_step,
+)
+from arcsync_core.trajectory import Move, MoveSequence
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A plant, a reference, a sample period and how long to watch."""
+
+    plant: PlantParams
+    trajectory: Move | MoveSequence
+    sample_period_s: float = 1e-3
+    observe_s: float = 1.6
+    estimator: VelocityEstimator = field(default_factory=VelocityEstimator)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sample_period_s) and 0 < self.sample_period_s <= 1.0):
+            raise ParameterError(f"sample_period_s: {self.sample_period_s} must be in (0, 1]")
+        if not (math.isfinite(self.observe_s) and self.observe_s > 0):
+            raise ParameterError(f"observe_s: {self.observe_s} must be finite and > 0")
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.observe_s / self.sample_period_s))
+
+
+@dataclass(frozen=True)
+class Traces:
+    """Full-rate traces of the recorded trials: R trials, K samples.
+
+    ``time_s`` (K,); ``desired_mm`` (K, 3); the rest (R, K, 3), estimates (R, K, 3, 3).
+    """
+
+    time_s: FloatArray
+    desired_mm: FloatArray
+    measured_mm: FloatArray
+    true_position_mm: FloatArray
+    velocity_estimate_mm_s: FloatArray
+    tracking_error_mm: FloatArray
+    sync_error_mm: FloatArray
+    command_v: FloatArray
+    estimates: FloatArray | None
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """What :func:`simulate` returns: metrics, traces of the recorded trials, and the draws."""
+
+    controller: str
+    n_trials: int
+    seed: int
+    metrics: RunMetrics
+    traces: Traces
+    truth: PlantTruth
+    success: bool
+    message: str
+
+
+def simulate(
+    scenario: Scenario,
+    controller: AnyController,
+    n_trials: int,
+    seed: int,
+    *,
+    record_trials: int = 10,
+    truth: PlantTruth | None = None,
+    initial_state: PlantState | None = None,
+    measure: Callable[[PlantParams, FloatArray, np.random.Generator], FloatArray] | None = None,
+    true_velocity: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Run the closed loop for ``n_trials`` plant draws from ``seed``; deterministic per seed.
+
+    ``truth`` overrides the draws (e.g. one known plant); ``initial_state`` the start at rest
+    on the trajectory's start; ``true_velocity`` feeds the controller the plant's velocity
+    instead of an estimate (for continuous-time checks).  ``progress`` gets the fraction done.
+    """
+    if n_trials < 1:
+        raise ParameterError(f"trials: {n_trials} must be >= 1")
+    if seed < 0:
+        raise ParameterError(f"seed: {seed} must be >= 0")
+    rng = np.random.default_rng(seed)
+    plant = scenario.plant
+    if truth is None:
+        truth = draw_plants(plant, n_trials, rng)
+    elif truth.n_trials != n_trials:
+        raise ParameterError(f"truth: has {truth.n_trials} trials, expected {n_trials}")
+    noise_rng = np.random.default_rng([seed, 1])
+    read = measure or encoder_read
+    dt = scenario.sample_period_s
+    k_total = scenario.n_samples
+    start_mm, _, _ = scenario.trajectory.sample(0.0)
+    state = initial_state or PlantState.at_rest(n_trials, start_mm)
+    measured = read(plant, state.position_mm, noise_rng)
+    est_state = scenario.estimator.init(measured)
+    ctrl_state = controller.init(measured)
+
+    rec = min(record_trials, n_trials)
+    time_s = np.arange(k_total) * dt
+    desired_all, vd_all, ad_all = scenario.trajectory.sample(time_s)
+    adaptive = isinstance(controller, AdaptiveController)
+    box = (controller.theta_min, controller.theta_max) if isinstance(controller, AdaptiveController) else None
+    acc = MetricsAccumulator(n_trials, box, controller.command_limit_v)
+    tr = {
+        name: np.zeros((rec, k_total, 3))
+        for name in ("measured", "true", "velocity", "tracking", "sync", "command")
+    }
+    est_trace = np.zeros((rec, k_total, 3, 3)) if adaptive else None
+    every = max(1, k_total // 100)
+    for k in range(k_total):
+        t = float(time_s[k])
+        ref = Reference(desired_all[k], vd_all[k], ad_all[k])
+        if k > 0:
+            measured = read(plant, state.position_mm, noise_rng)
+        if true_velocity:
+            velocity = state.velocity_mm_s
+        else:
+            velocity, est_state = scenario.estimator.step(est_state, measured, dt, ad_all[k])
+        meas = Measurement(measured, velocity)
+        command, ctrl_state = controller.step(ctrl_state, meas, ref, dt)
+        drive = dac_output(plant, command)
+        tracking = desired_all[k] - measured
+        sync = axis_mean(measured) - measured
+        estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else None
+        acc.add(tracking, sync, drive, command, estimates)
+        if rec:
+            tr["measured"][:, k] = measured[:rec]
+            tr["true"][:, k] = state.position_mm[:rec]
+            tr["velocity"][:, k] = velocity[:rec]
+            tr["tracking"][:, k] = tracking[:rec]
+            tr["sync"][:, k] = sync[:rec]
+            tr["command"][:, k] = drive[:rec]
+            if est_trace is not None and estimates is not None:
+                est_trace[:, k] = estimates[:rec]
+        state = plant_step(plant, truth, state, drive, t, dt)
+        if progress is not None and (k % every == 0 or k == k_total - 1):
+            progress((k + 1) / k_total)
+    metrics = acc.finish(tracking, sync)
+    finite = bool(np.all(np.isfinite(state.position_mm)))
+    message = "ok" if finite else "the state became non-finite"
+    traces = Traces(
+        time_s, desired_all, tr["measured"], tr["true"], tr["velocity"], tr["tracking"], tr["sync"],
+        tr["command"], est_trace,
+    )
+    return SimResult(controller.kind, n_trials, seed, metrics, traces, truth, finite and metrics.finite, message)

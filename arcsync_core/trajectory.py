@@ -1,0 +1,315 @@
+"""Point-to-point moves for three axes that start and finish together, and sequences of them.
+
+A move maps time to a normalised progress s(τ) ∈ [0, 1], τ = (t - t0)/T, shared by all axes:
+x_d(t) = start + (target - start) · s(τ).  Because every axis uses the same s, all axes start,
+accelerate and arrive together, which is what synchronised motion asks of its reference.
+
+Profiles:
+- ``cycloidal``: the paper's move, s = τ - sin(2πτ)/(2π) (zero velocity and acceleration at
+  both ends).
+- ``trapezoidal``: constant acceleration, cruise, constant deceleration.
+- ``scurve``: jerk-limited (seven segments), acceleration ramps in and out.
+
+A move is given a duration, or velocity/acceleration (and jerk) limits per axis from which the
+shortest duration that keeps every axis within its limits is found.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.errors import ParameterError
+
+FloatArray = NDArray[np.float64]
+Profile = Literal["cycloidal", "trapezoidal", "scurve"]
+PROFILES: tuple[Profile, ...] = ("cycloidal", "trapezoidal", "scurve")
+
+
+@dataclass(frozen=True)
+class Shape:
+    """The normalised progress s(τ) on τ ∈ [0, 1] as a piecewise-linear s''(τ).
+
+    ``breaks`` are the segment boundaries (ascending, from 0 to 1); ``acc_start`` and
+    ``acc_end`` the normalised acceleration at each segment's ends.  The cycloid is handled in
+    closed form instead (``kind == "cycloidal"``).
+    """
+
+    kind: Profile
+    breaks: tuple[float, ...] = ()
+    acc_start: tuple[float, ...] = ()
+    acc_end: tuple[float, ...] = ()
+
+    def evaluate(self, tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(s, ds/dτ, d²s/dτ²) at τ (clipped to [0, 1]), each shaped like ``tau``."""
+        tau = np.clip(tau, 0.0, 1.0)
+        if self.kind == "cycloidal":
+            w = 2.0 * np.pi
+            s = tau - np.sin(w * tau) / w
+            ds = 1.0 - np.cos(w * tau)
+            dds = w * np.sin(w * tau)
+            return s, ds, dds
+        s = np.zeros_like(tau)
+        ds = np.zeros_like(tau)
+        dds = np.zeros_like(tau)
+        s0 = v0 = 0.0
+        for k in range(len(self.acc_start)):
+            t0, t1 = self.breaks[k], self.breaks[k + 1]
+            a0, a1 = self.acc_start[k], self.acc_end[k]
+            length = t1 - t0
+            slope = (a1 - a0) / length if length > 0 else 0.0
+            last = k == len(self.acc_start) - 1
+            inside = (tau >= t0) & ((tau <= t1) if last else (tau < t1))
+            d = tau[inside] - t0
+            dds[inside] = a0 + slope * d
+            ds[inside] = v0 + a0 * d + slope * d * d / 2.0
+            s[inside] = s0 + v0 * d + a0 * d * d / 2.0 + slope * d**3 / 6.0
+            s0 = s0 + v0 * length + a0 * length**2 / 2.0 + slope * length**3 / 6.0
+            v0 = v0 + a0 * length + slope * length**2 / 2.0
+        return s, ds, dds
+
+    def peaks(self) -> tuple[float, float, float]:
+        """max |s'|, max |s''| and max |s'''| over τ ∈ [0, 1] (s''' infinite at a jump)."""
+        if self.kind == "cycloidal":
+            return 2.0, 2.0 * np.pi, 4.0 * np.pi**2
+        tau = np.linspace(0.0, 1.0, 4001)
+        _, ds, dds = self.evaluate(tau)
+        jerks = [
+            abs(self.acc_end[k] - self.acc_start[k]) / (self.breaks[k + 1] - self.breaks[k])
+            for k in range(len(self.acc_start))
+            if self.breaks[k + 1] > self.breaks[k]
+        ]
+        # A jump in acceleration between segments is an infinite jerk.
+        for k in range(len(self.acc_start) - 1):
+            if abs(self.acc_end[k] - self.acc_start[k + 1]) > 1e-12:
+                jerks.append(np.inf)
+        return float(np.max(np.abs(ds))), float(np.max(np.abs(dds))), float(max(jerks, default=0.0))
+
+
+def _symmetric_shape(kind: Profile, accel_fraction: float, jerk_fraction: float) -> Shape:
+    """An accelerate-cruise-decelerate shape normalised so that s(1) = 1.
+
+    ``accel_fraction`` is the share of the move spent accelerating (≤ 0.5), ``jerk_fraction``
+    the share of the acceleration phase spent ramping the acceleration in and out (≤ 0.5
+    each side; 0 for trapezoidal).
+    """
+    fa = accel_fraction
+    fj = jerk_fraction * fa
+    breaks = [0.0, fj, fa - fj, fa, 1.0 - fa, 1.0 - fa + fj, 1.0 - fj, 1.0]
+    if fj > 0:
+        # Jerk in, hold, jerk out; cruise; the mirror image to stop.
+        acc_start = [0.0, 1.0, 1.0, 0.0, 0.0, -1.0, -1.0]
+        acc_end = [1.0, 1.0, 0.0, 0.0, -1.0, -1.0, 0.0]
+    else:
+        # Trapezoidal velocity: the jerk segments have zero length.
+        acc_start = [1.0, 1.0, 1.0, 0.0, -1.0, -1.0, -1.0]
+        acc_end = list(acc_start)
+    shape = Shape(kind, tuple(breaks), tuple(acc_start), tuple(acc_end))
+    s_end, _, _ = shape.evaluate(np.array([1.0]))
+    scale = 1.0 / float(s_end[0])
+    return Shape(kind, tuple(breaks), tuple(x * scale for x in acc_start), tuple(x * scale for x in acc_end))
+
+
+def _time_optimal(distance: float, v_max: float, a_max: float, j_max: float) -> tuple[float, float, float]:
+    """Shortest (T, accel_fraction, jerk_fraction) for one axis of the symmetric profile."""
+    def accel_time(v: float) -> tuple[float, float]:
+        if np.isinf(j_max):
+            return v / a_max, 0.0
+        if v * j_max < a_max**2:
+            tj = np.sqrt(v / j_max)
+            return 2.0 * tj, tj
+        tj = a_max / j_max
+        return v / a_max + tj, tj
+
+    ta, tj = accel_time(v_max)
+    if distance >= v_max * ta:
+        total = distance / v_max + ta
+    else:
+        # The axis never reaches v_max: bisect on the peak velocity reached.
+        lo, hi = 0.0, v_max
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if mid * accel_time(mid)[0] < distance:
+                lo = mid
+            else:
+                hi = mid
+        ta, tj = accel_time(hi)
+        total = 2.0 * ta
+    return total, min(ta / total, 0.5), (tj / ta if ta > 0 else 0.0)
+
+
+def _finite_positive_vector(name: str, value: object) -> FloatArray:
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (3,)).copy()
+    if not np.all(np.isfinite(arr)) or not np.all(arr > 0):
+        raise ParameterError(f"{name}: {arr.tolist()} must be finite and > 0 on every axis")
+    return arr
+
+
+@dataclass(frozen=True)
+class Move:
+    """One synchronised point-to-point move of all three axes, starting at ``t0_s``."""
+
+    start_mm: FloatArray
+    target_mm: FloatArray
+    duration_s: float
+    shape: Shape
+    t0_s: float = 0.0
+
+    @property
+    def end_s(self) -> float:
+        return self.t0_s + self.duration_s
+
+    def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Desired position [mm], velocity [mm/s], acceleration [mm/s²] at ``t_s``.
+
+        For scalar ``t_s`` each result has shape ``(3,)``; for ``t_s`` of shape ``(k,)``,
+        ``(k, 3)``.  Before the start the move holds its start; after the end, its target.
+        """
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        tau = (t - self.t0_s) / self.duration_s
+        s, ds, dds = self.shape.evaluate(tau)
+        distance = self.target_mm - self.start_mm
+        x = self.start_mm + distance * s[:, None]
+        v = distance * (ds / self.duration_s)[:, None]
+        a = distance * (dds / self.duration_s**2)[:, None]
+        if np.ndim(t_s) == 0:
+            return x[0], v[0], a[0]
+        return x, v, a
+
+    def peaks(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per-axis peak |velocity| [mm/s], |acceleration| [mm/s²] and |jerk| [mm/s³]."""
+        sv, sa, sj = self.shape.peaks()
+        d = np.abs(self.target_mm - self.start_mm)
+        return d * sv / self.duration_s, d * sa / self.duration_s**2, d * sj / self.duration_s**3
+
+
+def plan_move(
+    start_mm: object,
+    target_mm: object,
+    profile: Profile = "cycloidal",
+    *,
+    duration_s: float | None = None,
+    max_velocity_mm_s: object = None,
+    max_acceleration_mm_s2: object = None,
+    max_jerk_mm_s3: object = None,
+    t0_s: float = 0.0,
+    accel_fraction: float = 0.25,
+    jerk_fraction: float = 0.5,
+) -> Move:
+    """Plan a move from ``start_mm`` to ``target_mm`` (shape ``(3,)`` each).
+
+    Give ``duration_s``, or limits (per axis or one for all): ``max_velocity_mm_s`` and
+    ``max_acceleration_mm_s2``, plus ``max_jerk_mm_s3`` for ``scurve``.  With limits the
+    duration is the shortest that keeps every axis within them.  With a duration the
+    trapezoidal and S-curve shapes use ``accel_fraction`` and ``jerk_fraction``.
+    """
+    start = np.asarray(start_mm, dtype=np.float64).reshape(-1)
+    target = np.asarray(target_mm, dtype=np.float64).reshape(-1)
+    for name, arr in (("start_mm", start), ("targets_mm", target)):
+        if arr.shape != (3,):
+            raise ParameterError(f"{name}: expected 3 values (one per axis), got {arr.size}")
+        if not np.all(np.isfinite(arr)):
+            raise ParameterError(f"{name}: {arr.tolist()} must be finite")
+    if profile not in PROFILES:
+        raise ParameterError(f"profile: {profile!r} must be one of {', '.join(PROFILES)}")
+    if not np.isfinite(t0_s):
+        raise ParameterError(f"t0_s: {t0_s} must be finite")
+    if not 0.0 < accel_fraction <= 0.5:
+        raise ParameterError(f"accel_fraction: {accel_fraction} must be in (0, 0.5]")
+    if not 0.0 <= jerk_fraction <= 0.5:
+        raise ParameterError(f"jerk_fraction: {jerk_fraction} must be in [0, 0.5]")
+    distance = np.abs(target - start)
+
+    if duration_s is not None:
+        if not (np.isfinite(duration_s) and duration_s > 0):
+            raise ParameterError(f"duration_s: {duration_s} must be finite and > 0")
+        if profile == "cycloidal":
+            shape = Shape("cycloidal")
+        else:
+            shape = _symmetric_shape(profile, accel_fraction, jerk_fraction if profile == "scurve" else 0.0)
+        return Move(start, target, float(duration_s), shape, t0_s)
+
+    if max_velocity_mm_s is None or max_acceleration_mm_s2 is None:
+        raise ParameterError("duration_s: give a duration, or max_velocity_mm_s and max_acceleration_mm_s2")
+    v_max = _finite_positive_vector("max_velocity_mm_s", max_velocity_mm_s)
+    a_max = _finite_positive_vector("max_acceleration_mm_s2", max_acceleration_mm_s2)
+    if profile == "scurve":
+        if max_jerk_mm_s3 is None:
+            raise ParameterError("max_jerk_mm_s3: an scurve planned from limits needs a jerk limit")
+        j_max = _finite_positive_vector("max_jerk_mm_s3", max_jerk_mm_s3)
+    else:
+        j_max = np.full(3, np.inf)
+
+    if np.all(distance == 0.0):
+        shape = Shape("cycloidal") if profile == "cycloidal" else _symmetric_shape(profile, accel_fraction, 0.0)
+        return Move(start, target, 1e-3, shape, t0_s)
+
+    if profile == "cycloidal":
+        shape = Shape("cycloidal")
+    else:
+        # The axis that needs longest sets the shape; the others are stretched to fit it.
+        plans = [_time_optimal(float(distance[i]), float(v_max[i]), float(a_max[i]), float(j_max[i]))
+                 if distance[i] > 0 else (0.0, accel_fraction, 0.0) for i in range(3)]
+        lead = int(np.argmax([p[0] for p in plans]))
+        _, fa, fj = plans[lead]
+        shape = _symmetric_shape(profile, fa, fj if profile == "scurve" else 0.0)
+    sv, sa, sj = shape.peaks()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        need = [distance * sv / v_max, np.sqrt(distance * sa / a_max)]
+        if profile == "scurve" or (profile == "cycloidal" and np.all(np.isfinite(j_max))):
+            need.append(np.cbrt(distance * sj / j_max))
+    duration = float(np.max(np.nan_to_num(np.stack(need), nan=0.0)))
+    # Guard against round-off making an axis exceed its limit by a hair.
+    return Move(start, target, duration * (1.0 + 1e-9), shape, t0_s)
+
+
+@dataclass(frozen=True)
+class MoveSequence:
+    """Moves run back to back (each may start after the previous one ends, never before)."""
+
+    moves: tuple[Move, ...]
+
+    def __post_init__(self) -> None:
+        if not self.moves:
+            raise ParameterError("moves: a sequence needs at least one move")
+        for k in range(1, len(self.moves)):
+            prev, move = self.moves[k - 1], self.moves[k]
+            if move.t0_s < prev.end_s - 1e-12:
+                raise ParameterError(f"moves[{k}].t0_s: {move.t0_s} starts before moves[{k - 1}] ends at {prev.end_s}")
+            if not np.allclose(move.start_mm, prev.target_mm):
+                raise ParameterError(f"moves[{k}].start_mm: {move.start_mm.tolist()} is not where moves[{k - 1}] ends")
+
+    @property
+    def end_s(self) -> float:
+        return self.moves[-1].end_s
+
+    def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Desired position, velocity and acceleration, as :meth:`Move.sample`."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        x, v, a = self.moves[0].sample(t)
+        for move in self.moves[1:]:
+            later = t >= move.t0_s
+            if np.any(later):
+                xm, vm, am = move.sample(t[later])
+                x[later], v[later], a[later] = xm, vm, am
+        if np.ndim(t_s) == 0:
+            return x[0], v[0], a[0]
+        return x, v, a
+
+
+def back_and_forth(
+    distance_mm: float, move_s: float, dwell_s: float, repeats: int, profile: Profile = "cycloidal"
+) -> MoveSequence:
+    """A sequence of ``repeats`` out-and-back moves of ``distance_mm`` on all axes."""
+    moves: list[Move] = []
+    t = 0.0
+    here = np.zeros(3)
+    for k in range(2 * repeats):
+        there = np.full(3, distance_mm) if k % 2 == 0 else np.zeros(3)
+        moves.append(plan_move(here, there, profile, duration_s=move_s, t0_s=t))
+        t += move_s + dwell_s
+        here = there
+    return MoveSequence(tuple(moves))

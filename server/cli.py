@@ -1,0 +1,169 @@
+"""The ``arcsync`` command line: ``simulate`` and ``bench``.
+
+Bad flags and bad configs print one clear message on stderr and exit 2; a run that completes
+exits 0 whatever its figures (they are data, not errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from arcsync_core.controllers import CONTROLLERS, ControllerKind
+from arcsync_core.errors import ArcsyncError
+from arcsync_core.simulate import SimResult, simulate
+
+MAX_TRIALS = 100_000
+
+# The rows of the readable table: (JSON key, label, format).
+TABLE_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("max_tracking_error_mm", "max tracking error [mm]", "{:.4f}"),
+    ("max_sync_error_mm", "max sync error [mm]", "{:.4f}"),
+    ("rms_tracking_error_mm", "RMS tracking error [mm]", "{:.4f}"),
+    ("rms_sync_error_mm", "RMS sync error [mm]", "{:.4f}"),
+    ("max_final_error_mm", "max final error [mm]", "{:.4f}"),
+    ("peak_command_v", "peak command [V]", "{:.3f}"),
+    ("rms_command_v", "RMS command [V]", "{:.3f}"),
+    ("saturation_fraction", "time saturated [-]", "{:.4f}"),
+    ("estimates_in_bounds", "estimates in their box", "{}"),
+    ("success", "finite (no NaN)", "{}"),
+)
+
+
+def _bounded_int(name: str, low: int, high: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name}: {value} must be in [{low}, {high}]")
+        return value
+
+    return parse
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="arcsync", description="Synchronised multi-axis motion with ARC.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="run the closed loop over many randomised trials")
+    sim.add_argument("--config", required=True, type=Path, help="YAML scenario, e.g. configs/reference.yaml")
+    sim.add_argument("--controller", choices=CONTROLLERS, default="arc", help="controller to run (default arc)")
+    sim.add_argument("--compare", action="store_true", help="run pid, ac and arc on the same trials side by side")
+    sim.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=10, help="number of trials")
+    sim.add_argument("--seed", type=_bounded_int("--seed", 0, 2**32 - 1), default=None,
+                     help="seed of the plant draws (default: the config's seed)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sim.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write the paper's figures as PNG")
+    sim.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+
+    bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
+    bench.add_argument("target", choices=("core",), help="what to measure")
+    bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
+    bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=1000)
+    bench.add_argument("--json", action="store_true", help="print the figures as JSON")
+    return parser
+
+
+def result_summary(result: SimResult) -> dict[str, Any]:
+    """The JSON figures of one controller's run."""
+    out: dict[str, Any] = {"controller": result.controller, "trials": result.n_trials, "seed": result.seed}
+    out.update(result.metrics.summary())
+    out["success"] = result.success
+    out["message"] = result.message
+    return out
+
+
+def format_table(summaries: dict[str, dict[str, Any]]) -> str:
+    """A readable table: one column per controller, one row per figure."""
+    names = list(summaries)
+    first = summaries[names[0]]
+    head = f"{first['trials']} trials, seed {first['seed']}"
+    width = max(len(label) for _, label, _ in TABLE_ROWS)
+    lines = [head, f"{'':{width}}  " + "  ".join(f"{n:>10}" for n in names)]
+    for key, label, fmt in TABLE_ROWS:
+        cells = []
+        for n in names:
+            value = summaries[n].get(key)
+            cells.append(f"{'-' if value is None else fmt.format(value):>10}")
+        lines.append(f"{label:{width}}  " + "  ".join(cells))
+    return "\n".join(lines)
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from server.config import build
+
+    cfg, scenario, controllers = build(args.config)
+    seed = cfg.seed if args.seed is None else args.seed
+    kinds: list[ControllerKind] = list(CONTROLLERS) if args.compare else [args.controller]
+    results: dict[str, SimResult] = {}
+    for kind in kinds:
+        bar = None
+        if not args.no_progress and args.trials * scenario.n_samples >= 200_000:
+            from tqdm import tqdm
+
+            bar = tqdm(total=100, desc=f"{kind} × {args.trials}", unit="%", file=sys.stderr, leave=False)
+
+        def tick(fraction: float, bar: Any = bar) -> None:
+            if bar is not None:
+                bar.n = round(100 * fraction)
+                bar.refresh()
+
+        results[kind] = simulate(scenario, controllers[kind], args.trials, seed, progress=tick)
+        if bar is not None:
+            bar.close()
+    summaries = {k: result_summary(r) for k, r in results.items()}
+    if args.plots is not None:
+        from server.plots import write_figures
+
+        boxes = {k: (c.theta_min, c.theta_max) for k, c in controllers.items() if hasattr(c, "theta_min")}
+        paths = write_figures(results, args.plots, boxes=boxes)
+        print(f"wrote {len(paths)} figures to {args.plots}", file=sys.stderr)
+    if args.json:
+        payload = summaries if args.compare else summaries[kinds[0]]
+        json.dump(payload, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_table(summaries))
+    return 0
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from server.bench_core import format_core_bench, run_core_bench
+    from server.config import build
+
+    _, scenario, controllers = build(args.config)
+    arc = controllers["arc"]
+    from arcsync_core.controllers import AdaptiveController
+
+    assert isinstance(arc, AdaptiveController)
+    result = run_core_bench(scenario, arc, n_trials=args.trials)
+    if args.json:
+        from dataclasses import asdict
+
+        json.dump(asdict(result), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_core_bench(result))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``arcsync`` console script; returns the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "simulate":
+            return _run_simulate(args)
+        return _run_bench(args)
+    except ArcsyncError as exc:
+        print(f"arcsync: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

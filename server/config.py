@@ -1,0 +1,312 @@
+"""The YAML configuration: validated with pydantic at the edge, then turned into core objects.
+
+Every per-axis value is a list of exactly three numbers; NaN and infinity are refused; unknown
+keys are refused (a typo is an error, not a silent default).  Any failure raises
+:class:`arcsync_core.ConfigError` naming the YAML path, the value and the bound, e.g.
+``configs/x.yaml: controllers.arc.k_v_s_mm[1]: -0.3: Input should be greater than 0``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from arcsync_core.controllers import AdaptiveController, AnyController, ControllerKind, PidController
+from arcsync_core.errors import ArcsyncError, ConfigError
+from arcsync_core.estimators import VelocityEstimator
+from arcsync_core.plant import LoadChange, PlantParams
+from arcsync_core.simulate import Scenario
+from arcsync_core.trajectory import Move, MoveSequence, back_and_forth, plan_move
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+PositivePerAxis = Annotated[list[Positive], Field(min_length=3, max_length=3)]
+NonNegativePerAxis = Annotated[list[NonNegative], Field(min_length=3, max_length=3)]
+Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DisturbanceConfig(Strict):
+    amplitude_v: NonNegative = 0.0
+    frequency_hz: NonNegative = 0.0
+
+
+class LoadChangeConfig(Strict):
+    axis: Annotated[int, Field(ge=0, le=2)]
+    time_s: NonNegative
+    theta1_scale: Positive = 1.0
+    theta2_scale: Positive = 1.0
+    ramp_s: NonNegative = 0.0
+
+
+class PlantConfig(Strict):
+    theta1_nominal_v_s2_mm: Positive
+    theta2_nominal_v_s_mm: Positive
+    load_scale: PositivePerAxis = [1.0, 1.0, 1.0]
+    theta_draw_range: Range = [0.7, 1.4]
+    coulomb_range_v: Range = [0.1, 0.4]
+    static_ratio: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 1.4
+    stribeck_velocity_mm_s: Positive = 2.0
+    encoder_counts_per_rev: Annotated[int, Field(ge=0)] = 4096
+    roller_radius_mm: Positive = 10.0
+    command_limit_v: Positive = 10.0
+    dac_bits: Annotated[int, Field(ge=0, le=32)] = 12
+    substeps: Annotated[int, Field(ge=1, le=1000)] = 10
+    position_noise_mm: NonNegative = 0.0
+    disturbance: DisturbanceConfig = DisturbanceConfig()
+    load_changes: list[LoadChangeConfig] = []
+
+    @model_validator(mode="after")
+    def _ranges(self) -> PlantConfig:
+        lo, hi = self.theta_draw_range
+        if not 0 < lo <= hi:
+            raise ValueError(f"theta_draw_range: {self.theta_draw_range} must satisfy 0 < low <= high")
+        clo, chi = self.coulomb_range_v
+        if not 0 <= clo <= chi:
+            raise ValueError(f"coulomb_range_v: {self.coulomb_range_v} must satisfy 0 <= low <= high")
+        return self
+
+
+class BackAndForthConfig(Strict):
+    distance_mm: Finite
+    move_s: Positive
+    dwell_s: NonNegative
+    repeats: Annotated[int, Field(ge=1, le=100_000)]
+
+
+class TrajectoryConfig(Strict):
+    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
+    start_mm: PerAxis = [0.0, 0.0, 0.0]
+    targets_mm: PerAxis | None = None
+    duration_s: Positive | None = None
+    max_velocity_mm_s: PositivePerAxis | None = None
+    max_acceleration_mm_s2: PositivePerAxis | None = None
+    max_jerk_mm_s3: PositivePerAxis | None = None
+    back_and_forth: BackAndForthConfig | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> TrajectoryConfig:
+        if (self.targets_mm is None) == (self.back_and_forth is None):
+            raise ValueError("give exactly one of targets_mm (one move) or back_and_forth (a sequence)")
+        return self
+
+
+class EstimatorConfig(Strict):
+    kind: Literal["backward", "filtered", "observer"] = "observer"
+    cutoff_hz: Positive = 150.0
+    bandwidth_hz: Positive = 60.0
+    use_reference_acceleration: bool = True
+
+
+class SyncConfig(Strict):
+    kp_1_s: PositivePerAxis
+    ks_1_s: NonNegativePerAxis
+
+
+class PidConfig(Strict):
+    kp_v_mm: NonNegativePerAxis
+    ki_v_mm_s: NonNegativePerAxis
+    kd_v_s_mm: NonNegativePerAxis
+    ks_v_mm: NonNegativePerAxis = [0.0, 0.0, 0.0]
+
+
+class AdaptiveConfig(Strict):
+    k_v_s_mm: PositivePerAxis
+    gamma_theta1: NonNegativePerAxis
+    gamma_theta2: NonNegativePerAxis
+    gamma_d: NonNegativePerAxis
+
+
+class ArcConfig(AdaptiveConfig):
+    epsilon_theta1: PositivePerAxis
+    epsilon_theta2: PositivePerAxis
+    epsilon_d: PositivePerAxis
+
+
+class EstimateBox(Strict):
+    initial: PerAxis
+    min: PerAxis
+    max: PerAxis
+
+    @model_validator(mode="after")
+    def _inside(self) -> EstimateBox:
+        for axis in range(3):
+            lo, hi, x0 = self.min[axis], self.max[axis], self.initial[axis]
+            if lo > hi:
+                raise ValueError(f"min[{axis}]: {lo} is above max[{axis}] {hi}")
+            if not lo <= x0 <= hi:
+                raise ValueError(f"initial[{axis}]: {x0} is outside its box [{lo}, {hi}]")
+        return self
+
+
+class EstimatesConfig(Strict):
+    theta1_v_s2_mm: EstimateBox
+    theta2_v_s_mm: EstimateBox
+    d_v: EstimateBox
+
+    @model_validator(mode="after")
+    def _positive_inertia(self) -> EstimatesConfig:
+        for axis, lo in enumerate(self.theta1_v_s2_mm.min):
+            if lo <= 0:
+                raise ValueError(f"theta1_v_s2_mm.min[{axis}]: {lo} must be > 0 (θ1 is an inertia)")
+        return self
+
+
+class ControllersConfig(Strict):
+    sync: SyncConfig
+    pid: PidConfig
+    ac: AdaptiveConfig
+    arc: ArcConfig
+    estimates: EstimatesConfig
+
+
+class ArcsyncConfig(Strict):
+    """The whole file."""
+
+    sample_period_s: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 1e-3
+    observe_s: Positive
+    seed: Annotated[int, Field(ge=0)] = 0
+    plant: PlantConfig
+    trajectory: TrajectoryConfig
+    velocity_estimator: EstimatorConfig = EstimatorConfig()
+    controllers: ControllersConfig
+
+
+def _format_loc(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + part
+    return out
+
+
+def _describe(error: ValidationError, source: str) -> str:
+    lines = []
+    for item in error.errors():
+        loc = tuple(p for p in item["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+        where = _format_loc(loc) or "(top level)"
+        value = item.get("input")
+        shown = "" if item["type"] == "missing" else f" {value!r}:"
+        msg = item["msg"].removeprefix("Value error, ")
+        lines.append(f"{source}: {where}:{shown} {msg}")
+    return "\n".join(lines)
+
+
+def parse_config(data: Any, source: str = "<config>") -> ArcsyncConfig:
+    """Validate an already-loaded mapping; raise ConfigError naming path, value and bound."""
+    try:
+        return ArcsyncConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_describe(exc, source)) from None
+
+
+def load_config(path: Path | str) -> ArcsyncConfig:
+    """Read and validate a YAML config file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the config: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the top level must be a mapping of keys, got {type(data).__name__}")
+    return parse_config(data, str(p))
+
+
+def plant_params(cfg: ArcsyncConfig) -> PlantParams:
+    """The core's plant parameters from the config."""
+    p = cfg.plant
+    load = np.asarray(p.load_scale)
+    mm_per_count = 0.0 if p.encoder_counts_per_rev == 0 else 2 * np.pi * p.roller_radius_mm / p.encoder_counts_per_rev
+    return PlantParams(
+        theta1_nominal_v_s2_mm=p.theta1_nominal_v_s2_mm * load,
+        theta2_nominal_v_s_mm=p.theta2_nominal_v_s_mm * load,
+        theta_draw_range=(p.theta_draw_range[0], p.theta_draw_range[1]),
+        coulomb_range_v=(p.coulomb_range_v[0], p.coulomb_range_v[1]),
+        static_ratio=p.static_ratio,
+        stribeck_velocity_mm_s=p.stribeck_velocity_mm_s,
+        encoder_mm_per_count=mm_per_count,
+        command_limit_v=p.command_limit_v,
+        dac_bits=p.dac_bits,
+        substeps=p.substeps,
+        position_noise_mm=p.position_noise_mm,
+        disturbance_amplitude_v=p.disturbance.amplitude_v,
+        disturbance_frequency_hz=p.disturbance.frequency_hz,
+        load_changes=tuple(LoadChange(**c.model_dump()) for c in p.load_changes),
+    )
+
+
+def trajectory(cfg: ArcsyncConfig) -> Move | MoveSequence:
+    t = cfg.trajectory
+    if t.back_and_forth is not None:
+        b = t.back_and_forth
+        return back_and_forth(b.distance_mm, b.move_s, b.dwell_s, b.repeats, t.profile)
+    return plan_move(
+        t.start_mm,
+        t.targets_mm,
+        t.profile,
+        duration_s=t.duration_s,
+        max_velocity_mm_s=t.max_velocity_mm_s,
+        max_acceleration_mm_s2=t.max_acceleration_mm_s2,
+        max_jerk_mm_s3=t.max_jerk_mm_s3,
+    )
+
+
+def scenario(cfg: ArcsyncConfig) -> Scenario:
+    """The core's scenario (plant, reference, period, estimator) from the config."""
+    e = cfg.velocity_estimator
+    return Scenario(
+        plant_params(cfg),
+        trajectory(cfg),
+        cfg.sample_period_s,
+        cfg.observe_s,
+        VelocityEstimator(e.kind, e.cutoff_hz, e.bandwidth_hz, e.use_reference_acceleration),
+    )
+
+
+def controller(cfg: ArcsyncConfig, kind: ControllerKind) -> AnyController:
+    """The controller of ``kind`` with the config's gains."""
+    c = cfg.controllers
+    limit = cfg.plant.command_limit_v
+    if kind == "pid":
+        return PidController(c.pid.kp_v_mm, c.pid.ki_v_mm_s, c.pid.kd_v_s_mm, c.pid.ks_v_mm, limit)
+    est = c.estimates
+    boxes = (est.theta1_v_s2_mm, est.theta2_v_s_mm, est.d_v)
+
+    def columns(field: str) -> np.ndarray:
+        return np.stack([np.asarray(getattr(b, field)) for b in boxes], axis=-1)
+
+    a = c.ac if kind == "ac" else c.arc
+    gamma = np.stack([a.gamma_theta1, a.gamma_theta2, a.gamma_d], axis=-1)
+    if isinstance(a, ArcConfig):
+        epsilon = np.stack([a.epsilon_theta1, a.epsilon_theta2, a.epsilon_d], axis=-1)
+    else:
+        epsilon = np.ones((3, 3))  # unused: AC has no robust term
+    robust = kind == "arc"
+    return AdaptiveController(
+        c.sync.kp_1_s, c.sync.ks_1_s, a.k_v_s_mm, gamma, columns("min"), columns("max"), columns("initial"),
+        epsilon, robust=robust, projection=robust, command_limit_v=limit, kind=kind,
+    )
+
+
+def build(path: Path | str) -> tuple[ArcsyncConfig, Scenario, dict[ControllerKind, AnyController]]:
+    """Load a config and build its scenario and all three controllers; ConfigError on any fault."""
+    cfg = load_config(path)
+    try:
+        return cfg, scenario(cfg), {k: controller(cfg, k) for k in ("pid", "ac", "arc")}
+    except ArcsyncError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
