@@ -21,7 +21,7 @@ loop's single trial.  Estimates are shaped ``(n, 3, 3)``: trial, axis, parameter
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, Union
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -146,7 +146,7 @@ class AdaptiveState:
     estimates: FloatArray
 
 
-ControllerState = Union[PidState, AdaptiveState]
+ControllerState = PidState | AdaptiveState
 
 
 @dataclass(frozen=True)
@@ -216,6 +216,8 @@ class AdaptiveController:
     projection: bool = True
     command_limit_v: float = 10.0
     kind: ControllerKind = "arc"
+    # θM_j² / ε_j per axis and parameter, derived once from the box and ε.
+    _robust_weight: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         name = self.kind
@@ -262,7 +264,7 @@ class AdaptiveController:
 
     def robust_gain(self, alpha: FloatArray, velocity_mm_s: FloatArray) -> FloatArray:
         """h of eq. (19) [V·s/mm], shape (n, 3): Σ_j θM_j² φ_j² / ε_j."""
-        weight: FloatArray = getattr(self, "_robust_weight")
+        weight: FloatArray = self._robust_weight
         return weight[:, 0] * alpha * alpha + weight[:, 1] * velocity_mm_s * velocity_mm_s + weight[:, 2]
 
     def step(
@@ -298,4 +300,4 @@ def project_update(
     return np.where(blocked, 0.0, update)
 
 
-AnyController = Union[PidController, AdaptiveController]
+AnyController = PidController | AdaptiveController

@@ -124,15 +124,16 @@ class PlantParams:
         _check(0 <= self.dac_bits <= 32, f"dac_bits: {self.dac_bits} must be in [0, 32] (0: no quantisation)")
         _check(1 <= self.substeps <= 1000, f"substeps: {self.substeps} must be in [1, 1000]")
         _check(self.position_noise_mm >= 0, f"position_noise_mm: {self.position_noise_mm} must be >= 0")
-        _check(self.disturbance_amplitude_v >= 0, f"disturbance_amplitude_v: {self.disturbance_amplitude_v} must be >= 0")
-        _check(self.disturbance_frequency_hz >= 0, f"disturbance_frequency_hz: {self.disturbance_frequency_hz} must be >= 0")
+        for name in ("disturbance_amplitude_v", "disturbance_frequency_hz"):
+            value = getattr(self, name)
+            _check(bool(np.isfinite(value)) and value >= 0, f"{name}: {value} must be finite and >= 0")
 
     @property
     def dac_step_v(self) -> float:
         """One DAC step [V]; 0 when the DAC is not quantised."""
         if self.dac_bits == 0:
             return 0.0
-        return 2.0 * self.command_limit_v / 2**self.dac_bits
+        return float(2.0 * self.command_limit_v / 2**self.dac_bits)
 
 
 @dataclass(frozen=True)
@@ -231,7 +232,10 @@ def disturbance_v(params: PlantParams, t_s: float) -> FloatArray | float:
     if params.disturbance_amplitude_v == 0.0:
         return 0.0
     phase = 2.0 * np.pi * np.arange(N_AXES) / N_AXES
-    return params.disturbance_amplitude_v * np.sin(2.0 * np.pi * params.disturbance_frequency_hz * t_s + phase)
+    out: FloatArray = params.disturbance_amplitude_v * np.sin(
+        2.0 * np.pi * params.disturbance_frequency_hz * t_s + phase
+    )
+    return out
 
 
 def plant_step(

@@ -58,7 +58,7 @@ class Scenario:
 
     @property
     def n_samples(self) -> int:
-        return int(round(self.observe_s / self.sample_period_s))
+        return round(self.observe_s / self.sample_period_s)
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ def simulate(
     ctrl_state = controller.init(measured)
 
     rec = min(record_trials, n_trials)
-    time_s = np.arange(k_total) * dt
+    time_s: FloatArray = np.asarray(np.arange(k_total) * dt, dtype=np.float64)
     desired_all, vd_all, ad_all = scenario.trajectory.sample(time_s)
     adaptive = isinstance(controller, AdaptiveController)
     box = (controller.theta_min, controller.theta_max) if isinstance(controller, AdaptiveController) else None

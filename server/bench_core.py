@@ -8,13 +8,14 @@ moment (the machine is shared and noisy, so the ratios are what count, not the a
    real-time factor (simulated seconds per wall second).
 2. **python-control reference** — the same closed loop, one trial, written as a continuous
    nonlinear system for ``control.nlsys`` and solved by ``control.input_output_response``
-   over the scenario's time grid.  Its per-trial wall time [ms] divided by the batch's is the
+   over the scenario's time grid (true velocity, no quantisation, smooth Coulomb friction and
+   no stiction; see :func:`python_control_reference`).  Its per-trial wall time [ms] divided by the batch's is the
    speed-up the batch formulation buys over the obvious way of simulating the loop.
 3. **Controller step** — the wall time of one 3-axis ``controller.step`` for a single trial
    [µs], p50 and p99 over many calls, and p99 as a share of the sample period (what is left of
    the period for everything else in the live loop).
-4. **Single trial** — the real-time factor of ``simulate(..., n_trials=1)``, which is what the
-   live console's "preview" run costs.
+4. **Single trial** — the real-time factor of ``simulate(..., n_trials=1)``: the batch code's
+   fixed per-sample overhead, which a batch of one cannot spread over other trials.
 
 The targets: speed-up ≥ 100×, step p99 ≤ 5 % of the period, batch real-time factor per trial
 ≥ 200×.  :func:`format_core_bench` prints each figure against its target.
@@ -201,7 +202,7 @@ def time_controller_step(
     if repetitions < 1:
         raise ParameterError(f"step_repetitions: {repetitions} must be >= 1")
     dt = scenario.sample_period_s
-    times = np.arange(scenario.n_samples) * dt
+    times: FloatArray = np.arange(scenario.n_samples, dtype=np.float64) * dt
     xd, vd, ad = scenario.trajectory.sample(times)
     # Built before timing: constructing the inputs is the caller's cost, not the step's.
     refs = [Reference(xd[k], vd[k], ad[k]) for k in range(len(times))]
@@ -295,13 +296,14 @@ def _verdict(ok: bool) -> str:
 def format_core_bench(result: CoreBenchResult) -> str:
     """A plain-text table of the figures, with each target and whether it was met."""
     r = result
+    reference_ok = r.python_control_final_error_mm < REFERENCE_MAX_FINAL_ERROR_MM
     period_us = r.sample_period_s * 1e6
     rows: list[tuple[str, str, str, str]] = [
         (f"batch of {r.n_trials} trials × {r.observe_s:g} s (ARC)", f"{r.batch_wall_s:.3f} s", "", ""),
         ("  per trial", f"{r.batch_per_trial_ms:.3f} ms", "", ""),
         ("python-control, one trial (median)", f"{r.python_control_per_trial_ms:.1f} ms", "", ""),
         ("  its final tracking error", f"{r.python_control_final_error_mm:.4f} mm",
-         f"< {REFERENCE_MAX_FINAL_ERROR_MM:g} mm", _verdict(r.python_control_final_error_mm < REFERENCE_MAX_FINAL_ERROR_MM)),
+         f"< {REFERENCE_MAX_FINAL_ERROR_MM:g} mm", _verdict(reference_ok)),
         ("speed-up vs python-control", f"{r.speedup_vs_python_control:.0f}×",
          f">= {TARGET_SPEEDUP:g}×", _verdict(r.speedup_vs_python_control >= TARGET_SPEEDUP)),
         ("controller step, n=1, p50", f"{r.step_us_p50:.1f} µs", "", ""),
@@ -316,9 +318,12 @@ def format_core_bench(result: CoreBenchResult) -> str:
     widths = [max(len(row[i]) for row in [header, *rows]) for i in range(4)]
 
     def line(cells: tuple[str, str, str, str]) -> str:
-        return "  ".join(
-            cell.ljust(w) if i in (0, 3) else cell.rjust(w) for i, (cell, w) in enumerate(zip(cells, widths, strict=True))
-        ).rstrip()
+        # Names and verdicts read best left-aligned, numbers and targets right-aligned.
+        padded = (
+            cell.ljust(w) if i in (0, 3) else cell.rjust(w)
+            for i, (cell, w) in enumerate(zip(cells, widths, strict=True))
+        )
+        return "  ".join(padded).rstrip()
 
     rule = "-" * len(line(("x" * widths[0], "x" * widths[1], "x" * widths[2], "x" * widths[3])))
     out = [line(header), rule, *(line(row) for row in rows), rule]

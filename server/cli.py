@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from arcsync_core.controllers import CONTROLLERS, ControllerKind
+from arcsync_core.controllers import CONTROLLERS, AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError
 from arcsync_core.simulate import SimResult, simulate
 
@@ -121,7 +121,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
     if args.plots is not None:
         from server.plots import write_figures
 
-        boxes = {k: (c.theta_min, c.theta_max) for k, c in controllers.items() if hasattr(c, "theta_min")}
+        boxes: dict[str, tuple[Any, Any]] = {
+            k: (c.theta_min, c.theta_max) for k, c in controllers.items() if isinstance(c, AdaptiveController)
+        }
         paths = write_figures(results, args.plots, boxes=boxes)
         print(f"wrote {len(paths)} figures to {args.plots}", file=sys.stderr)
     if args.json:
@@ -139,8 +141,6 @@ def _run_bench(args: argparse.Namespace) -> int:
 
     _, scenario, controllers = build(args.config)
     arc = controllers["arc"]
-    from arcsync_core.controllers import AdaptiveController
-
     assert isinstance(arc, AdaptiveController)
     result = run_core_bench(scenario, arc, n_trials=args.trials)
     if args.json:

@@ -283,7 +283,14 @@ def controller(cfg: ArcsyncConfig, kind: ControllerKind) -> AnyController:
     c = cfg.controllers
     limit = cfg.plant.command_limit_v
     if kind == "pid":
-        return PidController(c.pid.kp_v_mm, c.pid.ki_v_mm_s, c.pid.kd_v_s_mm, c.pid.ks_v_mm, limit)
+        pid = c.pid
+        return PidController(
+            np.asarray(pid.kp_v_mm),
+            np.asarray(pid.ki_v_mm_s),
+            np.asarray(pid.kd_v_s_mm),
+            np.asarray(pid.ks_v_mm),
+            limit,
+        )
     est = c.estimates
     boxes = (est.theta1_v_s2_mm, est.theta2_v_s_mm, est.d_v)
 
@@ -298,7 +305,13 @@ def controller(cfg: ArcsyncConfig, kind: ControllerKind) -> AnyController:
         epsilon = np.ones((3, 3))  # unused: AC has no robust term
     robust = kind == "arc"
     return AdaptiveController(
-        c.sync.kp_1_s, c.sync.ks_1_s, a.k_v_s_mm, gamma, columns("min"), columns("max"), columns("initial"),
+        np.asarray(c.sync.kp_1_s),
+        np.asarray(c.sync.ks_1_s),
+        np.asarray(a.k_v_s_mm),
+        gamma,
+        columns("min"),
+        columns("max"),
+        columns("initial"),
         epsilon, robust=robust, projection=robust, command_limit_v=limit, kind=kind,
     )
 

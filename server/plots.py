@@ -12,8 +12,9 @@ One call, :func:`write_figures`, writes every figure that the given results supp
 
 Figures are built with :class:`matplotlib.figure.Figure` directly rather than through pyplot,
 so nothing touches pyplot's global figure registry or a GUI backend: this runs in server worker
-threads, and a figure is freed as soon as it goes out of scope.  The Agg canvas is attached
-explicitly so that rendering never depends on the process-wide backend setting.
+threads, and an unregistered figure cannot pile up in a registry that only plt.close() empties.
+The Agg canvas is attached explicitly so that rendering never depends on the process-wide
+backend setting (no ``matplotlib.use`` needed, and no display is ever opened).
 """
 
 from __future__ import annotations
@@ -79,8 +80,8 @@ def write_figures(
         stem = _file_stem(name)
         written.append(_save(_errors_figure(name, result), out_dir / f"{stem}_errors.png"))
         if traces.estimates is not None:
-            box = boxes.get(name)
-            written.append(_save(_estimates_figure(name, result, box), out_dir / f"{stem}_estimates.png"))
+            fig = _estimates_figure(name, traces.time_s, traces.estimates[0], boxes.get(name))
+            written.append(_save(fig, out_dir / f"{stem}_estimates.png"))
         written.append(_save(_trials_figure(name, result), out_dir / f"{stem}_trials.png"))
     recorded = {name: r for name, r in results.items() if r.traces.command_v.shape[0] > 0}
     if recorded:
@@ -93,7 +94,8 @@ def _display(name: str) -> str:
 
 
 def _file_stem(name: str) -> str:
-    # Names may come from a request; keep them from escaping out_dir or clashing with the shell.
+    # Names may come from a request: keep them from escaping out_dir ("../") or holding
+    # characters that some file systems reject.
     stem = _UNSAFE_FILENAME.sub("_", name).strip("_")
     return stem or "controller"
 
@@ -123,10 +125,31 @@ def _figure_legend(fig: Figure, handles: Sequence[Line2D]) -> None:
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize="small")
 
 
+def _time_limits(ax: Axes, time_s: FloatArray) -> None:
+    # Pin the full run: autoscaling drops NaN/inf samples, so a run that blew up would otherwise
+    # look like a shorter, healthy one.
+    if time_s.size > 1:
+        ax.set_xlim(float(time_s[0]), float(time_s[-1]))
+
+
+def _nonfinite_note(time_s: FloatArray, *arrays: FloatArray) -> str:
+    """A title suffix naming the first time [s] at which any of ``arrays`` is NaN/inf, else "".
+
+    Each array has time first: shape (K, ...) with ``time_s`` shape (K,).
+    """
+    first: float | None = None
+    for values in arrays:
+        bad = ~np.isfinite(values.reshape(values.shape[0], -1)).all(axis=1)
+        if bad.any():
+            t = float(time_s[int(np.argmax(bad))])
+            first = t if first is None else min(first, t)
+    return "" if first is None else f" — non-finite from t = {first:.3g} s (not drawn)"
+
+
 def _plot_axes(ax: Axes, time_s: FloatArray, values: FloatArray, *, linewidth: float = 1.0) -> None:
-    """Three lines, one per axis: ``values`` shape (K, 3) against ``time_s`` shape (K,)."""
+    """Three lines, one per axis: ``values`` shape (K, 3) against ``time_s`` shape (K,); legend via _axis_handles."""
     for axis in range(3):
-        ax.plot(time_s, values[:, axis], color=AXIS_COLOURS[axis], linewidth=linewidth, label=AXIS_NAMES[axis])
+        ax.plot(time_s, values[:, axis], color=AXIS_COLOURS[axis], linewidth=linewidth)
 
 
 def _errors_figure(name: str, result: SimResult) -> Figure:
@@ -142,8 +165,10 @@ def _errors_figure(name: str, result: SimResult) -> Figure:
     for ax in (top, bottom):
         ax.axhline(0.0, color="0.6", linewidth=0.6)
         ax.grid(True, alpha=0.3)
+        _time_limits(ax, traces.time_s)
     _figure_legend(fig, _axis_handles())
-    fig.suptitle(f"{_display(name)}: tracking and synchronisation errors, trial 0")
+    note = _nonfinite_note(traces.time_s, traces.tracking_error_mm[0], traces.sync_error_mm[0])
+    fig.suptitle(f"{_display(name)}: tracking and synchronisation errors, trial 0{note}")
     return fig
 
 
@@ -156,30 +181,28 @@ def _effort_figure(results: Mapping[str, SimResult]) -> Figure:
     for ax, (name, result) in zip(panels, results.items(), strict=True):
         traces = result.traces
         _plot_axes(ax, traces.time_s, traces.command_v[0], linewidth=0.8)
-        ax.set_title(_display(name))
+        ax.set_title(_display(name) + _nonfinite_note(traces.time_s, traces.command_v[0]))
         ax.set_xlabel("time [s]")
         ax.grid(True, alpha=0.3)
+        _time_limits(ax, traces.time_s)
     panels[0].set_ylabel("command u [V]")
     _figure_legend(fig, _axis_handles())
     fig.suptitle("Control effort, trial 0: " + ", ".join(_display(name) for name in results))
     return fig
 
 
-def _estimates_figure(name: str, result: SimResult, box: Box | None) -> Figure:
-    """Fig. 5/6: the estimates of trial 0, (K, 3, 3) [time, axis, parameter], on a 3×3 grid.
+def _estimates_figure(name: str, time_s: FloatArray, estimates: FloatArray, box: Box | None) -> Figure:
+    """Fig. 5/6: one trial's ``estimates`` (K, 3, 3) [time, axis, parameter] vs ``time_s`` (K,) on a 3×3 grid.
 
     ``box`` is ``(theta_min, theta_max)``, each (3, 3) [axis, parameter]; drawn as a shaded band
     between dashed lines so that staying inside the projection box is visible at a glance.
     """
-    traces = result.traces
-    assert traces.estimates is not None
-    estimates = traces.estimates[0]
     fig = _new_figure(12.0, 8.0)
     grid = fig.subplots(3, 3, sharex=True)
     for axis in range(3):
         for param in range(3):
             ax = grid[axis, param]
-            ax.plot(traces.time_s, estimates[:, axis, param], color=AXIS_COLOURS[axis], linewidth=1.0)
+            ax.plot(time_s, estimates[:, axis, param], color=AXIS_COLOURS[axis], linewidth=1.0)
             if box is not None:
                 lo = float(box[0][axis, param])
                 hi = float(box[1][axis, param])
@@ -188,12 +211,13 @@ def _estimates_figure(name: str, result: SimResult, box: Box | None) -> Figure:
                 for bound in (lo, hi):
                     ax.axhline(bound, color="0.35", linestyle="--", linewidth=0.8)
             ax.grid(True, alpha=0.3)
+            _time_limits(ax, time_s)
             ax.set_ylabel(f"{AXIS_NAMES[axis]}: {PARAMETER_SYMBOLS[param]} [{PARAMETER_UNITS[param]}]")
             if axis == 0:
                 ax.set_title(PARAMETER_SYMBOLS[param])
             if axis == 2:
                 ax.set_xlabel("time [s]")
-    title = f"{_display(name)}: parameter estimates, trial 0"
+    title = f"{_display(name)}: parameter estimates, trial 0" + _nonfinite_note(time_s, estimates)
     if box is not None:
         title += " (dashed / shaded: projection box)"
     fig.suptitle(title)
@@ -210,32 +234,39 @@ def _bound_lines(ax: Axes, spec_mm: float, goal_mm: float) -> list[Line2D]:
     return handles
 
 
-def _overlay(ax: Axes, time_s: FloatArray, values: FloatArray) -> list[Line2D]:
-    """All trials of ``values`` (R, K, 3) as thin lines; returns one handle per axis for the legend."""
-    handles: list[Line2D] = []
+def _overlay(ax: Axes, time_s: FloatArray, values: FloatArray) -> None:
+    """All trials of ``values`` (R, K, 3) [trial, time, axis] as thin lines against ``time_s`` (K,)."""
     # Thin and translucent: with ten trials × three axes the envelope, not a single line, is the point.
     for axis in range(3):
-        lines = ax.plot(time_s, values[:, :, axis].T, color=AXIS_COLOURS[axis], linewidth=0.5, alpha=0.6)
-        lines[0].set_label(AXIS_NAMES[axis])
-        handles.append(lines[0])
-    return handles
+        ax.plot(time_s, values[:, :, axis].T, color=AXIS_COLOURS[axis], linewidth=0.5, alpha=0.6)
 
 
 def _trials_figure(name: str, result: SimResult) -> Figure:
-    """Fig. 10: every recorded trial's tracking (top) and sync (bottom) error [mm] vs time [s]."""
+    """Fig. 10: every recorded trial's tracking (top) and sync (bottom) error [mm] vs time [s].
+
+    The y-range always includes the paper's spec, so the margin to it is what the eye reads.
+    """
     traces = result.traces
     n_rec = traces.tracking_error_mm.shape[0]
-    fig = _new_figure(8.0, 6.5)
+    fig = _new_figure(9.5, 6.5)
     top, bottom = fig.subplots(2, 1, sharex=True)
     rows: Sequence[tuple[Axes, FloatArray, float, float, str]] = (
         (top, traces.tracking_error_mm, SPEC_TRACKING_MM, GOAL_TRACKING_MM, "tracking error e [mm]"),
         (bottom, traces.sync_error_mm, SPEC_SYNC_MM, GOAL_SYNC_MM, "sync error es [mm]"),
     )
     for ax, values, spec, goal, ylabel in rows:
-        handles = _overlay(ax, traces.time_s, values) + _bound_lines(ax, spec, goal)
+        _overlay(ax, traces.time_s, values)
+        handles = _axis_handles() + _bound_lines(ax, spec, goal)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-        ax.legend(handles=handles, loc="upper right", ncols=5, fontsize="small")
+        _time_limits(ax, traces.time_s)
+        # Per panel (the bounds differ between rows) and outside it, so that no line is hidden.
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     bottom.set_xlabel("time [s]")
-    fig.suptitle(f"{_display(name)}: all {n_rec} recorded trials (of {result.n_trials})")
+    trials = "trial" if n_rec == 1 else "trials"
+    # Trials are first in the traces; the note wants time first.
+    note = _nonfinite_note(
+        traces.time_s, np.moveaxis(traces.tracking_error_mm, 1, 0), np.moveaxis(traces.sync_error_mm, 1, 0)
+    )
+    fig.suptitle(f"{_display(name)}: all {n_rec} recorded {trials} (of {result.n_trials}), all axes{note}")
     return fig

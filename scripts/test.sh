@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Set up, then run every check: ruff, mypy, and the whole pytest suite.
+# pytest's exit 5 (no tests collected) is a failure like any other non-zero exit.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+echo "== ruff"
+.venv/bin/ruff check .
+echo "== mypy"
+.venv/bin/mypy
+echo "== pytest"
+.venv/bin/python -m pytest "$@"
