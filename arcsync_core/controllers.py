@@ -119,6 +119,11 @@ def _matrix(name: str, value: object, *, minimum: float | None = None, strict: b
     return arr
 
 
+# x @ _MEAN_OVER_AXES is the mean over the axes as an (n, 1) column: one matmul instead of a
+# reduction over a length-3 axis, which numpy makes ~10× slower.
+_MEAN_OVER_AXES = np.full((3, 1), 1.0 / 3.0)
+
+
 class Controller(Protocol):
     """The step interface every controller offers."""
 
@@ -216,8 +221,11 @@ class AdaptiveController:
     projection: bool = True
     command_limit_v: float = 10.0
     kind: ControllerKind = "arc"
-    # θM_j² / ε_j per axis and parameter, derived once from the box and ε.
-    _robust_weight: FloatArray = field(init=False, repr=False, compare=False)
+    # Derived once in __post_init__ so the step does no slicing or re-derivation:
+    # θM_j² / ε_j per regressor column (each (3,)), γ per column, kp + ks.
+    _robust_weight: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
+    _gamma_columns: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
+    _kp_plus_ks: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         name = self.kind
@@ -242,18 +250,25 @@ class AdaptiveController:
             raise ParameterError(f"command_limit_v: {self.command_limit_v} must be finite and > 0")
         # Precomputed once: h = Σ_j (θM_j² / ε_j) φ_j².
         weight = (self.theta_max - self.theta_min) ** 2 / self.epsilon
-        weight.setflags(write=False)
-        object.__setattr__(self, "_robust_weight", weight)
+        object.__setattr__(self, "_robust_weight", tuple(weight[:, j].copy() for j in range(3)))
+        object.__setattr__(self, "_gamma_columns", tuple(self.gamma[:, j].copy() for j in range(3)))
+        object.__setattr__(self, "_kp_plus_ks", self.kp_1_s + self.ks_1_s)
 
     def init(self, position_mm: FloatArray) -> AdaptiveState:
         n = np.shape(position_mm)[0]
         return AdaptiveState(np.broadcast_to(self.theta0, (n, 3, 3)).copy())
 
     def sliding(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:
-        """(Z [mm/s], α [mm/s²]), each shape (n, 3)."""
-        err = error_terms(measurement, reference)
-        z = err.tracking_rate_mm_s + self.kp_1_s * err.tracking_mm + self.ks_1_s * err.sync_mm
-        alpha = reference.acceleration_mm_s2 + self.kp_1_s * err.tracking_rate_mm_s + self.ks_1_s * err.sync_rate_mm_s
+        """(Z [mm/s], α [mm/s²]), each shape (n, 3).
+
+        Expanded so that each is a handful of array operations (this runs every period):
+        Z = (ẋ_d + kp x_d) - ẋ - (kp + ks) x + ks x̄,  α = (ẍ_d + kp ẋ_d) - (kp + ks) ẋ + ks v̄.
+        """
+        x = measurement.position_mm
+        v = measurement.velocity_mm_s
+        kp, ks, kpks = self.kp_1_s, self.ks_1_s, self._kp_plus_ks
+        z = (reference.velocity_mm_s + kp * reference.position_mm) - v - kpks * x + ks * (x @ _MEAN_OVER_AXES)
+        alpha = (reference.acceleration_mm_s2 + kp * reference.velocity_mm_s) - kpks * v + ks * (v @ _MEAN_OVER_AXES)
         return z, alpha
 
     def regressor(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:
@@ -264,8 +279,8 @@ class AdaptiveController:
 
     def robust_gain(self, alpha: FloatArray, velocity_mm_s: FloatArray) -> FloatArray:
         """h of eq. (19) [V·s/mm], shape (n, 3): Σ_j θM_j² φ_j² / ε_j."""
-        weight: FloatArray = self._robust_weight
-        return weight[:, 0] * alpha * alpha + weight[:, 1] * velocity_mm_s * velocity_mm_s + weight[:, 2]
+        w_alpha, w_velocity, w_one = self._robust_weight
+        return w_alpha * alpha * alpha + w_velocity * velocity_mm_s * velocity_mm_s + w_one
 
     def step(
         self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
@@ -274,18 +289,19 @@ class AdaptiveController:
         theta = state.estimates
         velocity = measurement.velocity_mm_s
         z, alpha = self.sliding(measurement, reference)
+        theta1, theta2, d = theta[..., 0], theta[..., 1], theta[..., 2]
         # Written per regressor column rather than with einsum: this runs every period.
-        raw = theta[..., 0] * alpha + theta[..., 1] * velocity + theta[..., 2] + self.k_v_s_mm * z
+        raw = theta1 * alpha + theta2 * velocity + d + self.k_v_s_mm * z
         if self.robust:
-            raw = raw + 0.25 * self.robust_gain(alpha, velocity) * z
-        command = np.clip(raw, -self.command_limit_v, self.command_limit_v)
+            raw += 0.25 * self.robust_gain(alpha, velocity) * z
+        command = np.minimum(np.maximum(raw, -self.command_limit_v), self.command_limit_v)
         # The plant did not receive a saturated axis's command: adapting on it would wind up.
         rate = (dt_s * z) * (raw == command)
-        gamma = self.gamma
+        g_theta1, g_theta2, g_d = self._gamma_columns
         updated = np.empty_like(theta)
-        updated[..., 0] = theta[..., 0] + gamma[:, 0] * rate * alpha
-        updated[..., 1] = theta[..., 1] + gamma[:, 1] * rate * velocity
-        updated[..., 2] = theta[..., 2] + gamma[:, 2] * rate
+        updated[..., 0] = theta1 + g_theta1 * rate * alpha
+        updated[..., 1] = theta2 + g_theta2 * rate * velocity
+        updated[..., 2] = d + g_d * rate
         if self.projection:
             # Discrete eq. (18): the projected Euler step then the clamp equals a clip into the box.
             np.minimum(np.maximum(updated, self.theta_min, out=updated), self.theta_max, out=updated)

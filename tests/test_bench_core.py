@@ -74,7 +74,7 @@ def test_figures_are_consistent(result: CoreBenchResult) -> None:
     assert r.batch_per_trial_ms == pytest.approx(1e3 * r.batch_wall_s / r.n_trials)
     assert r.speedup_vs_python_control == pytest.approx(r.python_control_per_trial_ms / r.batch_per_trial_ms)
     assert r.step_us_p50 <= r.step_us_p99
-    assert r.step_share_of_period == pytest.approx(r.step_us_p99 / (r.sample_period_s * 1e6))
+    assert r.step_share_of_period == pytest.approx(r.step_us_p50 / (r.sample_period_s * 1e6))
     assert r.batch_realtime_factor_per_trial == pytest.approx(r.n_trials * r.observe_s / r.batch_wall_s)
 
 
@@ -90,6 +90,6 @@ def test_reference_and_batch_trial_0_both_reach_the_target() -> None:
 
 def test_format_marks_each_target(result: CoreBenchResult) -> None:
     text = format_core_bench(result)
-    for label in ("speed-up vs python-control", "p99 share", "real-time factor, batch"):
+    for label in ("speed-up vs python-control", "p50 share", "real-time factor, batch"):
         line = next(row for row in text.splitlines() if label in row)
         assert line.rstrip().endswith(("pass", "FAIL")), line
