@@ -83,20 +83,28 @@ def error_terms(measurement: Measurement, reference: Reference) -> ErrorTerms:
     return ErrorTerms(e, de, es, des)
 
 
+def _checked(
+    arr: FloatArray, labels: list[str], minimum: float | None, strict: bool
+) -> FloatArray:
+    """A read-only copy of ``arr`` after checking each element (named by ``labels``)."""
+    for where, x in zip(labels, arr.reshape(-1), strict=True):
+        if not np.isfinite(x):
+            raise ParameterError(f"{where}: {x} must be finite")
+        if minimum is not None and (x <= minimum if strict else x < minimum):
+            raise ParameterError(f"{where}: {x} must be {'>' if strict else '>='} {minimum}")
+    out = arr.copy()
+    out.setflags(write=False)
+    return out
+
+
 def _vector(name: str, value: object, *, minimum: float | None = None, strict: bool = False) -> FloatArray:
+    """A per-axis array of shape (3,); a scalar is shared by every axis."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
         arr = np.full(3, float(arr))
     if arr.shape != (3,):
         raise ParameterError(f"{name}: expected 3 values (one per axis), got shape {arr.shape}")
-    for axis, x in enumerate(arr):
-        if not np.isfinite(x):
-            raise ParameterError(f"{name}[{axis}]: {x} must be finite")
-        if minimum is not None and (x <= minimum if strict else x < minimum):
-            raise ParameterError(f"{name}[{axis}]: {x} must be {'>' if strict else '>='} {minimum}")
-    arr = arr.copy()
-    arr.setflags(write=False)
-    return arr
+    return _checked(arr, [f"{name}[{axis}]" for axis in range(3)], minimum, strict)
 
 
 def _matrix(name: str, value: object, *, minimum: float | None = None, strict: bool = False) -> FloatArray:
@@ -106,17 +114,8 @@ def _matrix(name: str, value: object, *, minimum: float | None = None, strict: b
         arr = np.broadcast_to(arr, (3, 3))
     if arr.shape != (3, 3):
         raise ParameterError(f"{name}: expected shape (3 axes, 3 parameters), got {arr.shape}")
-    for axis in range(3):
-        for j, pname in enumerate(PARAMETER_NAMES):
-            x = arr[axis, j]
-            where = f"{name}[{axis}].{pname}"
-            if not np.isfinite(x):
-                raise ParameterError(f"{where}: {x} must be finite")
-            if minimum is not None and (x <= minimum if strict else x < minimum):
-                raise ParameterError(f"{where}: {x} must be {'>' if strict else '>='} {minimum}")
-    arr = arr.copy()
-    arr.setflags(write=False)
-    return arr
+    labels = [f"{name}[{axis}].{pname}" for axis in range(3) for pname in PARAMETER_NAMES]
+    return _checked(arr, labels, minimum, strict)
 
 
 # x @ _MEAN_OVER_AXES is the mean over the axes as an (n, 1) column: one matmul instead of a
