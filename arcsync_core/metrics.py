@@ -118,6 +118,11 @@ class MetricsAccumulator:
                 np.maximum(self._est_max, estimates, out=self._est_max)
         self._n += 1
 
+    @property
+    def n_samples(self) -> int:
+        """How many samples have been added."""
+        return self._n
+
     def finish(self, final_tracking_mm: FloatArray, final_sync_mm: FloatArray) -> RunMetrics:
         n = max(self._n, 1)
         in_bounds = None

@@ -313,3 +313,56 @@ def back_and_forth(
         t += move_s + dwell_s
         here = there
     return MoveSequence(tuple(moves))
+
+
+@dataclass(frozen=True)
+class StopRamp:
+    """A controlled stop from a moving reference: constant deceleration, all axes together.
+
+    From position ``start_mm`` and velocity ``velocity_mm_s`` (shape (3,)) at ``t0_s``, every
+    axis decelerates uniformly to rest at the same instant, so the axes stay synchronised while
+    stopping.  The stop takes ``max_i |v_i| / a_i`` with ``a_i`` the deceleration limit per axis.
+    """
+
+    start_mm: FloatArray
+    velocity_mm_s: FloatArray
+    duration_s: float
+    t0_s: float
+
+    @property
+    def end_s(self) -> float:
+        return self.t0_s + self.duration_s
+
+    @property
+    def target_mm(self) -> FloatArray:
+        return self.start_mm + 0.5 * self.velocity_mm_s * self.duration_s
+
+    def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Desired position [mm], velocity [mm/s], acceleration [mm/s²], as :meth:`Move.sample`."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        if self.duration_s <= 0.0:
+            x = np.broadcast_to(self.start_mm, (t.size, 3)).copy()
+            zeros = np.zeros((t.size, 3))
+            return (x[0], zeros[0], zeros[0].copy()) if np.ndim(t_s) == 0 else (x, zeros, zeros.copy())
+        tau = np.clip(t - self.t0_s, 0.0, self.duration_s)[:, None]
+        decel = self.velocity_mm_s / self.duration_s
+        x = self.start_mm + self.velocity_mm_s * tau - 0.5 * decel * tau**2
+        v = self.velocity_mm_s - decel * tau
+        active = ((t >= self.t0_s) & (t < self.end_s))[:, None]
+        a = np.where(active, -decel, 0.0)
+        if np.ndim(t_s) == 0:
+            return x[0], v[0], a[0]
+        return x, v, a
+
+
+def plan_stop(
+    position_mm: object, velocity_mm_s: object, max_deceleration_mm_s2: object, t0_s: float
+) -> StopRamp:
+    """The shortest synchronised stop from ``velocity_mm_s`` within the per-axis deceleration limits."""
+    x = np.asarray(position_mm, dtype=np.float64).reshape(3)
+    v = np.asarray(velocity_mm_s, dtype=np.float64).reshape(3)
+    a = _finite_positive_vector("max_deceleration_mm_s2", max_deceleration_mm_s2)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+        raise ParameterError("plan_stop: position and velocity must be finite")
+    duration = float(np.max(np.abs(v) / a))
+    return StopRamp(x.copy(), v.copy(), duration, t0_s)

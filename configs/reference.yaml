@@ -81,3 +81,30 @@ controllers:
       initial: [0.0, 0.0, 0.0]
       min: [-1.0, -1.0, -1.0]
       max: [1.0, 1.0, 1.0]
+
+# ---- The control service (arcsync serve) ----
+hal:
+  kind: sim                        # sim: one trial of the plant above, stepped once per period
+sim:
+  seed: 0                          # plant draw of the sim HAL: the same draw as `simulate --seed 0`, trial 0
+  trial: 0                         # which trial of that draw
+  faults: []                       # injected faults, e.g. {kind: encoder_jump, axis: 1, at_s: 2.0, jump_mm: 1.0}
+  fault_endpoint: false            # true: POST /api/sim/faults exists to inject faults on demand
+loop:
+  controller: arc                  # pid | ac | arc, the controller in force after start-up
+  settle_s: 0.6                    # s, a move's run keeps recording this long after its trajectory ends
+  realtime_priority: 50            # SCHED_FIFO priority of the loop process (0: none); falls back with a warning
+safety:
+  soft_min_mm: [-5.0, -5.0, -5.0]      # mm, a move whose path leaves [min, max] is refused before it starts
+  soft_max_mm: [105.0, 105.0, 105.0]   # mm
+  following_error_at_rest_mm: [0.5, 0.5, 0.5]    # mm, following-error trip at standstill (LinuxCNC MIN_FERROR)
+  following_error_at_speed_mm: [2.0, 2.0, 2.0]   # mm, trip at full speed (FERROR), linear in between
+  full_speed_mm_s: [100.0, 100.0, 100.0]         # mm/s, the speed at which the full-speed limit applies
+  sync_error_trip_mm: 1.0                        # mm, trip when any axis is this far from the axes' mean
+  max_velocity_mm_s: [150.0, 150.0, 150.0]       # mm/s, moves whose peak velocity exceeds this are refused
+  max_acceleration_mm_s2: [1500.0, 1500.0, 1500.0]  # mm/s², moves whose peak acceleration exceeds this are refused
+  stop_deceleration_mm_s2: [500.0, 500.0, 500.0]    # mm/s², deceleration of a controlled stop (POST /api/stop)
+server:
+  host: 127.0.0.1                  # bind address; a non-loopback address needs ARCSYNC_TOKEN set
+  port: 8000                       # TCP port of the API and the console
+  data_dir: data                   # SQLite database and the generated token live here (relative to the config)

@@ -62,6 +62,11 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write the paper's figures as PNG")
     sim.add_argument("--no-progress", action="store_true", help="never show a progress bar")
 
+    serve = sub.add_parser("serve", help="run the control service (REST, WebSocket telemetry) on the HAL")
+    serve.add_argument("--config", required=True, type=Path, help="YAML config, e.g. configs/reference.yaml")
+    serve.add_argument("--host", default=None, help="bind address (default: the config's, 127.0.0.1)")
+    serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
+
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument("target", choices=("core",), help="what to measure")
     bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
@@ -153,12 +158,29 @@ def _run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.app import create_app
+    from server.auth import check_bind
+    from server.config import load_config
+
+    cfg = load_config(args.config)
+    host = args.host or cfg.server.host
+    port = cfg.server.port if args.port is None else args.port
+    check_bind(host)
+    uvicorn.run(create_app(args.config), host=host, port=port, log_level="info", ws_max_size=65536)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``arcsync`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
     try:
         if args.command == "simulate":
             return _run_simulate(args)
+        if args.command == "serve":
+            return _run_serve(args)
         return _run_bench(args)
     except ArcsyncError as exc:
         print(f"arcsync: error: {exc}", file=sys.stderr)

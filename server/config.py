@@ -21,6 +21,7 @@ from arcsync_core.estimators import VelocityEstimator
 from arcsync_core.plant import LoadChange, PlantParams
 from arcsync_core.simulate import Scenario
 from arcsync_core.trajectory import Move, MoveSequence, back_and_forth, plan_move
+from server.machine import SafetyLimits
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -169,6 +170,63 @@ class ControllersConfig(Strict):
     estimates: EstimatesConfig
 
 
+class SafetyConfig(Strict):
+    """Interlocks the loop enforces every period (LinuxCNC's FERROR/MIN_FERROR for following error)."""
+
+    soft_min_mm: PerAxis = [-5.0, -5.0, -5.0]
+    soft_max_mm: PerAxis = [105.0, 105.0, 105.0]
+    following_error_at_rest_mm: PositivePerAxis = [0.5, 0.5, 0.5]
+    following_error_at_speed_mm: PositivePerAxis = [2.0, 2.0, 2.0]
+    full_speed_mm_s: PositivePerAxis = [100.0, 100.0, 100.0]
+    sync_error_trip_mm: Positive = 1.0
+    max_velocity_mm_s: PositivePerAxis = [150.0, 150.0, 150.0]
+    max_acceleration_mm_s2: PositivePerAxis = [1500.0, 1500.0, 1500.0]
+    stop_deceleration_mm_s2: PositivePerAxis = [500.0, 500.0, 500.0]
+
+    @model_validator(mode="after")
+    def _limits(self) -> SafetyConfig:
+        for axis in range(3):
+            lo, hi = self.soft_min_mm[axis], self.soft_max_mm[axis]
+            if lo >= hi:
+                raise ValueError(f"soft_min_mm[{axis}]: {lo} must be below soft_max_mm[{axis}] {hi}")
+            rest, speed = self.following_error_at_rest_mm[axis], self.following_error_at_speed_mm[axis]
+            if rest > speed:
+                raise ValueError(
+                    f"following_error_at_rest_mm[{axis}]: {rest} must not exceed following_error_at_speed_mm {speed}"
+                )
+        return self
+
+
+class FaultConfig(Strict):
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+    axis: Annotated[int, Field(ge=0, le=2)] | None = None
+    at_s: NonNegative | None = None
+    jump_mm: Finite = 1.0
+
+
+class SimConfig(Strict):
+    seed: Annotated[int, Field(ge=0)] = 0
+    trial: Annotated[int, Field(ge=0, le=100_000)] = 0
+    faults: list[FaultConfig] = []
+    fault_endpoint: bool = False
+
+
+class HalConfig(Strict):
+    kind: Literal["sim"] = "sim"
+
+
+class LoopConfig(Strict):
+    controller: Literal["pid", "ac", "arc"] = "arc"
+    settle_s: NonNegative = 0.6
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 50
+
+
+class ServerConfig(Strict):
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    data_dir: str = "data"
+
+
 class ArcsyncConfig(Strict):
     """The whole file."""
 
@@ -179,6 +237,11 @@ class ArcsyncConfig(Strict):
     trajectory: TrajectoryConfig
     velocity_estimator: EstimatorConfig = EstimatorConfig()
     controllers: ControllersConfig
+    hal: HalConfig = HalConfig()
+    sim: SimConfig = SimConfig()
+    loop: LoopConfig = LoopConfig()
+    safety: SafetyConfig = SafetyConfig()
+    server: ServerConfig = ServerConfig()
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
@@ -313,6 +376,16 @@ def controller(cfg: ArcsyncConfig, kind: ControllerKind) -> AnyController:
         columns("max"),
         columns("initial"),
         epsilon, robust=robust, projection=robust, command_limit_v=limit, kind=kind,
+    )
+
+
+def safety_limits(cfg: ArcsyncConfig) -> SafetyLimits:
+    """The loop's interlocks from the config."""
+    s = cfg.safety
+    return SafetyLimits(
+        np.asarray(s.soft_min_mm), np.asarray(s.soft_max_mm), np.asarray(s.following_error_at_rest_mm),
+        np.asarray(s.following_error_at_speed_mm), np.asarray(s.full_speed_mm_s), s.sync_error_trip_mm,
+        np.asarray(s.max_velocity_mm_s), np.asarray(s.max_acceleration_mm_s2), np.asarray(s.stop_deceleration_mm_s2),
     )
 
 

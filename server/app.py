@@ -1,0 +1,483 @@
+"""The FastAPI service: REST for moves, gains and state; a telemetry WebSocket; runs and audit.
+
+``create_app(config_path)`` builds an app whose lifespan owns everything: the storage, the loop
+process, the recorder.  Nothing is created at import time.  Every write endpoint needs the
+bearer token and goes to the audit log; every input is validated here, at the edge, and a bad
+one changes nothing (the loop validates again before it applies anything).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import time
+from collections.abc import AsyncIterator, Iterator, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from arcsync_core.errors import ArcsyncError
+from server.auth import load_or_create_token, token_matches
+from server.config import ArcsyncConfig, build, load_config
+from server.loop import (
+    COMPUTE_COL,
+    HIST_BIN_US,
+    HIST_BINS,
+    PERIOD_COL,
+    S_CYCLES,
+    S_HIST,
+    S_LATE,
+    S_OVERRUNS,
+    S_REALTIME,
+    LoopClient,
+    LoopError,
+)
+from server.machine import COL, TRACE_COLUMNS, MoveRequest
+from server.recorder import Recorder, state_of
+from server.storage import NotFound, Storage
+
+MAX_BODY_BYTES = 64 * 1024
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+PositivePerAxis = Annotated[list[Positive], Field(min_length=3, max_length=3)]
+PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
+ControllerName = Literal["pid", "ac", "arc"]
+TELEMETRY_FIELDS = ("desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
+                    "command_v", "estimates")
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class MoveCreate(Strict):
+    targets_mm: PerAxis
+    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
+    max_velocity_mm_s: PositivePerAxis | None = None
+    max_acceleration_mm_s2: PositivePerAxis | None = None
+    max_jerk_mm_s3: PositivePerAxis | None = None
+
+
+class GainsPatch(Strict):
+    controller: ControllerName | None = None
+    gains: dict[str, PerAxis | PerAxisParam] = Field(min_length=1, max_length=16)
+
+
+class ControllerPut(Strict):
+    controller: ControllerName
+
+
+class TelemetrySubscribe(Strict):
+    rate_hz: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 10.0
+    fields: list[Literal["desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
+                         "command_v", "estimates"]] | None = None
+
+
+class Service:
+    """Everything the routes share, created by the lifespan."""
+
+    def __init__(self, config_path: Path) -> None:
+        self.config_path = config_path
+        self.cfg: ArcsyncConfig = load_config(config_path)
+        _, scenario, controllers = build(config_path)
+        self.controllers_at_start = controllers
+        self.dt_s = scenario.sample_period_s
+        data_dir = Path(self.cfg.server.data_dir)
+        if not data_dir.is_absolute():
+            data_dir = config_path.parent / data_dir
+        self.data_dir = data_dir
+        self.token = load_or_create_token(data_dir)
+        self.storage = Storage(data_dir / "arcsync.sqlite3")
+        interrupted = self.storage.mark_interrupted()
+        self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
+        self.recorder = Recorder(self.loop, self.storage, self.dt_s)
+        self.next_move_id = self._first_move_id()
+        self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
+                                                                                  "realtime": self.loop.realtime})
+        self.recorder.start()
+        self.started_at = time.time()
+
+    def _first_move_id(self) -> int:
+        runs = self.storage.list_runs(limit=1, kind="move")
+        return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.loop.call("disable")
+        self.recorder.stop()
+        self.loop.stop()
+        self.storage.close()
+
+    def call(self, op: str, **args: Any) -> dict[str, Any]:
+        """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
+        try:
+            answer = self.loop.call(op, **args)
+        except LoopError as exc:
+            raise HTTPException(503, str(exc)) from None
+        if not answer["ok"]:
+            raise HTTPException(int(answer.get("status", 409)), answer["error"])
+        result: dict[str, Any] = answer["result"]
+        return result
+
+    def audit(self, what: str, before: Any = None, after: Any = None) -> None:
+        self.storage.add_event("write", what, actor="api", before=before, after=after)
+
+    def latest(self) -> np.ndarray:
+        rows = self.loop.ring.latest(1)
+        if not len(rows):
+            raise HTTPException(503, "loop: no telemetry yet")
+        row: np.ndarray = rows[-1]
+        return row
+
+
+def get_service(request: Request) -> Service:
+    """The running service (created by the lifespan)."""
+    svc: Service = request.app.state.svc
+    return svc
+
+
+# Module level, not inside create_app: with postponed annotations FastAPI resolves the
+# dependency by name in the module's globals.
+Svc = Annotated[Service, Depends(get_service)]
+
+
+def _vec(row: np.ndarray, name: str) -> list[float]:
+    start = COL[f"{name}_0"]
+    return [float(x) for x in row[start:start + 3]]
+
+
+def _estimates(row: np.ndarray) -> list[list[float]] | None:
+    values = row[COL["estimate_0_theta1"]:COL["estimate_0_theta1"] + 9]
+    if np.all(np.isnan(values)):
+        return None
+    return values.reshape(3, 3).tolist()
+
+
+def _loop_stats(svc: Service) -> dict[str, Any]:
+    st = svc.loop.status.values
+    window = svc.loop.ring.latest(5000)
+    periods = window[1:, PERIOD_COL] if len(window) > 1 else np.array([svc.dt_s * 1e6])
+    compute = window[:, COMPUTE_COL] if len(window) else np.array([0.0])
+    return {
+        "rate_hz": 1.0 / svc.dt_s,
+        "cycles": int(st[S_CYCLES]),
+        "late_periods": int(st[S_LATE]),
+        "overruns": int(st[S_OVERRUNS]),
+        "p99_period_us": float(np.percentile(periods, 99)),
+        "p99_jitter_us": float(np.percentile(np.abs(periods - svc.dt_s * 1e6), 99)),
+        "p99_compute_us": float(np.percentile(compute, 99)),
+        "realtime": bool(st[S_REALTIME]),
+        "window_periods": len(periods),
+    }
+
+
+def create_app(config_path: Path | str) -> FastAPI:
+    """The service for one config file; start it with uvicorn (``arcsync serve``)."""
+    path = Path(config_path).resolve()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        svc = Service(path)
+        app.state.svc = svc
+        try:
+            yield
+        finally:
+            svc.close()
+
+    app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan,
+                  description="Synchronised three-axis motion under adaptive robust control.")
+
+    def writer(request: Request) -> None:
+        svc: Service = request.app.state.svc
+        if not token_matches(svc.token, request.headers.get("authorization")):
+            raise HTTPException(401, "authorization: a valid 'Bearer <token>' header is required to change anything",
+                                headers={"WWW-Authenticate": "Bearer"})
+
+    Write = Depends(writer)
+
+    @app.middleware("http")
+    async def limit_body(request: Request, call_next: Any) -> Any:
+        length = request.headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > MAX_BODY_BYTES):
+            return JSONResponse({"detail": f"body: {length} bytes is above the limit of {MAX_BODY_BYTES} bytes"}, 413)
+        return await call_next(request)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        messages = []
+        for err in exc.errors():
+            loc = ".".join(str(p) for p in err["loc"] if p not in ("body", "query"))
+            shown = "" if err["type"] == "missing" else f" {err.get('input')!r}:"
+            messages.append(f"{loc or 'body'}:{shown} {err['msg']}")
+        return JSONResponse({"detail": "; ".join(messages), "errors": json.loads(json.dumps(
+            [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]))}, 422)
+
+    @app.exception_handler(ArcsyncError)
+    async def arcsync_error(request: Request, exc: ArcsyncError) -> JSONResponse:
+        status = 404 if isinstance(exc, NotFound) else 422
+        return JSONResponse({"detail": str(exc)}, status)
+
+    # ---- health, state ----------------------------------------------------------------
+    @app.get("/healthz")
+    def healthz(svc: Svc) -> dict[str, Any]:
+        alive = svc.loop.process.is_alive()
+        return {"ok": alive, "loop_alive": alive}
+
+    @app.get("/api/state")
+    def get_state(svc: Svc) -> dict[str, Any]:
+        row = svc.latest()
+        status = svc.call("status")
+        return {
+            "state": state_of(row),
+            "tick": int(row[COL["tick"]]),
+            "t_s": float(row[COL["t_s"]]),
+            "positions_mm": _vec(row, "measured_mm"),
+            "desired_mm": _vec(row, "desired_mm"),
+            "velocity_mm_s": _vec(row, "velocity_mm_s"),
+            "tracking_error_mm": _vec(row, "tracking_error_mm"),
+            "sync_error_mm": _vec(row, "sync_error_mm"),
+            "command_v": _vec(row, "command_v"),
+            "controller": status["controller"],
+            "hal": svc.cfg.hal.kind,
+            "fault": status["fault"],
+            "queue": status["queue"],
+            "running_move": status["running"],
+            "peak_following_error_mm": status["peak_following_error_mm"],
+            "loop": _loop_stats(svc),
+        }
+
+    # ---- machine commands -------------------------------------------------------------
+    def command(name: str, op: str) -> None:
+        def endpoint(svc: Svc) -> dict[str, Any]:
+            before = state_of(svc.latest())
+            result = svc.call(op)
+            svc.audit(name, {"state": before}, result)
+            return result
+
+        endpoint.__name__ = f"post_{op}"
+        app.post(f"/api/{name}", dependencies=[Write], summary=f"{name} the machine")(endpoint)
+
+    for name in ("enable", "disable", "estop", "reset", "stop"):
+        command(name, name)
+
+    @app.post("/api/following-error/reset", dependencies=[Write])
+    def reset_peak(svc: Svc) -> dict[str, Any]:
+        result = svc.call("reset_peak_following_error")
+        svc.audit("reset peak following error", None, result)
+        return result
+
+    # ---- moves ------------------------------------------------------------------------
+    @app.post("/api/moves", status_code=202, dependencies=[Write])
+    def post_move(body: MoveCreate, svc: Svc) -> dict[str, Any]:
+        if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
+            raise HTTPException(422, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2")
+        with svc.recorder.lock:
+            move_id = svc.next_move_id
+            svc.next_move_id += 1
+        request = MoveRequest(
+            move_id, tuple(body.targets_mm), body.profile, body.duration_s,  # type: ignore[arg-type]
+            _tuple(body.max_velocity_mm_s), _tuple(body.max_acceleration_mm_s2), _tuple(body.max_jerk_mm_s3),
+        )
+        record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
+        svc.recorder.register_move(record)
+        try:
+            result = svc.call("queue_move", request=request)
+        except HTTPException:
+            with svc.recorder.lock:
+                svc.recorder.moves.pop(move_id, None)
+            raise
+        svc.audit(f"queue move {move_id}", None, body.model_dump())
+        return {"id": move_id, "state": "queued", "position_in_queue": result["position_in_queue"]}
+
+    @app.get("/api/moves")
+    def list_moves(svc: Svc, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict[str, Any]]:
+        with svc.recorder.lock:
+            moves = sorted(svc.recorder.moves.values(), key=lambda m: -int(m["id"]))[:limit]
+            return [dict(m) for m in moves]
+
+    @app.get("/api/moves/{move_id}")
+    def get_move(move_id: Annotated[int, Field(ge=1)], svc: Svc) -> dict[str, Any]:
+        with svc.recorder.lock:
+            move = svc.recorder.moves.get(move_id)
+            if move is None:
+                raise HTTPException(404, f"moves/{move_id}: no such move")
+            return dict(move)
+
+    @app.delete("/api/moves/{move_id}", dependencies=[Write])
+    def cancel_move(move_id: Annotated[int, Field(ge=1)], svc: Svc) -> dict[str, Any]:
+        result = svc.call("cancel_move", move_id=move_id)
+        svc.audit(f"cancel move {move_id}", None, result)
+        return result
+
+    # ---- gains, controller, estimates -------------------------------------------------
+    @app.get("/api/gains")
+    def get_gains(svc: Svc, controller: ControllerName | None = None) -> dict[str, Any]:
+        return svc.call("gains", kind=controller)
+
+    @app.patch("/api/gains", dependencies=[Write])
+    def patch_gains(body: GainsPatch, svc: Svc) -> dict[str, Any]:
+        before = svc.call("gains", kind=body.controller)
+        kind = body.controller or before["controller"]
+        result = svc.call("set_gains", kind=kind, values=body.gains)
+        svc.audit(f"gains of {kind}", {k: before["gains"].get(k) for k in body.gains},
+                  {k: result["gains"].get(k) for k in body.gains})
+        return result
+
+    @app.put("/api/controller", dependencies=[Write])
+    def put_controller(body: ControllerPut, svc: Svc) -> dict[str, Any]:
+        result = svc.call("set_controller", kind=body.controller)
+        svc.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]})
+        return result
+
+    @app.get("/api/estimates")
+    def get_estimates(svc: Svc) -> dict[str, Any]:
+        row = svc.latest()
+        gains = svc.call("gains", kind=None)
+        est = _estimates(row)
+        out: dict[str, Any] = {"controller": gains["controller"], "parameters": ["theta1", "theta2", "d"],
+                               "estimates": est}
+        if "theta_min" in gains["gains"]:
+            out["theta_min"] = gains["gains"]["theta_min"]
+            out["theta_max"] = gains["gains"]["theta_max"]
+        return out
+
+    # ---- telemetry --------------------------------------------------------------------
+    @app.get("/api/telemetry")
+    def get_telemetry(
+        svc: Svc,
+        seconds: Annotated[float, Query(gt=0, le=10, allow_inf_nan=False)] = 1.0,
+        every: Annotated[int, Query(ge=1, le=1000)] = 10,
+    ) -> dict[str, Any]:
+        rows = svc.loop.ring.latest(int(seconds / svc.dt_s))[::every]
+        cols = {name: rows[:, i].tolist() for i, name in enumerate(TRACE_COLUMNS) if name not in ("state",)}
+        return {"columns": list(cols), "n": len(rows), "data": cols}
+
+    @app.websocket("/api/telemetry/ws")
+    async def telemetry_ws(ws: WebSocket) -> None:
+        svc: Service = ws.app.state.svc
+        await ws.accept()
+        sub = TelemetrySubscribe()
+
+        async def receive() -> None:
+            nonlocal sub
+            while True:
+                text = await ws.receive_text()
+                try:
+                    sub = TelemetrySubscribe.model_validate_json(text)
+                    await ws.send_json({"subscribed": sub.model_dump()})
+                except ValidationError as exc:
+                    errors = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'message'}: {e.get('input')!r}: {e['msg']}"
+                                       for e in exc.errors())
+                    await ws.send_json({"error": errors})
+
+        reader = asyncio.create_task(receive())
+        try:
+            while not reader.done():
+                rows = svc.loop.ring.latest(1)
+                if len(rows):
+                    await ws.send_json(_sample(rows[-1], sub.fields))
+                await asyncio.sleep(1.0 / sub.rate_hz)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            reader.cancel()
+            with contextlib.suppress(BaseException):
+                await reader
+
+    # ---- runs and events --------------------------------------------------------------
+    @app.get("/api/runs")
+    def list_runs(
+        svc: Svc,
+        limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+        offset: Annotated[int, Query(ge=0)] = 0,
+        kind: Annotated[str | None, Query(max_length=32)] = None,
+    ) -> list[dict[str, Any]]:
+        return svc.storage.list_runs(limit=limit, offset=offset, kind=kind)
+
+    @app.get("/api/runs/{run_id}")
+    def get_run(run_id: int, svc: Svc) -> dict[str, Any]:
+        return svc.storage.get_run(run_id)
+
+    @app.get("/api/runs/{run_id}/trace.csv")
+    def get_trace_csv(run_id: int, svc: Svc) -> StreamingResponse:
+        svc.storage.get_run(run_id)
+        lines: Iterator[str] = svc.storage.trace_csv(run_id)
+        return StreamingResponse(lines, media_type="text/csv",
+                                 headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'})
+
+    @app.get("/api/events")
+    def list_events(
+        svc: Svc,
+        since_id: Annotated[int, Query(ge=0)] = 0,
+        limit: Annotated[int, Query(ge=1, le=10000)] = 200,
+        kind: Annotated[str | None, Query(max_length=32)] = None,
+    ) -> list[dict[str, Any]]:
+        return svc.storage.list_events(since_id=since_id, limit=limit, kind=kind)
+
+    # ---- Prometheus -------------------------------------------------------------------
+    @app.get("/metrics", response_class=PlainTextResponse)
+    def metrics(svc: Svc) -> str:
+        st = svc.loop.status.values
+        stats = _loop_stats(svc)
+        lines = [
+            "# HELP arcsync_loop_cycles_total Control periods run.", "# TYPE arcsync_loop_cycles_total counter",
+            f"arcsync_loop_cycles_total {int(st[S_CYCLES])}",
+            "# HELP arcsync_loop_late_periods_total Periods longer than 1.5 sample periods.",
+            "# TYPE arcsync_loop_late_periods_total counter", f"arcsync_loop_late_periods_total {int(st[S_LATE])}",
+            "# HELP arcsync_loop_p99_period_seconds p99 period over the last 5 s.",
+            "# TYPE arcsync_loop_p99_period_seconds gauge",
+            f"arcsync_loop_p99_period_seconds {stats['p99_period_us'] / 1e6:.9f}",
+            "# HELP arcsync_loop_period_seconds Loop period histogram.", "# TYPE arcsync_loop_period_seconds histogram",
+        ]
+        total = 0
+        for b in range(HIST_BINS):
+            total += int(st[S_HIST + b])
+            le = "+Inf" if b == HIST_BINS - 1 else f"{(b + 1) * HIST_BIN_US / 1e6:.6f}"
+            lines.append(f'arcsync_loop_period_seconds_bucket{{le="{le}"}} {total}')
+        lines.append(f"arcsync_loop_period_seconds_count {total}")
+        row = svc.loop.ring.latest(1)
+        if len(row):
+            lines += ["# HELP arcsync_state Machine state (1 for the current one).", "# TYPE arcsync_state gauge"]
+            current = state_of(row[-1])
+            lines += [f'arcsync_state{{state="{s}"}} {int(s == current)}'
+                      for s in ("disabled", "enabled", "moving", "fault", "estop")]
+        return "\n".join(lines) + "\n"
+
+    # ---- sim fault injection (only when the config enables it) -------------------------
+    cfg = load_config(path)
+    if cfg.sim.fault_endpoint:
+        class FaultInject(Strict):
+            kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+            axis: Annotated[int, Field(ge=0, le=2)] | None = None
+            jump_mm: Finite = 1.0
+
+        @app.post("/api/sim/faults", dependencies=[Write])
+        def inject_fault(body: FaultInject, svc: Svc) -> dict[str, Any]:
+            result = svc.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm)
+            svc.audit(f"inject fault {body.kind}", None, body.model_dump())
+            return result
+
+    return app
+
+
+def _tuple(values: list[float] | None) -> tuple[float, float, float] | None:
+    return None if values is None else (values[0], values[1], values[2])
+
+
+def _sample(row: np.ndarray, fields: Sequence[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {"tick": int(row[COL["tick"]]), "t_s": float(row[COL["t_s"]]), "state": state_of(row)}
+    for name in fields or TELEMETRY_FIELDS:
+        if name == "estimates":
+            out[name] = _estimates(row)
+        else:
+            out[name] = [None if math.isnan(x) else x for x in _vec(row, name)]
+    return out

@@ -1,0 +1,61 @@
+"""Write access: ``Authorization: Bearer <token>`` on every endpoint that changes anything.
+
+The token comes from ``ARCSYNC_TOKEN`` or, failing that, from ``<data_dir>/token``, generated
+at first start with mode 0600 (readable by its owner only) and printed once.  Reads are open.
+"""
+
+from __future__ import annotations
+
+import hmac
+import ipaddress
+import os
+import secrets
+import sys
+from pathlib import Path
+
+from arcsync_core.errors import ConfigError
+
+ENV_TOKEN = "ARCSYNC_TOKEN"
+
+
+def load_or_create_token(data_dir: Path) -> str:
+    """The write token: the environment's, else the stored one, else a new one (printed once)."""
+    env = os.environ.get(ENV_TOKEN)
+    if env:
+        if len(env) < 16:
+            raise ConfigError(f"{ENV_TOKEN}: a token of {len(env)} characters is too short (at least 16)")
+        return env
+    path = data_dir / "token"
+    if path.exists():
+        return path.read_text(encoding="utf-8").strip()
+    data_dir.mkdir(parents=True, exist_ok=True)
+    token = secrets.token_urlsafe(32)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as handle:
+        handle.write(token + "\n")
+    print(f"arcsync: generated the write token (stored in {path}, mode 0600): {token}", file=sys.stderr)
+    return token
+
+
+def token_matches(expected: str, header: str | None) -> bool:
+    """Whether an Authorization header carries the expected bearer token (constant-time)."""
+    if not header or not header.startswith("Bearer "):
+        return False
+    return hmac.compare_digest(header[len("Bearer "):].strip().encode(), expected.encode())
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind(host: str) -> None:
+    """Refuse a non-loopback bind address unless the token is set in the environment."""
+    if not is_loopback(host) and not os.environ.get(ENV_TOKEN):
+        raise ConfigError(
+            f"server.host: {host!r} is not a loopback address; set {ENV_TOKEN} to serve beyond this machine"
+        )

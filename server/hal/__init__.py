@@ -1,0 +1,1 @@
+"""Hardware layers: the loop talks to axes only through :class:`server.hal.base.Hal`."""

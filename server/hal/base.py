@@ -1,0 +1,85 @@
+"""The hardware-layer interface the control loop drives, whatever is behind it.
+
+The loop calls, once per period and in this order: ``read()`` → (estimate, controller step)
+→ ``write(command_v)``.  ``enable()``/``disable()`` power the drives; a disabled HAL ignores
+commands and outputs 0 V.  Any failure is a :class:`HalFault`: the loop then zeroes the
+command, disables every axis and latches its own fault state.  Implementations never sleep or
+read a clock for control purposes: the loop owns time and tells the HAL the tick it is on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.errors import ArcsyncError
+
+FloatArray = NDArray[np.float64]
+
+
+class HalState(StrEnum):
+    """The drives' power state as the HAL sees it."""
+
+    DISABLED = "disabled"
+    ENABLED = "enabled"
+    FAULT = "fault"
+
+
+class HalFault(ArcsyncError):
+    """A hardware failure: feedback lost, a drive fault, a bus error.
+
+    ``code`` is a short machine-readable name (``feedback_loss``, ``drive_fault``, ...),
+    ``axis`` the axis index (0-2) or None when it concerns the whole machine.
+    """
+
+    def __init__(self, code: str, message: str, axis: int | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.axis = axis
+
+
+@dataclass(frozen=True)
+class HalInfo:
+    """What the HAL reports about itself for ``GET /api/state``."""
+
+    kind: str
+    description: str
+
+
+class Hal(Protocol):
+    """One set of three axes: positions in mm, commands in V (the sim HAL's units)."""
+
+    @property
+    def info(self) -> HalInfo: ...
+
+    @property
+    def state(self) -> HalState: ...
+
+    def read(self, tick: int) -> FloatArray:
+        """Measured positions [mm], shape (3,), for loop tick ``tick``; HalFault on failure."""
+        ...
+
+    def write(self, tick: int, command_v: FloatArray) -> None:
+        """Apply the command [V], shape (3,), until the next write; HalFault on failure."""
+        ...
+
+    def enable(self) -> None:
+        """Power the drives (bumpless: the loop has set its reference to the measured position)."""
+        ...
+
+    def disable(self) -> None:
+        """Remove power: 0 V on every axis; always succeeds, even when faulted."""
+        ...
+
+    def reset(self) -> None:
+        """Clear a latched drive fault (not an injected, persistent one); leaves the drives disabled."""
+        ...
+
+    def close(self) -> None:
+        """Release resources; the HAL is unusable afterwards."""
+        ...

@@ -1,0 +1,353 @@
+"""The simulated HAL: one trial of the core plant, stepped once per loop period, with fault injection.
+
+The plant is :mod:`arcsync_core.plant` unchanged: ``write(tick, command)`` passes the command
+through the DAC model and advances the true state by one sample period; ``read(tick)`` returns
+what the encoder reads of the true position.  Both the measurement-noise stream and the order of
+calls mirror :func:`arcsync_core.simulate.simulate`, so replaying a simulated run's drive through
+this HAL (read → write, once per tick) reproduces its measured positions bit for bit.
+
+Faults (``FAULT_KINDS``) are either timed (``FaultSpec.at_s``: active from the first tick with
+``tick * sample_period_s >= at_s``) or injected on demand with :meth:`SimHal.inject`:
+
+* ``feedback_loss``: ``read`` raises :class:`HalFault` (code ``feedback_loss``).
+* ``encoder_jump``: one axis's reading is offset by ``jump_mm`` from then on (a lost/extra count
+  burst); the true position is untouched.
+* ``stuck_axis``: one axis is mechanically seized: its position is frozen and its velocity 0
+  whatever the command.
+* ``drive_fault``: the HAL latches ``FAULT``: 0 V is applied, ``write`` and ``enable`` raise.
+
+``reset()`` clears feedback loss and drive faults; an encoder jump and a stuck axis are physical
+and persist.  Time is only what the loop passes as ``tick``: this module never reads a clock.
+
+Units: positions mm, velocities mm/s, commands and drives V; per-axis vectors have shape (3,).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+import numpy as np
+
+from arcsync_core.errors import ParameterError
+from arcsync_core.plant import (
+    N_AXES,
+    FloatArray,
+    PlantParams,
+    PlantState,
+    PlantTruth,
+    dac_output,
+    draw_plants,
+    encoder_read,
+    plant_step,
+)
+from server.hal.base import HalFault, HalInfo, HalState
+
+FaultKind = Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+FAULT_KINDS: tuple[FaultKind, ...] = get_args(FaultKind)
+
+# Kinds that concern one axis and make no sense without it.
+_NEEDS_AXIS: frozenset[str] = frozenset({"encoder_jump", "stuck_axis"})
+# Kinds that reset() clears; the others model physical damage that a reset cannot undo.
+_RESETTABLE: frozenset[str] = frozenset({"feedback_loss", "drive_fault"})
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One fault to inject: what, on which axis, from when.
+
+    ``axis`` is 0-2, required for ``encoder_jump`` and ``stuck_axis``; ``drive_fault`` defaults to
+    axis 0 (a drive is always some axis's); ``feedback_loss`` with None concerns the whole machine.
+    ``at_s`` [s] is the loop time from which the fault is active (``tick * sample_period_s >= at_s``);
+    None means it never triggers by itself (only through :meth:`SimHal.inject`).
+    ``jump_mm`` [mm] is the offset an ``encoder_jump`` adds to its axis's reading.
+    Invalid values raise :class:`ParameterError` naming the field, the value and the bound.
+    """
+
+    kind: FaultKind
+    axis: int | None = None
+    at_s: float | None = None
+    jump_mm: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ParameterError(f"fault.kind: {self.kind!r} must be one of {', '.join(FAULT_KINDS)}")
+        if self.axis is None:
+            if self.kind in _NEEDS_AXIS:
+                raise ParameterError(f"fault.axis: None must be an axis in [0, {N_AXES - 1}] for {self.kind}")
+            if self.kind == "drive_fault":
+                object.__setattr__(self, "axis", 0)
+        elif isinstance(self.axis, bool) or not isinstance(self.axis, int | np.integer):
+            raise ParameterError(f"fault.axis: {self.axis!r} must be an integer in [0, {N_AXES - 1}]")
+        elif not 0 <= self.axis < N_AXES:
+            raise ParameterError(f"fault.axis: {self.axis} must be in [0, {N_AXES - 1}]")
+        else:
+            # A numpy integer would otherwise leak into HalFault.axis and JSON telemetry.
+            object.__setattr__(self, "axis", int(self.axis))
+        if self.at_s is not None and not (math.isfinite(self.at_s) and self.at_s >= 0):
+            raise ParameterError(f"fault.at_s: {self.at_s} must be finite and >= 0 (or None: on demand only)")
+        if not math.isfinite(self.jump_mm):
+            raise ParameterError(f"fault.jump_mm: {self.jump_mm} must be finite")
+
+    def label(self) -> str:
+        """A short name for telemetry, e.g. ``stuck_axis:axis2`` or ``feedback_loss``."""
+        if self.axis is None:
+            return self.kind
+        if self.kind == "encoder_jump":
+            return f"{self.kind}:axis{self.axis}:{self.jump_mm:+g}mm"
+        return f"{self.kind}:axis{self.axis}"
+
+
+def _check_tick(tick: int) -> None:
+    if tick < 0:
+        raise ParameterError(f"tick: {tick} must be >= 0")
+
+
+class SimHal:
+    """One simulated trial of three axes behind the :class:`server.hal.base.Hal` interface.
+
+    ``truth`` must hold exactly one trial (shape ``(1, 3)`` per parameter).  ``sample_period_s``
+    [s] is the loop period the plant is advanced by on each ``write``.  ``seed`` seeds the
+    measurement noise as ``default_rng([seed, 1])``, the stream ``simulate()`` uses.  ``start_mm``
+    [mm], shape (3,), is the initial position at rest (default 0).  The HAL starts DISABLED.
+    """
+
+    def __init__(
+        self,
+        plant: PlantParams,
+        truth: PlantTruth,
+        sample_period_s: float,
+        *,
+        faults: tuple[FaultSpec, ...] = (),
+        seed: int = 0,
+        start_mm: FloatArray | None = None,
+    ) -> None:
+        if truth.n_trials != 1:
+            raise ParameterError(f"truth: has {truth.n_trials} trials, must be 1 (use PlantTruth.trial)")
+        if not (math.isfinite(sample_period_s) and 0 < sample_period_s <= 1.0):
+            raise ParameterError(f"sample_period_s: {sample_period_s} must be in (0, 1]")
+        if seed < 0:
+            raise ParameterError(f"seed: {seed} must be >= 0")
+        for spec in faults:
+            if not isinstance(spec, FaultSpec):
+                raise ParameterError(f"faults: {spec!r} must be a FaultSpec")
+        start = np.zeros(N_AXES) if start_mm is None else np.asarray(start_mm, dtype=np.float64)
+        if start.shape != (N_AXES,) or not np.all(np.isfinite(start)):
+            raise ParameterError(f"start_mm: {start.tolist()} must be {N_AXES} finite values")
+        self._plant = plant
+        self._truth = truth
+        self._dt = float(sample_period_s)
+        self._seed = seed
+        # The same stream simulate() draws its measurement noise from, one draw of (1, 3) per read.
+        self._noise_rng = np.random.default_rng([seed, 1])
+        self._state = PlantState.at_rest(1, start)
+        self._drive = np.zeros((1, N_AXES))
+        # Timed faults not yet triggered; a spec leaves this list once it triggers, so clearing it
+        # with reset() cannot make it trigger again on the next tick.
+        self._pending: list[FaultSpec] = [f for f in faults if f.at_s is not None]
+        self._armed: tuple[FaultSpec, ...] = tuple(f for f in faults if f.at_s is None)
+        self._active: list[FaultSpec] = []
+        self._enabled = False
+        self._closed = False
+
+    @classmethod
+    def from_seed(
+        cls,
+        plant: PlantParams,
+        sample_period_s: float,
+        seed: int,
+        *,
+        trial: int = 0,
+        n_trials: int | None = None,
+        faults: tuple[FaultSpec, ...] = (),
+        start_mm: FloatArray | None = None,
+    ) -> SimHal:
+        """The plant of trial ``trial`` of ``simulate(scenario, ctrl, n_trials, seed)``.
+
+        ``simulate`` draws all its trials at once as ``draw_plants(plant, n, default_rng(seed))``,
+        and each parameter is drawn as one ``(n, 3)`` block, so which numbers trial ``trial`` gets
+        depends on ``n``: pass the run's ``n_trials`` to get its plant (default ``trial + 1``).
+        The measurement noise matches ``simulate``'s only for a one-trial run.
+        """
+        n = trial + 1 if n_trials is None else n_trials
+        if not 0 <= trial < n:
+            raise ParameterError(f"trial: {trial} must be in [0, {n - 1}] (n_trials {n})")
+        truth = draw_plants(plant, n, np.random.default_rng(seed)).trial(trial)
+        return cls(plant, truth, sample_period_s, faults=faults, seed=seed, start_mm=start_mm)
+
+    # --- Hal interface -------------------------------------------------------------------
+
+    @property
+    def info(self) -> HalInfo:
+        t = self._truth
+        description = (
+            f"simulated 3-axis plant, seed {self._seed}, Ts {self._dt * 1e3:g} ms, "
+            f"θ1 {np.array2string(t.theta1_v_s2_mm[0], precision=5)} V·s²/mm, "
+            f"θ2 {np.array2string(t.theta2_v_s_mm[0], precision=4)} V·s/mm, "
+            f"Coulomb {np.array2string(t.coulomb_v[0], precision=3)} V"
+        )
+        return HalInfo(kind="sim", description=description)
+
+    @property
+    def state(self) -> HalState:
+        if self._drive_fault() is not None:
+            return HalState.FAULT
+        return HalState.ENABLED if self._enabled else HalState.DISABLED
+
+    def read(self, tick: int) -> FloatArray:
+        """Measured positions [mm], shape (3,): the encoder's reading plus any encoder jumps.
+
+        Raises :class:`HalFault` ``feedback_loss`` while feedback loss is active.
+        """
+        self._check_open()
+        _check_tick(tick)
+        self._trigger(tick)
+        # Draw the noise even when the read fails so that the reading at a given tick does not
+        # depend on whether earlier reads failed.
+        measured: FloatArray = encoder_read(self._plant, self._state.position_mm, self._noise_rng)[0]
+        for fault in self._active:
+            if fault.kind == "feedback_loss":
+                where = "all axes" if fault.axis is None else f"axis {fault.axis}"
+                raise HalFault("feedback_loss", f"{where}: encoder feedback lost at tick {tick}", fault.axis)
+        for fault in self._active:
+            if fault.kind == "encoder_jump" and fault.axis is not None:
+                measured[fault.axis] += fault.jump_mm
+        return measured
+
+    def write(self, tick: int, command_v: FloatArray) -> None:
+        """Apply ``command_v`` [V], shape (3,), through the DAC and advance the plant one period.
+
+        Disabled or faulted, 0 V is applied instead (the plant still advances: time passes and
+        the axes coast).  With a drive fault active this then raises :class:`HalFault`
+        ``drive_fault`` naming the axis.  A stuck axis keeps its position whatever the drive.
+        """
+        self._check_open()
+        _check_tick(tick)
+        command = np.asarray(command_v, dtype=np.float64)
+        if command.shape != (N_AXES,) or not np.all(np.isfinite(command)):
+            # Refuse before touching the drive: a NaN through the DAC model would poison the state.
+            raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
+        self._trigger(tick)
+        if self.state is HalState.ENABLED:
+            self._drive = dac_output(self._plant, command[None, :])
+        else:
+            self._drive = np.zeros((1, N_AXES))
+        held = self._state
+        new = plant_step(self._plant, self._truth, held, self._drive, tick * self._dt, self._dt)
+        position = new.position_mm.copy()
+        velocity = new.velocity_mm_s.copy()
+        for axis in self._stuck_axes():
+            position[0, axis] = held.position_mm[0, axis]
+            velocity[0, axis] = 0.0
+        self._state = PlantState(position, velocity)
+        fault = self._drive_fault()
+        if fault is not None:
+            raise HalFault("drive_fault", f"axis {fault.axis}: drive fault, output held at 0 V", fault.axis)
+
+    def enable(self) -> None:
+        """Power the drives; :class:`HalFault` ``drive_fault`` while a drive fault is active."""
+        self._check_open()
+        fault = self._drive_fault()
+        if fault is not None:
+            message = f"axis {fault.axis}: drive fault is active, reset before enabling"
+            raise HalFault("drive_fault", message, fault.axis)
+        self._enabled = True
+
+    def disable(self) -> None:
+        """0 V on every axis and DISABLED (a FAULT stays until reset); always succeeds."""
+        self._enabled = False
+        self._drive = np.zeros((1, N_AXES))
+
+    def reset(self) -> None:
+        """Clear feedback loss and drive faults (triggered or injected); leaves the drives DISABLED.
+
+        Encoder jumps and stuck axes persist; timed faults that have not triggered yet still will.
+        """
+        self._check_open()
+        self._active = [f for f in self._active if f.kind not in _RESETTABLE]
+        self.disable()
+
+    def close(self) -> None:
+        """Disable and release the HAL; every later call but ``disable``/``close`` raises."""
+        self.disable()
+        self._closed = True
+
+    # --- fault injection and inspection --------------------------------------------------
+
+    def inject(self, kind: FaultKind, axis: int | None = None, jump_mm: float = 1.0) -> None:
+        """Make a fault active now; arguments are validated as in :class:`FaultSpec`."""
+        self._check_open()
+        self._activate(FaultSpec(kind, axis, None, jump_mm))
+
+    @property
+    def armed_faults(self) -> tuple[FaultSpec, ...]:
+        """The constructor's specs with ``at_s`` None: declared, but only :meth:`inject` starts them."""
+        return self._armed
+
+    @property
+    def active_faults(self) -> tuple[str, ...]:
+        """Labels of the active faults in the order they started (see :meth:`FaultSpec.label`)."""
+        return tuple(f.label() for f in self._active)
+
+    @property
+    def true_position_mm(self) -> FloatArray:
+        """The plant's true position [mm], shape (3,) (a copy)."""
+        out: FloatArray = self._state.position_mm[0].copy()
+        return out
+
+    @property
+    def true_velocity_mm_s(self) -> FloatArray:
+        """The plant's true velocity [mm/s], shape (3,) (a copy)."""
+        out: FloatArray = self._state.velocity_mm_s[0].copy()
+        return out
+
+    @property
+    def last_drive_v(self) -> FloatArray:
+        """What the DAC put out on the last write [V], shape (3,); 0 after disable/reset."""
+        out: FloatArray = self._drive[0].copy()
+        return out
+
+    @property
+    def truth(self) -> PlantTruth:
+        """This trial's true parameters, shape ``(1, 3)`` each."""
+        return self._truth
+
+    @property
+    def sample_period_s(self) -> float:
+        return self._dt
+
+    # --- internals -----------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise HalFault("closed", "the simulated HAL is closed")
+
+    def _trigger(self, tick: int) -> None:
+        """Start every timed fault whose time has come at ``tick``."""
+        if not self._pending:
+            return
+        t_s = tick * self._dt
+        due = [f for f in self._pending if f.at_s is not None and t_s >= f.at_s]
+        if due:
+            self._pending = [f for f in self._pending if f.at_s is not None and t_s < f.at_s]
+            for fault in due:
+                self._activate(fault)
+
+    def _activate(self, fault: FaultSpec) -> None:
+        self._active.append(fault)
+        if fault.kind == "drive_fault":
+            # The drive drops out; after reset() it must be enabled again explicitly.
+            self._enabled = False
+            self._drive = np.zeros((1, N_AXES))
+        elif fault.kind == "stuck_axis" and fault.axis is not None:
+            # Seized from this instant: it holds the position it has now, at rest.
+            velocity = self._state.velocity_mm_s.copy()
+            velocity[0, fault.axis] = 0.0
+            self._state = PlantState(self._state.position_mm.copy(), velocity)
+
+    def _drive_fault(self) -> FaultSpec | None:
+        return next((f for f in self._active if f.kind == "drive_fault"), None)
+
+    def _stuck_axes(self) -> list[int]:
+        return [f.axis for f in self._active if f.kind == "stuck_axis" and f.axis is not None]

@@ -1,0 +1,320 @@
+"""The control loop in its own process, and the API process's handle on it.
+
+Why a process: a loop thread inside the uvicorn process measured p99 periods of 18.5 ms under
+HTTP load (the GIL); a separate process with SCHED_FIFO held 1.03 ms (architecture.md).
+
+Channels between the two processes:
+- commands: a duplex pipe; the loop polls it once per period *before* the cycle, so every
+  command (move, gains, enable, e-stop) takes effect at a cycle boundary, and answers each;
+- events: a pipe from the loop (state changes, trips, move transitions with their metrics);
+- telemetry: a shared-memory ring of trace rows (one per period) that readers poll without
+  ever blocking the loop; a slow reader loses old rows, never slows the writer;
+- status: a small shared-memory block of loop statistics (period histogram, late periods).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import logging
+import multiprocessing as mp
+import os
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.errors import ArcsyncError
+from server.machine import N_COLUMNS, CommandRefused
+
+FloatArray = NDArray[np.float64]
+log = logging.getLogger("arcsync.loop")
+
+# Ring rows: the trace columns, then the period and the compute time of that cycle [µs].
+RING_COLUMNS = N_COLUMNS + 2
+PERIOD_COL = N_COLUMNS
+COMPUTE_COL = N_COLUMNS + 1
+HIST_BIN_US = 50.0
+HIST_BINS = 100  # 0-5 ms in 50 µs bins; the last bin collects everything longer
+
+# Status block layout (float64 slots).
+S_TICK, S_CYCLES, S_LATE, S_OVERRUNS, S_COMPUTE_MAX_US, S_PERIOD_MAX_US, S_REALTIME, S_ALIVE = range(8)
+S_HIST = 8
+STATUS_SLOTS = S_HIST + HIST_BINS
+
+
+class LoopError(ArcsyncError):
+    """The loop process is not running or did not answer in time."""
+
+
+class TelemetryRing:
+    """A single-writer ring of trace rows in shared memory.
+
+    The writer stores the row and then bumps the counter; a reader takes rows below the
+    counter and re-checks it afterwards, discarding any row the writer may have overwritten
+    meanwhile.  Readers never block the writer.
+    """
+
+    def __init__(self, capacity: int, name: str | None = None) -> None:
+        size = 8 + capacity * RING_COLUMNS * 8
+        self.capacity = capacity
+        self._shm = SharedMemory(name=name, create=name is None, size=size if name is None else 0)
+        self._owner = name is None
+        buf = self._shm.buf
+        assert buf is not None
+        self._count = np.ndarray((1,), dtype=np.int64, buffer=buf, offset=0)
+        self._rows = np.ndarray((capacity, RING_COLUMNS), dtype=np.float64, buffer=buf, offset=8)
+        if self._owner:
+            self._count[0] = 0
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    @property
+    def count(self) -> int:
+        """How many rows have ever been written."""
+        return int(self._count[0])
+
+    def write(self, row: FloatArray) -> None:
+        n = int(self._count[0])
+        self._rows[n % self.capacity] = row
+        self._count[0] = n + 1
+
+    def read_since(self, index: int) -> tuple[FloatArray, int, int]:
+        """Rows written since ``index``: (rows (k, RING_COLUMNS), the next index, rows lost)."""
+        end = int(self._count[0])
+        start = max(index, end - self.capacity + 1)
+        lost = start - index
+        if end <= start:
+            return np.empty((0, RING_COLUMNS)), end, max(lost, 0)
+        idx = np.arange(start, end) % self.capacity
+        rows = self._rows[idx].copy()
+        # Anything the writer lapped while we copied is unreliable: drop it.
+        after = int(self._count[0])
+        overwritten = max(0, after - self.capacity + 1 - start)
+        if overwritten:
+            rows = rows[overwritten:]
+            lost += overwritten
+        return rows, end, lost
+
+    def latest(self, n: int = 1) -> FloatArray:
+        """The newest ``n`` rows (fewer if fewer exist), oldest first."""
+        end = int(self._count[0])
+        rows, _, _ = self.read_since(max(0, end - n))
+        return rows
+
+    def close(self) -> None:
+        # Drop our numpy views first, or the buffer cannot be released.
+        del self._count, self._rows
+        self._shm.close()
+        if self._owner:
+            self._shm.unlink()
+
+
+class StatusBlock:
+    """Loop statistics in shared memory: written by the loop, read by the API."""
+
+    def __init__(self, name: str | None = None) -> None:
+        self._shm = SharedMemory(name=name, create=name is None, size=STATUS_SLOTS * 8 if name is None else 0)
+        self._owner = name is None
+        buf = self._shm.buf
+        assert buf is not None
+        self.values = np.ndarray((STATUS_SLOTS,), dtype=np.float64, buffer=buf)
+        if self._owner:
+            self.values[:] = 0.0
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    def close(self) -> None:
+        del self.values
+        self._shm.close()
+        if self._owner:
+            self._shm.unlink()
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """What the loop process needs to build its machine: the config file and the IPC names."""
+
+    config_path: str
+    ring_name: str
+    status_name: str
+    parent_pid: int
+
+
+def _set_realtime(priority: int) -> bool:
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        log.warning("loop: real-time priority %d not granted (%s); running with normal scheduling", priority, exc)
+        return False
+    return True
+
+
+def build_machine(config_path: str) -> tuple[Any, Any]:
+    """The machine for a config file, and the config (both built in the loop process)."""
+    from server.config import build, safety_limits
+    from server.hal.sim import FaultSpec, SimHal
+    from server.machine import Machine
+
+    cfg, scenario, controllers = build(config_path)
+    faults = tuple(FaultSpec(f.kind, f.axis, f.at_s, f.jump_mm) for f in cfg.sim.faults)
+    hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed, trial=cfg.sim.trial,
+                           faults=faults, start_mm=np.asarray(cfg.trajectory.start_mm, dtype=np.float64))
+    machine = Machine(hal, controllers, cfg.loop.controller, scenario.estimator, safety_limits(cfg),
+                      scenario.sample_period_s, cfg.loop.settle_s)
+    return machine, cfg
+
+
+def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
+    """The loop process: build the machine, then run it every period until told to stop."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    machine, cfg = build_machine(spec.config_path)
+    ring = _attach_ring(spec.ring_name)
+    status = StatusBlock(spec.status_name)
+    realtime = _set_realtime(cfg.loop.realtime_priority)
+    st = status.values
+    st[S_REALTIME] = 1.0 if realtime else 0.0
+    dt = machine.dt_s
+    late_s = 1.5 * dt
+    # The loop allocates only short-lived arrays; reference counting frees them. A cyclic
+    # collection pass can take milliseconds, so it is switched off here.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    clock = time.perf_counter
+    next_deadline = clock()
+    last_start = next_deadline
+    row = np.zeros(RING_COLUMNS)
+    running = True
+    commands.send(("ready", {"realtime": realtime, "pid": os.getpid()}))
+    while running:
+        start = clock()
+        period = start - last_start
+        last_start = start
+        while commands.poll():
+            message = commands.recv()
+            if message is None:
+                running = False
+                break
+            req_id, op, args = message
+            try:
+                commands.send((req_id, {"ok": True, "result": machine.handle(op, args)}))
+            except CommandRefused as exc:
+                commands.send((req_id, {"ok": False, "status": exc.status, "error": str(exc)}))
+            except ArcsyncError as exc:
+                commands.send((req_id, {"ok": False, "status": 422, "error": str(exc)}))
+        if not running:
+            break
+        trace = machine.cycle()
+        compute = clock() - start
+        row[:N_COLUMNS] = trace
+        row[PERIOD_COL] = period * 1e6
+        row[COMPUTE_COL] = compute * 1e6
+        ring.write(row)
+        if machine.events:
+            events.send(machine.events)
+            machine.events = []
+        n = st[S_CYCLES] = st[S_CYCLES] + 1
+        st[S_TICK] = machine.tick
+        if n > 1:
+            if period > late_s:
+                st[S_LATE] += 1
+            st[S_HIST + min(int(period * 1e6 / HIST_BIN_US), HIST_BINS - 1)] += 1
+            st[S_PERIOD_MAX_US] = max(st[S_PERIOD_MAX_US], period * 1e6)
+        st[S_COMPUTE_MAX_US] = max(st[S_COMPUTE_MAX_US], compute * 1e6)
+        st[S_ALIVE] = time.time()
+        if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
+            break  # the API process died: stop driving (the HAL is disabled below)
+        next_deadline += dt
+        now = clock()
+        if now > next_deadline + dt:
+            # More than a period behind: do not burst to catch up, restart the schedule.
+            st[S_OVERRUNS] += 1
+            next_deadline = now
+            continue
+        remaining = next_deadline - now
+        if remaining > 3e-4:
+            time.sleep(remaining - 3e-4)
+        while clock() < next_deadline:
+            pass
+    machine.hal.disable()
+    machine.hal.close()
+    ring.close()
+    status.close()
+
+
+def _attach_ring(name: str) -> TelemetryRing:
+    shm = SharedMemory(name=name)
+    capacity = (shm.size - 8) // (RING_COLUMNS * 8)
+    shm.close()
+    return TelemetryRing(capacity, name)
+
+
+class LoopClient:
+    """The API process's handle on the loop process: start, call, events, telemetry, stop."""
+
+    def __init__(self, config_path: Path, ring_seconds: float = 10.0, sample_period_s: float = 1e-3) -> None:
+        self.config_path = config_path
+        capacity = int(ring_seconds / sample_period_s)
+        self.ring = TelemetryRing(capacity)
+        self.status = StatusBlock()
+        ctx = mp.get_context("spawn")
+        self._commands, child_commands = ctx.Pipe(duplex=True)
+        self._events, child_events = ctx.Pipe(duplex=False)
+        spec = LoopSpec(str(config_path), self.ring.name, self.status.name, os.getpid())
+        self.process = ctx.Process(target=loop_main, args=(spec, child_commands, child_events), name="arcsync-loop",
+                                   daemon=True)
+        self._lock = threading.Lock()
+        self._next_id = 0
+        self.realtime = False
+        self.process.start()
+        child_commands.close()
+        child_events.close()
+        if not self._commands.poll(30.0):
+            self.stop()
+            raise LoopError("loop: the loop process did not start within 30 s")
+        _tag, info = self._commands.recv()
+        self.realtime = bool(info.get("realtime"))
+
+    @property
+    def events(self) -> Connection:
+        return self._events
+
+    def call(self, op: str, timeout_s: float = 2.0, **args: Any) -> dict[str, Any]:
+        """Send one command; returns the loop's answer ``{"ok": ..., ...}`` (applied at a cycle boundary)."""
+        with self._lock:
+            if not self.process.is_alive():
+                raise LoopError("loop: the loop process is not running")
+            self._next_id += 1
+            req_id = self._next_id
+            self._commands.send((req_id, op, args))
+            deadline = time.monotonic() + timeout_s
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._commands.poll(left):
+                    raise LoopError(f"loop: no answer to {op} within {timeout_s} s")
+                got_id, answer = self._commands.recv()
+                if got_id == req_id:
+                    return dict(answer)
+
+    def stop(self) -> None:
+        with self._lock, contextlib.suppress(BrokenPipeError, OSError):
+            self._commands.send(None)
+        self.process.join(5.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(2.0)
+        self.ring.close()
+        self.status.close()

@@ -1,0 +1,554 @@
+"""The machine: state machine, move queue and safety interlocks, advanced one period at a time.
+
+This is the logic of the control loop with no clock and no process around it: the loop process
+calls :meth:`Machine.handle` for each pending command (so commands apply only at cycle
+boundaries) and then :meth:`Machine.cycle` once per period.  Tests drive it directly.
+
+States: ``disabled`` → ``enabled`` (holding position) → ``moving`` → ``enabled``; ``fault`` and
+``estop`` latch and need ``reset`` (→ ``disabled``).  While not enabled the reference tracks the
+measured position, so enabling is bumpless.  Every trip zeroes the command, disables the HAL,
+aborts the running move and clears the queue.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.controllers import (
+    AdaptiveController,
+    AdaptiveState,
+    AnyController,
+    ControllerKind,
+    ControllerState,
+    Measurement,
+    PidController,
+    Reference,
+    axis_mean,
+)
+from arcsync_core.errors import ArcsyncError, ParameterError
+from arcsync_core.estimators import EstimatorState, VelocityEstimator
+from arcsync_core.metrics import MetricsAccumulator
+from arcsync_core.trajectory import Move, StopRamp, plan_move, plan_stop
+from server.hal.base import Hal, HalFault
+
+FloatArray = NDArray[np.float64]
+
+# Telemetry/trace columns, in order; one row per period.
+TRACE_COLUMNS: tuple[str, ...] = (
+    "tick", "t_s", "state", "move_id",
+    "desired_mm_0", "desired_mm_1", "desired_mm_2",
+    "measured_mm_0", "measured_mm_1", "measured_mm_2",
+    "velocity_mm_s_0", "velocity_mm_s_1", "velocity_mm_s_2",
+    "tracking_error_mm_0", "tracking_error_mm_1", "tracking_error_mm_2",
+    "sync_error_mm_0", "sync_error_mm_1", "sync_error_mm_2",
+    "command_v_0", "command_v_1", "command_v_2",
+    *(f"estimate_{axis}_{p}" for axis in range(3) for p in ("theta1", "theta2", "d")),
+)
+COL = {name: i for i, name in enumerate(TRACE_COLUMNS)}
+N_COLUMNS = len(TRACE_COLUMNS)
+
+
+class MachineState(StrEnum):
+    DISABLED = "disabled"
+    ENABLED = "enabled"
+    MOVING = "moving"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+STATE_CODES = {s: i for i, s in enumerate(MachineState)}
+STATES_BY_CODE = dict(enumerate(MachineState))
+
+
+class CommandRefused(ArcsyncError):
+    """A command that cannot be carried out in the current state (HTTP 409) or is invalid (422)."""
+
+    def __init__(self, message: str, status: int = 409) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Per-axis interlocks, shape (3,) each; see ``server.config.SafetyConfig``."""
+
+    soft_min_mm: FloatArray
+    soft_max_mm: FloatArray
+    following_error_at_rest_mm: FloatArray
+    following_error_at_speed_mm: FloatArray
+    full_speed_mm_s: FloatArray
+    sync_error_trip_mm: float
+    max_velocity_mm_s: FloatArray
+    max_acceleration_mm_s2: FloatArray
+    stop_deceleration_mm_s2: FloatArray
+
+    def following_limit_mm(self, desired_velocity_mm_s: FloatArray) -> FloatArray:
+        """The following-error trip per axis, linear in speed from the at-rest to the full-speed value."""
+        share = np.minimum(1.0, np.abs(desired_velocity_mm_s) / self.full_speed_mm_s)
+        rest, speed = self.following_error_at_rest_mm, self.following_error_at_speed_mm
+        return rest + (speed - rest) * share
+
+    def check_move(self, move: Move) -> None:
+        """Refuse a move whose path leaves the soft limits or whose peaks exceed the limits."""
+        # Every profile is monotone per axis, so the path lies between its two ends.
+        for name, point in (("start", move.start_mm), ("targets_mm", move.target_mm)):
+            for axis in range(3):
+                x = float(point[axis])
+                lo, hi = float(self.soft_min_mm[axis]), float(self.soft_max_mm[axis])
+                if not lo <= x <= hi:
+                    raise CommandRefused(f"{name}[{axis}]: {x} mm is outside the soft limits [{lo}, {hi}] mm", 422)
+        v_peak, a_peak, _ = move.peaks()
+        for axis in range(3):
+            if v_peak[axis] > self.max_velocity_mm_s[axis] * (1 + 1e-9):
+                raise CommandRefused(
+                    f"duration_s: {move.duration_s} s makes axis {axis} reach {v_peak[axis]:.4g} mm/s, "
+                    f"above its limit {self.max_velocity_mm_s[axis]:g} mm/s", 422)
+            if a_peak[axis] > self.max_acceleration_mm_s2[axis] * (1 + 1e-9):
+                raise CommandRefused(
+                    f"duration_s: {move.duration_s} s makes axis {axis} reach {a_peak[axis]:.4g} mm/s², "
+                    f"above its limit {self.max_acceleration_mm_s2[axis]:g} mm/s²", 422)
+
+
+@dataclass(frozen=True)
+class MoveRequest:
+    """A move as queued: targets [mm], profile, and a duration or limits."""
+
+    id: int
+    targets_mm: tuple[float, float, float]
+    profile: str = "cycloidal"
+    duration_s: float | None = None
+    max_velocity_mm_s: tuple[float, float, float] | None = None
+    max_acceleration_mm_s2: tuple[float, float, float] | None = None
+    max_jerk_mm_s3: tuple[float, float, float] | None = None
+
+    def plan(self, start_mm: FloatArray, t0_s: float) -> Move:
+        return plan_move(
+            start_mm, self.targets_mm, self.profile,  # type: ignore[arg-type]
+            duration_s=self.duration_s, max_velocity_mm_s=self.max_velocity_mm_s,
+            max_acceleration_mm_s2=self.max_acceleration_mm_s2, max_jerk_mm_s3=self.max_jerk_mm_s3, t0_s=t0_s,
+        )
+
+
+@dataclass
+class ActiveMove:
+    """A move that has started: its plan, its metrics so far, and whether it is still recording."""
+
+    request: MoveRequest
+    move: Move | StopRamp
+    started_tick: int
+    metrics: MetricsAccumulator
+    box: tuple[FloatArray, FloatArray] | None
+    trajectory_done: bool = False
+    settle_until_s: float = math.inf
+    last_tracking: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))
+    last_sync: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))
+
+
+Event = dict[str, Any]
+
+
+class Machine:
+    """One set of three axes under closed-loop control; see the module docstring."""
+
+    def __init__(
+        self,
+        hal: Hal,
+        controllers: dict[ControllerKind, AnyController],
+        active: ControllerKind,
+        estimator: VelocityEstimator,
+        limits: SafetyLimits,
+        sample_period_s: float,
+        settle_s: float = 0.6,
+    ) -> None:
+        self.hal = hal
+        self.controllers = dict(controllers)
+        self.kind: ControllerKind = active
+        self.estimator = estimator
+        self.limits = limits
+        self.dt_s = sample_period_s
+        self.settle_s = settle_s
+        self.tick = 0
+        self.state = MachineState.DISABLED
+        self.fault: dict[str, Any] | None = None
+        self.queue: deque[MoveRequest] = deque()
+        self.current: ActiveMove | None = None
+        self.settling: ActiveMove | None = None
+        self.events: list[Event] = []
+        self.peak_following_error_mm = np.zeros(3)
+        self.gains_tick = 0
+        self._hold_mm = np.zeros(3)
+        self._measured = np.zeros((1, 3))
+        self._velocity = np.zeros((1, 3))
+        self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
+        self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
+        self._last_command = np.zeros((1, 3))
+        self._stop_pending = False
+        self._needs_position = True
+
+    # ---- properties -------------------------------------------------------------------
+    @property
+    def controller(self) -> AnyController:
+        return self.controllers[self.kind]
+
+    @property
+    def t_s(self) -> float:
+        return self.tick * self.dt_s
+
+    @property
+    def standstill(self) -> bool:
+        return self.state is not MachineState.MOVING and self.current is None
+
+    def queue_end_mm(self) -> FloatArray:
+        """Where the last queued (or the running) move ends: the start of a move queued now."""
+        if self.queue:
+            return np.asarray(self.queue[-1].targets_mm, dtype=np.float64)
+        if self.current is not None:
+            return np.asarray(self.current.move.target_mm, dtype=np.float64)
+        return self._hold_mm.copy()
+
+    # ---- commands (between cycles) ----------------------------------------------------
+    def handle(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
+        """Apply one command at this cycle boundary; returns the result or raises CommandRefused."""
+        handler = getattr(self, f"_op_{op}", None)
+        if handler is None:
+            raise CommandRefused(f"op: unknown command {op!r}", 422)
+        result: dict[str, Any] = handler(**args)
+        result.setdefault("tick", self.tick)
+        return result
+
+    def _set_state(self, new: MachineState, reason: str) -> None:
+        if new is not self.state:
+            self.events.append({"type": "state", "from": self.state.value, "to": new.value, "tick": self.tick,
+                                "reason": reason})
+            self.state = new
+
+    def _op_enable(self) -> dict[str, Any]:
+        if self.state is not MachineState.DISABLED:
+            raise CommandRefused(f"enable: the machine is {self.state.value}; enable needs disabled"
+                                 + (" (reset first)" if self.state in (MachineState.FAULT, MachineState.ESTOP) else ""))
+        try:
+            self.hal.enable()
+        except HalFault as exc:
+            self._trip(exc.code, exc.message, exc.axis)
+            raise CommandRefused(f"enable: the drive refused: {exc.message}") from None
+        self._rearm()
+        self._set_state(MachineState.ENABLED, "enable")
+        return {"state": self.state.value}
+
+    def _rearm(self) -> None:
+        # Bumpless: start holding exactly where the axes are, with fresh controller memory.
+        self._hold_mm = self._measured[0].copy()
+        self._est_state = self.estimator.init(self._measured)
+        self._ctrl_state = self.controller.init(self._measured)
+
+    def _op_disable(self) -> dict[str, Any]:
+        if self.state in (MachineState.ENABLED, MachineState.MOVING):
+            self._abort_all("disabled")
+            self.hal.disable()
+            self._set_state(MachineState.DISABLED, "disable")
+        return {"state": self.state.value}
+
+    def _op_estop(self) -> dict[str, Any]:
+        self._abort_all("e-stop")
+        self._last_command = np.zeros((1, 3))
+        self.hal.disable()
+        self._set_state(MachineState.ESTOP, "e-stop")
+        return {"state": self.state.value}
+
+    def _op_reset(self) -> dict[str, Any]:
+        if self.state not in (MachineState.FAULT, MachineState.ESTOP):
+            raise CommandRefused(f"reset: the machine is {self.state.value}; reset clears fault or estop")
+        try:
+            self.hal.reset()
+        except HalFault as exc:
+            raise CommandRefused(f"reset: the drive fault persists: {exc.message}") from None
+        self.fault = None
+        self._set_state(MachineState.DISABLED, "reset")
+        return {"state": self.state.value}
+
+    def _op_stop(self) -> dict[str, Any]:
+        """Decelerate the running move under control and clear the queue (not an e-stop)."""
+        for request in self.queue:
+            self.events.append({"type": "move", "id": request.id, "state": "aborted", "tick": self.tick,
+                                "reason": "stop"})
+        self.queue.clear()
+        if self.current is not None and not isinstance(self.current.move, StopRamp):
+            _, v, _ = self.current.move.sample(self.t_s)
+            x, _, _ = self.current.move.sample(self.t_s)
+            ramp = plan_stop(x, v, self.limits.stop_deceleration_mm_s2, self.t_s)
+            self.events.append({"type": "move", "id": self.current.request.id, "state": "stopping", "tick": self.tick})
+            self.current.move = ramp
+        return {"state": self.state.value}
+
+    def _op_queue_move(self, request: MoveRequest) -> dict[str, Any]:
+        if self.state not in (MachineState.ENABLED, MachineState.MOVING):
+            raise CommandRefused(f"moves: the machine is {self.state.value}; moves need enabled")
+        # Planned now from where the queue ends, to refuse a bad move before it is queued.
+        move = request.plan(self.queue_end_mm(), 0.0)
+        self.limits.check_move(move)
+        self.queue.append(request)
+        self.events.append({"type": "move", "id": request.id, "state": "queued", "tick": self.tick})
+        return {"id": request.id, "state": "queued", "position_in_queue": len(self.queue)}
+
+    def _op_cancel_move(self, move_id: int) -> dict[str, Any]:
+        for request in list(self.queue):
+            if request.id == move_id:
+                self.queue.remove(request)
+                self.events.append({"type": "move", "id": move_id, "state": "aborted", "tick": self.tick,
+                                    "reason": "cancelled"})
+                return {"id": move_id, "state": "aborted"}
+        raise CommandRefused(f"moves/{move_id}: not queued (only a queued move can be cancelled; use stop)")
+
+    def _op_set_controller(self, kind: ControllerKind) -> dict[str, Any]:
+        if kind not in self.controllers:
+            raise CommandRefused(f"controller: {kind!r} must be one of {', '.join(self.controllers)}", 422)
+        if not self.standstill or self.queue:
+            raise CommandRefused("controller: switching needs standstill (no move running or queued)")
+        before = self.kind
+        self.kind = kind
+        self._ctrl_state = self.controller.init(self._measured)
+        self.gains_tick = self.tick
+        return {"controller": kind, "before": before}
+
+    def _op_set_gains(self, kind: ControllerKind, values: dict[str, list[float]]) -> dict[str, Any]:
+        """Replace some gains of ``kind`` at once; the new controller validates them whole."""
+        current = self.controllers[kind]
+        allowed = gain_names(current)
+        for name in values:
+            if name not in allowed:
+                raise CommandRefused(f"gains.{name}: not a gain of {kind} (one of {', '.join(allowed)})", 422)
+        changes: dict[str, Any] = {k: np.asarray(v, dtype=np.float64) for k, v in values.items()}
+        try:
+            updated = dataclasses.replace(current, **changes)
+        except ParameterError as exc:
+            raise CommandRefused(f"gains.{exc}", 422) from None
+        state = self._ctrl_state
+        if isinstance(updated, AdaptiveController) and isinstance(state, AdaptiveState) and kind == self.kind:
+            est = state.estimates
+            if np.any(est < updated.theta_min) or np.any(est > updated.theta_max):
+                raise CommandRefused("gains.theta_min/theta_max: the current estimates would lie outside the new box",
+                                     422)
+        self.controllers[kind] = updated
+        self.gains_tick = self.tick
+        return {"controller": kind, "gains": gains_of(updated), "applied_tick": self.tick}
+
+    def _op_status(self) -> dict[str, Any]:
+        return self.status()
+
+    def _op_gains(self, kind: ControllerKind | None = None) -> dict[str, Any]:
+        """The gains of ``kind`` (default: the active controller) with the tick they took effect."""
+        name = kind or self.kind
+        if name not in self.controllers:
+            raise CommandRefused(f"controller: {name!r} must be one of {', '.join(self.controllers)}", 422)
+        return {"controller": name, "active": self.kind, "gains": gains_of(self.controllers[name]),
+                "applied_tick": self.gains_tick}
+
+    def _op_reset_peak_following_error(self) -> dict[str, Any]:
+        self.peak_following_error_mm = np.zeros(3)
+        return {"peak_following_error_mm": [0.0, 0.0, 0.0]}
+
+    def _op_inject_fault(self, kind: str, axis: int | None = None, jump_mm: float = 1.0) -> dict[str, Any]:
+        inject = getattr(self.hal, "inject", None)
+        if inject is None:
+            raise CommandRefused("faults: this HAL cannot inject faults", 404)
+        try:
+            inject(kind, axis, jump_mm)
+        except ParameterError as exc:
+            raise CommandRefused(str(exc), 422) from None
+        return {"injected": kind, "axis": axis}
+
+    # ---- the period -------------------------------------------------------------------
+    def _abort_all(self, reason: str) -> None:
+        for active in (self.current, self.settling):
+            if active is not None:
+                self._finish(active, "aborted", reason)
+        self.current = None
+        self.settling = None
+        for request in self.queue:
+            self.events.append({"type": "move", "id": request.id, "state": "aborted", "tick": self.tick,
+                                "reason": reason})
+        self.queue.clear()
+
+    def _trip(self, code: str, message: str, axis: int | None) -> None:
+        self._last_command = np.zeros((1, 3))
+        with contextlib.suppress(HalFault):  # the HAL is already failing; disabling is what matters
+            self.hal.write(self.tick, np.zeros(3))
+        self.hal.disable()
+        self.fault = {"code": code, "message": message, "axis": axis, "tick": self.tick}
+        self.events.append({"type": "trip", "tick": self.tick, **self.fault})
+        self._abort_all(f"trip: {code}")
+        self._set_state(MachineState.FAULT, f"trip: {code}")
+
+    def _finish(self, active: ActiveMove, state: str, reason: str | None = None) -> None:
+        metrics = None
+        if active.metrics.n_samples:
+            metrics = active.metrics.finish(active.last_tracking, active.last_sync).summary()
+        event: Event = {"type": "move", "id": active.request.id, "state": state, "tick": self.tick, "metrics": metrics}
+        if reason:
+            event["reason"] = reason
+        self.events.append(event)
+
+    def _start_next(self, t_s: float) -> None:
+        request = self.queue.popleft()
+        try:
+            move = request.plan(self._hold_mm.copy(), t_s)
+            self.limits.check_move(move)
+        except (ParameterError, CommandRefused) as exc:
+            self.events.append({"type": "move", "id": request.id, "state": "failed", "tick": self.tick,
+                                "reason": str(exc)})
+            return
+        if self.settling is not None:
+            self._finish(self.settling, "done")
+            self.settling = None
+        ctrl = self.controller
+        box = (ctrl.theta_min, ctrl.theta_max) if isinstance(ctrl, AdaptiveController) else None
+        self.current = ActiveMove(request, move, self.tick, MetricsAccumulator(1, box, ctrl.command_limit_v), box)
+        self.events.append({"type": "move", "id": request.id, "state": "running", "tick": self.tick})
+        self._set_state(MachineState.MOVING, f"move {request.id}")
+
+    def cycle(self) -> FloatArray:
+        """One period: read → estimate → step → write, with interlocks; returns the trace row."""
+        t = self.t_s
+        row = np.full(N_COLUMNS, np.nan)
+        row[COL["tick"]] = self.tick
+        row[COL["t_s"]] = t
+        try:
+            measured = self.hal.read(self.tick)
+        except HalFault as exc:
+            if self.state is not MachineState.FAULT:
+                self._trip(exc.code, f"HAL read failed: {exc.message}", exc.axis)
+            measured = None
+        if measured is not None and not np.all(np.isfinite(measured)):
+            self._trip("nan", f"measured position is not finite: {measured.tolist()}", None)
+            measured = None
+        if measured is not None:
+            self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
+        armed = self.state in (MachineState.ENABLED, MachineState.MOVING)
+
+        if armed and self.current is None and self.queue:
+            self._start_next(t)
+        if armed:
+            if self.current is not None:
+                xd, vd, ad = self.current.move.sample(t)
+            else:
+                xd, vd, ad = self._hold_mm, np.zeros(3), np.zeros(3)
+            velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
+            ref = Reference(xd, vd, ad)
+            command, self._ctrl_state = self.controller.step(
+                self._ctrl_state, Measurement(self._measured, velocity), ref, self.dt_s)
+            tracking = xd - self._measured
+            sync = axis_mean(self._measured) - self._measured
+            self._velocity = velocity
+            if not np.all(np.isfinite(command)):
+                self._trip("nan", f"controller command is not finite: {command.tolist()}", None)
+            else:
+                self._check_interlocks(tracking[0], sync[0], vd)
+            if self.state in (MachineState.ENABLED, MachineState.MOVING):
+                self._last_command = command
+                try:
+                    self.hal.write(self.tick, command[0])
+                except HalFault as exc:
+                    self._trip(exc.code, exc.message, exc.axis)
+            self._record(command, tracking, sync, t)
+            row[COL["desired_mm_0"]:COL["desired_mm_0"] + 3] = xd
+        else:
+            # Not armed: the reference follows the axes, so enabling later is bumpless.
+            self._hold_mm = self._measured[0].copy()
+            self._last_command = np.zeros((1, 3))
+            with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
+                self.hal.write(self.tick, np.zeros(3))
+            tracking = np.zeros((1, 3))
+            sync = axis_mean(self._measured) - self._measured
+            row[COL["desired_mm_0"]:COL["desired_mm_0"] + 3] = self._measured[0]
+
+        row[COL["state"]] = STATE_CODES[self.state]
+        active = self.current or self.settling
+        row[COL["move_id"]] = active.request.id if active is not None else -1
+        row[COL["measured_mm_0"]:COL["measured_mm_0"] + 3] = self._measured[0]
+        row[COL["velocity_mm_s_0"]:COL["velocity_mm_s_0"] + 3] = self._velocity[0]
+        row[COL["tracking_error_mm_0"]:COL["tracking_error_mm_0"] + 3] = tracking[0]
+        row[COL["sync_error_mm_0"]:COL["sync_error_mm_0"] + 3] = sync[0]
+        row[COL["command_v_0"]:COL["command_v_0"] + 3] = self._last_command[0]
+        if isinstance(self._ctrl_state, AdaptiveState):
+            row[COL["estimate_0_theta1"]:] = self._ctrl_state.estimates[0].reshape(-1)
+        self.tick += 1
+        return row
+
+    def _check_interlocks(
+        self, tracking_mm: FloatArray, sync_mm: FloatArray, desired_velocity_mm_s: FloatArray
+    ) -> None:
+        abs_e = np.abs(tracking_mm)
+        np.maximum(self.peak_following_error_mm, abs_e, out=self.peak_following_error_mm)
+        limit = self.limits.following_limit_mm(desired_velocity_mm_s)
+        over = np.nonzero(abs_e > limit)[0]
+        if over.size:
+            axis = int(over[0])
+            self._trip("following_error",
+                       f"axis {axis} following error {abs_e[axis]:.4g} mm exceeds its limit {limit[axis]:.4g} mm "
+                       f"at {abs(desired_velocity_mm_s[axis]):.4g} mm/s", axis)
+            return
+        abs_es = np.abs(sync_mm)
+        worst = int(np.argmax(abs_es))
+        if abs_es[worst] > self.limits.sync_error_trip_mm:
+            self._trip("sync_error", f"axis {worst} synchronisation error {abs_es[worst]:.4g} mm exceeds "
+                       f"{self.limits.sync_error_trip_mm:g} mm", worst)
+
+    def _record(self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float) -> None:
+        """Accumulate move metrics and advance the move lifecycle after this period."""
+        estimates = self._ctrl_state.estimates if isinstance(self._ctrl_state, AdaptiveState) else None
+        for active in (self.current, self.settling):
+            if active is not None:
+                active.metrics.add(tracking, sync, command, command, estimates)
+                active.last_tracking, active.last_sync = tracking, sync
+        if self.current is not None and t_s + self.dt_s > self.current.move.end_s - 1e-12:
+            # The trajectory ends at the next sample: hold its end, start the next move then.
+            done = self.current
+            self._hold_mm = np.asarray(done.move.target_mm, dtype=np.float64).copy()
+            self.current = None
+            if isinstance(done.move, StopRamp):
+                self._finish(done, "aborted", "stopped")
+            else:
+                done.settle_until_s = t_s + self.settle_s
+                if self.settling is not None:
+                    self._finish(self.settling, "done")
+                self.settling = done
+            if not self.queue:
+                self._set_state(MachineState.ENABLED, "move complete")
+        if self.settling is not None and t_s >= self.settling.settle_until_s:
+            self._finish(self.settling, "done")
+            self.settling = None
+
+    # ---- views ------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        return {
+            "state": self.state.value,
+            "tick": self.tick,
+            "controller": self.kind,
+            "fault": self.fault,
+            "queue": [r.id for r in self.queue],
+            "running": self.current.request.id if self.current else None,
+            "peak_following_error_mm": self.peak_following_error_mm.tolist(),
+            "gains_tick": self.gains_tick,
+        }
+
+
+def gain_names(controller: AnyController) -> tuple[str, ...]:
+    """The fields of a controller that ``PATCH /api/gains`` may change."""
+    if isinstance(controller, PidController):
+        return ("kp_v_mm", "ki_v_mm_s", "kd_v_s_mm", "ks_v_mm")
+    names = ("kp_1_s", "ks_1_s", "k_v_s_mm", "gamma", "theta_min", "theta_max", "theta0")
+    return (*names, "epsilon") if controller.robust else names
+
+
+def gains_of(controller: AnyController) -> dict[str, Any]:
+    """The gains in force, as lists (per axis, or per axis × parameter)."""
+    return {name: np.asarray(getattr(controller, name)).tolist() for name in gain_names(controller)}
