@@ -107,4 +107,4 @@ safety:
 server:
   host: 127.0.0.1                  # bind address; a non-loopback address needs ARCSYNC_TOKEN set
   port: 8000                       # TCP port of the API and the console
-  data_dir: data                   # SQLite database and the generated token live here (relative to the config)
+  data_dir: ../data                # SQLite database and the generated token (relative to this file: the repo's data/)

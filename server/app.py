@@ -82,6 +82,12 @@ class TelemetrySubscribe(Strict):
                          "command_v", "estimates"]] | None = None
 
 
+class FaultInject(Strict):
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+    axis: Annotated[int, Field(ge=0, le=2)] | None = None
+    jump_mm: Finite = 1.0
+
+
 class Service:
     """Everything the routes share, created by the lifespan."""
 
@@ -455,11 +461,6 @@ def create_app(config_path: Path | str) -> FastAPI:
     # ---- sim fault injection (only when the config enables it) -------------------------
     cfg = load_config(path)
     if cfg.sim.fault_endpoint:
-        class FaultInject(Strict):
-            kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
-            axis: Annotated[int, Field(ge=0, le=2)] | None = None
-            jump_mm: Finite = 1.0
-
         @app.post("/api/sim/faults", dependencies=[Write])
         def inject_fault(body: FaultInject, svc: Svc) -> dict[str, Any]:
             result = svc.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm)
