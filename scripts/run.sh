@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Set up, then run the main job: the paper's experiment in simulation on the reference
-# scenario, all three controllers on the same 10 trials, with the paper's figures in out/.
+# Set up, then run the console: the control service on the sim HAL with the reference config,
+# on http://127.0.0.1:8000 (API docs at /docs). Extra flags go to `arcsync serve`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/arcsync simulate --config configs/reference.yaml --compare --trials 10 --plots out/figures "$@"
+exec .venv/bin/arcsync serve --config configs/reference.yaml "$@"

@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from arcsync_core.errors import ArcsyncError
 from server.auth import load_or_create_token, token_matches
 from server.config import ArcsyncConfig, build, load_config
+from server.experiments import ExperimentRunner
 from server.loop import (
     COMPUTE_COL,
     HIST_BIN_US,
@@ -82,6 +83,12 @@ class TelemetrySubscribe(Strict):
                          "command_v", "estimates"]] | None = None
 
 
+class ExperimentCreate(Strict):
+    controllers: Annotated[list[ControllerName], Field(min_length=1, max_length=3)] = ["pid", "ac", "arc"]
+    trials: Annotated[int, Field(ge=1, le=1000)] = 10
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
 class FaultInject(Strict):
     kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
@@ -106,6 +113,7 @@ class Service:
         interrupted = self.storage.mark_interrupted()
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         self.recorder = Recorder(self.loop, self.storage, self.dt_s)
+        self.experiments = ExperimentRunner(config_path, self.storage)
         self.next_move_id = self._first_move_id()
         self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
                                                                                   "realtime": self.loop.realtime})
@@ -428,6 +436,24 @@ def create_app(config_path: Path | str) -> FastAPI:
         kind: Annotated[str | None, Query(max_length=32)] = None,
     ) -> list[dict[str, Any]]:
         return svc.storage.list_events(since_id=since_id, limit=limit, kind=kind)
+
+    # ---- experiments ------------------------------------------------------------------
+    @app.post("/api/experiments", status_code=202, dependencies=[Write])
+    def post_experiment(body: ExperimentCreate, svc: Svc) -> dict[str, Any]:
+        if len(set(body.controllers)) != len(body.controllers):
+            raise HTTPException(422, f"controllers: {body.controllers} lists a controller twice")
+        if svc.experiments.busy():
+            raise HTTPException(409, "experiments: one is already running; wait for it to finish")
+        exp = svc.experiments.start(list(body.controllers), body.trials, body.seed)
+        svc.audit(f"start experiment {exp.id}", None, body.model_dump())
+        return exp.public()
+
+    @app.get("/api/experiments/{exp_id}")
+    def get_experiment(exp_id: int, svc: Svc) -> dict[str, Any]:
+        exp = svc.experiments.get(exp_id)
+        if exp is None:
+            raise HTTPException(404, f"experiments/{exp_id}: no such experiment")
+        return exp.public()
 
     # ---- Prometheus -------------------------------------------------------------------
     @app.get("/metrics", response_class=PlainTextResponse)

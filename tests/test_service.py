@@ -272,3 +272,48 @@ def test_kill_9_during_a_move_restarts_disabled_with_history(tmp_path: Path) -> 
         assert len(srv.get("/api/events", params={"limit": 10000}).json()) >= events_before
     finally:
         srv.stop()
+
+
+def test_telemetry_websocket_rate_fields_and_bad_messages(server: Server) -> None:
+    import json
+
+    from websockets.sync.client import connect
+
+    with connect(f"ws://127.0.0.1:{server.port}/api/telemetry/ws") as ws:
+        ws.send(json.dumps({"rate_hz": 1000}))
+        reply = json.loads(ws.recv(timeout=2))
+        while "error" not in reply:  # samples may already be on their way
+            reply = json.loads(ws.recv(timeout=2))
+        assert "rate_hz: 1000: Input should be less than or equal to 100" in reply["error"]
+        ws.send("not json")
+        reply = json.loads(ws.recv(timeout=2))
+        while "error" not in reply:
+            reply = json.loads(ws.recv(timeout=2))
+        ws.send(json.dumps({"rate_hz": 50, "fields": ["measured_mm", "sync_error_mm"]}))
+        start = time.monotonic()
+        samples = []
+        while time.monotonic() - start < 1.0:
+            message = json.loads(ws.recv(timeout=2))
+            if "tick" in message and "measured_mm" in message:
+                samples.append(message)
+        assert 30 <= len(samples) <= 70, len(samples)
+        assert set(samples[-1]) == {"tick", "t_s", "state", "measured_mm", "sync_error_mm"}
+        assert samples[-1]["tick"] > samples[0]["tick"]
+
+
+def test_experiment_runs_offline_with_progress_and_a_comparison(server: Server) -> None:
+    bad = server.post("/api/experiments", {"controllers": ["arc"], "trials": 0})
+    assert bad.status_code == 422 and "trials: 0: Input should be greater than or equal to 1" in bad.json()["detail"]
+    r = server.post("/api/experiments", {"controllers": ["ac", "arc"], "trials": 20, "seed": 3})
+    assert r.status_code == 202, r.text
+    exp_id = r.json()["id"]
+    assert server.post("/api/experiments", {"trials": 1}).status_code == 409
+    server.wait_for(lambda: server.get(f"/api/experiments/{exp_id}").json()["state"] == "done", 60, "experiment")
+    exp = server.get(f"/api/experiments/{exp_id}").json()
+    assert exp["progress"] == 1.0 and set(exp["results"]) == {"ac", "arc"}
+    # The same numbers as the CLI's batch on the same seed.
+    cfg, scenario, ctrls = build(server.config)
+    arc = simulate(scenario, ctrls["arc"], 20, 3, record_trials=0).metrics.summary()
+    assert exp["comparison"]["max_tracking_error_mm"]["arc"] == pytest.approx(arc["max_tracking_error_mm"])
+    assert exp["comparison"]["estimates_in_bounds"]["arc"] is True
+    assert server.get("/api/experiments/999999").status_code == 404
