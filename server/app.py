@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -45,6 +46,8 @@ from server.recorder import Recorder, state_of
 from server.storage import NotFound, Storage
 
 MAX_BODY_BYTES = 64 * 1024
+MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
+Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
@@ -57,6 +60,18 @@ TELEMETRY_FIELDS = ("desired_mm", "measured_mm", "velocity_mm_s", "tracking_erro
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+class ErrorBody(BaseModel):
+    """Every 4xx/5xx answer: ``detail`` names the field, the value and the bound."""
+
+    detail: str
+    errors: list[dict[str, Any]] | None = None
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 503)
+}
 
 
 class MoveCreate(Strict):
@@ -207,7 +222,7 @@ def create_app(config_path: Path | str) -> FastAPI:
         finally:
             svc.close()
 
-    app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan,
+    app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan, responses=ERRORS,
                   description="Synchronised three-axis motion under adaptive robust control.")
 
     def writer(request: Request) -> None:
@@ -319,7 +334,7 @@ def create_app(config_path: Path | str) -> FastAPI:
             return [dict(m) for m in moves]
 
     @app.get("/api/moves/{move_id}")
-    def get_move(move_id: Annotated[int, Field(ge=1)], svc: Svc) -> dict[str, Any]:
+    def get_move(move_id: Id, svc: Svc) -> dict[str, Any]:
         with svc.recorder.lock:
             move = svc.recorder.moves.get(move_id)
             if move is None:
@@ -327,8 +342,10 @@ def create_app(config_path: Path | str) -> FastAPI:
             return dict(move)
 
     @app.delete("/api/moves/{move_id}", dependencies=[Write])
-    def cancel_move(move_id: Annotated[int, Field(ge=1)], svc: Svc) -> dict[str, Any]:
+    def cancel_move(move_id: Id, svc: Svc) -> dict[str, Any]:
         result = svc.call("cancel_move", move_id=move_id)
+        with svc.recorder.lock:  # the loop has answered: no need to wait for its event
+            svc.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
         svc.audit(f"cancel move {move_id}", None, result)
         return result
 
@@ -412,17 +429,17 @@ def create_app(config_path: Path | str) -> FastAPI:
     def list_runs(
         svc: Svc,
         limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-        offset: Annotated[int, Query(ge=0)] = 0,
+        offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
         kind: Annotated[str | None, Query(max_length=32)] = None,
     ) -> list[dict[str, Any]]:
         return svc.storage.list_runs(limit=limit, offset=offset, kind=kind)
 
     @app.get("/api/runs/{run_id}")
-    def get_run(run_id: int, svc: Svc) -> dict[str, Any]:
+    def get_run(run_id: Id, svc: Svc) -> dict[str, Any]:
         return svc.storage.get_run(run_id)
 
     @app.get("/api/runs/{run_id}/trace.csv")
-    def get_trace_csv(run_id: int, svc: Svc) -> StreamingResponse:
+    def get_trace_csv(run_id: Id, svc: Svc) -> StreamingResponse:
         svc.storage.get_run(run_id)
         lines: Iterator[str] = svc.storage.trace_csv(run_id)
         return StreamingResponse(lines, media_type="text/csv",
@@ -431,7 +448,7 @@ def create_app(config_path: Path | str) -> FastAPI:
     @app.get("/api/events")
     def list_events(
         svc: Svc,
-        since_id: Annotated[int, Query(ge=0)] = 0,
+        since_id: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
         limit: Annotated[int, Query(ge=1, le=10000)] = 200,
         kind: Annotated[str | None, Query(max_length=32)] = None,
     ) -> list[dict[str, Any]]:
@@ -449,7 +466,7 @@ def create_app(config_path: Path | str) -> FastAPI:
         return exp.public()
 
     @app.get("/api/experiments/{exp_id}")
-    def get_experiment(exp_id: int, svc: Svc) -> dict[str, Any]:
+    def get_experiment(exp_id: Id, svc: Svc) -> dict[str, Any]:
         exp = svc.experiments.get(exp_id)
         if exp is None:
             raise HTTPException(404, f"experiments/{exp_id}: no such experiment")

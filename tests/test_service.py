@@ -317,3 +317,82 @@ def test_experiment_runs_offline_with_progress_and_a_comparison(server: Server) 
     assert exp["comparison"]["max_tracking_error_mm"]["arc"] == pytest.approx(arc["max_tracking_error_mm"])
     assert exp["comparison"]["estimates_in_bounds"]["arc"] is True
     assert server.get("/api/experiments/999999").status_code == 404
+
+
+def test_cancel_a_queued_move_and_stop_decelerates_and_clears_the_queue(server: Server) -> None:
+    enabled(server)
+    running = server.post("/api/moves", {**MOVE, "targets_mm": [40.0, 40.0, 40.0], "duration_s": 2.0}).json()["id"]
+    queued = server.post("/api/moves", {**MOVE, "targets_mm": [0.0, 0.0, 0.0]}).json()["id"]
+    third = server.post("/api/moves", {**MOVE, "targets_mm": [5.0, 5.0, 5.0]}).json()["id"]
+    r = server.http.delete(f"/api/moves/{queued}", headers={"Authorization": "Bearer test-token-0123456789abcdef"})
+    assert r.status_code == 200 and r.json()["state"] == "aborted"
+    assert server.get(f"/api/moves/{queued}").json()["state"] == "aborted"
+    r = server.http.delete(f"/api/moves/{running}", headers={"Authorization": "Bearer test-token-0123456789abcdef"})
+    assert r.status_code == 409  # a running move is stopped, not cancelled
+    server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
+    time.sleep(0.8)  # mid-move, near peak velocity
+    assert server.post("/api/stop").status_code == 200
+    assert wait_move(server, third, ("aborted",))["state"] == "aborted"
+    server.wait_for(lambda: server.state()["state"] == "enabled", timeout_s=3, what="stopped")
+    s = server.state()
+    # Decelerated under control: still enabled (not a trip), short of the target, all axes together.
+    assert s["fault"] is None
+    assert all(10.0 < x < 39.0 for x in s["positions_mm"])
+    assert max(s["positions_mm"]) - min(s["positions_mm"]) < 0.1
+    assert wait_move(server, running, ("aborted",))["reason"] == "stopped"
+
+
+def test_controller_switch_only_at_standstill_and_estimates_with_boxes(server: Server) -> None:
+    enabled(server)
+    auth = {"Authorization": "Bearer test-token-0123456789abcdef"}
+    server.post("/api/moves", {**MOVE, "targets_mm": [10.0, 10.0, 10.0]})
+    server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
+    r = server.http.put("/api/controller", json={"controller": "pid"}, headers=auth)
+    assert r.status_code == 409 and "standstill" in r.json()["detail"]
+    server.wait_for(lambda: server.state()["state"] == "enabled", what="move end")
+    est = server.get("/api/estimates").json()
+    assert est["controller"] == "arc" and np.array(est["estimates"]).shape == (3, 3)
+    lo, hi, x = np.array(est["theta_min"]), np.array(est["theta_max"]), np.array(est["estimates"])
+    assert np.all((lo <= x) & (x <= hi))
+    r = server.http.put("/api/controller", json={"controller": "pid"}, headers=auth)
+    assert r.status_code == 200 and server.state()["controller"] == "pid"
+    assert server.get("/api/estimates").json()["estimates"] is None
+    assert server.http.put("/api/controller", json={"controller": "arc"}, headers=auth).status_code == 200
+
+
+def test_generated_token_is_owner_only_and_printed_once(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from tests.service_harness import ROOT
+
+    config = write_config(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "ARCSYNC_TOKEN"}
+    code = ("import sys; from pathlib import Path; from server.auth import load_or_create_token; "
+            "print(load_or_create_token(Path(sys.argv[1])))")
+    outs = [subprocess.run([sys.executable, "-c", code, str(tmp_path / "data")], env=env, cwd=ROOT,
+                           capture_output=True, text=True, check=True) for _ in range(2)]
+    token_file = tmp_path / "data" / "token"
+    assert oct(token_file.stat().st_mode & 0o777) == "0o600"
+    assert outs[0].stdout == outs[1].stdout and len(outs[0].stdout.strip()) >= 32
+    assert "generated the write token" in outs[0].stderr and outs[1].stderr == ""
+    # A non-loopback bind without ARCSYNC_TOKEN is refused before anything starts.
+    refused = subprocess.run([sys.executable, "-m", "server.cli", "serve", "--config", str(config), "--host",
+                              "0.0.0.0", "--port", "0"], env=env, cwd=ROOT, capture_output=True, text=True,
+                             timeout=60, check=False)
+    assert refused.returncode == 2 and "not a loopback address" in refused.stderr
+
+
+def test_sync_error_trip(tmp_path: Path) -> None:
+    server = Server(write_config(tmp_path, sim={"fault_endpoint": True}, safety={"sync_error_trip_mm": 0.3}))
+    try:
+        enabled(server)
+        server.post("/api/moves", {**MOVE, "targets_mm": [20.0, 20.0, 20.0]})
+        server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
+        time.sleep(0.4)  # near peak speed: the following-error limit is wide, the sync limit is not
+        server.post("/api/sim/faults", {"kind": "encoder_jump", "axis": 0, "jump_mm": 0.6})
+        server.wait_for(lambda: server.state()["state"] == "fault", timeout_s=3, what="fault")
+        assert server.state()["fault"]["code"] == "sync_error"
+    finally:
+        server.stop()
