@@ -68,9 +68,12 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
-    bench.add_argument("target", choices=("core",), help="what to measure")
+    bench.add_argument("target", choices=("core", "service"),
+                       help="what to measure: core (simulator, controller step) or service (the running server)")
     bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
     bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=1000)
+    bench.add_argument("--seconds", type=float, default=60.0,
+                       help="service: length of each phase, unloaded and loaded [s] (default 60)")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
     return parser
 
@@ -141,6 +144,17 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
+    if args.target == "service":
+        from server.bench_service import format_service_bench, run_service_bench
+
+        figures = run_service_bench(args.config, seconds=args.seconds)
+        if args.json:
+            json.dump(figures, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print(format_service_bench(figures))
+        return 0
+
     from server.bench_core import format_core_bench, run_core_bench
     from server.config import build
 

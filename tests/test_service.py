@@ -312,7 +312,7 @@ def test_experiment_runs_offline_with_progress_and_a_comparison(server: Server) 
     exp = server.get(f"/api/experiments/{exp_id}").json()
     assert exp["progress"] == 1.0 and set(exp["results"]) == {"ac", "arc"}
     # The same numbers as the CLI's batch on the same seed.
-    cfg, scenario, ctrls = build(server.config)
+    _, scenario, ctrls = build(server.config)
     arc = simulate(scenario, ctrls["arc"], 20, 3, record_trials=0).metrics.summary()
     assert exp["comparison"]["max_tracking_error_mm"]["arc"] == pytest.approx(arc["max_tracking_error_mm"])
     assert exp["comparison"]["estimates_in_bounds"]["arc"] is True
