@@ -12,22 +12,19 @@ import asyncio
 import contextlib
 import json
 import math
-import time
 from collections.abc import AsyncIterator, Iterator, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
-from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import ValidationError
 
 from arcsync_core.errors import ArcsyncError
-from server.auth import load_or_create_token, token_matches
-from server.config import ArcsyncConfig, build, load_config
-from server.experiments import ExperimentRunner
+from server.auth import token_matches
+from server.config import load_config
 from server.loop import (
     COMPUTE_COL,
     HIST_BIN_US,
@@ -38,134 +35,25 @@ from server.loop import (
     S_LATE,
     S_OVERRUNS,
     S_REALTIME,
-    LoopClient,
-    LoopError,
 )
-from server.machine import COL, TRACE_COLUMNS, MoveRequest
-from server.recorder import Recorder, state_of
-from server.storage import NotFound, Storage
-
-MAX_BODY_BYTES = 64 * 1024
-MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
-Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-PositivePerAxis = Annotated[list[Positive], Field(min_length=3, max_length=3)]
-PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
-ControllerName = Literal["pid", "ac", "arc"]
-TELEMETRY_FIELDS = ("desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
-                    "command_v", "estimates")
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class ErrorBody(BaseModel):
-    """Every 4xx/5xx answer: ``detail`` names the field, the value and the bound."""
-
-    detail: str
-    errors: list[dict[str, Any]] | None = None
-
-
-ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 503)
-}
-
-
-class MoveCreate(Strict):
-    targets_mm: PerAxis
-    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
-    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
-    max_velocity_mm_s: PositivePerAxis | None = None
-    max_acceleration_mm_s2: PositivePerAxis | None = None
-    max_jerk_mm_s3: PositivePerAxis | None = None
-
-
-class GainsPatch(Strict):
-    controller: ControllerName | None = None
-    gains: dict[str, PerAxis | PerAxisParam] = Field(min_length=1, max_length=16)
-
-
-class ControllerPut(Strict):
-    controller: ControllerName
-
-
-class TelemetrySubscribe(Strict):
-    rate_hz: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 10.0
-    fields: list[Literal["desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
-                         "command_v", "estimates"]] | None = None
-
-
-class ExperimentCreate(Strict):
-    controllers: Annotated[list[ControllerName], Field(min_length=1, max_length=3)] = ["pid", "ac", "arc"]
-    trials: Annotated[int, Field(ge=1, le=1000)] = 10
-    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
-
-
-class FaultInject(Strict):
-    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
-    axis: Annotated[int, Field(ge=0, le=2)] | None = None
-    jump_mm: Finite = 1.0
-
-
-class Service:
-    """Everything the routes share, created by the lifespan."""
-
-    def __init__(self, config_path: Path) -> None:
-        self.config_path = config_path
-        self.cfg: ArcsyncConfig = load_config(config_path)
-        _, scenario, controllers = build(config_path)
-        self.controllers_at_start = controllers
-        self.dt_s = scenario.sample_period_s
-        data_dir = Path(self.cfg.server.data_dir)
-        if not data_dir.is_absolute():
-            data_dir = config_path.parent / data_dir
-        self.data_dir = data_dir
-        self.token = load_or_create_token(data_dir)
-        self.storage = Storage(data_dir / "arcsync.sqlite3")
-        interrupted = self.storage.mark_interrupted()
-        self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
-        self.recorder = Recorder(self.loop, self.storage, self.dt_s)
-        self.experiments = ExperimentRunner(config_path, self.storage)
-        self.next_move_id = self._first_move_id()
-        self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
-                                                                                  "realtime": self.loop.realtime})
-        self.recorder.start()
-        self.started_at = time.time()
-
-    def _first_move_id(self) -> int:
-        runs = self.storage.list_runs(limit=1, kind="move")
-        return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
-
-    def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self.loop.call("disable")
-        self.recorder.stop()
-        self.loop.stop()
-        self.storage.close()
-
-    def call(self, op: str, **args: Any) -> dict[str, Any]:
-        """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
-        try:
-            answer = self.loop.call(op, **args)
-        except LoopError as exc:
-            raise HTTPException(503, str(exc)) from None
-        if not answer["ok"]:
-            raise HTTPException(int(answer.get("status", 409)), answer["error"])
-        result: dict[str, Any] = answer["result"]
-        return result
-
-    def audit(self, what: str, before: Any = None, after: Any = None) -> None:
-        self.storage.add_event("write", what, actor="api", before=before, after=after)
-
-    def latest(self) -> np.ndarray:
-        rows = self.loop.ring.latest(1)
-        if not len(rows):
-            raise HTTPException(503, "loop: no telemetry yet")
-        row: np.ndarray = rows[-1]
-        return row
+from server.machine import COL, TRACE_COLUMNS
+from server.recorder import state_of
+from server.schemas import (
+    ERRORS,
+    MAX_BODY_BYTES,
+    MAX_ID,
+    TELEMETRY_FIELDS,
+    ControllerName,
+    ControllerPut,
+    ExperimentCreate,
+    FaultInject,
+    GainsPatch,
+    Id,
+    MoveCreate,
+    TelemetrySubscribe,
+)
+from server.service import Service, ServiceError
+from server.storage import NotFound
 
 
 def get_service(request: Request) -> Service:
@@ -250,6 +138,10 @@ def create_app(config_path: Path | str) -> FastAPI:
         return JSONResponse({"detail": "; ".join(messages), "errors": json.loads(json.dumps(
             [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]))}, 422)
 
+    @app.exception_handler(ServiceError)
+    async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
+        return JSONResponse({"detail": exc.detail}, exc.status)
+
     @app.exception_handler(ArcsyncError)
     async def arcsync_error(request: Request, exc: ArcsyncError) -> JSONResponse:
         status = 404 if isinstance(exc, NotFound) else 422
@@ -287,10 +179,7 @@ def create_app(config_path: Path | str) -> FastAPI:
     # ---- machine commands -------------------------------------------------------------
     def command(name: str, op: str) -> None:
         def endpoint(svc: Svc) -> dict[str, Any]:
-            before = state_of(svc.latest())
-            result = svc.call(op)
-            svc.audit(name, {"state": before}, result)
-            return result
+            return svc.command(op)
 
         endpoint.__name__ = f"post_{op}"
         app.post(f"/api/{name}", dependencies=[Write], summary=f"{name} the machine")(endpoint)
@@ -307,25 +196,7 @@ def create_app(config_path: Path | str) -> FastAPI:
     # ---- moves ------------------------------------------------------------------------
     @app.post("/api/moves", status_code=202, dependencies=[Write])
     def post_move(body: MoveCreate, svc: Svc) -> dict[str, Any]:
-        if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
-            raise HTTPException(422, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2")
-        with svc.recorder.lock:
-            move_id = svc.next_move_id
-            svc.next_move_id += 1
-        request = MoveRequest(
-            move_id, tuple(body.targets_mm), body.profile, body.duration_s,  # type: ignore[arg-type]
-            _tuple(body.max_velocity_mm_s), _tuple(body.max_acceleration_mm_s2), _tuple(body.max_jerk_mm_s3),
-        )
-        record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
-        svc.recorder.register_move(record)
-        try:
-            result = svc.call("queue_move", request=request)
-        except HTTPException:
-            with svc.recorder.lock:
-                svc.recorder.moves.pop(move_id, None)
-            raise
-        svc.audit(f"queue move {move_id}", None, body.model_dump())
-        return {"id": move_id, "state": "queued", "position_in_queue": result["position_in_queue"]}
+        return svc.queue_move(body)
 
     @app.get("/api/moves")
     def list_moves(svc: Svc, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict[str, Any]]:
@@ -343,31 +214,20 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     @app.delete("/api/moves/{move_id}", dependencies=[Write])
     def cancel_move(move_id: Id, svc: Svc) -> dict[str, Any]:
-        result = svc.call("cancel_move", move_id=move_id)
-        with svc.recorder.lock:  # the loop has answered: no need to wait for its event
-            svc.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
-        svc.audit(f"cancel move {move_id}", None, result)
-        return result
+        return svc.cancel_move(move_id)
 
     # ---- gains, controller, estimates -------------------------------------------------
     @app.get("/api/gains")
     def get_gains(svc: Svc, controller: ControllerName | None = None) -> dict[str, Any]:
-        return svc.call("gains", kind=controller)
+        return svc.gains(controller)
 
     @app.patch("/api/gains", dependencies=[Write])
     def patch_gains(body: GainsPatch, svc: Svc) -> dict[str, Any]:
-        before = svc.call("gains", kind=body.controller)
-        kind = body.controller or before["controller"]
-        result = svc.call("set_gains", kind=kind, values=body.gains)
-        svc.audit(f"gains of {kind}", {k: before["gains"].get(k) for k in body.gains},
-                  {k: result["gains"].get(k) for k in body.gains})
-        return result
+        return svc.patch_gains(body)
 
     @app.put("/api/controller", dependencies=[Write])
     def put_controller(body: ControllerPut, svc: Svc) -> dict[str, Any]:
-        result = svc.call("set_controller", kind=body.controller)
-        svc.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]})
-        return result
+        return svc.set_controller(body.controller)
 
     @app.get("/api/estimates")
     def get_estimates(svc: Svc) -> dict[str, Any]:
@@ -511,10 +371,6 @@ def create_app(config_path: Path | str) -> FastAPI:
             return result
 
     return app
-
-
-def _tuple(values: list[float] | None) -> tuple[float, float, float] | None:
-    return None if values is None else (values[0], values[1], values[2])
 
 
 def _sample(row: np.ndarray, fields: Sequence[str] | None) -> dict[str, Any]:

@@ -1,0 +1,77 @@
+"""Request and response bodies of the REST API, validated at the edge (pydantic).
+
+Per-axis values are lists of exactly three finite numbers; unknown fields are refused.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import Path as PathParam
+from pydantic import BaseModel, ConfigDict, Field
+
+MAX_BODY_BYTES = 64 * 1024
+MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
+Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+PositivePerAxis = Annotated[list[Positive], Field(min_length=3, max_length=3)]
+PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
+ControllerName = Literal["pid", "ac", "arc"]
+TELEMETRY_FIELDS = ("desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
+                    "command_v", "estimates")
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ErrorBody(BaseModel):
+    """Every 4xx/5xx answer: ``detail`` names the field, the value and the bound."""
+
+    detail: str
+    errors: list[dict[str, Any]] | None = None
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 503)
+}
+
+
+class MoveCreate(Strict):
+    targets_mm: PerAxis
+    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
+    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
+    max_velocity_mm_s: PositivePerAxis | None = None
+    max_acceleration_mm_s2: PositivePerAxis | None = None
+    max_jerk_mm_s3: PositivePerAxis | None = None
+
+
+class GainsPatch(Strict):
+    controller: ControllerName | None = None
+    gains: dict[str, PerAxis | PerAxisParam] = Field(min_length=1, max_length=16)
+
+
+class ControllerPut(Strict):
+    controller: ControllerName
+
+
+class TelemetrySubscribe(Strict):
+    rate_hz: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 10.0
+    fields: list[Literal["desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
+                         "command_v", "estimates"]] | None = None
+
+
+class ExperimentCreate(Strict):
+    controllers: Annotated[list[ControllerName], Field(min_length=1, max_length=3)] = ["pid", "ac", "arc"]
+    trials: Annotated[int, Field(ge=1, le=1000)] = 10
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+class FaultInject(Strict):
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+    axis: Annotated[int, Field(ge=0, le=2)] | None = None
+    jump_mm: Finite = 1.0
+
+

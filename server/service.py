@@ -1,0 +1,152 @@
+"""The service layer: every action on the machine, shared by REST and the operator console.
+
+Each write validates, goes through the loop (which applies it at a cycle boundary), and is
+written to the audit log with who asked (``api`` or ``console``), before and after.  Refusals
+raise :class:`ServiceError` carrying the HTTP status and a message naming field, value and bound.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arcsync_core.errors import ArcsyncError
+from server.auth import load_or_create_token
+from server.config import ArcsyncConfig, build, load_config
+from server.experiments import ExperimentRunner
+from server.loop import LoopClient, LoopError
+from server.machine import MoveRequest
+from server.recorder import Recorder, state_of
+from server.schemas import GainsPatch, MoveCreate
+from server.storage import Storage
+
+
+class ServiceError(ArcsyncError):
+    """A refused request: ``status`` is the HTTP status, the message says why."""
+
+    def __init__(self, status: int, detail: str) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+
+
+class Service:
+    """Everything the routes share, created by the lifespan."""
+
+    def __init__(self, config_path: Path) -> None:
+        self.config_path = config_path
+        self.cfg: ArcsyncConfig = load_config(config_path)
+        _, scenario, controllers = build(config_path)
+        self.controllers_at_start = controllers
+        self.dt_s = scenario.sample_period_s
+        data_dir = Path(self.cfg.server.data_dir)
+        if not data_dir.is_absolute():
+            data_dir = config_path.parent / data_dir
+        self.data_dir = data_dir
+        self.token = load_or_create_token(data_dir)
+        self.storage = Storage(data_dir / "arcsync.sqlite3")
+        interrupted = self.storage.mark_interrupted()
+        self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
+        self.recorder = Recorder(self.loop, self.storage, self.dt_s)
+        self.experiments = ExperimentRunner(config_path, self.storage)
+        self.next_move_id = self._first_move_id()
+        self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
+                                                                                  "realtime": self.loop.realtime})
+        self.recorder.start()
+        self.started_at = time.time()
+
+    def _first_move_id(self) -> int:
+        runs = self.storage.list_runs(limit=1, kind="move")
+        return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.loop.call("disable")
+        self.recorder.stop()
+        self.loop.stop()
+        self.storage.close()
+
+    def call(self, op: str, **args: Any) -> dict[str, Any]:
+        """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
+        try:
+            answer = self.loop.call(op, **args)
+        except LoopError as exc:
+            raise ServiceError(503, str(exc)) from None
+        if not answer["ok"]:
+            raise ServiceError(int(answer.get("status", 409)), answer["error"])
+        result: dict[str, Any] = answer["result"]
+        return result
+
+    def audit(self, what: str, before: Any = None, after: Any = None, actor: str = "api") -> None:
+        self.storage.add_event("write", what, actor=actor, before=before, after=after)
+
+    # ---- the writes, shared by REST and the console ------------------------------------
+    def command(self, op: str, actor: str = "api") -> dict[str, Any]:
+        """enable, disable, estop, reset or stop."""
+        before = state_of(self.latest())
+        result = self.call(op)
+        self.audit(op, {"state": before}, result, actor)
+        if op == "reset":
+            self.recorder.clear_fault()
+        return result
+
+    def queue_move(self, body: MoveCreate, actor: str = "api") -> dict[str, Any]:
+        if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
+            raise ServiceError(422, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2")
+        with self.recorder.lock:
+            move_id = self.next_move_id
+            self.next_move_id += 1
+        request = MoveRequest(
+            move_id, tuple(body.targets_mm), body.profile, body.duration_s,  # type: ignore[arg-type]
+            _tuple(body.max_velocity_mm_s), _tuple(body.max_acceleration_mm_s2), _tuple(body.max_jerk_mm_s3),
+        )
+        record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
+        self.recorder.register_move(record)
+        try:
+            result = self.call("queue_move", request=request)
+        except ServiceError:
+            with self.recorder.lock:
+                self.recorder.moves.pop(move_id, None)
+            raise
+        self.audit(f"queue move {move_id}", None, body.model_dump(), actor)
+        return {"id": move_id, "state": "queued", "position_in_queue": result["position_in_queue"]}
+
+    def cancel_move(self, move_id: int, actor: str = "api") -> dict[str, Any]:
+        result = self.call("cancel_move", move_id=move_id)
+        with self.recorder.lock:  # the loop has answered: no need to wait for its event
+            self.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
+        self.audit(f"cancel move {move_id}", None, result, actor)
+        return result
+
+    def gains(self, controller: str | None = None) -> dict[str, Any]:
+        return self.call("gains", kind=controller)
+
+    def patch_gains(self, body: GainsPatch, actor: str = "api") -> dict[str, Any]:
+        before = self.call("gains", kind=body.controller)
+        kind = body.controller or before["controller"]
+        result = self.call("set_gains", kind=kind, values=body.gains)
+        self.audit(f"gains of {kind}", {k: before["gains"].get(k) for k in body.gains},
+                   {k: result["gains"].get(k) for k in body.gains}, actor)
+        return result
+
+    def set_controller(self, kind: str, actor: str = "api") -> dict[str, Any]:
+        result = self.call("set_controller", kind=kind)
+        self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
+        return result
+
+    def latest(self) -> np.ndarray:
+        rows = self.loop.ring.latest(1)
+        if not len(rows):
+            raise ServiceError(503, "loop: no telemetry yet")
+        row: np.ndarray = rows[-1]
+        return row
+
+
+
+
+def _tuple(values: list[float] | None) -> tuple[float, float, float] | None:
+    return None if values is None else (values[0], values[1], values[2])
