@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Set up, then run every check: ruff, mypy, and the whole pytest suite.
+# Set up (the venv, and chromium for the browser tests), then run every check: ruff, mypy, and the whole pytest suite.
 # pytest's exit 5 (no tests collected) is a failure like any other non-zero exit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+bash scripts/ensure-chromium.sh
 echo "== ruff"
 .venv/bin/ruff check .
 echo "== mypy"

@@ -47,6 +47,20 @@ def _bounded_int(name: str, low: int, high: int) -> Callable[[str], int]:
     return parse
 
 
+def _bounded_float(name: str, low: float, high: float) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
+        # NaN fails every comparison, so the range check alone refuses it (and inf is out of range).
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{name}: {value} must be in [{low:g}, {high:g}]")
+        return value
+
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="arcsync", description="Synchronised multi-axis motion with ARC.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -72,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="what to measure: core (simulator, controller step) or service (the running server)")
     bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
     bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=1000)
-    bench.add_argument("--seconds", type=float, default=60.0,
+    bench.add_argument("--seconds", type=_bounded_float("--seconds", 1.0, 3600.0), default=60.0,
                        help="service: length of each phase, unloaded and loaded [s] (default 60)")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
     return parser

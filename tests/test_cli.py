@@ -69,3 +69,14 @@ def test_bad_config_exits_2_naming_the_path(tmp_path: Path) -> None:
     out = arcsync("simulate", "--config", str(bad), "--trials", "1")
     assert out.returncode == 2
     assert "sample_period_s: -1" in out.stderr and "greater than 0" in out.stderr
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [("nan", "--seconds: nan must be in [1, 3600]"), ("inf", "--seconds: inf must be in"),
+     ("0", "--seconds: 0.0 must be in"), ("soon", "--seconds: 'soon' is not a number")],
+)
+def test_bench_seconds_is_refused_before_any_server_starts(value: str, message: str) -> None:
+    out = arcsync("bench", "service", "--seconds", value)
+    assert out.returncode == 2
+    assert message in out.stderr

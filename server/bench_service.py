@@ -1,0 +1,715 @@
+"""The service benchmark: the real ``arcsync serve`` process, unloaded and then under API load.
+
+One server is started (``python -m server.cli serve`` on a copy of the config in a temporary
+directory, so its database lands there and never in the repository), the machine is enabled,
+and two phases of ``seconds`` each run back to back in that same server:
+
+1. **unloaded** — a 30 mm move is queued every 1.5 s, alternating targets 30 mm and 0 mm, so the
+   loop is moving the whole time; ``GET /api/state`` is polled at 20 Hz for a latency baseline.
+2. **loaded** — the same moves, plus a paced client making ``rate_rps`` requests per second spread
+   round-robin over ``GET /api/state``, ``/api/telemetry?seconds=1``, ``/api/moves``,
+   ``/api/runs``, ``/api/events`` and ``/metrics``, and ``ws_clients`` WebSocket clients
+   subscribed to the telemetry stream at ``ws_rate_hz`` and reading continuously.
+
+The loop figures come from the loop's whole history, not the 5 s window of ``/api/state``: the
+Prometheus histogram ``arcsync_loop_period_seconds`` (cumulative counts, 50 µs buckets) is read at
+each phase boundary and the difference is that phase's period histogram.  From it:
+
+- p99 of |period − 1 ms| as an **upper bound** at bucket resolution (each bucket counts at its
+  edge farthest from 1 ms, so a period in 950-1050 µs counts as 50 µs off);
+- the share of periods above 1.5 ms (buckets whose lower edge is ≥ 1.5 ms, over all);
+- the ``arcsync_loop_late_periods_total`` difference (the loop's own count of the same thing).
+
+Because the histogram has no compute column and only 50 µs resolution, ``/api/state`` is also
+sampled once a second and the maximum of its ``loop.p99_jitter_us`` and ``loop.p99_compute_us``
+(each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
+
+Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
+compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
+client, from sending the request to having read the whole response, so they include the
+client's own scheduling delay; on a shared machine that makes them an upper bound too.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import os
+import re
+import secrets
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from websockets.asyncio.client import connect as ws_connect
+from websockets.exceptions import WebSocketException
+
+from arcsync_core.errors import ArcsyncError, ParameterError
+from server.config import load_config
+
+TARGET_JITTER_US = 50.0
+"""p99 of |period − sample period| may be at most this [µs] (5 % of 1 ms)."""
+TARGET_LATE_SHARE = 0.001
+"""At most this share of periods may exceed 1.5 sample periods (0.1 %)."""
+TARGET_COMPUTE_US = 100.0
+"""p99 of one cycle's compute time may be at most this [µs] (10 % of 1 ms)."""
+TARGET_STATE_P99_MS = 10.0
+"""p99 latency of ``GET /api/state`` may be at most this [ms]."""
+
+LATE_FACTOR = 1.5
+"""A period longer than this many sample periods is late (the loop's own definition)."""
+STATE_WINDOW_S = 5.0
+"""``/api/state``'s loop figures cover the last this many seconds of ring rows [s]."""
+MOVE_EVERY_S = 1.5
+"""A move is queued every this many seconds [s]; each takes 1 s, so the loop is nearly always moving."""
+MOVE_TARGETS_MM = (30.0, 0.0)
+"""The moves alternate between these targets [mm] on every axis (the machine starts at 0 mm)."""
+MOVE_DURATION_S = 1.0
+"""Duration of each cycloidal move [s]."""
+BASELINE_POLL_HZ = 20.0
+"""Rate of the unloaded phase's ``GET /api/state`` poll [Hz]."""
+SAMPLE_EVERY_S = 1.0
+"""``/api/state``'s loop figures are sampled this often [s]."""
+LOAD_PATHS = ("/api/state", "/api/telemetry?seconds=1", "/api/moves", "/api/runs", "/api/events", "/metrics")
+"""The load client's requests, issued round-robin."""
+WS_FIELDS = ("measured_mm", "tracking_error_mm")
+"""The telemetry fields the WebSocket clients subscribe to."""
+MAX_IN_FLIGHT = 64
+"""The load client never has more requests than this open; a request due beyond it is dropped (counted)."""
+STARTUP_TIMEOUT_S = 60.0
+"""How long the server may take to answer ``/healthz`` [s] (the loop process builds its machine first)."""
+REQUEST_TIMEOUT_S = 10.0
+"""Timeout of any one HTTP request [s]."""
+STOP_TIMEOUT_S = 15.0
+"""How long the server may take to shut down after SIGTERM before it is killed [s]."""
+
+_BUCKET = re.compile(r'^arcsync_loop_period_seconds_bucket\{le="([^"]+)"\}\s+(\S+)$', re.MULTILINE)
+
+
+class ServiceBenchError(ArcsyncError):
+    """The server under test did not start or did not answer as a benchmark needs."""
+
+
+# ---- the histogram ----------------------------------------------------------------------
+
+
+def parse_period_histogram(metrics_text: str) -> tuple[list[float], list[int]]:
+    """The period histogram in Prometheus text: (upper edges [s], cumulative counts), sorted by edge.
+
+    The last edge is ``inf`` (the ``+Inf`` bucket).  Raises :class:`ServiceBenchError` if the text
+    has no such histogram.
+    """
+    pairs = sorted((float(le.replace("+Inf", "inf")), int(float(n))) for le, n in _BUCKET.findall(metrics_text))
+    if not pairs:
+        raise ServiceBenchError("metrics: no arcsync_loop_period_seconds histogram in /metrics")
+    return [le for le, _ in pairs], [n for _, n in pairs]
+
+
+def parse_counter(metrics_text: str, name: str) -> int:
+    """The value of one unlabelled counter in Prometheus text."""
+    match = re.search(rf"^{re.escape(name)}\s+(\S+)$", metrics_text, re.MULTILINE)
+    if match is None:
+        raise ServiceBenchError(f"metrics: no {name} in /metrics")
+    return int(float(match.group(1)))
+
+
+def histogram_figures(edges_s: list[float], counts: list[int], period_s: float) -> dict[str, float]:
+    """Figures of one phase's period histogram (per-bucket counts, not cumulative).
+
+    ``edges_s`` are the buckets' upper edges [s] (the first bucket starts at 0, the last may end at
+    ``inf``).  Returns ``periods`` (the count), ``p99_abs_dev_us_bound`` — the smallest d [µs]
+    such that at least 99 % of the periods lie in buckets wholly within ±d of ``period_s``, an
+    upper bound of the true p99 of |period − period_s| (``inf`` if it falls in the open last
+    bucket, ``nan`` if there are no periods) — and ``late`` / ``late_share``, the periods in
+    buckets whose lower edge is at least 1.5 × ``period_s`` (count, share of all).
+    """
+    total = int(sum(counts))
+    lows = [0.0, *edges_s[:-1]]
+    # Each bucket at its edge farthest from the period: every period in it is at most that far off.
+    # Rounded to 1 ns: the edges are printed in seconds with 6 decimals, and without rounding a
+    # bucket 950-1000 µs would come out 50.00000000000004 µs off and fail a 50 µs target.
+    worst_us = [round(max(abs(lo - period_s), abs(hi - period_s)) * 1e6, 3)
+                for lo, hi in zip(lows, edges_s, strict=True)]
+    late = int(sum(n for lo, n in zip(lows, counts, strict=True) if lo >= LATE_FACTOR * period_s - 1e-12))
+    bound = math.nan
+    if total > 0:
+        covered = 0
+        for dev, n in sorted(zip(worst_us, counts, strict=True)):
+            covered += n
+            if covered >= 0.99 * total:
+                bound = dev
+                break
+    return {
+        "periods": float(total),
+        "p99_abs_dev_us_bound": bound,
+        "late": float(late),
+        "late_share": late / total if total else math.nan,
+    }
+
+
+def _percentile_ms(latencies_s: list[float], q: float) -> float:
+    """The q-th percentile of latencies given in seconds, in ms (``nan`` if there are none)."""
+    return float(np.percentile(latencies_s, q)) * 1e3 if latencies_s else math.nan
+
+
+# ---- the server -------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    # Bound and released at once: another process could take it meanwhile, but on a benchmark
+    # machine that race is far less likely than a clash on a fixed port.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _log_tail(path: Path, n_chars: int = 2000) -> str:
+    try:
+        return path.read_text(encoding="utf-8", errors="replace")[-n_chars:]
+    except OSError:
+        return "(no log)"
+
+
+def _start_server(config: Path, workdir: Path, token: str) -> tuple[subprocess.Popen[bytes], str, Path]:
+    """Start ``arcsync serve`` on a copy of ``config`` in ``workdir``; (process, base URL, log file)."""
+    copy = workdir / config.name
+    shutil.copyfile(config, copy)
+    port = _free_port()
+    log_path = workdir / "server.log"
+    env = dict(os.environ, ARCSYNC_TOKEN=token)
+    root = Path(__file__).resolve().parents[1]
+    with log_path.open("wb") as log:
+        # The log file, not a pipe: nobody reads the server's output while it runs, and a full
+        # pipe would block uvicorn's logging and so its request handling.
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "serve", "--config", str(copy), "--host", "127.0.0.1",
+             "--port", str(port)],
+            cwd=root, env=env, stdout=log, stderr=subprocess.STDOUT,
+        )
+    return proc, f"http://127.0.0.1:{port}", log_path
+
+
+def _wait_healthy(proc: subprocess.Popen[bytes], base: str, log_path: Path) -> None:
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    with httpx.Client(base_url=base, timeout=2.0) as client:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise ServiceBenchError(f"server: exited with {proc.returncode} at start-up:\n{_log_tail(log_path)}")
+            with contextlib.suppress(httpx.HTTPError):
+                if client.get("/healthz").json().get("ok"):
+                    return
+            time.sleep(0.2)
+    raise ServiceBenchError(f"server: no healthy /healthz within {STARTUP_TIMEOUT_S:g} s:\n{_log_tail(log_path)}")
+
+
+def _stop_server(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is not None:
+        return
+    proc.terminate()  # uvicorn shuts down gracefully on SIGTERM: the lifespan disables and stops the loop
+    try:
+        proc.wait(STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5.0)
+
+
+# ---- the clients ------------------------------------------------------------------------
+
+
+@dataclass
+class _Snapshot:
+    """The loop's counters at one instant: the period histogram and the loop block of /api/state."""
+
+    t: float
+    client_cpu_s: float
+    server_cpu_s: float
+    loop_cpu_s: float
+    edges_s: list[float]
+    cumulative: list[int]
+    cycles: int
+    late: int
+    loop: dict[str, Any]
+
+
+@dataclass
+class _PhaseLog:
+    """What the clients saw during one phase."""
+
+    latencies_s: dict[str, list[float]] = field(default_factory=dict)
+    samples: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
+    requests: dict[str, int] = field(default_factory=dict)
+    failed: int = 0
+    dropped: int = 0
+    ws_messages: list[int] = field(default_factory=list)
+    ws_errors: int = 0
+    moves_queued: int = 0
+    moves_refused: int = 0
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU time [s] (user + system) a process has used so far, from ``/proc``; ``nan`` where there is none."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text(encoding="ascii").rsplit(")", 1)[1].split()
+        # After the command name: state is field 3, utime and stime are fields 14 and 15 (proc(5)).
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def child_pids(pid: int) -> list[int]:
+    """The processes whose parent is ``pid``, from ``/proc`` (empty where there is none)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text(encoding="ascii").rsplit(")", 1)[1].split()
+        except (OSError, IndexError, UnicodeDecodeError):
+            continue  # gone meanwhile, or not readable
+        if len(fields) > 1 and fields[1] == str(pid):
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _host_load() -> list[float]:
+    """The 1, 5 and 15 min load averages (runnable processes), or nan where there are none."""
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return [math.nan] * 3
+
+
+_Phase = tuple[_Snapshot, _Snapshot]
+"""A phase's snapshots at its start and its end."""
+
+
+async def _snapshot(client: httpx.AsyncClient, server_pid: int, loop_pids: list[int]) -> _Snapshot:
+    metrics, state = await asyncio.gather(client.get("/metrics"), client.get("/api/state"))
+    metrics.raise_for_status()
+    state.raise_for_status()
+    edges, cumulative = parse_period_histogram(metrics.text)
+    loop_cpu_s = sum(process_cpu_s(p) for p in loop_pids) if loop_pids else math.nan
+    return _Snapshot(time.perf_counter(), time.process_time(), process_cpu_s(server_pid), loop_cpu_s, edges, cumulative,
+                     parse_counter(metrics.text, "arcsync_loop_cycles_total"),
+                     parse_counter(metrics.text, "arcsync_loop_late_periods_total"), dict(state.json()["loop"]))
+
+
+async def _paced(rate_hz: float, stop: asyncio.Event, action: Callable[[int], Awaitable[None]]) -> None:
+    """Call ``action(k)`` at ``rate_hz`` on an absolute schedule until ``stop`` is set.
+
+    The schedule does not slip when an action is slow: the next one starts at its own time (or at
+    once, if that is past), so the rate holds as long as the actions keep up.
+    """
+    t0 = time.perf_counter()
+    k = 0
+    while not stop.is_set():
+        delay = t0 + k / rate_hz - time.perf_counter()
+        if delay > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), delay)
+            if stop.is_set():
+                return
+        await action(k)
+        k += 1
+
+
+async def _mover(client: httpx.AsyncClient, headers: dict[str, str], stop: asyncio.Event,
+                 logs: Callable[[], _PhaseLog]) -> None:
+    """Queue a move every 1.5 s, alternating 30 mm and 0 mm, into whichever phase is current."""
+
+    async def queue(k: int) -> None:
+        target = MOVE_TARGETS_MM[k % len(MOVE_TARGETS_MM)]
+        body = {"targets_mm": [target] * 3, "profile": "cycloidal", "duration_s": MOVE_DURATION_S}
+        try:
+            r = await client.post("/api/moves", json=body, headers=headers)
+        except httpx.HTTPError:
+            logs().moves_refused += 1
+            return
+        if r.status_code == 202:
+            logs().moves_queued += 1
+        else:
+            logs().moves_refused += 1
+
+    await _paced(1.0 / MOVE_EVERY_S, stop, queue)
+
+
+async def _sampler(client: httpx.AsyncClient, stop: asyncio.Event, log: _PhaseLog) -> None:
+    """Record /api/state's loop block once a second, with the time it was taken."""
+
+    async def sample(_k: int) -> None:
+        with contextlib.suppress(httpx.HTTPError, KeyError, ValueError):
+            r = await client.get("/api/state")
+            if r.status_code == 200:
+                log.samples.append((time.perf_counter(), dict(r.json()["loop"])))
+
+    await _paced(1.0 / SAMPLE_EVERY_S, stop, sample)
+
+
+async def _timed_get(client: httpx.AsyncClient, path: str, log: _PhaseLog) -> None:
+    """One GET, counted and (when it succeeds) timed per path: send to whole response read [s]."""
+    t0 = time.perf_counter()
+    try:
+        r = await client.get(path)  # not streamed: the body has been read when this returns
+    except httpx.HTTPError:
+        log.failed += 1
+        return
+    elapsed = time.perf_counter() - t0
+    if r.status_code != 200:
+        log.failed += 1
+        return
+    log.requests[path] = log.requests.get(path, 0) + 1
+    log.latencies_s.setdefault(path, []).append(elapsed)
+
+
+async def _baseline_poll(client: httpx.AsyncClient, stop: asyncio.Event, log: _PhaseLog) -> None:
+    """Poll /api/state at 20 Hz, one request at a time (the unloaded latency baseline)."""
+
+    async def poll(_k: int) -> None:
+        await _timed_get(client, "/api/state", log)
+
+    await _paced(BASELINE_POLL_HZ, stop, poll)
+
+
+async def _load(client: httpx.AsyncClient, rate_rps: float, stop: asyncio.Event, log: _PhaseLog,
+                in_flight: set[asyncio.Task[None]]) -> None:
+    """Launch ``rate_rps`` GETs per second round-robin over LOAD_PATHS without waiting for them.
+
+    Open loop on purpose: a slow server does not slow the offered load (as it would if each
+    request waited for the last), up to MAX_IN_FLIGHT open requests; beyond that a request is
+    dropped and counted, so the achieved rate shows the shortfall.
+    """
+
+    async def launch(k: int) -> None:
+        if len(in_flight) >= MAX_IN_FLIGHT:
+            log.dropped += 1
+            return
+        task = asyncio.create_task(_timed_get(client, LOAD_PATHS[k % len(LOAD_PATHS)], log))
+        in_flight.add(task)
+        task.add_done_callback(in_flight.discard)
+
+    await _paced(rate_rps, stop, launch)
+
+
+async def _ws_reader(url: str, rate_hz: float, index: int, log: _PhaseLog, counting: asyncio.Event) -> None:
+    """Subscribe to the telemetry WebSocket at ``rate_hz`` and read every message until cancelled.
+
+    Only samples (messages with a ``tick``) received while ``counting`` is set are counted, so
+    the connection and subscription handshake fall outside the measured phase.
+    """
+    try:
+        async with ws_connect(url, max_size=1 << 20, open_timeout=REQUEST_TIMEOUT_S) as ws:
+            await ws.send(json.dumps({"rate_hz": rate_hz, "fields": list(WS_FIELDS)}))
+            async for message in ws:
+                if counting.is_set() and "tick" in json.loads(message):
+                    log.ws_messages[index] += 1
+    except (OSError, WebSocketException, TimeoutError, ValueError):
+        log.ws_errors += 1
+
+
+async def _drain(tasks: set[asyncio.Task[None]], timeout_s: float) -> None:
+    """Let the open requests finish (they were launched in the phase), cancelling any that do not in time."""
+    if tasks:
+        _done, pending = await asyncio.wait(set(tasks), timeout=timeout_s)
+        for task in pending:
+            task.cancel()
+        await asyncio.gather(*pending, return_exceptions=True)
+
+
+async def _cancel(*tasks: asyncio.Task[None]) -> None:
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+
+
+async def _bench(base: str, server_pid: int, loop_pids: list[int], token: str, seconds: float, rate_rps: float,
+                 ws_clients: int, ws_rate_hz: float) -> tuple[_Phase, _Phase, _PhaseLog, _PhaseLog]:
+    """Enable the machine, run both phases; each phase's (start, end) snapshots, then the two logs."""
+    headers = {"Authorization": f"Bearer {token}"}
+    limits = httpx.Limits(max_connections=MAX_IN_FLIGHT + 8, max_keepalive_connections=MAX_IN_FLIGHT + 8)
+    unloaded, loaded = _PhaseLog(), _PhaseLog()
+    current = [unloaded]
+    async with httpx.AsyncClient(base_url=base, timeout=REQUEST_TIMEOUT_S, limits=limits) as client:
+        r = await client.post("/api/enable", headers=headers)
+        if r.status_code != 200:
+            raise ServiceBenchError(f"enable: {r.status_code} {r.text}")
+        move_stop = asyncio.Event()
+        mover = asyncio.create_task(_mover(client, headers, move_stop, lambda: current[0]))
+        try:
+            # Phase 1: moves, the 20 Hz baseline poll and the 1 Hz sampler.
+            start1 = await _snapshot(client, server_pid, loop_pids)
+            stop = asyncio.Event()
+            tasks = [asyncio.create_task(_baseline_poll(client, stop, unloaded)),
+                     asyncio.create_task(_sampler(client, stop, unloaded))]
+            await asyncio.sleep(seconds)
+            stop.set()
+            end1 = await _snapshot(client, server_pid, loop_pids)
+            await asyncio.gather(*tasks)
+            current[0] = loaded
+
+            # Phase 2: the same moves, the sampler, the paced load client and the WebSocket clients.
+            stop = asyncio.Event()
+            counting = asyncio.Event()
+            in_flight: set[asyncio.Task[None]] = set()
+            loaded.ws_messages = [0] * ws_clients
+            ws_url = base.replace("http://", "ws://", 1) + "/api/telemetry/ws"
+            readers = [asyncio.create_task(_ws_reader(ws_url, ws_rate_hz, i, loaded, counting))
+                       for i in range(ws_clients)]
+            # A short pause so that the WebSocket connections, opened just above, are up (and
+            # subscribed) when the phase starts, rather than handshaking inside it.
+            await asyncio.sleep(0.2)
+            start2 = await _snapshot(client, server_pid, loop_pids)
+            counting.set()
+            tasks = [asyncio.create_task(_sampler(client, stop, loaded)),
+                     asyncio.create_task(_load(client, rate_rps, stop, loaded, in_flight))]
+            await asyncio.sleep(seconds)
+            stop.set()
+            counting.clear()
+            end2 = await _snapshot(client, server_pid, loop_pids)
+            await asyncio.gather(*tasks)
+            await _drain(in_flight, REQUEST_TIMEOUT_S)
+            await _cancel(*readers)
+        finally:
+            move_stop.set()
+            await _cancel(mover)
+            with contextlib.suppress(httpx.HTTPError):
+                await client.post("/api/disable", headers=headers)
+    return (start1, end1), (start2, end2), unloaded, loaded
+
+
+# ---- the figures ------------------------------------------------------------------------
+
+
+def _phase_figures(a: _Snapshot, b: _Snapshot, log: _PhaseLog, period_s: float, *,
+                   rate_rps: float | None, ws_rate_hz: float | None) -> dict[str, Any]:
+    """The figures of one phase, from its boundary snapshots ``a``, ``b`` and what the clients saw."""
+    if a.edges_s != b.edges_s:
+        raise ServiceBenchError("metrics: the period histogram's buckets changed during the run")
+    cumulative = np.asarray(b.cumulative, dtype=np.int64) - np.asarray(a.cumulative, dtype=np.int64)
+    per_bucket = [int(n) for n in np.diff(cumulative, prepend=0)]
+    hist = histogram_figures(a.edges_s, per_bucket, period_s)
+    duration_s = b.t - a.t
+    # Samples whose 5 s window lies wholly inside the phase, when the phase is long enough to
+    # have any; otherwise every sample (its window then reaches back into what came before).
+    clean = [loop for t, loop in log.samples if t - a.t >= STATE_WINDOW_S]
+    used = clean or [loop for _, loop in log.samples]
+    completed = sum(log.requests.values())
+    state = log.latencies_s.get("/api/state", [])
+    ws = log.ws_messages
+    return {
+        "duration_s": duration_s,
+        "cycles": b.cycles - a.cycles,
+        "loop_rate_hz": (b.cycles - a.cycles) / duration_s,
+        "histogram_periods": int(hist["periods"]),
+        "p99_abs_period_dev_us_bound": hist["p99_abs_dev_us_bound"],
+        "periods_over_1_5ms": int(hist["late"]),
+        "share_over_1_5ms": hist["late_share"],
+        "late_periods": b.late - a.late,
+        "overruns": int(b.loop.get("overruns", 0)) - int(a.loop.get("overruns", 0)),
+        "sampled_p99_jitter_us_max": max((float(s["p99_jitter_us"]) for s in used), default=math.nan),
+        "sampled_p99_compute_us_max": max((float(s["p99_compute_us"]) for s in used), default=math.nan),
+        "state_samples": len(used),
+        "state_samples_window_inside_phase": bool(clean),
+        "state_requests": len(state),
+        "state_p50_ms": _percentile_ms(state, 50.0),
+        "state_p99_ms": _percentile_ms(state, 99.0),
+        "state_max_ms": max(state) * 1e3 if state else math.nan,
+        "latency_ms": {path: {"n": len(lat), "p50": _percentile_ms(lat, 50.0), "p99": _percentile_ms(lat, 99.0)}
+                       for path, lat in sorted(log.latencies_s.items())},
+        "requests": dict(log.requests),
+        "requests_completed": completed,
+        "requests_failed": log.failed,
+        "requests_dropped": log.dropped,
+        "target_rps": rate_rps,
+        "achieved_rps": completed / duration_s,
+        "ws_clients": len(ws),
+        "ws_target_hz": ws_rate_hz,
+        "ws_messages": int(sum(ws)),
+        "ws_messages_per_s_per_client": [n / duration_s for n in ws],
+        "ws_errors": log.ws_errors,
+        "moves_queued": log.moves_queued,
+        "moves_refused": log.moves_refused,
+        # Shares of one core: the bench client (this process, all threads), the server's API
+        # process (uvicorn and its threads) and its loop process (which spins out each period's end).
+        "client_cpu_share": (b.client_cpu_s - a.client_cpu_s) / duration_s,
+        "server_api_cpu_share": (b.server_cpu_s - a.server_cpu_s) / duration_s,
+        "loop_cpu_share": (b.loop_cpu_s - a.loop_cpu_s) / duration_s,
+    }
+
+
+def _verdicts(phase: dict[str, Any]) -> dict[str, bool]:
+    """Whether each target was met in one phase (a ``nan`` figure fails, as nothing was shown)."""
+    return {
+        "p99_abs_period_dev_us_bound": phase["p99_abs_period_dev_us_bound"] <= TARGET_JITTER_US,
+        "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
+        "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
+        "sampled_p99_compute_us_max": phase["sampled_p99_compute_us_max"] <= TARGET_COMPUTE_US,
+        "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
+    }
+
+
+def run_service_bench(
+    config: Path,
+    *,
+    seconds: float = 60.0,
+    rate_rps: float = 200.0,
+    ws_clients: int = 2,
+    ws_rate_hz: float = 50.0,
+) -> dict[str, Any]:
+    """Start the server on ``config``, run the unloaded and the loaded phase, stop it; the figures.
+
+    ``seconds`` is each phase's length [s], ``rate_rps`` the load client's offered rate
+    [requests/s], ``ws_clients`` the WebSocket clients and ``ws_rate_hz`` their subscribed rate
+    [Hz].  Returns ``{"config", "seconds", "rate_rps", "ws_clients", "ws_rate_hz",
+    "sample_period_us", "realtime", "targets", "phases": {"unloaded": ..., "loaded": ...},
+    "verdicts": {...}}`` with the per-phase figures of :func:`_phase_figures` (units in the key
+    names: ``_us``, ``_ms``, ``_s``, ``_hz``, ``_rps``).  The server is always stopped, and its
+    temporary directory removed, whatever happens.
+    """
+    for name, value in (("seconds", seconds), ("rate_rps", rate_rps), ("ws_rate_hz", ws_rate_hz)):
+        if not (math.isfinite(value) and value > 0):
+            raise ParameterError(f"{name}: {value} must be a finite number > 0")
+    if not 1.0 <= ws_rate_hz <= 100.0:
+        raise ParameterError(f"ws_rate_hz: {ws_rate_hz} must be in [1, 100] (the server's subscription bound)")
+    if ws_clients < 0:
+        raise ParameterError(f"ws_clients: {ws_clients} must be >= 0")
+    config = Path(config).resolve()
+    period_s = load_config(config).sample_period_s  # also refuses a bad config before anything starts
+    token = secrets.token_urlsafe(24)
+    with tempfile.TemporaryDirectory(prefix="arcsync-bench-") as tmp:
+        proc, base, log_path = _start_server(config, Path(tmp), token)
+        try:
+            _wait_healthy(proc, base, log_path)
+            # The loop process is the API process's only child (spawned by the lifespan); its CPU
+            # use shows how much of the machine the real-time spin leaves to everything else.
+            loop_pids = child_pids(proc.pid)
+            load_start = _host_load()
+            try:
+                phase1, phase2, unloaded_log, loaded_log = asyncio.run(
+                    _bench(base, proc.pid, loop_pids, token, seconds, rate_rps, ws_clients, ws_rate_hz))
+            except (httpx.HTTPError, KeyError, ValueError) as exc:
+                raise ServiceBenchError(f"server: {exc!r}\n{_log_tail(log_path)}") from exc
+            load_end = _host_load()
+        finally:
+            _stop_server(proc)
+    unloaded = _phase_figures(*phase1, unloaded_log, period_s, rate_rps=BASELINE_POLL_HZ, ws_rate_hz=None)
+    loaded = _phase_figures(*phase2, loaded_log, period_s, rate_rps=rate_rps, ws_rate_hz=ws_rate_hz)
+    return {
+        "config": str(config),
+        "seconds": seconds,
+        "rate_rps": rate_rps,
+        "ws_clients": ws_clients,
+        "ws_rate_hz": ws_rate_hz,
+        "sample_period_us": period_s * 1e6,
+        # The machine is shared: other work running alongside shows in the load average.
+        "host": {"cpus": os.cpu_count(), "loadavg_start": load_start, "loadavg_end": load_end},
+        # Read at every boundary: the flag is set once at loop start, so any False means none was granted.
+        "realtime": all(bool(s.loop.get("realtime")) for s in (*phase1, *phase2)),
+        "targets": {
+            "p99_abs_period_dev_us": TARGET_JITTER_US,
+            "share_over_1_5ms": TARGET_LATE_SHARE,
+            "p99_compute_us": TARGET_COMPUTE_US,
+            "state_p99_ms": TARGET_STATE_P99_MS,
+        },
+        "phases": {"unloaded": unloaded, "loaded": loaded},
+        "verdicts": {"unloaded": _verdicts(unloaded), "loaded": _verdicts(loaded)},
+    }
+
+
+# ---- the table --------------------------------------------------------------------------
+
+
+def _fmt(value: float, spec: str, unit: str = "") -> str:
+    """``value`` formatted with its unit; ``-`` for nan (nothing measured), ``unbounded`` for inf."""
+    if math.isnan(value):
+        return "-"
+    if math.isinf(value):
+        return "unbounded"
+    return f"{value:{spec}}{unit}"
+
+
+def format_service_bench(result: dict[str, Any]) -> str:
+    """A plain-text table: one row per figure, unloaded | loaded side by side, targets marked pass/FAIL."""
+    u, lo = result["phases"]["unloaded"], result["phases"]["loaded"]
+    vu, vl = result["verdicts"]["unloaded"], result["verdicts"]["loaded"]
+
+    def cell(verdicts: dict[str, bool], key: str, text: str) -> str:
+        return f"{text} {'pass' if verdicts[key] else 'FAIL'}" if key in verdicts else text
+
+    def ws_rate(phase: dict[str, Any]) -> str:
+        rates = phase["ws_messages_per_s_per_client"]
+        return "-" if not rates else "/".join(f"{r:.1f}" for r in rates) + " Hz"
+
+    def _samples(phase: dict[str, Any]) -> str:
+        return f"{phase['state_samples']} ({'yes' if phase['state_samples_window_inside_phase'] else 'no'})"
+
+    # (label, key or "", unloaded text, loaded text, target)
+    specs: list[tuple[str, str, str, str, str]] = [
+        ("loop periods (histogram)", "", f"{u['histogram_periods']}", f"{lo['histogram_periods']}", ""),
+        ("loop rate", "", _fmt(u["loop_rate_hz"], ".1f", " Hz"), _fmt(lo["loop_rate_hz"], ".1f", " Hz"), ""),
+        ("p99 |period - 1 ms|, histogram bound", "p99_abs_period_dev_us_bound",
+         "≤ " + _fmt(u["p99_abs_period_dev_us_bound"], ".0f", " µs"),
+         "≤ " + _fmt(lo["p99_abs_period_dev_us_bound"], ".0f", " µs"), f"≤ {TARGET_JITTER_US:g} µs (5 %)"),
+        ("p99 |period - 1 ms|, max of 1 s samples", "sampled_p99_jitter_us_max",
+         _fmt(u["sampled_p99_jitter_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_jitter_us_max"], ".1f", " µs"),
+         f"≤ {TARGET_JITTER_US:g} µs (5 %)"),
+        ("periods > 1.5 ms", "share_over_1_5ms",
+         f"{_fmt(100 * u['share_over_1_5ms'], '.3f', ' %')} ({u['periods_over_1_5ms']})",
+         f"{_fmt(100 * lo['share_over_1_5ms'], '.3f', ' %')} ({lo['periods_over_1_5ms']})",
+         f"≤ {100 * TARGET_LATE_SHARE:g} %"),
+        ("late periods (counter delta)", "", f"{u['late_periods']}", f"{lo['late_periods']}", ""),
+        ("overruns (> 2 periods behind)", "", f"{u['overruns']}", f"{lo['overruns']}", ""),
+        ("compute p99, max of 1 s samples", "sampled_p99_compute_us_max",
+         _fmt(u["sampled_p99_compute_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_compute_us_max"], ".1f", " µs"),
+         f"≤ {TARGET_COMPUTE_US:g} µs (10 %)"),
+        ("GET /api/state p50", "", _fmt(u["state_p50_ms"], ".2f", " ms"), _fmt(lo["state_p50_ms"], ".2f", " ms"), ""),
+        ("GET /api/state p99", "state_p99_ms", _fmt(u["state_p99_ms"], ".2f", " ms"),
+         _fmt(lo["state_p99_ms"], ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),
+        ("GET /api/state timed", "", f"{u['state_requests']}", f"{lo['state_requests']}", ""),
+        ("requests/s achieved (offered)", "", f"{u['achieved_rps']:.1f} ({u['target_rps']:g})",
+         f"{lo['achieved_rps']:.1f} ({lo['target_rps']:g})", ""),
+        ("requests failed / dropped", "", f"{u['requests_failed']} / {u['requests_dropped']}",
+         f"{lo['requests_failed']} / {lo['requests_dropped']}", ""),
+        (f"WS samples/s per client (subscribed {result['ws_rate_hz']:g} Hz)", "", ws_rate(u), ws_rate(lo), ""),
+        ("WS samples received (errors)", "", f"{u['ws_messages']} ({u['ws_errors']})",
+         f"{lo['ws_messages']} ({lo['ws_errors']})", ""),
+        ("moves queued / refused", "", f"{u['moves_queued']} / {u['moves_refused']}",
+         f"{lo['moves_queued']} / {lo['moves_refused']}", ""),
+        ("1 s samples used (5 s window inside phase)", "", _samples(u), _samples(lo), ""),
+        ("CPU, server API process (of one core)", "", _fmt(100 * u["server_api_cpu_share"], ".0f", " %"),
+         _fmt(100 * lo["server_api_cpu_share"], ".0f", " %"), ""),
+        ("CPU, loop process (of one core)", "", _fmt(100 * u["loop_cpu_share"], ".0f", " %"),
+         _fmt(100 * lo["loop_cpu_share"], ".0f", " %"), ""),
+        ("CPU, bench client (of one core)", "", _fmt(100 * u["client_cpu_share"], ".0f", " %"),
+         _fmt(100 * lo["client_cpu_share"], ".0f", " %"), ""),
+    ]
+    rows = [(label, cell(vu, key, a), cell(vl, key, b), target) for label, key, a, b, target in specs]
+    header = ("figure", "unloaded", "loaded", "target")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
+
+    def line(cells: tuple[str, str, str, str]) -> str:
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in
+                         enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    rule = "-" * (sum(widths) + 2 * (len(widths) - 1))
+    head = (f"service bench: {result['seconds']:g} s per phase, {result['sample_period_us']:g} µs period, "
+            f"loop real-time priority: {'yes' if result['realtime'] else 'NO (normal scheduling)'}; "
+            f"{result['host']['cpus']} CPUs, load average {result['host']['loadavg_start'][0]:.2f} at start, "
+            f"{result['host']['loadavg_end'][0]:.2f} at end")
+    out = [head, line(header), rule, *(line(r) for r in rows), rule]
+    failed = [f"{label} ({name})" for label, key, *_ in specs
+              for name, verdicts in (("unloaded", vu), ("loaded", vl)) if key in verdicts and not verdicts[key]]
+    out.append("all targets met" if not failed else "FAILED: " + ", ".join(failed))
+    out.append("loaded latency per endpoint, p50 / p99 [ms]:")
+    out += [f"  {path:<26} {_fmt(lat['p50'], '.1f')} / {_fmt(lat['p99'], '.1f')}  (n={lat['n']})"
+            for path, lat in lo["latency_ms"].items()]
+    return "\n".join(out)
