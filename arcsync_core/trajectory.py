@@ -16,6 +16,7 @@ shortest duration that keeps every axis within its limits is found.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -42,6 +43,16 @@ class Shape:
     breaks: tuple[float, ...] = ()
     acc_start: tuple[float, ...] = ()
     acc_end: tuple[float, ...] = ()
+
+    def evaluate_one(self, tau: float) -> tuple[float, float, float]:
+        """:meth:`evaluate` at one τ, as floats (the cycloid in closed form with ``math``)."""
+        if self.kind == "cycloidal":
+            tau = min(1.0, max(0.0, tau))
+            w = 2.0 * math.pi
+            sin_wt = math.sin(w * tau)
+            return tau - sin_wt / w, 1.0 - math.cos(w * tau), w * sin_wt
+        s, ds, dds = self.evaluate(np.array([tau]))
+        return float(s[0]), float(ds[0]), float(dds[0])
 
     def evaluate(self, tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(s, ds/dτ, d²s/dτ²) at τ (clipped to [0, 1]), each shaped like ``tau``."""
@@ -168,6 +179,13 @@ class Move:
         For scalar ``t_s`` each result has shape ``(3,)``; for ``t_s`` of shape ``(k,)``,
         ``(k, 3)``.  Before the start the move holds its start; after the end, its target.
         """
+        if np.ndim(t_s) == 0:
+            # The live loop samples one instant per period: scalar arithmetic, then three
+            # per-axis products, costs a fraction of the array path's temporaries.
+            s0, ds0, dds0 = self.shape.evaluate_one((float(t_s) - self.t0_s) / self.duration_s)
+            span = self.target_mm - self.start_mm
+            return (self.start_mm + span * s0, span * (ds0 / self.duration_s),
+                    span * (dds0 / self.duration_s**2))
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         tau = (t - self.t0_s) / self.duration_s
         s, ds, dds = self.shape.evaluate(tau)

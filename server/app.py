@@ -12,24 +12,34 @@ import asyncio
 import contextlib
 import json
 import math
+import sys
+import time
 from collections.abc import AsyncIterator, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
+import anyio.to_thread
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from pydantic import ValidationError
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from arcsync_core.errors import ArcsyncError
 from server.auth import token_matches
 from server.config import load_config
 from server.loop import (
+    BUSY_COL,
+    COMPUTE_BIN_US,
+    COMPUTE_BINS,
     COMPUTE_COL,
+    HAL_COL,
     HIST_BIN_US,
     HIST_BINS,
     PERIOD_COL,
+    S_BHIST,
+    S_CHIST,
     S_CYCLES,
     S_HIST,
     S_LATE,
@@ -79,22 +89,73 @@ def _estimates(row: np.ndarray) -> list[list[float]] | None:
     return values.reshape(3, 3).tolist()
 
 
+API_THREADS = 4
+"""Threads for the API's sync endpoints."""
+
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""The API process's thread switch interval [s] (Python's default is 0.005)."""
+
+LOOP_STATS_MAX_AGE_S = 0.2
+"""``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
+summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
+
+
 def _loop_stats(svc: Service) -> dict[str, Any]:
+    """Loop figures over the last 5 s of ring rows, cached for LOOP_STATS_MAX_AGE_S; counters always fresh."""
+    now = time.monotonic()
+    cached = svc.loop_stats_cache
+    if cached is None or now - cached[0] > LOOP_STATS_MAX_AGE_S:
+        cached = (now, _window_stats(svc))
+        svc.loop_stats_cache = cached
     st = svc.loop.status.values
-    window = svc.loop.ring.latest(5000)
-    periods = window[1:, PERIOD_COL] if len(window) > 1 else np.array([svc.dt_s * 1e6])
-    compute = window[:, COMPUTE_COL] if len(window) else np.array([0.0])
     return {
         "rate_hz": 1.0 / svc.dt_s,
         "cycles": int(st[S_CYCLES]),
         "late_periods": int(st[S_LATE]),
         "overruns": int(st[S_OVERRUNS]),
+        **cached[1],
+        "realtime": bool(st[S_REALTIME]),
+    }
+
+
+def _window_stats(svc: Service) -> dict[str, Any]:
+    window = svc.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))
+    if not len(window):
+        window = np.array([[svc.dt_s * 1e6, 0.0, 0.0, 0.0]])
+    periods = window[1:, 0] if len(window) > 1 else window[:, 0]
+    p99 = np.percentile(window[:, 1:], 99, axis=0)
+    return {
         "p99_period_us": float(np.percentile(periods, 99)),
         "p99_jitter_us": float(np.percentile(np.abs(periods - svc.dt_s * 1e6), 99)),
-        "p99_compute_us": float(np.percentile(compute, 99)),
-        "realtime": bool(st[S_REALTIME]),
+        "p99_compute_us": float(p99[0]),
+        "p99_busy_us": float(p99[1]),
+        "p99_hal_us": float(p99[2]),
         "window_periods": len(periods),
     }
+
+
+class BodyLimit:
+    """Refuse a request whose declared body is above ``max_bytes`` (413) before it is read.
+
+    A plain ASGI middleware: Starlette's ``@app.middleware("http")`` wraps every request in a
+    task and streams, which cost about a millisecond per request here.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            for name, value in scope["headers"]:
+                if name == b"content-length":
+                    length = value.decode("latin-1")
+                    if not length.isdigit() or int(length) > self.max_bytes:
+                        response = JSONResponse(
+                            {"detail": f"body: {length} bytes is above the limit of {self.max_bytes} bytes"}, 413)
+                        await response(scope, receive, send)
+                        return
+        await self.app(scope, receive, send)
 
 
 def create_app(config_path: Path | str) -> FastAPI:
@@ -103,6 +164,14 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Python hands the GIL between threads every 5 ms by default: a thread-pool request busy
+        # serialising JSON then holds the event loop (and every cheap request behind it) that
+        # long. A shorter interval trades a little throughput for the latency tail.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        # Sync endpoints run in anyio's thread pool (40 threads by default). Under load that many
+        # threads mostly take turns at the GIL, and each turn delays the event loop's own
+        # requests; a few threads serve the same rate with a shorter latency tail.
+        anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
         svc = Service(path)
         app.state.svc = svc
         try:
@@ -121,12 +190,7 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     Write = Depends(writer)
 
-    @app.middleware("http")
-    async def limit_body(request: Request, call_next: Any) -> Any:
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > MAX_BODY_BYTES):
-            return JSONResponse({"detail": f"body: {length} bytes is above the limit of {MAX_BODY_BYTES} bytes"}, 413)
-        return await call_next(request)
+    app.add_middleware(BodyLimit, max_bytes=MAX_BODY_BYTES)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -153,10 +217,12 @@ def create_app(config_path: Path | str) -> FastAPI:
         alive = svc.loop.process.is_alive()
         return {"ok": alive, "loop_alive": alive}
 
+    # async: it reads shared memory only (no loop round trip, no database), so it runs on the
+    # event loop and skips the thread-pool hop the other endpoints pay.
     @app.get("/api/state")
-    def get_state(svc: Svc) -> dict[str, Any]:
+    async def get_state(svc: Svc) -> dict[str, Any]:
         row = svc.latest()
-        status = svc.call("status")
+        status = svc.machine_status()
         return {
             "state": state_of(row),
             "tick": int(row[COL["tick"]]),
@@ -334,7 +400,7 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     # ---- Prometheus -------------------------------------------------------------------
     @app.get("/metrics", response_class=PlainTextResponse)
-    def metrics(svc: Svc) -> str:
+    async def metrics(svc: Svc) -> str:  # shared memory only, like /api/state
         st = svc.loop.status.values
         stats = _loop_stats(svc)
         lines = [
@@ -353,6 +419,18 @@ def create_app(config_path: Path | str) -> FastAPI:
             le = "+Inf" if b == HIST_BINS - 1 else f"{(b + 1) * HIST_BIN_US / 1e6:.6f}"
             lines.append(f'arcsync_loop_period_seconds_bucket{{le="{le}"}} {total}')
         lines.append(f"arcsync_loop_period_seconds_count {total}")
+        for name, help_text, base in (
+            ("arcsync_loop_compute_seconds", "Controller compute per cycle: velocity estimate and controller step.",
+             S_CHIST),
+            ("arcsync_loop_busy_seconds", "Loop work per cycle apart from the time inside the HAL.", S_BHIST),
+        ):
+            lines += [f"# HELP {name} {help_text}", f"# TYPE {name} histogram"]
+            total = 0
+            for b in range(COMPUTE_BINS):
+                total += int(st[base + b])
+                le = "+Inf" if b == COMPUTE_BINS - 1 else f"{(b + 1) * COMPUTE_BIN_US / 1e6:.6f}"
+                lines.append(f'{name}_bucket{{le="{le}"}} {total}')
+            lines.append(f"{name}_count {total}")
         row = svc.loop.ring.latest(1)
         if len(row):
             lines += ["# HELP arcsync_state Machine state (1 for the current one).", "# TYPE arcsync_state gauge"]

@@ -2,7 +2,9 @@
 
 One server is started (``python -m server.cli serve`` on a copy of the config in a temporary
 directory, so its database lands there and never in the repository), the machine is enabled,
-and two phases of ``seconds`` each run back to back in that same server:
+and two conditions of ``seconds`` each run in that same server, alternating in segments of
+about 10 s (unloaded, loaded, unloaded, ...) so that other work on this shared machine, which
+comes and goes, falls on both alike rather than on whichever ran during a noisy minute:
 
 1. **unloaded** — a 30 mm move is queued every 1.5 s, alternating targets 30 mm and 0 mm, so the
    loop is moving the whole time; ``GET /api/state`` is polled at 20 Hz for a latency baseline.
@@ -20,9 +22,14 @@ each phase boundary and the difference is that phase's period histogram.  From i
 - the share of periods above 1.5 ms (buckets whose lower edge is ≥ 1.5 ms, over all);
 - the ``arcsync_loop_late_periods_total`` difference (the loop's own count of the same thing).
 
-Because the histogram has no compute column and only 50 µs resolution, ``/api/state`` is also
-sampled once a second and the maximum of its ``loop.p99_jitter_us`` and ``loop.p99_compute_us``
-(each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
+The controller's compute time comes the same way from ``arcsync_loop_compute_seconds`` (10 µs
+buckets; the loop's work without the time inside the HAL, which on the sim HAL is the simulated
+plant).  Because the histograms have bucket resolution only, ``/api/state`` is also sampled once
+a second and the maximum of its ``loop.p99_jitter_us``, ``loop.p99_compute_us`` and
+``loop.p99_hal_us`` (each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
+
+The load goes through :class:`server.http_probe.GetPool`, a lean keep-alive client: httpx at
+200 requests/s took most of a core here and so starved the server it was measuring.
 
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
 compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
@@ -57,6 +64,7 @@ from websockets.exceptions import WebSocketException
 
 from arcsync_core.errors import ArcsyncError, ParameterError
 from server.config import load_config
+from server.http_probe import GetPool, ProbeError
 
 TARGET_JITTER_US = 50.0
 """p99 of |period − sample period| may be at most this [µs] (5 % of 1 ms)."""
@@ -69,6 +77,8 @@ TARGET_STATE_P99_MS = 10.0
 
 LATE_FACTOR = 1.5
 """A period longer than this many sample periods is late (the loop's own definition)."""
+SEGMENT_S = 10.0
+"""The two conditions alternate in segments of about this length [s] (see :func:`_bench`)."""
 STATE_WINDOW_S = 5.0
 """``/api/state``'s loop figures cover the last this many seconds of ring rows [s]."""
 MOVE_EVERY_S = 1.5
@@ -94,7 +104,6 @@ REQUEST_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 15.0
 """How long the server may take to shut down after SIGTERM before it is killed [s]."""
 
-_BUCKET = re.compile(r'^arcsync_loop_period_seconds_bucket\{le="([^"]+)"\}\s+(\S+)$', re.MULTILINE)
 
 
 class ServiceBenchError(ArcsyncError):
@@ -104,16 +113,32 @@ class ServiceBenchError(ArcsyncError):
 # ---- the histogram ----------------------------------------------------------------------
 
 
-def parse_period_histogram(metrics_text: str) -> tuple[list[float], list[int]]:
-    """The period histogram in Prometheus text: (upper edges [s], cumulative counts), sorted by edge.
+def parse_histogram(metrics_text: str, name: str = "arcsync_loop_period_seconds") -> tuple[list[float], list[int]]:
+    """One histogram in Prometheus text: (upper edges [s], cumulative counts), sorted by edge.
 
     The last edge is ``inf`` (the ``+Inf`` bucket).  Raises :class:`ServiceBenchError` if the text
     has no such histogram.
     """
-    pairs = sorted((float(le.replace("+Inf", "inf")), int(float(n))) for le, n in _BUCKET.findall(metrics_text))
+    bucket = re.compile(rf'^{re.escape(name)}_bucket\{{le="([^"]+)"\}}\s+(\S+)$', re.MULTILINE)
+    pairs = sorted((float(le.replace("+Inf", "inf")), int(float(n))) for le, n in bucket.findall(metrics_text))
     if not pairs:
-        raise ServiceBenchError("metrics: no arcsync_loop_period_seconds histogram in /metrics")
+        raise ServiceBenchError(f"metrics: no {name} histogram in /metrics")
     return [le for le, _ in pairs], [n for _, n in pairs]
+
+
+def histogram_quantile_bound(edges_s: list[float], counts: list[int], q: float) -> float:
+    """An upper bound [s] of the q-quantile (0-1) of a histogram's values: the upper edge of the
+    bucket where the cumulative share first reaches ``q`` (``inf`` in the open last bucket, ``nan``
+    if empty).  ``counts`` are per bucket, not cumulative."""
+    total = sum(counts)
+    if total == 0:
+        return math.nan
+    covered = 0
+    for edge, n in zip(edges_s, counts, strict=True):
+        covered += n
+        if covered >= q * total:
+            return edge
+    return edges_s[-1]
 
 
 def parse_counter(metrics_text: str, name: str) -> int:
@@ -238,6 +263,10 @@ class _Snapshot:
     loop_cpu_s: float
     edges_s: list[float]
     cumulative: list[int]
+    compute_edges_s: list[float]
+    compute_cumulative: list[int]
+    busy_edges_s: list[float]
+    busy_cumulative: list[int]
     cycles: int
     late: int
     loop: dict[str, Any]
@@ -251,11 +280,15 @@ class _PhaseLog:
     samples: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
     requests: dict[str, int] = field(default_factory=dict)
     failed: int = 0
+    failures: dict[str, int] = field(default_factory=dict)
+    """Failed requests by path and cause (exception name or HTTP status)."""
     dropped: int = 0
     ws_messages: list[int] = field(default_factory=list)
     ws_errors: int = 0
     moves_queued: int = 0
     moves_refused: int = 0
+    segment_start: float = 0.0
+    """When the phase's current segment began (perf_counter [s]); samples are timed from it."""
 
 
 def process_cpu_s(pid: int) -> float:
@@ -297,9 +330,12 @@ async def _snapshot(client: httpx.AsyncClient, server_pid: int, loop_pids: list[
     metrics, state = await asyncio.gather(client.get("/metrics"), client.get("/api/state"))
     metrics.raise_for_status()
     state.raise_for_status()
-    edges, cumulative = parse_period_histogram(metrics.text)
+    edges, cumulative = parse_histogram(metrics.text)
+    compute_edges, compute_cumulative = parse_histogram(metrics.text, "arcsync_loop_compute_seconds")
+    busy_edges, busy_cumulative = parse_histogram(metrics.text, "arcsync_loop_busy_seconds")
     loop_cpu_s = sum(process_cpu_s(p) for p in loop_pids) if loop_pids else math.nan
     return _Snapshot(time.perf_counter(), time.process_time(), process_cpu_s(server_pid), loop_cpu_s, edges, cumulative,
+                     compute_edges, compute_cumulative, busy_edges, busy_cumulative,
                      parse_counter(metrics.text, "arcsync_loop_cycles_total"),
                      parse_counter(metrics.text, "arcsync_loop_late_periods_total"), dict(state.json()["loop"]))
 
@@ -350,37 +386,41 @@ async def _sampler(client: httpx.AsyncClient, stop: asyncio.Event, log: _PhaseLo
         with contextlib.suppress(httpx.HTTPError, KeyError, ValueError):
             r = await client.get("/api/state")
             if r.status_code == 200:
-                log.samples.append((time.perf_counter(), dict(r.json()["loop"])))
+                log.samples.append((time.perf_counter() - log.segment_start, dict(r.json()["loop"])))
 
     await _paced(1.0 / SAMPLE_EVERY_S, stop, sample)
 
 
-async def _timed_get(client: httpx.AsyncClient, path: str, log: _PhaseLog) -> None:
+async def _timed_get(pool: GetPool, path: str, log: _PhaseLog) -> None:
     """One GET, counted and (when it succeeds) timed per path: send to whole response read [s]."""
     t0 = time.perf_counter()
     try:
-        r = await client.get(path)  # not streamed: the body has been read when this returns
-    except httpx.HTTPError:
+        status, _body = await asyncio.wait_for(pool.get(path), REQUEST_TIMEOUT_S)
+    except (OSError, ProbeError, TimeoutError) as exc:
         log.failed += 1
+        why = f"{path} {type(exc).__name__}"
+        log.failures[why] = log.failures.get(why, 0) + 1
         return
     elapsed = time.perf_counter() - t0
-    if r.status_code != 200:
+    if status != 200:
         log.failed += 1
+        why = f"{path} HTTP {status}"
+        log.failures[why] = log.failures.get(why, 0) + 1
         return
     log.requests[path] = log.requests.get(path, 0) + 1
     log.latencies_s.setdefault(path, []).append(elapsed)
 
 
-async def _baseline_poll(client: httpx.AsyncClient, stop: asyncio.Event, log: _PhaseLog) -> None:
+async def _baseline_poll(pool: GetPool, stop: asyncio.Event, log: _PhaseLog) -> None:
     """Poll /api/state at 20 Hz, one request at a time (the unloaded latency baseline)."""
 
     async def poll(_k: int) -> None:
-        await _timed_get(client, "/api/state", log)
+        await _timed_get(pool, "/api/state", log)
 
     await _paced(BASELINE_POLL_HZ, stop, poll)
 
 
-async def _load(client: httpx.AsyncClient, rate_rps: float, stop: asyncio.Event, log: _PhaseLog,
+async def _load(pool: GetPool, rate_rps: float, stop: asyncio.Event, log: _PhaseLog,
                 in_flight: set[asyncio.Task[None]]) -> None:
     """Launch ``rate_rps`` GETs per second round-robin over LOAD_PATHS without waiting for them.
 
@@ -393,7 +433,7 @@ async def _load(client: httpx.AsyncClient, rate_rps: float, stop: asyncio.Event,
         if len(in_flight) >= MAX_IN_FLIGHT:
             log.dropped += 1
             return
-        task = asyncio.create_task(_timed_get(client, LOAD_PATHS[k % len(LOAD_PATHS)], log))
+        task = asyncio.create_task(_timed_get(pool, LOAD_PATHS[k % len(LOAD_PATHS)], log))
         in_flight.add(task)
         task.add_done_callback(in_flight.discard)
 
@@ -431,76 +471,140 @@ async def _cancel(*tasks: asyncio.Task[None]) -> None:
     await asyncio.gather(*tasks, return_exceptions=True)
 
 
+async def _unloaded_segment(client: httpx.AsyncClient, pool: GetPool, seconds: float, log: _PhaseLog,
+                            snap: Callable[[], Awaitable[_Snapshot]]) -> _Phase:
+    """One unloaded segment: the 20 Hz baseline poll and the 1 Hz sampler; its boundary snapshots."""
+    start = await snap()
+    log.segment_start = time.perf_counter()
+    stop = asyncio.Event()
+    tasks = [asyncio.create_task(_baseline_poll(pool, stop, log)), asyncio.create_task(_sampler(client, stop, log))]
+    await asyncio.sleep(seconds)
+    stop.set()
+    end = await snap()
+    await asyncio.gather(*tasks)
+    return start, end
+
+
+async def _loaded_segment(client: httpx.AsyncClient, pool: GetPool, ws_url: str, seconds: float, log: _PhaseLog,
+                          snap: Callable[[], Awaitable[_Snapshot]], rate_rps: float, ws_clients: int,
+                          ws_rate_hz: float) -> _Phase:
+    """One loaded segment: sampler, paced load and the WebSocket clients; its boundary snapshots."""
+    stop = asyncio.Event()
+    counting = asyncio.Event()
+    in_flight: set[asyncio.Task[None]] = set()
+    if not log.ws_messages:
+        log.ws_messages = [0] * ws_clients
+    readers = [asyncio.create_task(_ws_reader(ws_url, ws_rate_hz, i, log, counting)) for i in range(ws_clients)]
+    # A short pause so that the WebSocket connections, opened just above, are up (and
+    # subscribed) when the segment starts, rather than handshaking inside it.
+    await asyncio.sleep(0.2)
+    start = await snap()
+    log.segment_start = time.perf_counter()
+    counting.set()
+    tasks = [asyncio.create_task(_sampler(client, stop, log)),
+             asyncio.create_task(_load(pool, rate_rps, stop, log, in_flight))]
+    await asyncio.sleep(seconds)
+    stop.set()
+    counting.clear()
+    end = await snap()
+    await asyncio.gather(*tasks)
+    await _drain(in_flight, REQUEST_TIMEOUT_S)
+    await _cancel(*readers)
+    return start, end
+
+
 async def _bench(base: str, server_pid: int, loop_pids: list[int], token: str, seconds: float, rate_rps: float,
-                 ws_clients: int, ws_rate_hz: float) -> tuple[_Phase, _Phase, _PhaseLog, _PhaseLog]:
-    """Enable the machine, run both phases; each phase's (start, end) snapshots, then the two logs."""
+                 ws_clients: int, ws_rate_hz: float) -> tuple[list[_Phase], list[_Phase], _PhaseLog, _PhaseLog]:
+    """Enable the machine, run both conditions in alternating segments; each one's segments, then the logs.
+
+    The machine is shared with other work that comes and goes: run back to back, a noisy
+    minute can fall wholly on one condition.  Alternating segments of SEGMENT_S spread it over both.
+    """
     headers = {"Authorization": f"Bearer {token}"}
-    limits = httpx.Limits(max_connections=MAX_IN_FLIGHT + 8, max_keepalive_connections=MAX_IN_FLIGHT + 8)
+    limits = httpx.Limits(max_connections=8)  # moves, snapshots, samples: the load goes through ``pool``
     unloaded, loaded = _PhaseLog(), _PhaseLog()
     current = [unloaded]
+    rounds = max(1, round(seconds / SEGMENT_S))
+    segment_s = seconds / rounds
+    host, port = base.removeprefix("http://").rsplit(":", 1)
+    pool = GetPool(host, int(port), MAX_IN_FLIGHT)
+    ws_url = base.replace("http://", "ws://", 1) + "/api/telemetry/ws"
+    quiet: list[_Phase] = []
+    busy: list[_Phase] = []
     async with httpx.AsyncClient(base_url=base, timeout=REQUEST_TIMEOUT_S, limits=limits) as client:
         r = await client.post("/api/enable", headers=headers)
         if r.status_code != 200:
             raise ServiceBenchError(f"enable: {r.status_code} {r.text}")
+
+        async def snap() -> _Snapshot:
+            return await _snapshot(client, server_pid, loop_pids)
+
         move_stop = asyncio.Event()
         mover = asyncio.create_task(_mover(client, headers, move_stop, lambda: current[0]))
         try:
-            # Phase 1: moves, the 20 Hz baseline poll and the 1 Hz sampler.
-            start1 = await _snapshot(client, server_pid, loop_pids)
-            stop = asyncio.Event()
-            tasks = [asyncio.create_task(_baseline_poll(client, stop, unloaded)),
-                     asyncio.create_task(_sampler(client, stop, unloaded))]
-            await asyncio.sleep(seconds)
-            stop.set()
-            end1 = await _snapshot(client, server_pid, loop_pids)
-            await asyncio.gather(*tasks)
-            current[0] = loaded
-
-            # Phase 2: the same moves, the sampler, the paced load client and the WebSocket clients.
-            stop = asyncio.Event()
-            counting = asyncio.Event()
-            in_flight: set[asyncio.Task[None]] = set()
-            loaded.ws_messages = [0] * ws_clients
-            ws_url = base.replace("http://", "ws://", 1) + "/api/telemetry/ws"
-            readers = [asyncio.create_task(_ws_reader(ws_url, ws_rate_hz, i, loaded, counting))
-                       for i in range(ws_clients)]
-            # A short pause so that the WebSocket connections, opened just above, are up (and
-            # subscribed) when the phase starts, rather than handshaking inside it.
-            await asyncio.sleep(0.2)
-            start2 = await _snapshot(client, server_pid, loop_pids)
-            counting.set()
-            tasks = [asyncio.create_task(_sampler(client, stop, loaded)),
-                     asyncio.create_task(_load(client, rate_rps, stop, loaded, in_flight))]
-            await asyncio.sleep(seconds)
-            stop.set()
-            counting.clear()
-            end2 = await _snapshot(client, server_pid, loop_pids)
-            await asyncio.gather(*tasks)
-            await _drain(in_flight, REQUEST_TIMEOUT_S)
-            await _cancel(*readers)
+            for _ in range(rounds):
+                current[0] = unloaded
+                quiet.append(await _unloaded_segment(client, pool, segment_s, unloaded, snap))
+                current[0] = loaded
+                busy.append(await _loaded_segment(client, pool, ws_url, segment_s, loaded, snap, rate_rps,
+                                                  ws_clients, ws_rate_hz))
         finally:
             move_stop.set()
             await _cancel(mover)
             with contextlib.suppress(httpx.HTTPError):
                 await client.post("/api/disable", headers=headers)
-    return (start1, end1), (start2, end2), unloaded, loaded
+            await pool.close()
+    return quiet, busy, unloaded, loaded
 
 
 # ---- the figures ------------------------------------------------------------------------
 
 
-def _phase_figures(a: _Snapshot, b: _Snapshot, log: _PhaseLog, period_s: float, *,
+def _delta_quantile(edges_s: list[float], before: list[int], after: list[int], q: float) -> float:
+    """The q-quantile bound [s] of what a cumulative histogram gained between two reads."""
+    gained = np.diff(np.asarray(after, dtype=np.int64) - np.asarray(before, dtype=np.int64), prepend=0)
+    return histogram_quantile_bound(edges_s, [int(n) for n in gained], q)
+
+
+def _sum_segments(segments: list[_Phase]) -> tuple[_Snapshot, _Snapshot]:
+    """One (start, end) pair whose differences are the sums over the segments' differences."""
+    first = segments[0][0]
+    for a, b in segments:
+        if (a.edges_s, a.compute_edges_s, a.busy_edges_s) != (b.edges_s, b.compute_edges_s, b.busy_edges_s) or \
+                a.edges_s != first.edges_s:
+            raise ServiceBenchError("metrics: a histogram's buckets changed during the run")
+
+    def total(get: Callable[[_Snapshot], Any]) -> Any:
+        return sum((np.asarray(get(b), dtype=np.float64) - np.asarray(get(a), dtype=np.float64)
+                    for a, b in segments), np.float64(0.0))
+
+    zero = _Snapshot(0.0, 0.0, 0.0, 0.0, first.edges_s, [0] * len(first.edges_s), first.compute_edges_s,
+                     [0] * len(first.compute_edges_s), first.busy_edges_s, [0] * len(first.busy_edges_s), 0, 0,
+                     {"overruns": 0})
+    summed = _Snapshot(
+        float(total(lambda s: s.t)), float(total(lambda s: s.client_cpu_s)), float(total(lambda s: s.server_cpu_s)),
+        float(total(lambda s: s.loop_cpu_s)), first.edges_s, [int(n) for n in total(lambda s: s.cumulative)],
+        first.compute_edges_s, [int(n) for n in total(lambda s: s.compute_cumulative)],
+        first.busy_edges_s, [int(n) for n in total(lambda s: s.busy_cumulative)],
+        int(total(lambda s: s.cycles)), int(total(lambda s: s.late)),
+        {"overruns": int(total(lambda s: int(s.loop.get("overruns", 0))))},
+    )
+    return zero, summed
+
+
+def _phase_figures(segments: list[_Phase], log: _PhaseLog, period_s: float, *,
                    rate_rps: float | None, ws_rate_hz: float | None) -> dict[str, Any]:
-    """The figures of one phase, from its boundary snapshots ``a``, ``b`` and what the clients saw."""
-    if a.edges_s != b.edges_s:
-        raise ServiceBenchError("metrics: the period histogram's buckets changed during the run")
+    """The figures of one condition, summed over its segments' snapshots, and what the clients saw."""
+    a, b = _sum_segments(segments)
     cumulative = np.asarray(b.cumulative, dtype=np.int64) - np.asarray(a.cumulative, dtype=np.int64)
     per_bucket = [int(n) for n in np.diff(cumulative, prepend=0)]
     hist = histogram_figures(a.edges_s, per_bucket, period_s)
+    compute_p99_bound_s = _delta_quantile(a.compute_edges_s, a.compute_cumulative, b.compute_cumulative, 0.99)
+    busy_p99_bound_s = _delta_quantile(a.busy_edges_s, a.busy_cumulative, b.busy_cumulative, 0.99)
     duration_s = b.t - a.t
-    # Samples whose 5 s window lies wholly inside the phase, when the phase is long enough to
-    # have any; otherwise every sample (its window then reaches back into what came before).
-    clean = [loop for t, loop in log.samples if t - a.t >= STATE_WINDOW_S]
+    # Samples whose 5 s window lies wholly inside their segment, when segments are long enough
+    # to have any; otherwise every sample (its window then reaches back into what came before).
+    clean = [loop for offset, loop in log.samples if offset >= STATE_WINDOW_S]
     used = clean or [loop for _, loop in log.samples]
     completed = sum(log.requests.values())
     state = log.latencies_s.get("/api/state", [])
@@ -516,6 +620,9 @@ def _phase_figures(a: _Snapshot, b: _Snapshot, log: _PhaseLog, period_s: float, 
         "late_periods": b.late - a.late,
         "overruns": int(b.loop.get("overruns", 0)) - int(a.loop.get("overruns", 0)),
         "sampled_p99_jitter_us_max": max((float(s["p99_jitter_us"]) for s in used), default=math.nan),
+        "p99_compute_us_bound": compute_p99_bound_s * 1e6,
+        "p99_busy_us_bound": busy_p99_bound_s * 1e6,
+        "sampled_p99_hal_us_max": max((float(s.get("p99_hal_us", math.nan)) for s in used), default=math.nan),
         "sampled_p99_compute_us_max": max((float(s["p99_compute_us"]) for s in used), default=math.nan),
         "state_samples": len(used),
         "state_samples_window_inside_phase": bool(clean),
@@ -528,6 +635,7 @@ def _phase_figures(a: _Snapshot, b: _Snapshot, log: _PhaseLog, period_s: float, 
         "requests": dict(log.requests),
         "requests_completed": completed,
         "requests_failed": log.failed,
+        "failures": dict(log.failures),
         "requests_dropped": log.dropped,
         "target_rps": rate_rps,
         "achieved_rps": completed / duration_s,
@@ -552,7 +660,7 @@ def _verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "p99_abs_period_dev_us_bound": phase["p99_abs_period_dev_us_bound"] <= TARGET_JITTER_US,
         "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
-        "sampled_p99_compute_us_max": phase["sampled_p99_compute_us_max"] <= TARGET_COMPUTE_US,
+        "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
     }
 
@@ -594,15 +702,16 @@ def run_service_bench(
             loop_pids = child_pids(proc.pid)
             load_start = _host_load()
             try:
-                phase1, phase2, unloaded_log, loaded_log = asyncio.run(
+                quiet, busy, unloaded_log, loaded_log = asyncio.run(
                     _bench(base, proc.pid, loop_pids, token, seconds, rate_rps, ws_clients, ws_rate_hz))
             except (httpx.HTTPError, KeyError, ValueError) as exc:
                 raise ServiceBenchError(f"server: {exc!r}\n{_log_tail(log_path)}") from exc
             load_end = _host_load()
         finally:
             _stop_server(proc)
-    unloaded = _phase_figures(*phase1, unloaded_log, period_s, rate_rps=BASELINE_POLL_HZ, ws_rate_hz=None)
-    loaded = _phase_figures(*phase2, loaded_log, period_s, rate_rps=rate_rps, ws_rate_hz=ws_rate_hz)
+    unloaded = _phase_figures(quiet, unloaded_log, period_s, rate_rps=BASELINE_POLL_HZ, ws_rate_hz=None)
+    loaded = _phase_figures(busy, loaded_log, period_s, rate_rps=rate_rps, ws_rate_hz=ws_rate_hz)
+    unloaded["segments"] = loaded["segments"] = len(quiet)
     return {
         "config": str(config),
         "seconds": seconds,
@@ -613,7 +722,7 @@ def run_service_bench(
         # The machine is shared: other work running alongside shows in the load average.
         "host": {"cpus": os.cpu_count(), "loadavg_start": load_start, "loadavg_end": load_end},
         # Read at every boundary: the flag is set once at loop start, so any False means none was granted.
-        "realtime": all(bool(s.loop.get("realtime")) for s in (*phase1, *phase2)),
+        "realtime": all(bool(s.loop.get("realtime")) for pair in (*quiet, *busy) for s in pair),
         "targets": {
             "p99_abs_period_dev_us": TARGET_JITTER_US,
             "share_over_1_5ms": TARGET_LATE_SHARE,
@@ -668,9 +777,15 @@ def format_service_bench(result: dict[str, Any]) -> str:
          f"≤ {100 * TARGET_LATE_SHARE:g} %"),
         ("late periods (counter delta)", "", f"{u['late_periods']}", f"{lo['late_periods']}", ""),
         ("overruns (> 2 periods behind)", "", f"{u['overruns']}", f"{lo['overruns']}", ""),
-        ("compute p99, max of 1 s samples", "sampled_p99_compute_us_max",
-         _fmt(u["sampled_p99_compute_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_compute_us_max"], ".1f", " µs"),
+        ("controller compute p99, histogram bound", "p99_compute_us_bound",
+         "≤ " + _fmt(u["p99_compute_us_bound"], ".0f", " µs"), "≤ " + _fmt(lo["p99_compute_us_bound"], ".0f", " µs"),
          f"≤ {TARGET_COMPUTE_US:g} µs (10 %)"),
+        ("loop busy p99 without the HAL, histogram bound", "",
+         "≤ " + _fmt(u["p99_busy_us_bound"], ".0f", " µs"), "≤ " + _fmt(lo["p99_busy_us_bound"], ".0f", " µs"), ""),
+        ("controller compute p99, max of 1 s samples", "",
+         _fmt(u["sampled_p99_compute_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_compute_us_max"], ".1f", " µs"), ""),
+        ("sim plant (inside the HAL) p99, max of 1 s samples", "",
+         _fmt(u["sampled_p99_hal_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_hal_us_max"], ".1f", " µs"), ""),
         ("GET /api/state p50", "", _fmt(u["state_p50_ms"], ".2f", " ms"), _fmt(lo["state_p50_ms"], ".2f", " ms"), ""),
         ("GET /api/state p99", "state_p99_ms", _fmt(u["state_p99_ms"], ".2f", " ms"),
          _fmt(lo["state_p99_ms"], ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),
@@ -701,7 +816,8 @@ def format_service_bench(result: dict[str, Any]) -> str:
                          enumerate(zip(cells, widths, strict=True))).rstrip()
 
     rule = "-" * (sum(widths) + 2 * (len(widths) - 1))
-    head = (f"service bench: {result['seconds']:g} s per phase, {result['sample_period_us']:g} µs period, "
+    head = (f"service bench: {result['seconds']:g} s per condition in {u['segments']} alternating segments each, "
+            f"{result['sample_period_us']:g} µs period, "
             f"loop real-time priority: {'yes' if result['realtime'] else 'NO (normal scheduling)'}; "
             f"{result['host']['cpus']} CPUs, load average {result['host']['loadavg_start'][0]:.2f} at start, "
             f"{result['host']['loadavg_end'][0]:.2f} at end")
@@ -709,6 +825,10 @@ def format_service_bench(result: dict[str, Any]) -> str:
     failed = [f"{label} ({name})" for label, key, *_ in specs
               for name, verdicts in (("unloaded", vu), ("loaded", vl)) if key in verdicts and not verdicts[key]]
     out.append("all targets met" if not failed else "FAILED: " + ", ".join(failed))
+    for name, phase in (("unloaded", u), ("loaded", lo)):
+        if phase["failures"]:
+            causes = ", ".join(f"{k} ×{n}" for k, n in sorted(phase["failures"].items()))
+            out.append(f"failed requests ({name}): {causes}")
     out.append("loaded latency per endpoint, p50 / p99 [ms]:")
     out += [f"  {path:<26} {_fmt(lat['p50'], '.1f')} / {_fmt(lat['p99'], '.1f')}  (n={lat['n']})"
             for path, lat in lo["latency_ms"].items()]

@@ -9,18 +9,21 @@ Channels between the two processes:
 - events: a pipe from the loop (state changes, trips, move transitions with their metrics);
 - telemetry: a shared-memory ring of trace rows (one per period) that readers poll without
   ever blocking the loop; a slow reader loses old rows, never slows the writer;
-- status: a small shared-memory block of loop statistics (period histogram, late periods).
+- status: a small shared-memory block of loop statistics (period and compute histograms, late
+  periods).
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
+import json
 import logging
 import multiprocessing as mp
 import os
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -36,17 +39,26 @@ from server.machine import N_COLUMNS, CommandRefused
 FloatArray = NDArray[np.float64]
 log = logging.getLogger("arcsync.loop")
 
-# Ring rows: the trace columns, then the period and the compute time of that cycle [µs].
-RING_COLUMNS = N_COLUMNS + 2
+# Ring rows: the trace columns, then of that cycle [µs]: the period; the controller's compute
+# (velocity estimate and controller step); the loop's whole busy time apart from the HAL
+# (commands, trajectory, controller, interlocks, bookkeeping); the time inside the HAL.
+RING_COLUMNS = N_COLUMNS + 4
 PERIOD_COL = N_COLUMNS
 COMPUTE_COL = N_COLUMNS + 1
+BUSY_COL = N_COLUMNS + 2
+HAL_COL = N_COLUMNS + 3
 HIST_BIN_US = 50.0
-HIST_BINS = 100  # 0-5 ms in 50 µs bins; the last bin collects everything longer
+HIST_BINS = 100  # periods: 0-5 ms in 50 µs bins; the last bin collects everything longer
+COMPUTE_BIN_US = 10.0
+COMPUTE_BINS = 100  # compute times: 0-1 ms in 10 µs bins; the last bin collects everything longer
 
 # Status block layout (float64 slots).
 S_TICK, S_CYCLES, S_LATE, S_OVERRUNS, S_COMPUTE_MAX_US, S_PERIOD_MAX_US, S_REALTIME, S_ALIVE = range(8)
-S_HIST = 8
-STATUS_SLOTS = S_HIST + HIST_BINS
+S_PEAK_FE = 8  # three slots: the peak following error per axis [mm], written every cycle
+S_HIST = 11
+S_CHIST = S_HIST + HIST_BINS  # controller compute
+S_BHIST = S_CHIST + COMPUTE_BINS  # busy time without the HAL, same bins
+STATUS_SLOTS = S_BHIST + COMPUTE_BINS
 
 
 class LoopError(ArcsyncError):
@@ -87,15 +99,20 @@ class TelemetryRing:
         self._rows[n % self.capacity] = row
         self._count[0] = n + 1
 
-    def read_since(self, index: int) -> tuple[FloatArray, int, int]:
-        """Rows written since ``index``: (rows (k, RING_COLUMNS), the next index, rows lost)."""
+    def read_since(self, index: int, columns: Sequence[int] | None = None) -> tuple[FloatArray, int, int]:
+        """Rows written since ``index``: (rows (k, RING_COLUMNS), the next index, rows lost).
+
+        ``columns`` picks some columns only (rows then have ``len(columns)``): a reader that wants
+        two columns of 5,000 rows need not copy all of them.
+        """
         end = int(self._count[0])
         start = max(index, end - self.capacity + 1)
         lost = start - index
+        width = RING_COLUMNS if columns is None else len(columns)
         if end <= start:
-            return np.empty((0, RING_COLUMNS)), end, max(lost, 0)
+            return np.empty((0, width)), end, max(lost, 0)
         idx = np.arange(start, end) % self.capacity
-        rows = self._rows[idx].copy()
+        rows = self._rows[idx].copy() if columns is None else self._rows[np.ix_(idx, np.asarray(columns))]
         # Anything the writer lapped while we copied is unreliable: drop it.
         after = int(self._count[0])
         overwritten = max(0, after - self.capacity + 1 - start)
@@ -104,10 +121,10 @@ class TelemetryRing:
             lost += overwritten
         return rows, end, lost
 
-    def latest(self, n: int = 1) -> FloatArray:
-        """The newest ``n`` rows (fewer if fewer exist), oldest first."""
+    def latest(self, n: int = 1, columns: Sequence[int] | None = None) -> FloatArray:
+        """The newest ``n`` rows (fewer if fewer exist), oldest first; ``columns`` as in :meth:`read_since`."""
         end = int(self._count[0])
-        rows, _, _ = self.read_since(max(0, end - n))
+        rows, _, _ = self.read_since(max(0, end - n), columns)
         return rows
 
     def close(self) -> None:
@@ -141,6 +158,67 @@ class StatusBlock:
             self._shm.unlink()
 
 
+class SharedSnapshot:
+    """One small JSON document in shared memory, replaced whole by the loop, read by the API.
+
+    A sequence lock: the writer makes the sequence odd, writes, makes it even again; a reader
+    copies between two reads of an equal, even sequence, and otherwise retries.  So a reader
+    never blocks the loop and never sees half a document.  The loop publishes the machine's
+    status here whenever a command or an event may have changed it, so that ``GET /api/state``
+    needs no round trip through the loop (which answers only at cycle boundaries).
+    """
+
+    SIZE = 64 * 1024
+
+    def __init__(self, name: str | None = None) -> None:
+        self._shm = SharedMemory(name=name, create=name is None, size=self.SIZE if name is None else 0)
+        self._owner = name is None
+        buf = self._shm.buf
+        assert buf is not None
+        self._head = np.ndarray((2,), dtype=np.int64, buffer=buf, offset=0)  # sequence, length
+        self._data = np.ndarray((self.SIZE - 16,), dtype=np.uint8, buffer=buf, offset=16)
+        if self._owner:
+            self._head[:] = 0
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    @property
+    def sequence(self) -> int:
+        """Even and growing: changes whenever a new document is published."""
+        return int(self._head[0])
+
+    def publish(self, document: bytes) -> None:
+        if len(document) > len(self._data):
+            raise LoopError(f"status: {len(document)} bytes do not fit the {len(self._data)} byte snapshot")
+        seq = int(self._head[0])
+        self._head[0] = seq + 1
+        self._data[:len(document)] = np.frombuffer(document, dtype=np.uint8)
+        self._head[1] = len(document)
+        self._head[0] = seq + 2
+
+    def read(self, attempts: int = 100) -> tuple[int, bytes] | None:
+        """(sequence, document), or None if nothing is published yet or the writer kept interfering."""
+        for _ in range(attempts):
+            before = int(self._head[0])
+            if before == 0:
+                return None
+            if before % 2:
+                continue
+            length = int(self._head[1])
+            document = self._data[:length].tobytes()
+            if int(self._head[0]) == before:
+                return before, document
+        return None
+
+    def close(self) -> None:
+        del self._head, self._data
+        self._shm.close()
+        if self._owner:
+            self._shm.unlink()
+
+
 @dataclass(frozen=True)
 class LoopSpec:
     """What the loop process needs to build its machine: the config file and the IPC names."""
@@ -148,6 +226,7 @@ class LoopSpec:
     config_path: str
     ring_name: str
     status_name: str
+    snapshot_name: str
     parent_pid: int
 
 
@@ -183,6 +262,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     machine, cfg = build_machine(spec.config_path)
     ring = _attach_ring(spec.ring_name)
     status = StatusBlock(spec.status_name)
+    snapshot = SharedSnapshot(spec.snapshot_name)
     realtime = _set_realtime(cfg.loop.realtime_priority)
     st = status.values
     st[S_REALTIME] = 1.0 if realtime else 0.0
@@ -198,12 +278,15 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     last_start = next_deadline
     row = np.zeros(RING_COLUMNS)
     running = True
+    snapshot.publish(_status_document(machine))
     commands.send(("ready", {"realtime": realtime, "pid": os.getpid()}))
     while running:
         start = clock()
         period = start - last_start
         last_start = start
+        changed = False
         while commands.poll():
+            changed = True
             message = commands.recv()
             if message is None:
                 running = False
@@ -218,14 +301,24 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         if not running:
             break
         trace = machine.cycle()
-        compute = clock() - start
+        # The HAL's share is kept apart: with the sim HAL it is the simulated plant, work that a
+        # real drive does on its own processor and no part of the controller's budget.
+        hal_s = machine.hal_time_s
+        busy = clock() - start - hal_s
+        compute = machine.step_time_s
         row[:N_COLUMNS] = trace
         row[PERIOD_COL] = period * 1e6
         row[COMPUTE_COL] = compute * 1e6
+        row[BUSY_COL] = busy * 1e6
+        row[HAL_COL] = hal_s * 1e6
         ring.write(row)
         if machine.events:
             events.send(machine.events)
             machine.events = []
+            changed = True
+        if changed:
+            snapshot.publish(_status_document(machine))
+        st[S_PEAK_FE:S_PEAK_FE + 3] = machine.peak_following_error_mm
         n = st[S_CYCLES] = st[S_CYCLES] + 1
         st[S_TICK] = machine.tick
         if n > 1:
@@ -234,6 +327,8 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
             st[S_HIST + min(int(period * 1e6 / HIST_BIN_US), HIST_BINS - 1)] += 1
             st[S_PERIOD_MAX_US] = max(st[S_PERIOD_MAX_US], period * 1e6)
         st[S_COMPUTE_MAX_US] = max(st[S_COMPUTE_MAX_US], compute * 1e6)
+        st[S_CHIST + min(int(compute * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+        st[S_BHIST + min(int(busy * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
         st[S_ALIVE] = time.time()
         if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
             break  # the API process died: stop driving (the HAL is disabled below)
@@ -253,6 +348,16 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     machine.hal.close()
     ring.close()
     status.close()
+    snapshot.close()
+
+
+def _status_document(machine: Any) -> bytes:
+    """The machine's status as JSON, without the fields that change every cycle (tick, peak
+    following error: those are in the status block)."""
+    status = machine.status()
+    for key in ("tick", "peak_following_error_mm"):
+        status.pop(key, None)
+    return json.dumps(status).encode("utf-8")
 
 
 def _attach_ring(name: str) -> TelemetryRing:
@@ -270,10 +375,12 @@ class LoopClient:
         capacity = int(ring_seconds / sample_period_s)
         self.ring = TelemetryRing(capacity)
         self.status = StatusBlock()
+        self.snapshot = SharedSnapshot()
+        self._cached: tuple[int, dict[str, Any]] = (-1, {})
         ctx = mp.get_context("spawn")
         self._commands, child_commands = ctx.Pipe(duplex=True)
         self._events, child_events = ctx.Pipe(duplex=False)
-        spec = LoopSpec(str(config_path), self.ring.name, self.status.name, os.getpid())
+        spec = LoopSpec(str(config_path), self.ring.name, self.status.name, self.snapshot.name, os.getpid())
         self.process = ctx.Process(target=loop_main, args=(spec, child_commands, child_events), name="arcsync-loop",
                                    daemon=True)
         self._lock = threading.Lock()
@@ -309,6 +416,21 @@ class LoopClient:
                 if got_id == req_id:
                     return dict(answer)
 
+    def machine_status(self) -> dict[str, Any]:
+        """The machine's status (as the ``status`` command answers it) without a round trip: the
+        loop's latest published snapshot plus the tick and peak following error of the status block."""
+        got = self.snapshot.read()
+        if got is None:
+            raise LoopError("loop: no status published yet")
+        seq, document = got
+        if seq != self._cached[0]:
+            self._cached = (seq, json.loads(document))
+        status = dict(self._cached[1])
+        values = self.status.values
+        status["tick"] = int(values[S_TICK])
+        status["peak_following_error_mm"] = [float(x) for x in values[S_PEAK_FE:S_PEAK_FE + 3]]
+        return status
+
     def stop(self) -> None:
         with self._lock, contextlib.suppress(BrokenPipeError, OSError):
             self._commands.send(None)
@@ -318,3 +440,4 @@ class LoopClient:
             self.process.join(2.0)
         self.ring.close()
         self.status.close()
+        self.snapshot.close()

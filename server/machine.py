@@ -15,7 +15,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -193,6 +195,12 @@ class Machine:
         self._last_command = np.zeros((1, 3))
         self._stop_pending = False
         self._needs_position = True
+        self.hal_time_s = 0.0
+        """Time spent inside the HAL's read and write in the last cycle [s]: with the sim HAL that is
+        the simulated plant, which a real drive computes itself, so the loop reports it apart from
+        the controller's own compute."""
+        self.step_time_s = 0.0
+        """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
 
     # ---- properties -------------------------------------------------------------------
     @property
@@ -415,14 +423,24 @@ class Machine:
         self.events.append({"type": "move", "id": request.id, "state": "running", "tick": self.tick})
         self._set_state(MachineState.MOVING, f"move {request.id}")
 
+    def _timed(self, call: Callable[..., Any], *args: Any) -> Any:
+        """Call a HAL method, adding its duration to :attr:`hal_time_s` (also when it raises)."""
+        t0 = time.perf_counter()
+        try:
+            return call(*args)
+        finally:
+            self.hal_time_s += time.perf_counter() - t0
+
     def cycle(self) -> FloatArray:
         """One period: read → estimate → step → write, with interlocks; returns the trace row."""
         t = self.t_s
+        self.hal_time_s = 0.0
+        self.step_time_s = 0.0
         row = np.full(N_COLUMNS, np.nan)
         row[COL["tick"]] = self.tick
         row[COL["t_s"]] = t
         try:
-            measured = self.hal.read(self.tick)
+            measured = self._timed(self.hal.read, self.tick)
         except HalFault as exc:
             if self.state is not MachineState.FAULT:
                 self._trip(exc.code, f"HAL read failed: {exc.message}", exc.axis)
@@ -441,10 +459,12 @@ class Machine:
                 xd, vd, ad = self.current.move.sample(t)
             else:
                 xd, vd, ad = self._hold_mm, np.zeros(3), np.zeros(3)
+            t_step = time.perf_counter()
             velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
             ref = Reference(xd, vd, ad)
             command, self._ctrl_state = self.controller.step(
                 self._ctrl_state, Measurement(self._measured, velocity), ref, self.dt_s)
+            self.step_time_s = time.perf_counter() - t_step
             tracking = xd - self._measured
             sync = axis_mean(self._measured) - self._measured
             self._velocity = velocity
@@ -455,7 +475,7 @@ class Machine:
             if self.state in (MachineState.ENABLED, MachineState.MOVING):
                 self._last_command = command
                 try:
-                    self.hal.write(self.tick, command[0])
+                    self._timed(self.hal.write, self.tick, command[0])
                 except HalFault as exc:
                     self._trip(exc.code, exc.message, exc.axis)
             self._record(command, tracking, sync, t)
@@ -465,7 +485,7 @@ class Machine:
             self._hold_mm = self._measured[0].copy()
             self._last_command = np.zeros((1, 3))
             with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
-                self.hal.write(self.tick, np.zeros(3))
+                self._timed(self.hal.write, self.tick, np.zeros(3))
             tracking = np.zeros((1, 3))
             sync = axis_mean(self._measured) - self._measured
             row[COL["desired_mm_0"]:COL["desired_mm_0"] + 3] = self._measured[0]

@@ -58,6 +58,7 @@ class Service:
                                                                                   "realtime": self.loop.realtime})
         self.recorder.start()
         self.started_at = time.time()
+        self.loop_stats_cache: tuple[float, dict[str, Any]] | None = None
 
     def _first_move_id(self) -> int:
         runs = self.storage.list_runs(limit=1, kind="move")
@@ -137,6 +138,13 @@ class Service:
         result = self.call("set_controller", kind=kind)
         self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
         return result
+
+    def machine_status(self) -> dict[str, Any]:
+        """The machine's status from the loop's shared snapshot (no round trip through the loop)."""
+        try:
+            return self.loop.machine_status()
+        except LoopError as exc:
+            raise ServiceError(503, str(exc)) from None
 
     def latest(self) -> np.ndarray:
         rows = self.loop.ring.latest(1)

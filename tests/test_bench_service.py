@@ -19,6 +19,7 @@ from server.bench_service import format_service_bench, histogram_figures, run_se
 PHASE_NUMBERS = (
     "duration_s", "cycles", "loop_rate_hz", "histogram_periods", "p99_abs_period_dev_us_bound", "periods_over_1_5ms",
     "share_over_1_5ms", "late_periods", "overruns", "sampled_p99_jitter_us_max", "sampled_p99_compute_us_max",
+    "p99_compute_us_bound", "p99_busy_us_bound", "sampled_p99_hal_us_max",
     "state_samples", "state_requests", "state_p50_ms", "state_p99_ms", "state_max_ms", "requests_completed",
     "requests_failed", "requests_dropped", "achieved_rps", "ws_messages", "moves_queued", "moves_refused",
     "client_cpu_share", "server_api_cpu_share", "loop_cpu_share",
@@ -40,7 +41,7 @@ def test_every_figure_is_present_and_finite(result: dict[str, Any], phase: str) 
     for path, lat in figures["latency_ms"].items():
         assert lat["n"] > 0 and math.isfinite(lat["p50"]) and math.isfinite(lat["p99"]), path
     assert set(result["verdicts"][phase]) == {"p99_abs_period_dev_us_bound", "sampled_p99_jitter_us_max",
-                                              "share_over_1_5ms", "sampled_p99_compute_us_max", "state_p99_ms"}
+                                              "share_over_1_5ms", "p99_compute_us_bound", "state_p99_ms"}
 
 
 def test_the_loop_ran_and_was_counted(result: dict[str, Any]) -> None:
@@ -64,6 +65,8 @@ def test_the_clients_made_requests_and_received_telemetry(result: dict[str, Any]
     assert loaded["ws_clients"] == 1 and loaded["ws_messages"] > 0
     assert all(rate > 0 for rate in loaded["ws_messages_per_s_per_client"])
     assert unloaded["ws_messages"] == 0  # the WebSocket clients only run in the loaded phase
+    # The lean client re-sends on a kept-alive connection the server closed; it never misreads one.
+    assert not any("ProbeError" in cause for cause in loaded["failures"]), loaded["failures"]
 
 
 def test_the_table_shows_both_phases_and_the_verdicts(result: dict[str, Any]) -> None:

@@ -80,3 +80,18 @@ def test_bad_targets_are_refused() -> None:
         plan_move(START, [1.0, 2.0], duration_s=1.0)
     with pytest.raises(ParameterError, match="targets_mm"):
         plan_move(START, [1.0, float("inf"), 2.0], duration_s=1.0)
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_scalar_sampling_equals_the_array_path(profile: str) -> None:
+    # The live loop samples one instant at a time through a scalar fast path; it must give the
+    # very numbers of the vectorised path the batch simulation uses, before, during and after.
+    move = plan_move([0.0, 5.0, -2.0], [30.0, 10.0, 4.0], profile, duration_s=1.2, t0_s=0.3)  # type: ignore[arg-type]
+    times = np.array([0.0, 0.3, 0.31, 0.5, 0.9, 1.2, 1.4999, 1.5, 2.0])
+    xs, vs, accs = move.sample(times)
+    for k, t in enumerate(times):
+        x, v, a = move.sample(float(t))
+        assert x.shape == (3,)
+        np.testing.assert_allclose(x, xs[k], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(v, vs[k], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a, accs[k], rtol=1e-12, atol=1e-9)
