@@ -221,10 +221,25 @@ class LoopConfig(Strict):
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 50
 
 
+class ConsoleConfig(Strict):
+    """The operator console (viser) served through the API's port at ``/viser/``."""
+
+    enabled: bool = True
+    viser_port: Annotated[int, Field(ge=0, le=65535)] = 0  # 0: any free port (viser listens on 127.0.0.1 only)
+    scene_hz: Annotated[float, Field(ge=1, le=60, allow_inf_nan=False)] = 30.0
+    plot_hz: Annotated[float, Field(ge=1, le=30, allow_inf_nan=False)] = 10.0
+    plot_window_s: Annotated[float, Field(ge=0.5, le=10, allow_inf_nan=False)] = 5.0
+    plot_points: Annotated[int, Field(ge=50, le=2000)] = 500
+    stage_spacing_mm: Positive = 60.0  # distance between the three stages in the 3D view
+    jog_velocity_mm_s: Positive = 10.0  # speed of the console's hold-to-jog buttons
+    jog_deadman_s: Annotated[float, Field(ge=0.05, le=2, allow_inf_nan=False)] = 0.3
+
+
 class ServerConfig(Strict):
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     data_dir: str = "data"
+    console: ConsoleConfig = ConsoleConfig()
 
 
 class ArcsyncConfig(Strict):

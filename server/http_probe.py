@@ -38,9 +38,15 @@ class GetPool:
         self._open = 0
         self._freed = asyncio.Condition()
 
-    async def _borrow(self) -> tuple[bool, _Connection]:
-        """(whether it was kept alive from an earlier request, a connection)."""
+    async def _borrow(self, fresh: bool = False) -> tuple[bool, _Connection]:
+        """(whether it was kept alive from an earlier request, a connection); ``fresh``: a new one."""
         async with self._freed:
+            if fresh:
+                # The idle ones are as old as the one that just turned out closed: drop them all.
+                for conn in self._idle:
+                    conn.close()
+                self._open -= len(self._idle)
+                self._idle.clear()
             while not self._idle and self._open >= self.size:
                 await self._freed.wait()
             if self._idle:
@@ -72,7 +78,7 @@ class GetPool:
         5 s) fails before any byte of a response: that request is sent again, once, on a new one.
         """
         for attempt in (0, 1):
-            reused, conn = await self._borrow()
+            reused, conn = await self._borrow(fresh=attempt > 0)
             try:
                 conn.writer.write(f"GET {path} HTTP/1.1\r\nHost: {self.host}:{self.port}\r\n\r\n".encode("ascii"))
                 await conn.writer.drain()
