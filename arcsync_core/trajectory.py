@@ -384,3 +384,40 @@ def plan_stop(
         raise ParameterError("plan_stop: position and velocity must be finite")
     duration = float(np.max(np.abs(v) / a))
     return StopRamp(x.copy(), v.copy(), duration, t0_s)
+
+
+def jog_step(
+    position_mm: FloatArray,
+    velocity_mm_s: float,
+    target_velocity_mm_s: float,
+    acceleration_mm_s2: float,
+    dt_s: float,
+    lower_mm: FloatArray,
+    upper_mm: FloatArray,
+) -> tuple[FloatArray, float, float]:
+    """One sample of a synchronised jog: every axis moves by the same amount.
+
+    The common velocity [mm/s] ramps toward ``target_velocity_mm_s`` at ``acceleration_mm_s2``,
+    except that it ramps to rest early enough to stop inside ``[lower_mm, upper_mm]`` (shape (3,)
+    each) on every axis.  Returns (next position (3,) [mm], next velocity [mm/s], the
+    acceleration used [mm/s²]).  Pure: the caller keeps the state, one call per sample.
+    """
+    v = velocity_mm_s
+    target = target_velocity_mm_s
+    if v != 0.0:
+        # Room left in the direction of travel on the tightest axis, against the braking distance.
+        room = float(np.min(upper_mm - position_mm)) if v > 0 else float(np.min(position_mm - lower_mm))
+        braking = v * v / (2.0 * acceleration_mm_s2) + abs(v) * dt_s
+        if room <= braking:
+            target = 0.0
+    if target * v < 0.0:
+        target = 0.0  # reversing passes through rest first
+    if target > 0 and float(np.min(upper_mm - position_mm)) <= 0.0:
+        target = 0.0
+    if target < 0 and float(np.min(position_mm - lower_mm)) <= 0.0:
+        target = 0.0
+    step = acceleration_mm_s2 * dt_s
+    v_next = target if abs(target - v) <= step else v + math.copysign(step, target - v)
+    a = (v_next - v) / dt_s
+    x_next = position_mm + 0.5 * (v + v_next) * dt_s
+    return np.minimum(np.maximum(x_next, lower_mm), upper_mm), v_next, a

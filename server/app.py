@@ -59,6 +59,7 @@ from server.schemas import (
     FaultInject,
     GainsPatch,
     Id,
+    JogCommand,
     MoveCreate,
     TelemetrySubscribe,
 )
@@ -252,6 +253,10 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     for name in ("enable", "disable", "estop", "reset", "stop"):
         command(name, name)
+
+    @app.post("/api/jog", dependencies=[Write], summary="jog all axes together while renewed (dead-man)")
+    def post_jog(body: JogCommand, svc: Svc) -> dict[str, Any]:
+        return svc.jog(body)
 
     @app.post("/api/following-error/reset", dependencies=[Write])
     def reset_peak(svc: Svc) -> dict[str, Any]:

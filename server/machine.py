@@ -39,7 +39,7 @@ from arcsync_core.controllers import (
 from arcsync_core.errors import ArcsyncError, ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
 from arcsync_core.metrics import MetricsAccumulator
-from arcsync_core.trajectory import Move, StopRamp, plan_move, plan_stop
+from arcsync_core.trajectory import Move, StopRamp, jog_step, plan_move, plan_stop
 from server.hal.base import Hal, HalFault
 
 FloatArray = NDArray[np.float64]
@@ -155,6 +155,27 @@ class ActiveMove:
     last_sync: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))
 
 
+@dataclass
+class Jog:
+    """A hold-to-move jog of all three axes together (they must stay synchronised).
+
+    It runs while the operator keeps renewing it: each renewal sets ``until_tick`` one dead-man
+    interval ahead, and once that passes the jog ramps to rest by itself (a dropped connection
+    stops sending renewals).
+    """
+
+    direction: int
+    speed_mm_s: float
+    until_tick: int
+    position_mm: FloatArray
+    velocity_mm_s: float = 0.0
+
+
+MAX_JOG_SPEED_MM_S = 50.0
+"""Jog speed bound [mm/s]: jogging is for setting up, not for production moves."""
+MAX_JOG_HOLD_S = 2.0
+"""Longest dead-man interval one renewal may ask for [s]."""
+
 Event = dict[str, Any]
 
 
@@ -194,6 +215,7 @@ class Machine:
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
         self._last_command = np.zeros((1, 3))
         self._stop_pending = False
+        self.jog: Jog | None = None
         self._needs_position = True
         self.hal_time_s = 0.0
         """Time spent inside the HAL's read and write in the last cycle [s]: with the sim HAL that is
@@ -289,6 +311,8 @@ class Machine:
             self.events.append({"type": "move", "id": request.id, "state": "aborted", "tick": self.tick,
                                 "reason": "stop"})
         self.queue.clear()
+        if self.jog is not None:
+            self.jog.until_tick = self.tick
         if self.current is not None and not isinstance(self.current.move, StopRamp):
             _, v, _ = self.current.move.sample(self.t_s)
             x, _, _ = self.current.move.sample(self.t_s)
@@ -300,6 +324,8 @@ class Machine:
     def _op_queue_move(self, request: MoveRequest) -> dict[str, Any]:
         if self.state not in (MachineState.ENABLED, MachineState.MOVING):
             raise CommandRefused(f"moves: the machine is {self.state.value}; moves need enabled")
+        if self.jog is not None:
+            raise CommandRefused("moves: the axes are jogging; release the jog (it stops by itself) first")
         # Planned now from where the queue ends, to refuse a bad move before it is queued.
         move = request.plan(self.queue_end_mm(), 0.0)
         self.limits.check_move(move)
@@ -315,6 +341,48 @@ class Machine:
                                     "reason": "cancelled"})
                 return {"id": move_id, "state": "aborted"}
         raise CommandRefused(f"moves/{move_id}: not queued (only a queued move can be cancelled; use stop)")
+
+    def _op_jog(self, direction: int, speed_mm_s: float, hold_s: float) -> dict[str, Any]:
+        """Start, renew or release (``direction`` 0) a jog of all axes; see :class:`Jog`."""
+        if direction not in (-1, 0, 1):
+            raise CommandRefused(f"direction: {direction} must be -1, 0 or 1", 422)
+        if not (math.isfinite(speed_mm_s) and 0.0 < speed_mm_s <= MAX_JOG_SPEED_MM_S):
+            raise CommandRefused(f"speed_mm_s: {speed_mm_s} must be in (0, {MAX_JOG_SPEED_MM_S:g}] mm/s", 422)
+        if not (math.isfinite(hold_s) and 0.0 < hold_s <= MAX_JOG_HOLD_S):
+            raise CommandRefused(f"hold_s: {hold_s} must be in (0, {MAX_JOG_HOLD_S:g}] s", 422)
+        jog = self.jog
+        if direction == 0:
+            if jog is not None:
+                jog.until_tick = self.tick
+            return {"jogging": jog is not None}
+        if jog is None:
+            if self.state is not MachineState.ENABLED or self.current is not None or self.queue:
+                raise CommandRefused(f"jog: the machine is {self.state.value}"
+                                     + (" with moves queued" if self.queue else "")
+                                     + "; jogging needs enabled and at standstill")
+            self.jog = jog = Jog(direction, speed_mm_s, 0, self._hold_mm.copy())
+            self._set_state(MachineState.MOVING, "jog")
+        elif jog.direction != direction:
+            jog.direction = direction  # jog_step ramps through rest before it reverses
+        jog.speed_mm_s = speed_mm_s
+        jog.until_tick = self.tick + max(1, round(hold_s / self.dt_s))
+        return {"jogging": True, "until_tick": jog.until_tick}
+
+    def _jog_reference(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
+        jog = self.jog
+        assert jog is not None
+        held = self.tick < jog.until_tick
+        target = jog.direction * jog.speed_mm_s if held else 0.0
+        accel = float(np.min(self.limits.stop_deceleration_mm_s2))
+        x, v, a = jog_step(jog.position_mm, jog.velocity_mm_s, target, accel, self.dt_s,
+                           self.limits.soft_min_mm, self.limits.soft_max_mm)
+        jog.position_mm, jog.velocity_mm_s = x, v
+        if v == 0.0 and not held:
+            self._hold_mm = x.copy()
+            self.jog = None
+            self._set_state(MachineState.ENABLED, "jog released")
+        return x.copy(), np.full(3, v), np.full(3, a)
 
     def _op_set_controller(self, kind: ControllerKind) -> dict[str, Any]:
         if kind not in self.controllers:
@@ -376,6 +444,7 @@ class Machine:
 
     # ---- the period -------------------------------------------------------------------
     def _abort_all(self, reason: str) -> None:
+        self.jog = None
         for active in (self.current, self.settling):
             if active is not None:
                 self._finish(active, "aborted", reason)
@@ -457,6 +526,8 @@ class Machine:
         if armed:
             if self.current is not None:
                 xd, vd, ad = self.current.move.sample(t)
+            elif self.jog is not None:
+                xd, vd, ad = self._jog_reference()
             else:
                 xd, vd, ad = self._hold_mm, np.zeros(3), np.zeros(3)
             t_step = time.perf_counter()
@@ -556,6 +627,7 @@ class Machine:
             "fault": self.fault,
             "queue": [r.id for r in self.queue],
             "running": self.current.request.id if self.current else None,
+            "jogging": self.jog is not None,
             "peak_following_error_mm": self.peak_following_error_mm.tolist(),
             "gains_tick": self.gains_tick,
         }

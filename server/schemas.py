@@ -75,3 +75,15 @@ class FaultInject(Strict):
     jump_mm: Finite = 1.0
 
 
+
+
+class JogCommand(Strict):
+    """``POST /api/jog``: move all axes together while renewed; ``direction`` 0 releases.
+
+    Each request keeps the jog going for ``hold_s`` (the dead-man interval): a client holding a
+    button renews it faster than that, and when the renewals stop the axes ramp to rest.
+    """
+
+    direction: Literal[-1, 0, 1]
+    speed_mm_s: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 10.0
+    hold_s: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.3

@@ -21,7 +21,7 @@ from server.experiments import ExperimentRunner
 from server.loop import LoopClient, LoopError
 from server.machine import MoveRequest
 from server.recorder import Recorder, state_of
-from server.schemas import GainsPatch, MoveCreate
+from server.schemas import GainsPatch, JogCommand, MoveCreate
 from server.storage import Storage
 
 
@@ -121,6 +121,15 @@ class Service:
         with self.recorder.lock:  # the loop has answered: no need to wait for its event
             self.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
         self.audit(f"cancel move {move_id}", None, result, actor)
+        return result
+
+    def jog(self, body: JogCommand, actor: str = "api") -> dict[str, Any]:
+        """Start, renew or release a jog.  Only a start and a release are audited: the renewals
+        of a held button arrive ten times a second and would bury the log."""
+        jogging_before = bool(self.machine_status().get("jogging"))
+        result = self.call("jog", direction=body.direction, speed_mm_s=body.speed_mm_s, hold_s=body.hold_s)
+        if body.direction == 0 or not jogging_before:
+            self.audit("jog release" if body.direction == 0 else "jog start", None, body.model_dump(), actor)
         return result
 
     def gains(self, controller: str | None = None) -> dict[str, Any]:

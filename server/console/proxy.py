@@ -1,0 +1,113 @@
+"""One origin for the console: viser, listening on 127.0.0.1 only, reached through the API's port.
+
+``GET /viser/`` returns viser's client page and the WebSocket at ``/viser`` is relayed both ways
+to viser's own server.  viser checks neither Origin nor Host, so anyone who reaches its port
+drives its GUI: here nobody reaches it except through these two routes, and both need the
+session cookie.  The viser client opens its WebSocket at its page's URL without the trailing
+slash, and refuses a server that does not select its ``viser-v<version>`` subprotocol, so the
+relay offers the browser's subprotocol upstream and accepts the browser with the same one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any
+
+import httpx
+from fastapi import FastAPI, Request, WebSocket
+from fastapi.responses import RedirectResponse, Response
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+from websockets.asyncio.client import connect as ws_connect
+from websockets.exceptions import ConnectionClosed, WebSocketException
+
+from server.console.session import cookie_matches
+
+UNAUTHORISED_CLOSE = 4401
+"""WebSocket close code for a browser without the session cookie (4000-4999 are the application's)."""
+UPSTREAM_UNAVAILABLE_CLOSE = 1013
+"""WebSocket close code when viser does not answer ("try again later")."""
+MAX_MESSAGE_BYTES = 50 * 1024 * 1024
+"""Largest relayed message: viser's own limit."""
+
+
+def add_proxy_routes(app: FastAPI, token_of: Any, viser_port_of: Any) -> None:
+    """``/viser/`` (the page) and ``/viser`` (its WebSocket); ``viser_port_of(conn)`` is viser's port."""
+
+    @app.get("/viser", include_in_schema=False)
+    def viser_bare() -> RedirectResponse:
+        return RedirectResponse("/viser/", status_code=307)
+
+    @app.get("/viser/", include_in_schema=False)
+    async def viser_page(request: Request) -> Response:
+        if not cookie_matches(token_of(request), request):
+            # The landing page asks for the token and then shows the console.
+            return RedirectResponse("/?login=1", status_code=303)
+        port = viser_port_of(request)
+        if port is None:
+            return Response("console: not running (server.console.enabled is false)", 503)
+        try:
+            async with httpx.AsyncClient(timeout=10.0) as client:
+                # Identity encoding: the page goes over loopback, and relaying it undecoded
+                # would need httpx's raw stream for no gain.
+                upstream = await client.get(f"http://127.0.0.1:{port}/", headers={"accept-encoding": "identity"})
+        except httpx.HTTPError as exc:
+            return Response(f"console: viser did not answer: {exc!r}", 502)
+        content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
+        return Response(upstream.content, upstream.status_code,
+                        headers={"content-type": content_type, "cache-control": "no-store"})
+
+    @app.websocket("/viser")
+    async def viser_socket(ws: WebSocket) -> None:
+        if not cookie_matches(token_of(ws), ws):
+            await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
+            return
+        port = viser_port_of(ws)
+        offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
+        viser_protocols = [p for p in offered if p.startswith("viser-v")]
+        if port is None or not viser_protocols:
+            await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
+            return
+        try:
+            upstream = await ws_connect(f"ws://127.0.0.1:{port}", subprotocols=viser_protocols,  # type: ignore[arg-type]
+                                        max_size=MAX_MESSAGE_BYTES, compression=None, open_timeout=10.0)
+        except (OSError, WebSocketException, TimeoutError):
+            await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
+            return
+        await ws.accept(subprotocol=upstream.subprotocol)
+        try:
+            await _relay(ws, upstream)
+        finally:
+            await upstream.close()
+            if ws.application_state is not WebSocketState.DISCONNECTED:
+                with contextlib.suppress(RuntimeError):
+                    await ws.close()
+
+
+async def _relay(ws: WebSocket, upstream: Any) -> None:
+    """Copy messages both ways until either side closes."""
+
+    async def browser_to_viser() -> None:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data = message.get("bytes")
+            await upstream.send(data if data is not None else message.get("text", ""))
+
+    async def viser_to_browser() -> None:
+        async for data in upstream:
+            if isinstance(data, bytes):
+                await ws.send_bytes(data)
+            else:
+                await ws.send_text(data)
+
+    tasks = [asyncio.create_task(browser_to_viser()), asyncio.create_task(viser_to_browser())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError, ConnectionClosed, WebSocketDisconnect, RuntimeError):
+                await task
