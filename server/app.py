@@ -13,7 +13,6 @@ import contextlib
 import json
 import math
 import sys
-import time
 from collections.abc import AsyncIterator, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
@@ -22,29 +21,28 @@ import anyio.to_thread
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
+from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from arcsync_core.errors import ArcsyncError
 from server.auth import token_matches
 from server.config import load_config
+from server.console.console import Console
+from server.console.proxy import add_proxy_routes
+from server.console.session import add_session_routes, console_write_allowed
 from server.loop import (
-    BUSY_COL,
     COMPUTE_BIN_US,
     COMPUTE_BINS,
-    COMPUTE_COL,
-    HAL_COL,
     HIST_BIN_US,
     HIST_BINS,
-    PERIOD_COL,
     S_BHIST,
     S_CHIST,
     S_CYCLES,
     S_HIST,
     S_LATE,
-    S_OVERRUNS,
-    S_REALTIME,
 )
 from server.machine import COL, TRACE_COLUMNS
 from server.recorder import state_of
@@ -90,50 +88,14 @@ def _estimates(row: np.ndarray) -> list[list[float]] | None:
     return values.reshape(3, 3).tolist()
 
 
+WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
+"""The landing page and its script and style (served at ``/`` and ``/assets/``)."""
+
 API_THREADS = 4
 """Threads for the API's sync endpoints."""
 
 GIL_SWITCH_INTERVAL_S = 0.0005
 """The API process's thread switch interval [s] (Python's default is 0.005)."""
-
-LOOP_STATS_MAX_AGE_S = 0.2
-"""``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
-summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
-
-
-def _loop_stats(svc: Service) -> dict[str, Any]:
-    """Loop figures over the last 5 s of ring rows, cached for LOOP_STATS_MAX_AGE_S; counters always fresh."""
-    now = time.monotonic()
-    cached = svc.loop_stats_cache
-    if cached is None or now - cached[0] > LOOP_STATS_MAX_AGE_S:
-        cached = (now, _window_stats(svc))
-        svc.loop_stats_cache = cached
-    st = svc.loop.status.values
-    return {
-        "rate_hz": 1.0 / svc.dt_s,
-        "cycles": int(st[S_CYCLES]),
-        "late_periods": int(st[S_LATE]),
-        "overruns": int(st[S_OVERRUNS]),
-        **cached[1],
-        "realtime": bool(st[S_REALTIME]),
-    }
-
-
-def _window_stats(svc: Service) -> dict[str, Any]:
-    window = svc.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))
-    if not len(window):
-        window = np.array([[svc.dt_s * 1e6, 0.0, 0.0, 0.0]])
-    periods = window[1:, 0] if len(window) > 1 else window[:, 0]
-    p99 = np.percentile(window[:, 1:], 99, axis=0)
-    return {
-        "p99_period_us": float(np.percentile(periods, 99)),
-        "p99_jitter_us": float(np.percentile(np.abs(periods - svc.dt_s * 1e6), 99)),
-        "p99_compute_us": float(p99[0]),
-        "p99_busy_us": float(p99[1]),
-        "p99_hal_us": float(p99[2]),
-        "window_periods": len(periods),
-    }
-
 
 class BodyLimit:
     """Refuse a request whose declared body is above ``max_bytes`` (413) before it is read.
@@ -175,9 +137,15 @@ def create_app(config_path: Path | str) -> FastAPI:
         anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
         svc = Service(path)
         app.state.svc = svc
+        app.state.console = None
         try:
+            if svc.cfg.server.console.enabled:
+                app.state.console = Console(svc, svc.cfg.server.console)
+                app.state.console.start()
             yield
         finally:
+            if app.state.console is not None:
+                app.state.console.stop()
             svc.close()
 
     app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan, responses=ERRORS,
@@ -185,7 +153,8 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     def writer(request: Request) -> None:
         svc: Service = request.app.state.svc
-        if not token_matches(svc.token, request.headers.get("authorization")):
+        if not token_matches(svc.token, request.headers.get("authorization")) and \
+                not console_write_allowed(svc.token, request):
             raise HTTPException(401, "authorization: a valid 'Bearer <token>' header is required to change anything",
                                 headers={"WWW-Authenticate": "Bearer"})
 
@@ -211,6 +180,24 @@ def create_app(config_path: Path | str) -> FastAPI:
     async def arcsync_error(request: Request, exc: ArcsyncError) -> JSONResponse:
         status = 404 if isinstance(exc, NotFound) else 422
         return JSONResponse({"detail": str(exc)}, status)
+
+    # ---- the console: landing page, session, the viser relay -------------------------
+    def token_of(conn: HTTPConnection) -> str:
+        svc: Service = conn.app.state.svc
+        return svc.token
+
+    def viser_port_of(conn: HTTPConnection) -> int | None:
+        console: Console | None = conn.app.state.console
+        return None if console is None else console.port
+
+    add_session_routes(app, token_of)
+    add_proxy_routes(app, token_of, viser_port_of)
+
+    @app.get("/", include_in_schema=False)
+    def landing() -> FileResponse:
+        return FileResponse(WEB_ASSETS / "index.html", headers={"cache-control": "no-store"})
+
+    app.mount("/assets", StaticFiles(directory=WEB_ASSETS), name="assets")
 
     # ---- health, state ----------------------------------------------------------------
     @app.get("/healthz")
@@ -240,7 +227,7 @@ def create_app(config_path: Path | str) -> FastAPI:
             "queue": status["queue"],
             "running_move": status["running"],
             "peak_following_error_mm": status["peak_following_error_mm"],
-            "loop": _loop_stats(svc),
+            "loop": svc.loop_stats(),
         }
 
     # ---- machine commands -------------------------------------------------------------
@@ -407,7 +394,7 @@ def create_app(config_path: Path | str) -> FastAPI:
     @app.get("/metrics", response_class=PlainTextResponse)
     async def metrics(svc: Svc) -> str:  # shared memory only, like /api/state
         st = svc.loop.status.values
-        stats = _loop_stats(svc)
+        stats = svc.loop_stats()
         lines = [
             "# HELP arcsync_loop_cycles_total Control periods run.", "# TYPE arcsync_loop_cycles_total counter",
             f"arcsync_loop_cycles_total {int(st[S_CYCLES])}",

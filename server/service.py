@@ -18,11 +18,26 @@ from arcsync_core.errors import ArcsyncError
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.experiments import ExperimentRunner
-from server.loop import LoopClient, LoopError
+from server.loop import (
+    BUSY_COL,
+    COMPUTE_COL,
+    HAL_COL,
+    PERIOD_COL,
+    S_CYCLES,
+    S_LATE,
+    S_OVERRUNS,
+    S_REALTIME,
+    LoopClient,
+    LoopError,
+)
 from server.machine import MoveRequest
 from server.recorder import Recorder, state_of
 from server.schemas import GainsPatch, JogCommand, MoveCreate
 from server.storage import Storage
+
+LOOP_STATS_MAX_AGE_S = 0.2
+"""``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
+summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
 
 
 class ServiceError(ArcsyncError):
@@ -154,6 +169,38 @@ class Service:
             return self.loop.machine_status()
         except LoopError as exc:
             raise ServiceError(503, str(exc)) from None
+
+    def loop_stats(self) -> dict[str, Any]:
+        """Loop figures over the last 5 s of ring rows, cached for LOOP_STATS_MAX_AGE_S; counters always fresh."""
+        now = time.monotonic()
+        cached = self.loop_stats_cache
+        if cached is None or now - cached[0] > LOOP_STATS_MAX_AGE_S:
+            cached = (now, self._window_stats())
+            self.loop_stats_cache = cached
+        st = self.loop.status.values
+        return {
+            "rate_hz": 1.0 / self.dt_s,
+            "cycles": int(st[S_CYCLES]),
+            "late_periods": int(st[S_LATE]),
+            "overruns": int(st[S_OVERRUNS]),
+            **cached[1],
+            "realtime": bool(st[S_REALTIME]),
+        }
+
+    def _window_stats(self) -> dict[str, Any]:
+        window = self.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))
+        if not len(window):
+            window = np.array([[self.dt_s * 1e6, 0.0, 0.0, 0.0]])
+        periods = window[1:, 0] if len(window) > 1 else window[:, 0]
+        p99 = np.percentile(window[:, 1:], 99, axis=0)
+        return {
+            "p99_period_us": float(np.percentile(periods, 99)),
+            "p99_jitter_us": float(np.percentile(np.abs(periods - self.dt_s * 1e6), 99)),
+            "p99_compute_us": float(p99[0]),
+            "p99_busy_us": float(p99[1]),
+            "p99_hal_us": float(p99[2]),
+            "window_periods": len(periods),
+        }
 
     def latest(self) -> np.ndarray:
         rows = self.loop.ring.latest(1)

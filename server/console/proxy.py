@@ -24,7 +24,8 @@ from websockets.exceptions import ConnectionClosed, WebSocketException
 from server.console.session import cookie_matches
 
 UNAUTHORISED_CLOSE = 4401
-"""WebSocket close code for a browser without the session cookie (4000-4999 are the application's)."""
+"""WebSocket close code for a browser without the session cookie (4000-4999 are the application's).
+Closed before the handshake is accepted, uvicorn answers it as HTTP 403 and no socket opens."""
 UPSTREAM_UNAVAILABLE_CLOSE = 1013
 """WebSocket close code when viser does not answer ("try again later")."""
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024

@@ -1,0 +1,260 @@
+"""The operator's controls in the viser GUI, every one going through the service layer.
+
+A callback here does what the matching REST endpoint does, through the same
+:class:`server.service.Service` method (so the same validation, safety checks and audit log,
+with actor ``console``), and shows the answer: the state badge, a message line, and a
+notification to the client that acted when something was refused.  Callbacks run on viser's
+thread pool and never touch the loop directly; the service queues every command for the loop.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import html
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+from pydantic import ValidationError
+
+from server.config import ConsoleConfig
+from server.schemas import GainsPatch, JogCommand, MoveCreate
+from server.service import Service, ServiceError
+
+log = logging.getLogger("arcsync.console")
+
+STATE_COLOURS = {"disabled": "#6b7280", "enabled": "#15803d", "moving": "#1d4ed8", "fault": "#b45309",
+                 "estop": "#b91c1c"}
+VECTOR_GAINS = {
+    "pid": (("kp_v_mm", "kp [V/mm]"), ("ki_v_mm_s", "ki [V/(mm·s)]"), ("kd_v_s_mm", "kd [V·s/mm]"),
+            ("ks_v_mm", "ks [V/mm]")),
+    "adaptive": (("kp_1_s", "kp [1/s]"), ("ks_1_s", "ks [1/s]"), ("k_v_s_mm", "k [V·s/mm]")),
+}
+"""The per-axis gains the console edits, per controller family: (API name, label with unit).
+
+The (axis × parameter) matrices (adaptation rates, boxes, ε) stay with PATCH /api/gains: nine
+numbers each are more than an operator should retype on a running machine."""
+JOG_RENEW_HZ = 10.0
+"""A held jog button renews the jog this often; the dead-man interval must be longer than 1/this."""
+
+
+def _family(controller: str) -> str:
+    return "pid" if controller == "pid" else "adaptive"
+
+
+def _step_for(value: float) -> float:
+    """An input step two decades below the value, so viser neither rounds it nor steps it coarsely."""
+    if not math.isfinite(value) or value == 0.0:
+        return 0.001
+    return float(10.0 ** (math.floor(math.log10(abs(value))) - 2))
+
+
+def state_badge_html(state: str, fault: dict[str, Any] | None, controller: str, connected: bool = True) -> str:
+    """The big coloured state line at the top of the panel."""
+    colour = STATE_COLOURS.get(state, "#6b7280")
+    detail = ""
+    if fault:
+        detail = f"<div style='font-size:0.8em;margin-top:2px'>{html.escape(str(fault.get('message', '')))}</div>"
+    hint = {"estop": " — reset, then enable", "fault": " — reset, then enable", "disabled": " — enable to move"}
+    return (f"<div data-testid='state-badge' data-state='{html.escape(state)}' style='background:{colour};"
+            f"color:white;border-radius:6px;padding:6px 10px;font-weight:600;font-family:sans-serif'>"
+            f"{html.escape(state.upper())}<span style='font-weight:400'>{html.escape(hint.get(state, ''))}"
+            f" · {html.escape(controller.upper())}</span>{detail}</div>")
+
+
+class Panel:
+    """Builds the controls once; :meth:`refresh` brings the displays up to date (publisher thread)."""
+
+    def __init__(self, gui: Any, svc: Service, cfg: ConsoleConfig) -> None:
+        self.gui = gui
+        self.svc = svc
+        self.cfg = cfg
+        limits = svc.cfg.safety
+        self._last_runs_key: tuple[Any, ...] | None = None
+
+        self.badge = gui.add_html(state_badge_html("disabled", None, svc.cfg.loop.controller))
+        # Always at the top, outside every folder: one click stops everything.
+        self.estop = gui.add_button("E-STOP", color="red", icon="hand-stop")
+        self.estop.on_click(lambda event: self._act(event, "E-STOP", lambda: svc.command("estop", actor="console")))
+        self.enable = gui.add_button("Enable", color="green")
+        self.enable.on_click(lambda event: self._act(event, "Enable", lambda: svc.command("enable", actor="console")))
+        self.disable = gui.add_button("Disable")
+        self.disable.on_click(lambda event: self._act(event, "Disable",
+                                                      lambda: svc.command("disable", actor="console")))
+        self.reset = gui.add_button("Reset")
+        self.reset.on_click(lambda event: self._act(event, "Reset", lambda: svc.command("reset", actor="console")))
+        self.message = gui.add_markdown("")
+
+        with gui.add_folder("Move"):
+            self.targets = [
+                gui.add_number(f"target axis {axis} [mm]", initial_value=0.0, step=0.1,
+                               min=float(limits.soft_min_mm[axis]), max=float(limits.soft_max_mm[axis]))
+                for axis in range(3)
+            ]
+            self.profile = gui.add_dropdown("profile", ("cycloidal", "trapezoidal", "scurve"),
+                                            initial_value="cycloidal")
+            self.duration = gui.add_number("duration [s]", initial_value=1.0, step=0.1)
+            self.go = gui.add_button("Go", color="blue")
+            self.go.on_click(lambda event: self._act(event, "Go", self._queue_move))
+            self.stop = gui.add_button("Stop")
+            self.stop.on_click(lambda event: self._act(event, "Stop", lambda: svc.command("stop", actor="console")))
+
+        with gui.add_folder("Jog (all axes together)", expand_by_default=False):
+            self.jog_speed = gui.add_number("jog speed [mm/s]", initial_value=float(cfg.jog_velocity_mm_s), step=0.5)
+            self.jog_minus = gui.add_button("Jog −")
+            self.jog_plus = gui.add_button("Jog +")
+            self.jog_minus.on_hold(lambda event: self._jog(event, -1), callback_hz=JOG_RENEW_HZ)
+            self.jog_plus.on_hold(lambda event: self._jog(event, +1), callback_hz=JOG_RENEW_HZ)
+            gui.add_markdown(f"Hold to move; the axes stop {cfg.jog_deadman_s:g} s after the last hold tick.")
+
+        with gui.add_folder("Gains"):
+            self.controller = gui.add_dropdown("controller", ("pid", "ac", "arc"),
+                                               initial_value=svc.cfg.loop.controller)
+            self.switch = gui.add_button("Switch controller")
+            self.switch.on_click(lambda event: self._act(event, "Switch controller", self._switch_controller))
+            self.gain_inputs: dict[str, dict[str, list[Any]]] = {}
+            self.gain_groups: dict[str, Any] = {}
+            for family, names in VECTOR_GAINS.items():
+                group = gui.add_folder("PID gains" if family == "pid" else "AC/ARC gains")
+                self.gain_groups[family] = group
+                self.gain_inputs[family] = {}
+                with group:
+                    for name, label in names:
+                        self.gain_inputs[family][name] = [
+                            gui.add_number(f"{name}[{axis}]", initial_value=0.0, step=0.001,
+                                           hint=f"{label}, axis {axis}")
+                            for axis in range(3)]
+            self.apply = gui.add_button("Apply gains", color="blue")
+            self.apply.on_click(lambda event: self._act(event, "Apply gains", self._apply_gains))
+            self.gains_status = gui.add_markdown("")
+
+        with gui.add_folder("Runs"):
+            self.runs = gui.add_markdown("No runs yet.")
+        with gui.add_folder("Loop", expand_by_default=False):
+            self.loop_md = gui.add_markdown("")
+        self.load_gains()
+
+    # ---- actions ------------------------------------------------------------------
+    def _act(self, event: Any, what: str, action: Callable[[], Any]) -> None:
+        """Run one operator action; say what happened in the message line, and to the client if refused."""
+        try:
+            action()
+        except ServiceError as exc:
+            self._refused(event, what, exc.detail)
+        except ValidationError as exc:
+            self._refused(event, what, _validation_message(exc))
+        except Exception as exc:  # a console callback must never take the console down
+            log.exception("console: %s failed", what)
+            self._refused(event, what, repr(exc))
+        else:
+            self.message.content = f"**{what}**: done"
+
+    def _refused(self, event: Any, what: str, detail: str) -> None:
+        self.message.content = f"**{what} refused**: {detail}"
+        client = getattr(event, "client", None)
+        if client is not None:
+            with contextlib.suppress(Exception):
+                client.add_notification(f"{what} refused", detail, color="red", auto_close_seconds=8.0)
+
+    def _queue_move(self) -> None:
+        body = MoveCreate(targets_mm=[float(t.value) for t in self.targets], profile=self.profile.value,
+                          duration_s=float(self.duration.value))
+        result = self.svc.queue_move(body, actor="console")
+        self.message.content = f"**Go**: move {result['id']} queued"
+
+    def _jog(self, event: Any, direction: int) -> None:
+        try:
+            body = JogCommand(direction=direction, speed_mm_s=float(self.jog_speed.value),
+                              hold_s=float(self.cfg.jog_deadman_s))
+            self.svc.jog(body, actor="console")
+        except (ServiceError, ValidationError) as exc:
+            detail = exc.detail if isinstance(exc, ServiceError) else _validation_message(exc)
+            self.message.content = f"**Jog refused**: {detail}"
+
+    def _switch_controller(self) -> None:
+        result = self.svc.set_controller(self.controller.value, actor="console")
+        self.load_gains()
+        self.message.content = f"**Switch controller**: {result['controller']} active"
+
+    def _apply_gains(self) -> None:
+        current = self.svc.gains()
+        kind = str(current["controller"])
+        family = _family(kind)
+        changed: dict[str, list[float]] = {}
+        for name, inputs in self.gain_inputs[family].items():
+            values = [float(i.value) for i in inputs]
+            if values != [float(v) for v in current["gains"][name]]:
+                changed[name] = values
+        if not changed:
+            self.gains_status.content = "Nothing changed: the values shown are in force."
+            return
+        try:
+            result = self.svc.patch_gains(GainsPatch(controller=kind, gains=changed), actor="console")
+        except (ServiceError, ValidationError) as exc:
+            detail = exc.detail if isinstance(exc, ServiceError) else _validation_message(exc)
+            self.load_gains()  # the inputs show what is in force again, next to why the change was refused
+            self.gains_status.content = f"**Refused, nothing applied**: {detail}"
+            raise
+        self.load_gains()
+        self.gains_status.content = (f"Applied {', '.join(sorted(changed))} to {kind} at loop tick "
+                                     f"{result['applied_tick']}.")
+
+    def load_gains(self) -> None:
+        """Show the active controller's gains in force (and only its group)."""
+        try:
+            current = self.svc.gains()
+        except ServiceError:
+            return
+        family = _family(str(current["controller"]))
+        for fam, group in self.gain_groups.items():
+            group.visible = fam == family
+        for name, inputs in self.gain_inputs[family].items():
+            for axis, handle in enumerate(inputs):
+                value = float(current["gains"][name][axis])
+                handle.step = _step_for(value)
+                handle.value = value
+        self.controller.value = str(current["controller"])
+
+    # ---- displays (publisher thread) ------------------------------------------------
+    def refresh_state(self, state: str, fault: dict[str, Any] | None, controller: str) -> None:
+        self.badge.content = state_badge_html(state, fault, controller)
+
+    def refresh_slow(self, loop_stats: dict[str, Any]) -> None:
+        """Runs and loop figures: once a second is plenty."""
+        runs = self.svc.storage.list_runs(limit=6, kind="move")
+        key = tuple((r["id"], r["state"]) for r in runs)
+        if key != self._last_runs_key:
+            self._last_runs_key = key
+            self.runs.content = runs_markdown(runs)
+        self.loop_md.content = (
+            f"rate {loop_stats['rate_hz']:.0f} Hz · p99 period {loop_stats['p99_period_us']:.0f} µs · "
+            f"late periods {loop_stats['late_periods']} · controller p99 {loop_stats['p99_compute_us']:.0f} µs · "
+            f"real-time {'yes' if loop_stats['realtime'] else 'no'}"
+        )
+
+
+def runs_markdown(runs: list[dict[str, Any]]) -> str:
+    """The last runs as a table with their metrics and a CSV link."""
+    if not runs:
+        return "No runs yet."
+    lines = ["| run | move | state | max e [µm] | max e_s [µm] | trace |", "|---|---|---|---|---|---|"]
+    for run in runs:
+        m = run.get("metrics") or {}
+        e = m.get("max_tracking_error_mm")
+        es = m.get("max_sync_error_mm")
+        lines.append(f"| {run['id']} | {run['params'].get('move_id', '–')} | {run['state']} | {_micrometres(e)} "
+                     f"| {_micrometres(es)} | [CSV](/api/runs/{run['id']}/trace.csv) |")
+    return "\n".join(lines)
+
+
+def _micrometres(value_mm: Any) -> str:
+    return "–" if value_mm is None else f"{1e3 * float(value_mm):.1f}"
+
+
+def _validation_message(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        parts.append(f"{loc}: {err.get('input')!r}: {err['msg']}")
+    return "; ".join(parts)

@@ -1,0 +1,112 @@
+"""The 3D scene: three linear stages, each with its rail, a carriage at the measured position and a
+translucent ghost at the desired one, soft-limit stops and a live readout label.
+
+Geometry comes from the config: a rail spans its axis's soft limits, the stages stand
+``stage_spacing_mm`` apart.  Scene units are metres (1 unit = 1000 mm) so that viser's default
+grid and camera speeds feel right for a machine of this size.  The carriage's colour is its
+following error as a share of the trip limit at the current speed: green well inside, amber
+past half, red at the limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+MM = 1e-3
+"""Scene units per millimetre."""
+CARRIAGE_MM = (16.0, 24.0, 12.0)
+"""Carriage size along the rail, across it and up [mm]."""
+RAIL_MM = (4.0, 4.0)
+"""Rail cross-section, width and height [mm]."""
+GREEN = np.array([46.0, 160.0, 67.0])
+AMBER = np.array([230.0, 160.0, 0.0])
+RED = np.array([214.0, 40.0, 40.0])
+GREY = np.array([140.0, 140.0, 140.0])
+
+
+def following_colour(share_of_limit: float, armed: bool) -> tuple[int, int, int]:
+    """RGB of a carriage whose following error is ``share_of_limit`` of its trip limit (0 = none, 1 = trip).
+
+    Grey when the axes are not under control (disabled, fault, e-stop): the colour then says
+    nothing about following.
+    """
+    if not armed or not np.isfinite(share_of_limit):
+        c = GREY
+    elif share_of_limit <= 0.5:
+        c = GREEN + (AMBER - GREEN) * (share_of_limit / 0.5)
+    else:
+        c = AMBER + (RED - AMBER) * min(1.0, (share_of_limit - 0.5) / 0.5)
+    r, g, b = (round(float(v)) for v in c)
+    return r, g, b
+
+
+@dataclass
+class StageNodes:
+    carriage: Any
+    ghost: Any
+    label: Any
+
+
+class Scene:
+    """Builds the stages in a viser scene once, then moves them with :meth:`update`."""
+
+    def __init__(self, viser_server: Any, soft_min_mm: FloatArray, soft_max_mm: FloatArray,
+                 spacing_mm: float) -> None:
+        self._server = viser_server
+        self._y_mm = np.array([-spacing_mm, 0.0, spacing_mm])
+        scene = viser_server.scene
+        lo, hi = float(np.min(soft_min_mm)), float(np.max(soft_max_mm))
+        centre_mm = 0.5 * (lo + hi)
+        span_mm = hi - lo
+        scene.add_grid("/floor", width=(span_mm + 80.0) * MM, height=(2 * spacing_mm + 80.0) * MM,
+                       cell_size=10.0 * MM, section_size=50.0 * MM, position=(centre_mm * MM, 0.0, -14.0 * MM))
+        self.stages: list[StageNodes] = []
+        for axis in range(3):
+            a_lo, a_hi = float(soft_min_mm[axis]), float(soft_max_mm[axis])
+            y = float(self._y_mm[axis]) * MM
+            length = a_hi - a_lo + CARRIAGE_MM[0]
+            scene.add_box(f"/axis{axis}/rail", color=(90, 96, 110),
+                          dimensions=(length * MM, RAIL_MM[0] * MM, RAIL_MM[1] * MM),
+                          position=(0.5 * (a_lo + a_hi) * MM, y, -8.0 * MM))
+            for name, x in (("min", a_lo - 0.5 * CARRIAGE_MM[0] - 2.0), ("max", a_hi + 0.5 * CARRIAGE_MM[0] + 2.0)):
+                # End stops sit just beyond where the carriage's centre reaches its soft limit.
+                scene.add_box(f"/axis{axis}/stop_{name}", color=(200, 60, 60), dimensions=(3 * MM, 20 * MM, 16 * MM),
+                              position=(x * MM, y, -2.0 * MM))
+            ghost = scene.add_box(f"/axis{axis}/desired", color=(80, 140, 255), dimensions=_carriage_dims(1.04),
+                                  opacity=0.3, cast_shadow=False, position=(0.0, y, 0.0))
+            carriage = scene.add_box(f"/axis{axis}/carriage", color=tuple(int(c) for c in GREY),
+                                     dimensions=_carriage_dims(1.0), position=(0.0, y, 0.0))
+            label = scene.add_label(f"/axis{axis}/readout", f"axis {axis}", position=(0.0, y, 14.0 * MM),
+                                    anchor="bottom-center")
+            self.stages.append(StageNodes(carriage, ghost, label))
+        # From the front, above: all three stages and their whole travel in view.
+        eye_mm = (centre_mm, -3.2 * spacing_mm - span_mm, 1.6 * span_mm)
+        viser_server.initial_camera.position = tuple(v * MM for v in eye_mm)
+        viser_server.initial_camera.look_at = (centre_mm * MM, 0.0, 0.0)
+
+    def update(self, measured_mm: FloatArray, desired_mm: FloatArray, tracking_mm: FloatArray,
+               sync_mm: FloatArray, share_of_limit: FloatArray, armed: bool) -> None:
+        """Move carriages and ghosts, recolour, rewrite the readouts; call inside ``server.atomic()``."""
+        for axis, nodes in enumerate(self.stages):
+            y = float(self._y_mm[axis]) * MM
+            x = float(measured_mm[axis])
+            xd = float(desired_mm[axis])
+            if np.isfinite(x):
+                nodes.carriage.position = (x * MM, y, 0.0)
+                nodes.label.position = (x * MM, y, 14.0 * MM)
+            if np.isfinite(xd):
+                nodes.ghost.position = (xd * MM, y, 0.0)
+            nodes.carriage.color = following_colour(float(share_of_limit[axis]), armed)
+            nodes.label.text = (f"axis {axis}  x {x:8.3f} mm\n"
+                                f"e {1e3 * float(tracking_mm[axis]):+7.1f} µm  "
+                                f"es {1e3 * float(sync_mm[axis]):+6.1f} µm")
+
+
+def _carriage_dims(scale: float) -> tuple[float, float, float]:
+    return (CARRIAGE_MM[0] * MM * scale, CARRIAGE_MM[1] * MM * scale, CARRIAGE_MM[2] * MM * scale)

@@ -1,0 +1,217 @@
+"""The operator console in real Chromium (Playwright driving Debian's /usr/bin/chromium) against the
+real server: landing page, token, viser through the relay, and the controls acting through REST's
+service layer.  Every effect is checked over REST, never through the console's own display alone.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect as ws_connect
+
+from tests.browser import CHROMIUM, console_frame, launch, unlock
+from tests.service_harness import TOKEN, Server, write_config
+
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    srv = Server(write_config(tmp_path_factory.mktemp("console")))
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    if not CHROMIUM.exists():  # a failure, not a skip: these tests are part of the suite
+        pytest.fail(f"{CHROMIUM} is missing: scripts/test.sh installs Debian's chromium (scripts/ensure-chromium.sh)")
+    with launch() as b:
+        yield b
+
+
+@pytest.fixture
+def open_console(browser: Any, server: Server) -> Iterator[Any]:
+    """``open_console()`` gives a page with the console unlocked; every page is closed after the test
+    (a page left open keeps rendering WebGL, in software here, and slows the next test's browser)."""
+    pages: list[Any] = []
+
+    def open_page() -> Any:
+        page = unlock(browser, server.url, TOKEN)
+        pages.append(page)
+        return page
+
+    yield open_page
+    for page in pages:
+        page.context.close()
+
+
+@pytest.fixture
+def machine(server: Server) -> Server:
+    """The server with its machine disabled and no latched state left by an earlier test."""
+    state = server.get("/api/state").json()["state"]
+    if state in ("fault", "estop"):
+        assert server.post("/api/reset").status_code == 200
+    server.post("/api/disable")
+    wait_for(lambda: server.get("/api/state").json()["state"] == "disabled", 5.0)
+    return server
+
+
+def wait_for(predicate: Any, timeout_s: float, every_s: float = 0.02) -> float:
+    """Poll until ``predicate()`` is true; the seconds it took.  Fails the test on timeout."""
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"not within {timeout_s} s")
+        time.sleep(every_s)
+    return time.monotonic() - t0
+
+
+def test_a_move_from_the_form_reaches_its_targets_and_is_listed(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)
+    for axis in range(3):
+        field = frame.get_by_label(f"target axis {axis} [mm]")
+        field.fill("30")
+        field.press("Tab")
+    duration = frame.get_by_label("duration [s]")
+    duration.fill("2")
+    duration.press("Tab")
+    frame.get_by_role("button", name="Go").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 5.0)
+    time.sleep(0.9)  # mid-move: the screenshot an operator would see
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console-mid-move.png"))
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 10.0)
+    positions = machine.get("/api/state").json()["positions_mm"]
+    assert all(abs(x - 30.0) < 0.05 for x in positions), positions
+    moves = machine.get("/api/moves").json()
+    assert moves[0]["targets_mm"] == [30.0, 30.0, 30.0] and moves[0]["duration_s"] == 2.0
+    # The run appears in the console's run list, with its state.
+    wait_for(lambda: machine.get("/api/runs").json()[0]["state"] == "done", 5.0)
+    run_id = machine.get("/api/runs").json()[0]["id"]
+    frame.get_by_role("cell", name=str(run_id), exact=True).first.wait_for(timeout=10_000)
+    assert frame.get_by_role("link", name="CSV").first.get_attribute("href") == f"/api/runs/{run_id}/trace.csv"
+    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    assert any(e["actor"] == "console" and e["message"].startswith("queue move") for e in events)
+
+
+def test_estop_clicked_during_a_move_is_reported_by_rest_within_100_ms(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    estop = frame.get_by_role("button", name="E-STOP")
+    estop.wait_for()
+    assert machine.post("/api/enable").status_code == 200
+    # Long enough that the click surely lands during it, however busy the browser is.
+    move = machine.post("/api/moves", {"targets_mm": [90, 90, 90], "duration_s": 12.0}).json()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 5.0)
+    box = estop.bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    # A click is the button's release: timed from sending it, so the browser's own input
+    # handling counts against the 100 ms as well.
+    t0 = time.monotonic()
+    page.mouse.up()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 0.5, every_s=0.005)
+    elapsed = time.monotonic() - t0
+    assert elapsed <= 0.1, f"REST reported estop {1e3 * elapsed:.0f} ms after the click"
+    state = machine.get("/api/state").json()
+    assert state["command_v"] == [0.0, 0.0, 0.0]
+    wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "aborted", 2.0)
+    # Every connected console is told, and enabling is refused until a reset.
+    frame.get_by_text("All axes stopped", exact=False).first.wait_for(timeout=5_000)
+    assert machine.post("/api/enable").status_code == 409
+
+
+def test_a_bad_gain_shows_the_servers_message_and_changes_nothing(machine: Server, open_console: Any) -> None:
+    before = machine.get("/api/gains").json()
+    page = open_console()
+    frame = console_frame(page)
+    field = frame.get_by_label("kp_1_s[0]")
+    field.wait_for()
+    field.fill("-5")
+    field.press("Tab")
+    frame.get_by_role("button", name="Apply gains").click()
+    message = frame.get_by_text("must be > 0", exact=False).first
+    message.wait_for(timeout=10_000)
+    assert "kp_1_s[0]" in message.inner_text() and "-5" in message.inner_text()
+    after = machine.get("/api/gains").json()
+    assert after["gains"] == before["gains"] and after["applied_tick"] == before["applied_tick"]
+    # The input shows the value in force again, not the refused one.
+    expect_value = f"{before['gains']['kp_1_s'][0]:g}"
+    wait_for(lambda: field.input_value() == expect_value, 5.0)
+
+
+def test_a_good_gain_applies_and_reports_its_tick(machine: Server, open_console: Any) -> None:
+    before = machine.get("/api/gains").json()
+    new = before["gains"]["kp_1_s"][1] + 1.0
+    page = open_console()
+    frame = console_frame(page)
+    field = frame.get_by_label("kp_1_s[1]")
+    field.wait_for()
+    field.fill(f"{new:g}")
+    field.press("Tab")
+    frame.get_by_role("button", name="Apply gains").click()
+    frame.get_by_text("at loop tick", exact=False).first.wait_for(timeout=10_000)
+    after = machine.get("/api/gains").json()
+    assert after["gains"]["kp_1_s"][1] == pytest.approx(new)
+    assert after["applied_tick"] > before["applied_tick"]
+    # Put it back for the other tests.
+    patch = {"gains": {"kp_1_s": before["gains"]["kp_1_s"]}}
+    assert machine.http.patch("/api/gains", json=patch, headers={"Authorization": f"Bearer {TOKEN}"}).is_success
+
+
+def test_without_the_token_no_control_acts(machine: Server, browser: Any) -> None:
+    assert machine.post("/api/enable").status_code == 200
+    context = browser.new_context()
+    page = context.new_page()
+    page.goto(machine.url + "/")
+    page.get_by_label("Write token").wait_for()
+    assert page.locator("#viser").is_hidden()
+    # A wrong token is refused with the server's message and unlocks nothing.
+    page.get_by_label("Write token").fill("not-the-token-at-all")
+    page.get_by_role("button", name="Unlock console").click()
+    page.get_by_text("not the write token", exact=False).wait_for()
+    assert page.locator("#viser").is_hidden()
+    # The header's E-STOP is a write: without the cookie it is refused, and nothing changes.
+    page.get_by_role("button", name="E-STOP").click()
+    time.sleep(0.3)
+    assert machine.get("/api/state").json()["state"] == "enabled"
+    # The console page and its WebSocket are closed to a browser without the token.
+    response = page.request.get(machine.url + "/viser/", max_redirects=0)
+    assert response.status == 303
+    assert _viser_socket_refused(machine.url) == 403  # the handshake itself is refused
+    context.close()
+
+
+def _viser_socket_refused(url: str) -> int | None:
+    """How the relay answers a viser client without the cookie: a close code, or the HTTP status
+    of a refused handshake (sync client: Playwright's sync API runs an event loop in this thread)."""
+    try:
+        with ws_connect(url.replace("http://", "ws://") + "/viser",
+                        subprotocols=["viser-v1.1.1"]) as ws:  # type: ignore[list-item]
+            ws.recv(timeout=5.0)
+    except ConnectionClosed as exc:
+        return exc.rcvd.code if exc.rcvd is not None else None
+    except InvalidStatus as exc:
+        return int(exc.response.status_code)
+    return None
+
+
+def test_the_header_estop_works_with_the_token(machine: Server, open_console: Any) -> None:
+    assert machine.post("/api/enable").status_code == 200
+    page = open_console()
+    page.get_by_role("button", name="E-STOP").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 2.0)
+    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    assert events[-1]["message"] == "estop" and events[-1]["actor"] == "api"

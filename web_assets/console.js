@@ -1,0 +1,87 @@
+// The landing page: the header (state, connection, positions, E-STOP), the token prompt, and the
+// viser console in a frame once this browser holds the token. No framework and no network
+// beyond this server: it must work on a machine with no internet at all.
+"use strict";
+
+const stateBadge = document.getElementById("state");
+const connection = document.getElementById("connection");
+const positions = document.getElementById("positions");
+const login = document.getElementById("login");
+const loginError = document.getElementById("login-error");
+const frame = document.getElementById("viser");
+const lock = document.getElementById("lock");
+
+// Writes from this page carry the session cookie and this header; no other site can add it.
+const CONSOLE_HEADERS = { "X-Arcsync-Console": "1" };
+
+async function session() {
+  const r = await fetch("/api/session", { credentials: "same-origin" });
+  return r.ok && (await r.json()).authenticated;
+}
+
+function showConsole() {
+  login.hidden = true;
+  lock.hidden = false;
+  frame.hidden = false;
+  if (!frame.src) frame.src = "/viser/";
+}
+
+function showLogin(message) {
+  frame.hidden = true;
+  frame.removeAttribute("src");
+  lock.hidden = true;
+  login.hidden = false;
+  loginError.textContent = message || "";
+  document.getElementById("token").focus();
+}
+
+document.getElementById("login-form").addEventListener("submit", async (event) => {
+  event.preventDefault();
+  const token = document.getElementById("token").value;
+  const r = await fetch("/api/session", {
+    method: "POST", credentials: "same-origin",
+    headers: { "Content-Type": "application/json" }, body: JSON.stringify({ token }),
+  });
+  if (r.status === 204) {
+    document.getElementById("token").value = "";
+    showConsole();
+  } else {
+    const body = await r.json().catch(() => ({}));
+    showLogin(typeof body.detail === "string" ? body.detail : `refused (${r.status})`);
+  }
+});
+
+lock.addEventListener("click", async () => {
+  await fetch("/api/session", { method: "DELETE", credentials: "same-origin" });
+  showLogin("Locked: give the token to unlock.");
+});
+
+document.getElementById("estop").addEventListener("click", async () => {
+  const r = await fetch("/api/estop", { method: "POST", credentials: "same-origin", headers: CONSOLE_HEADERS });
+  if (r.status === 401) showLogin("E-STOP needs the token in this browser; use the console's E-STOP or give the token.");
+});
+
+// Telemetry at 10 Hz for the header; reconnects by itself, and says when it is not connected.
+function connect() {
+  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/telemetry/ws`);
+  ws.onopen = () => {
+    ws.send(JSON.stringify({ rate_hz: 10, fields: ["measured_mm"] }));
+    connection.dataset.connected = "true";
+    connection.textContent = "live";
+  };
+  ws.onmessage = (msg) => {
+    const sample = JSON.parse(msg.data);
+    if (!("tick" in sample)) return;
+    stateBadge.dataset.state = sample.state;
+    stateBadge.textContent = sample.state;
+    positions.textContent = sample.measured_mm.map((x, i) => `x${i} ${Number(x).toFixed(3)}`).join("  ") + " mm";
+  };
+  ws.onclose = () => {
+    connection.dataset.connected = "false";
+    connection.textContent = "offline";
+    setTimeout(connect, 1000);
+  };
+}
+
+connect();
+session().then((ok) => (ok ? showConsole() : showLogin()));
