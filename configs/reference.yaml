@@ -108,3 +108,13 @@ server:
   host: 127.0.0.1                  # bind address; a non-loopback address needs ARCSYNC_TOKEN set
   port: 8000                       # TCP port of the API and the console
   data_dir: ../data                # SQLite database and the generated token (relative to this file: the repo's data/)
+  console:                         # the operator console at http://HOST:PORT/ (viser behind /viser/)
+    enabled: true                  # false: REST and telemetry only, no viser server
+    viser_port: 0                  # viser's own port on 127.0.0.1 (0: any free one); reach it only through /viser/
+    scene_hz: 30                   # Hz, rate of 3D scene updates (viser coalesces to ~60 frames/s)
+    plot_hz: 10                    # Hz, rate of live plot redraws
+    plot_window_s: 5               # s, rolling window of the live plots
+    plot_points: 250               # samples per plotted series (the window is decimated to this)
+    stage_spacing_mm: 60           # mm, distance between the stages in the 3D view
+    jog_velocity_mm_s: 10          # mm/s, initial speed of the hold-to-jog buttons
+    jog_deadman_s: 0.3             # s, the axes ramp to rest this long after the last jog renewal

@@ -63,6 +63,7 @@ from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import WebSocketException
 
 from arcsync_core.errors import ArcsyncError, ParameterError
+from server.bench_browser import ConsoleBrowser
 from server.config import load_config
 from server.http_probe import GetPool, ProbeError
 
@@ -74,6 +75,10 @@ TARGET_COMPUTE_US = 100.0
 """p99 of one cycle's compute time may be at most this [µs] (10 % of 1 ms)."""
 TARGET_STATE_P99_MS = 10.0
 """p99 latency of ``GET /api/state`` may be at most this [ms]."""
+TARGET_SCENE_HZ = 25.0
+"""With the console open, the browser's scene must update at least this often [Hz]."""
+TARGET_PLOT_HZ = 10.0
+"""... and its plots redraw at least this often [Hz]."""
 
 LATE_FACTOR = 1.5
 """A period longer than this many sample periods is late (the loop's own definition)."""
@@ -514,7 +519,7 @@ async def _loaded_segment(client: httpx.AsyncClient, pool: GetPool, ws_url: str,
 
 
 async def _bench(base: str, server_pid: int, loop_pids: list[int], token: str, seconds: float, rate_rps: float,
-                 ws_clients: int, ws_rate_hz: float) -> tuple[list[_Phase], list[_Phase], _PhaseLog, _PhaseLog]:
+                 ws_clients: int, ws_rate_hz: float, browser: bool = False) -> dict[str, Any]:
     """Enable the machine, run both conditions in alternating segments; each one's segments, then the logs.
 
     The machine is shared with other work that comes and goes: run back to back, a noisy
@@ -531,6 +536,12 @@ async def _bench(base: str, server_pid: int, loop_pids: list[int], token: str, s
     ws_url = base.replace("http://", "ws://", 1) + "/api/telemetry/ws"
     quiet: list[_Phase] = []
     busy: list[_Phase] = []
+    segments: dict[str, list[_Phase]] = {"unloaded": quiet, "loaded": busy, "console": [], "loaded+console": []}
+    logs = {"unloaded": unloaded, "loaded": loaded, "console": _PhaseLog(), "loaded+console": _PhaseLog()}
+    browser_rates: dict[str, list[dict[str, float]]] = {"console": [], "loaded+console": []}
+    chromium = ConsoleBrowser() if browser else None
+    if chromium is not None:
+        await chromium.start()
     async with httpx.AsyncClient(base_url=base, timeout=REQUEST_TIMEOUT_S, limits=limits) as client:
         r = await client.post("/api/enable", headers=headers)
         if r.status_code != 200:
@@ -548,13 +559,32 @@ async def _bench(base: str, server_pid: int, loop_pids: list[int], token: str, s
                 current[0] = loaded
                 busy.append(await _loaded_segment(client, pool, ws_url, segment_s, loaded, snap, rate_rps,
                                                   ws_clients, ws_rate_hz))
+                if chromium is not None:
+                    # The console open in Chromium, first with the unloaded poll (one operator
+                    # watching), then with the full load: a fresh page each segment, opened before
+                    # the segment starts and closed after it, so the other conditions run without
+                    # a browser rendering alongside.
+                    for name, loaded_too in (("console", False), ("loaded+console", True)):
+                        current[0] = logs[name]
+                        await chromium.open(base, token)
+                        measuring = asyncio.create_task(chromium.measure(max(1.0, segment_s - 1.0)))
+                        if loaded_too:
+                            pair = await _loaded_segment(client, pool, ws_url, segment_s, logs[name], snap,
+                                                         rate_rps, ws_clients, ws_rate_hz)
+                        else:
+                            pair = await _unloaded_segment(client, pool, segment_s, logs[name], snap)
+                        segments[name].append(pair)
+                        browser_rates[name].append(await measuring)
+                        await chromium.close_page()
         finally:
             move_stop.set()
             await _cancel(mover)
             with contextlib.suppress(httpx.HTTPError):
                 await client.post("/api/disable", headers=headers)
             await pool.close()
-    return quiet, busy, unloaded, loaded
+            if chromium is not None:
+                await chromium.stop()
+    return {"segments": segments, "logs": logs, "browser_rates": browser_rates}
 
 
 # ---- the figures ------------------------------------------------------------------------
@@ -656,7 +686,11 @@ def _phase_figures(segments: list[_Phase], log: _PhaseLog, period_s: float, *,
 
 def _verdicts(phase: dict[str, Any]) -> dict[str, bool]:
     """Whether each target was met in one phase (a ``nan`` figure fails, as nothing was shown)."""
-    return {
+    browser = {}
+    if "browser_scene_hz_min" in phase:
+        browser = {"browser_scene_hz_min": phase["browser_scene_hz_min"] >= TARGET_SCENE_HZ,
+                   "browser_plot_redraw_hz_min": phase["browser_plot_redraw_hz_min"] >= TARGET_PLOT_HZ}
+    return {**browser,
         "p99_abs_period_dev_us_bound": phase["p99_abs_period_dev_us_bound"] <= TARGET_JITTER_US,
         "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
@@ -672,8 +706,12 @@ def run_service_bench(
     rate_rps: float = 200.0,
     ws_clients: int = 2,
     ws_rate_hz: float = 50.0,
+    browser: bool = False,
 ) -> dict[str, Any]:
     """Start the server on ``config``, run the unloaded and the loaded phase, stop it; the figures.
+
+    With ``browser``, a third condition runs in the same rotation: the loaded one with the
+    console open in Chromium, with the rates the browser sees (:mod:`server.bench_browser`).
 
     ``seconds`` is each phase's length [s], ``rate_rps`` the load client's offered rate
     [requests/s], ``ws_clients`` the WebSocket clients and ``ws_rate_hz`` their subscribed rate
@@ -702,16 +740,33 @@ def run_service_bench(
             loop_pids = child_pids(proc.pid)
             load_start = _host_load()
             try:
-                quiet, busy, unloaded_log, loaded_log = asyncio.run(
-                    _bench(base, proc.pid, loop_pids, token, seconds, rate_rps, ws_clients, ws_rate_hz))
+                run = asyncio.run(
+                    _bench(base, proc.pid, loop_pids, token, seconds, rate_rps, ws_clients, ws_rate_hz, browser))
             except (httpx.HTTPError, KeyError, ValueError) as exc:
                 raise ServiceBenchError(f"server: {exc!r}\n{_log_tail(log_path)}") from exc
             load_end = _host_load()
         finally:
             _stop_server(proc)
-    unloaded = _phase_figures(quiet, unloaded_log, period_s, rate_rps=BASELINE_POLL_HZ, ws_rate_hz=None)
-    loaded = _phase_figures(busy, loaded_log, period_s, rate_rps=rate_rps, ws_rate_hz=ws_rate_hz)
-    unloaded["segments"] = loaded["segments"] = len(quiet)
+    segments, logs = run["segments"], run["logs"]
+    phases: dict[str, dict[str, Any]] = {
+        "unloaded": _phase_figures(segments["unloaded"], logs["unloaded"], period_s, rate_rps=BASELINE_POLL_HZ,
+                                   ws_rate_hz=None),
+        "loaded": _phase_figures(segments["loaded"], logs["loaded"], period_s, rate_rps=rate_rps,
+                                 ws_rate_hz=ws_rate_hz),
+    }
+    if browser:
+        for name, loaded_too in (("console", False), ("loaded+console", True)):
+            figures = _phase_figures(segments[name], logs[name], period_s,
+                                     rate_rps=rate_rps if loaded_too else BASELINE_POLL_HZ,
+                                     ws_rate_hz=ws_rate_hz if loaded_too else None)
+            rates = run["browser_rates"][name]
+            for key in ("viser_messages_hz", "render_fps", "scene_hz", "plot_redraw_hz"):
+                # The slowest segment: the browser must hold the rate throughout, not on average.
+                figures[f"browser_{key}_min"] = min(r[key] for r in rates)
+            phases[name] = figures
+    for figures in phases.values():
+        figures["segments"] = len(segments["unloaded"])
+    all_pairs = [s for name in phases for pair in segments[name] for s in pair]
     return {
         "config": str(config),
         "seconds": seconds,
@@ -722,15 +777,17 @@ def run_service_bench(
         # The machine is shared: other work running alongside shows in the load average.
         "host": {"cpus": os.cpu_count(), "loadavg_start": load_start, "loadavg_end": load_end},
         # Read at every boundary: the flag is set once at loop start, so any False means none was granted.
-        "realtime": all(bool(s.loop.get("realtime")) for pair in (*quiet, *busy) for s in pair),
+        "realtime": all(bool(s.loop.get("realtime")) for s in all_pairs),
         "targets": {
             "p99_abs_period_dev_us": TARGET_JITTER_US,
             "share_over_1_5ms": TARGET_LATE_SHARE,
             "p99_compute_us": TARGET_COMPUTE_US,
             "state_p99_ms": TARGET_STATE_P99_MS,
+            "browser_scene_hz": TARGET_SCENE_HZ,
+            "browser_plot_hz": TARGET_PLOT_HZ,
         },
-        "phases": {"unloaded": unloaded, "loaded": loaded},
-        "verdicts": {"unloaded": _verdicts(unloaded), "loaded": _verdicts(loaded)},
+        "phases": phases,
+        "verdicts": {name: _verdicts(figures) for name, figures in phases.items()},
     }
 
 
@@ -747,89 +804,93 @@ def _fmt(value: float, spec: str, unit: str = "") -> str:
 
 
 def format_service_bench(result: dict[str, Any]) -> str:
-    """A plain-text table: one row per figure, unloaded | loaded side by side, targets marked pass/FAIL."""
-    u, lo = result["phases"]["unloaded"], result["phases"]["loaded"]
-    vu, vl = result["verdicts"]["unloaded"], result["verdicts"]["loaded"]
-
-    def cell(verdicts: dict[str, bool], key: str, text: str) -> str:
-        return f"{text} {'pass' if verdicts[key] else 'FAIL'}" if key in verdicts else text
+    """A plain-text table: one row per figure, the conditions side by side, targets marked pass/FAIL."""
+    names = list(result["phases"])
+    phases = [result["phases"][n] for n in names]
+    verdicts = [result["verdicts"][n] for n in names]
 
     def ws_rate(phase: dict[str, Any]) -> str:
         rates = phase["ws_messages_per_s_per_client"]
         return "-" if not rates else "/".join(f"{r:.1f}" for r in rates) + " Hz"
 
-    def _samples(phase: dict[str, Any]) -> str:
-        return f"{phase['state_samples']} ({'yes' if phase['state_samples_window_inside_phase'] else 'no'})"
+    def bound(key: str, spec: str, unit: str) -> Callable[[dict[str, Any]], str]:
+        return lambda ph: "≤ " + _fmt(ph[key], spec, unit)
 
-    # (label, key or "", unloaded text, loaded text, target)
-    specs: list[tuple[str, str, str, str, str]] = [
-        ("loop periods (histogram)", "", f"{u['histogram_periods']}", f"{lo['histogram_periods']}", ""),
-        ("loop rate", "", _fmt(u["loop_rate_hz"], ".1f", " Hz"), _fmt(lo["loop_rate_hz"], ".1f", " Hz"), ""),
+    def plain(key: str, spec: str, unit: str = "") -> Callable[[dict[str, Any]], str]:
+        return lambda ph: _fmt(ph[key], spec, unit) if key in ph else "-"
+
+    def pct(ph: dict[str, Any]) -> str:
+        return f"{_fmt(100 * ph['share_over_1_5ms'], '.3f', ' %')} ({ph['periods_over_1_5ms']})"
+
+    def share(key: str) -> Callable[[dict[str, Any]], str]:
+        return lambda ph: _fmt(100 * ph[key], ".0f", " %")
+
+    # (label, verdict key or "", cell of one phase, target)
+    specs: list[tuple[str, str, Callable[[dict[str, Any]], str], str]] = [
+        ("loop periods (histogram)", "", lambda ph: f"{ph['histogram_periods']}", ""),
+        ("loop rate", "", plain("loop_rate_hz", ".1f", " Hz"), ""),
         ("p99 |period - 1 ms|, histogram bound", "p99_abs_period_dev_us_bound",
-         "≤ " + _fmt(u["p99_abs_period_dev_us_bound"], ".0f", " µs"),
-         "≤ " + _fmt(lo["p99_abs_period_dev_us_bound"], ".0f", " µs"), f"≤ {TARGET_JITTER_US:g} µs (5 %)"),
+         bound("p99_abs_period_dev_us_bound", ".0f", " µs"), f"≤ {TARGET_JITTER_US:g} µs (5 %)"),
         ("p99 |period - 1 ms|, max of 1 s samples", "sampled_p99_jitter_us_max",
-         _fmt(u["sampled_p99_jitter_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_jitter_us_max"], ".1f", " µs"),
-         f"≤ {TARGET_JITTER_US:g} µs (5 %)"),
-        ("periods > 1.5 ms", "share_over_1_5ms",
-         f"{_fmt(100 * u['share_over_1_5ms'], '.3f', ' %')} ({u['periods_over_1_5ms']})",
-         f"{_fmt(100 * lo['share_over_1_5ms'], '.3f', ' %')} ({lo['periods_over_1_5ms']})",
-         f"≤ {100 * TARGET_LATE_SHARE:g} %"),
-        ("late periods (counter delta)", "", f"{u['late_periods']}", f"{lo['late_periods']}", ""),
-        ("overruns (> 2 periods behind)", "", f"{u['overruns']}", f"{lo['overruns']}", ""),
+         plain("sampled_p99_jitter_us_max", ".1f", " µs"), f"≤ {TARGET_JITTER_US:g} µs (5 %)"),
+        ("periods > 1.5 ms", "share_over_1_5ms", pct, f"≤ {100 * TARGET_LATE_SHARE:g} %"),
+        ("late periods (counter delta)", "", lambda ph: f"{ph['late_periods']}", ""),
+        ("overruns (> 2 periods behind)", "", lambda ph: f"{ph['overruns']}", ""),
         ("controller compute p99, histogram bound", "p99_compute_us_bound",
-         "≤ " + _fmt(u["p99_compute_us_bound"], ".0f", " µs"), "≤ " + _fmt(lo["p99_compute_us_bound"], ".0f", " µs"),
-         f"≤ {TARGET_COMPUTE_US:g} µs (10 %)"),
-        ("loop busy p99 without the HAL, histogram bound", "",
-         "≤ " + _fmt(u["p99_busy_us_bound"], ".0f", " µs"), "≤ " + _fmt(lo["p99_busy_us_bound"], ".0f", " µs"), ""),
-        ("controller compute p99, max of 1 s samples", "",
-         _fmt(u["sampled_p99_compute_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_compute_us_max"], ".1f", " µs"), ""),
-        ("sim plant (inside the HAL) p99, max of 1 s samples", "",
-         _fmt(u["sampled_p99_hal_us_max"], ".1f", " µs"), _fmt(lo["sampled_p99_hal_us_max"], ".1f", " µs"), ""),
-        ("GET /api/state p50", "", _fmt(u["state_p50_ms"], ".2f", " ms"), _fmt(lo["state_p50_ms"], ".2f", " ms"), ""),
-        ("GET /api/state p99", "state_p99_ms", _fmt(u["state_p99_ms"], ".2f", " ms"),
-         _fmt(lo["state_p99_ms"], ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),
-        ("GET /api/state timed", "", f"{u['state_requests']}", f"{lo['state_requests']}", ""),
-        ("requests/s achieved (offered)", "", f"{u['achieved_rps']:.1f} ({u['target_rps']:g})",
-         f"{lo['achieved_rps']:.1f} ({lo['target_rps']:g})", ""),
-        ("requests failed / dropped", "", f"{u['requests_failed']} / {u['requests_dropped']}",
-         f"{lo['requests_failed']} / {lo['requests_dropped']}", ""),
-        (f"WS samples/s per client (subscribed {result['ws_rate_hz']:g} Hz)", "", ws_rate(u), ws_rate(lo), ""),
-        ("WS samples received (errors)", "", f"{u['ws_messages']} ({u['ws_errors']})",
-         f"{lo['ws_messages']} ({lo['ws_errors']})", ""),
-        ("moves queued / refused", "", f"{u['moves_queued']} / {u['moves_refused']}",
-         f"{lo['moves_queued']} / {lo['moves_refused']}", ""),
-        ("1 s samples used (5 s window inside phase)", "", _samples(u), _samples(lo), ""),
-        ("CPU, server API process (of one core)", "", _fmt(100 * u["server_api_cpu_share"], ".0f", " %"),
-         _fmt(100 * lo["server_api_cpu_share"], ".0f", " %"), ""),
-        ("CPU, loop process (of one core)", "", _fmt(100 * u["loop_cpu_share"], ".0f", " %"),
-         _fmt(100 * lo["loop_cpu_share"], ".0f", " %"), ""),
-        ("CPU, bench client (of one core)", "", _fmt(100 * u["client_cpu_share"], ".0f", " %"),
-         _fmt(100 * lo["client_cpu_share"], ".0f", " %"), ""),
+         bound("p99_compute_us_bound", ".0f", " µs"), f"≤ {TARGET_COMPUTE_US:g} µs (10 %)"),
+        ("controller compute p99, max of 1 s samples", "", plain("sampled_p99_compute_us_max", ".1f", " µs"), ""),
+        ("loop busy p99 without the HAL, histogram bound", "", bound("p99_busy_us_bound", ".0f", " µs"), ""),
+        ("sim plant (inside the HAL) p99, max of 1 s samples", "", plain("sampled_p99_hal_us_max", ".1f", " µs"), ""),
+        ("GET /api/state p50", "", plain("state_p50_ms", ".2f", " ms"), ""),
+        ("GET /api/state p99", "state_p99_ms", plain("state_p99_ms", ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),
+        ("GET /api/state timed", "", lambda ph: f"{ph['state_requests']}", ""),
+        ("requests/s achieved (offered)", "", lambda ph: f"{ph['achieved_rps']:.1f} ({ph['target_rps']:g})", ""),
+        ("requests failed / dropped", "", lambda ph: f"{ph['requests_failed']} / {ph['requests_dropped']}", ""),
+        (f"WS samples/s per client (subscribed {result['ws_rate_hz']:g} Hz)", "", ws_rate, ""),
+        ("WS samples received (errors)", "", lambda ph: f"{ph['ws_messages']} ({ph['ws_errors']})", ""),
+        ("moves queued / refused", "", lambda ph: f"{ph['moves_queued']} / {ph['moves_refused']}", ""),
+        ("CPU, server API process (of one core)", "", share("server_api_cpu_share"), ""),
+        ("CPU, loop process (of one core)", "", share("loop_cpu_share"), ""),
+        ("CPU, bench client (of one core)", "", share("client_cpu_share"), ""),
     ]
-    rows = [(label, cell(vu, key, a), cell(vl, key, b), target) for label, key, a, b, target in specs]
-    header = ("figure", "unloaded", "loaded", "target")
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
+    if any("browser_scene_hz_min" in ph for ph in phases):
+        specs += [
+            ("browser: viser messages/s arriving (min)", "", plain("browser_viser_messages_hz_min", ".1f", " Hz"), ""),
+            ("browser: animation frames/s (min)", "", plain("browser_render_fps_min", ".1f", " Hz"), ""),
+            ("browser: scene updates/s (min of the two)", "browser_scene_hz_min",
+             plain("browser_scene_hz_min", ".1f", " Hz"), f"≥ {TARGET_SCENE_HZ:g} Hz"),
+            ("browser: plot redraws/s (min)", "browser_plot_redraw_hz_min",
+             plain("browser_plot_redraw_hz_min", ".1f", " Hz"), f"≥ {TARGET_PLOT_HZ:g} Hz"),
+        ]
 
-    def line(cells: tuple[str, str, str, str]) -> str:
+    def cell(v: dict[str, bool], key: str, text: str) -> str:
+        return f"{text} {'pass' if v[key] else 'FAIL'}" if key in v and text else text
+
+    rows = [(label, *(cell(v, key, fn(ph)) for ph, v in zip(phases, verdicts, strict=True)), target)
+            for label, key, fn, target in specs]
+    header = ("figure", *names, "target")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(cells: tuple[str, ...]) -> str:
         return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in
                          enumerate(zip(cells, widths, strict=True))).rstrip()
 
     rule = "-" * (sum(widths) + 2 * (len(widths) - 1))
-    head = (f"service bench: {result['seconds']:g} s per condition in {u['segments']} alternating segments each, "
-            f"{result['sample_period_us']:g} µs period, "
+    first = phases[0]
+    head = (f"service bench: {result['seconds']:g} s per condition in {first['segments']} alternating segments "
+            f"each, {result['sample_period_us']:g} µs period, "
             f"loop real-time priority: {'yes' if result['realtime'] else 'NO (normal scheduling)'}; "
             f"{result['host']['cpus']} CPUs, load average {result['host']['loadavg_start'][0]:.2f} at start, "
             f"{result['host']['loadavg_end'][0]:.2f} at end")
     out = [head, line(header), rule, *(line(r) for r in rows), rule]
-    failed = [f"{label} ({name})" for label, key, *_ in specs
-              for name, verdicts in (("unloaded", vu), ("loaded", vl)) if key in verdicts and not verdicts[key]]
+    failed = [f"{label} ({name})" for label, key, _fn, _t in specs
+              for name, v in zip(names, verdicts, strict=True) if key in v and not v[key]]
     out.append("all targets met" if not failed else "FAILED: " + ", ".join(failed))
-    for name, phase in (("unloaded", u), ("loaded", lo)):
+    for name, phase in zip(names, phases, strict=True):
         if phase["failures"]:
             causes = ", ".join(f"{k} ×{n}" for k, n in sorted(phase["failures"].items()))
             out.append(f"failed requests ({name}): {causes}")
     out.append("loaded latency per endpoint, p50 / p99 [ms]:")
     out += [f"  {path:<26} {_fmt(lat['p50'], '.1f')} / {_fmt(lat['p99'], '.1f')}  (n={lat['n']})"
-            for path, lat in lo["latency_ms"].items()]
+            for path, lat in result["phases"]["loaded"]["latency_ms"].items()]
     return "\n".join(out)

@@ -88,6 +88,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=1000)
     bench.add_argument("--seconds", type=_bounded_float("--seconds", 1.0, 3600.0), default=60.0,
                        help="service: length of each phase, unloaded and loaded [s] (default 60)")
+    bench.add_argument("--browser", action="store_true",
+                       help="service: add a third condition, the loaded one with the console open in Chromium")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
     return parser
 
@@ -161,7 +163,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     if args.target == "service":
         from server.bench_service import format_service_bench, run_service_bench
 
-        figures = run_service_bench(args.config, seconds=args.seconds)
+        figures = run_service_bench(args.config, seconds=args.seconds, browser=args.browser)
         if args.json:
             json.dump(figures, sys.stdout, indent=2)
             sys.stdout.write("\n")

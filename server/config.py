@@ -229,7 +229,7 @@ class ConsoleConfig(Strict):
     scene_hz: Annotated[float, Field(ge=1, le=60, allow_inf_nan=False)] = 30.0
     plot_hz: Annotated[float, Field(ge=1, le=30, allow_inf_nan=False)] = 10.0
     plot_window_s: Annotated[float, Field(ge=0.5, le=10, allow_inf_nan=False)] = 5.0
-    plot_points: Annotated[int, Field(ge=50, le=2000)] = 500
+    plot_points: Annotated[int, Field(ge=50, le=2000)] = 250
     stage_spacing_mm: Positive = 60.0  # distance between the three stages in the 3D view
     jog_velocity_mm_s: Positive = 10.0  # speed of the console's hold-to-jog buttons
     jog_deadman_s: Annotated[float, Field(ge=0.05, le=2, allow_inf_nan=False)] = 0.3

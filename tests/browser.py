@@ -8,15 +8,13 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 from playwright.sync_api import Browser, FrameLocator, Page, sync_playwright
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-VIEWPORT = {"width": 1600, "height": 1000}
+from server.bench_browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
+
+__all__ = ["CHROMIUM", "console_frame", "launch", "unlock"]
 
 
 @contextlib.contextmanager
@@ -38,7 +36,32 @@ def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
     page.get_by_role("button", name="Unlock console").click()
     page.locator("#viser").wait_for(state="visible")
     console_frame(page).get_by_role("button", name="E-STOP").wait_for(timeout=60_000)
+    settle(page)
     return page
+
+
+SETTLE_JS = """
+async () => {
+  // Resolve once five animation frames in a row each took under 150 ms (or after 30 s): the
+  // first seconds of a viser page compile shaders, in software here, and hold the main thread.
+  const end = performance.now() + 30000;
+  let last = performance.now(), quick = 0;
+  while (quick < 5 && performance.now() < end) {
+    await new Promise((r) => requestAnimationFrame(r));
+    const now = performance.now();
+    quick = now - last < 150 ? quick + 1 : 0;
+    last = now;
+  }
+  return quick >= 5;
+}
+"""
+
+
+def settle(page: Page) -> None:
+    """Wait until the console renders steadily, so that a test's clicks are not timed against its start-up."""
+    for frame in page.frames:
+        if "/viser" in frame.url:
+            frame.evaluate(SETTLE_JS)
 
 
 def console_frame(page: Page) -> FrameLocator:

@@ -56,10 +56,22 @@ lock.addEventListener("click", async () => {
   showLogin("Locked: give the token to unlock.");
 });
 
-document.getElementById("estop").addEventListener("click", async () => {
+// E-STOP acts on press, like a mushroom button, not on release: a click would wait for the
+// mouse to come up. Keyboard activation (Enter, Space) arrives as a click with detail 0.
+async function estop() {
   const r = await fetch("/api/estop", { method: "POST", credentials: "same-origin", headers: CONSOLE_HEADERS });
-  if (r.status === 401) showLogin("E-STOP needs the token in this browser; use the console's E-STOP or give the token.");
+  if (r.status === 401) showLogin("E-STOP needs the token in this browser; give the token.");
+}
+const estopButton = document.getElementById("estop");
+estopButton.addEventListener("pointerdown", (event) => {
+  if (event.button !== 0) return;
+  estop();
+  // When the press happened and when this page got to handle it (epoch ms): the browser's own
+  // input delay, for the tests to tell apart from the server's.
+  window.arcsyncLastEstop = { pressed_ms: performance.timeOrigin + event.timeStamp,
+                              handled_ms: performance.timeOrigin + performance.now() };
 });
+estopButton.addEventListener("click", (event) => { if (event.detail === 0) estop(); });
 
 // Telemetry at 10 Hz for the header; reconnects by itself, and says when it is not connected.
 function connect() {

@@ -86,7 +86,7 @@ class Scene:
                                     anchor="bottom-center")
             self.stages.append(StageNodes(carriage, ghost, label))
         # From the front, above: all three stages and their whole travel in view.
-        eye_mm = (centre_mm, -3.2 * spacing_mm - span_mm, 1.6 * span_mm)
+        eye_mm = (centre_mm, -1.6 * spacing_mm - 0.9 * span_mm, 0.9 * span_mm)
         viser_server.initial_camera.position = tuple(v * MM for v in eye_mm)
         viser_server.initial_camera.look_at = (centre_mm * MM, 0.0, 0.0)
 
