@@ -403,24 +403,19 @@ def create_app(config_path: Path | str) -> FastAPI:
             "# HELP arcsync_loop_p99_period_seconds p99 period over the last 5 s.",
             "# TYPE arcsync_loop_p99_period_seconds gauge",
             f"arcsync_loop_p99_period_seconds {stats['p99_period_us'] / 1e6:.9f}",
-            "# HELP arcsync_loop_period_seconds Loop period histogram.", "# TYPE arcsync_loop_period_seconds histogram",
         ]
-        total = 0
-        for b in range(HIST_BINS):
-            total += int(st[S_HIST + b])
-            le = "+Inf" if b == HIST_BINS - 1 else f"{(b + 1) * HIST_BIN_US / 1e6:.6f}"
-            lines.append(f'arcsync_loop_period_seconds_bucket{{le="{le}"}} {total}')
-        lines.append(f"arcsync_loop_period_seconds_count {total}")
-        for name, help_text, base in (
+        for name, help_text, base, bins, bin_us in (
+            ("arcsync_loop_period_seconds", "Loop period histogram.", S_HIST, HIST_BINS, HIST_BIN_US),
             ("arcsync_loop_compute_seconds", "Controller compute per cycle: velocity estimate and controller step.",
-             S_CHIST),
-            ("arcsync_loop_busy_seconds", "Loop work per cycle apart from the time inside the HAL.", S_BHIST),
+             S_CHIST, COMPUTE_BINS, COMPUTE_BIN_US),
+            ("arcsync_loop_busy_seconds", "Loop work per cycle apart from the time inside the HAL.", S_BHIST,
+             COMPUTE_BINS, COMPUTE_BIN_US),
         ):
             lines += [f"# HELP {name} {help_text}", f"# TYPE {name} histogram"]
             total = 0
-            for b in range(COMPUTE_BINS):
+            for b in range(bins):
                 total += int(st[base + b])
-                le = "+Inf" if b == COMPUTE_BINS - 1 else f"{(b + 1) * COMPUTE_BIN_US / 1e6:.6f}"
+                le = "+Inf" if b == bins - 1 else f"{(b + 1) * bin_us / 1e6:.6f}"
                 lines.append(f'{name}_bucket{{le="{le}"}} {total}')
             lines.append(f"{name}_count {total}")
         row = svc.loop.ring.latest(1)

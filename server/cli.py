@@ -11,13 +11,14 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from arcsync_core.controllers import CONTROLLERS, AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError
 from arcsync_core.simulate import SimResult, simulate
 
 MAX_TRIALS = 100_000
+T = TypeVar("T", int, float)
 
 # The rows of the readable table: (JSON key, label, format).
 TABLE_ROWS: tuple[tuple[str, str, str], ...] = (
@@ -34,31 +35,27 @@ TABLE_ROWS: tuple[tuple[str, str, str], ...] = (
 )
 
 
-def _bounded_int(name: str, low: int, high: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
+def _bounded(name: str, convert: Callable[[str], T], noun: str, low: T, high: T) -> Callable[[str], T]:
+    """An argparse type: ``convert`` the text, then require ``low <= value <= high``."""
+    def parse(text: str) -> T:
         try:
-            value = int(text)
+            value = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not an integer") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{name}: {value} must be in [{low}, {high}]")
-        return value
-
-    return parse
-
-
-def _bounded_float(name: str, low: float, high: float) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not {noun}") from None
         # NaN fails every comparison, so the range check alone refuses it (and inf is out of range).
         if not low <= value <= high:
             raise argparse.ArgumentTypeError(f"{name}: {value} must be in [{low:g}, {high:g}]")
         return value
 
     return parse
+
+
+def _bounded_int(name: str, low: int, high: int) -> Callable[[str], int]:
+    return _bounded(name, int, "an integer", low, high)
+
+
+def _bounded_float(name: str, low: float, high: float) -> Callable[[str], float]:
+    return _bounded(name, float, "a number", low, high)
 
 
 def _parser() -> argparse.ArgumentParser:
