@@ -28,6 +28,7 @@ GREEN = np.array([46.0, 160.0, 67.0])
 AMBER = np.array([230.0, 160.0, 0.0])
 RED = np.array([214.0, 40.0, 40.0])
 GREY = np.array([140.0, 140.0, 140.0])
+NO_SHADOW: dict[str, Any] = {"cast_shadow": False, "receive_shadow": False}
 
 
 def following_colour(share_of_limit: float, armed: bool) -> tuple[int, int, int]:
@@ -64,24 +65,28 @@ class Scene:
         lo, hi = float(np.min(soft_min_mm)), float(np.max(soft_max_mm))
         centre_mm = 0.5 * (lo + hi)
         span_mm = hi - lo
+        # No shadows anywhere: they cost a render pass per light, and a browser without a GPU
+        # (software WebGL) then draws a handful of frames a second.
         scene.add_grid("/floor", width=(span_mm + 80.0) * MM, height=(2 * spacing_mm + 80.0) * MM,
-                       cell_size=10.0 * MM, section_size=50.0 * MM, position=(centre_mm * MM, 0.0, -14.0 * MM))
+                       cell_size=10.0 * MM, section_size=50.0 * MM, shadow_opacity=0.0,
+                       position=(centre_mm * MM, 0.0, -14.0 * MM))
         self.stages: list[StageNodes] = []
         for axis in range(3):
             a_lo, a_hi = float(soft_min_mm[axis]), float(soft_max_mm[axis])
             y = float(self._y_mm[axis]) * MM
             length = a_hi - a_lo + CARRIAGE_MM[0]
-            scene.add_box(f"/axis{axis}/rail", color=(90, 96, 110),
+            scene.add_box(f"/axis{axis}/rail", color=(90, 96, 110), **NO_SHADOW,
                           dimensions=(length * MM, RAIL_MM[0] * MM, RAIL_MM[1] * MM),
                           position=(0.5 * (a_lo + a_hi) * MM, y, -8.0 * MM))
             for name, x in (("min", a_lo - 0.5 * CARRIAGE_MM[0] - 2.0), ("max", a_hi + 0.5 * CARRIAGE_MM[0] + 2.0)):
                 # End stops sit just beyond where the carriage's centre reaches its soft limit.
                 scene.add_box(f"/axis{axis}/stop_{name}", color=(200, 60, 60), dimensions=(3 * MM, 20 * MM, 16 * MM),
+                              **NO_SHADOW,
                               position=(x * MM, y, -2.0 * MM))
             ghost = scene.add_box(f"/axis{axis}/desired", color=(80, 140, 255), dimensions=_carriage_dims(1.04),
-                                  opacity=0.3, cast_shadow=False, position=(0.0, y, 0.0))
+                                  opacity=0.3, **NO_SHADOW, position=(0.0, y, 0.0))
             carriage = scene.add_box(f"/axis{axis}/carriage", color=tuple(int(c) for c in GREY),
-                                     dimensions=_carriage_dims(1.0), position=(0.0, y, 0.0))
+                                     dimensions=_carriage_dims(1.0), **NO_SHADOW, position=(0.0, y, 0.0))
             label = scene.add_label(f"/axis{axis}/readout", f"axis {axis}", position=(0.0, y, 14.0 * MM),
                                     anchor="bottom-center")
             self.stages.append(StageNodes(carriage, ghost, label))
