@@ -65,8 +65,8 @@ from server.service import Service, ServiceError
 from server.storage import NotFound
 
 
-def get_service(request: Request) -> Service:
-    """The running service (created by the lifespan)."""
+async def get_service(request: Request) -> Service:
+    """The running service (created by the lifespan); async, so it costs no thread-pool hop."""
     svc: Service = request.app.state.svc
     return svc
 
@@ -151,7 +151,8 @@ def create_app(config_path: Path | str) -> FastAPI:
     app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan, responses=ERRORS,
                   description="Synchronised three-axis motion under adaptive robust control.")
 
-    def writer(request: Request) -> None:
+    # async: a constant-time comparison, no reason to queue for the thread pool.
+    async def writer(request: Request) -> None:
         svc: Service = request.app.state.svc
         if not token_matches(svc.token, request.headers.get("authorization")) and \
                 not console_write_allowed(svc.token, request):
@@ -238,8 +239,15 @@ def create_app(config_path: Path | str) -> FastAPI:
         endpoint.__name__ = f"post_{op}"
         app.post(f"/api/{name}", dependencies=[Write], summary=f"{name} the machine")(endpoint)
 
-    for name in ("enable", "disable", "estop", "reset", "stop"):
+    for name in ("enable", "disable", "reset", "stop"):
         command(name, name)
+
+    # E-stop does not queue behind other requests for the thread pool: it runs on the event loop
+    # at once. It blocks it for the loop round trip and the audit write (a few ms), which is the
+    # right trade for the one command that must never wait.
+    @app.post("/api/estop", dependencies=[Write], summary="estop the machine")
+    async def post_estop(svc: Svc) -> dict[str, Any]:
+        return svc.command("estop")
 
     @app.post("/api/jog", dependencies=[Write], summary="jog all axes together while renewed (dead-man)")
     def post_jog(body: JogCommand, svc: Svc) -> dict[str, Any]:
