@@ -30,6 +30,10 @@ from server.service import Service, ServiceError
 
 log = logging.getLogger("arcsync.console")
 
+READOUT_HZ = 5.0
+"""The readout labels' text is rewritten this often [Hz]: enough to read, and text is costly to lay out."""
+IDLE_PERIOD_S = 0.5
+"""With no browser connected the publisher only checks this often whether one has come [s]."""
 SLOW_REFRESH_S = 1.0
 """Run list, loop figures and the estimate boxes are refreshed this often [s]."""
 ARMED = ("enabled", "moving")
@@ -83,14 +87,24 @@ class Console:
     def _publish(self) -> None:
         period = 1.0 / self.cfg.scene_hz
         plot_every = 1.0 / self.cfg.plot_hz
-        next_plot = next_slow = time.monotonic()
+        next_plot = next_slow = next_readout = time.monotonic()
         next_frame = time.monotonic()
         while not self._stop.is_set():
+            if not self.server.get_clients():
+                # Nobody is watching: drawing would only cost the API process CPU (and the GIL).
+                self._drain_events()
+                self._badge_key = None  # redraw the badge for whoever connects next
+                self._stop.wait(IDLE_PERIOD_S)
+                next_frame = next_plot = next_slow = next_readout = time.monotonic()
+                continue
             try:
                 now = time.monotonic()
                 self._notify()
+                readouts = now >= next_readout
+                if readouts:
+                    next_readout = now + 1.0 / READOUT_HZ
                 with self.server.atomic():
-                    self._update_scene()
+                    self._update_scene(readouts)
                     if now >= next_plot:
                         next_plot = now + plot_every
                         self._update_plots()
@@ -106,7 +120,15 @@ class Console:
                 delay = 0.0
             self._stop.wait(delay)
 
-    def _update_scene(self) -> None:
+    def _drain_events(self) -> None:
+        """Drop queued events: a console that connects later reads the state from the badge."""
+        while True:
+            try:
+                self._events.get_nowait()
+            except queue.Empty:
+                return
+
+    def _update_scene(self, readouts: bool = True) -> None:
         rows = self.svc.loop.ring.latest(1)
         if not len(rows):
             return
@@ -116,7 +138,7 @@ class Console:
         tracking = _vec(row, "tracking_error_mm")
         share = np.abs(tracking) / self.limits.following_limit_mm(velocity)
         self.scene.update(_vec(row, "measured_mm"), _vec(row, "desired_mm"), tracking, _vec(row, "sync_error_mm"),
-                          share, state in ARMED)
+                          share, state in ARMED, readouts)
         status = self.svc.machine_status()
         key = (state, repr(status.get("fault")), status.get("controller"))
         if key != self._badge_key:

@@ -52,6 +52,7 @@ class StageNodes:
     carriage: Any
     ghost: Any
     label: Any
+    colour: tuple[int, int, int] = (0, 0, 0)
 
 
 class Scene:
@@ -96,8 +97,10 @@ class Scene:
         viser_server.initial_camera.look_at = (centre_mm * MM, 0.0, 0.0)
 
     def update(self, measured_mm: FloatArray, desired_mm: FloatArray, tracking_mm: FloatArray,
-               sync_mm: FloatArray, share_of_limit: FloatArray, armed: bool) -> None:
-        """Move carriages and ghosts, recolour, rewrite the readouts; call inside ``server.atomic()``."""
+               sync_mm: FloatArray, share_of_limit: FloatArray, armed: bool, readouts: bool = True) -> None:
+        """Move carriages and ghosts, recolour, and (with ``readouts``) rewrite the readout labels;
+        call inside ``server.atomic()``.  Readouts change text, which the browser lays out again
+        glyph by glyph: the publisher rewrites them less often than it moves the carriages."""
         for axis, nodes in enumerate(self.stages):
             y = float(self._y_mm[axis]) * MM
             x = float(measured_mm[axis])
@@ -107,7 +110,12 @@ class Scene:
                 nodes.label.position = (x * MM, y, 14.0 * MM)
             if np.isfinite(xd):
                 nodes.ghost.position = (xd * MM, y, 0.0)
-            nodes.carriage.color = following_colour(float(share_of_limit[axis]), armed)
+            colour = following_colour(float(share_of_limit[axis]), armed)
+            if colour != nodes.colour:  # unchanged props are not resent
+                nodes.carriage.color = colour
+                nodes.colour = colour
+            if not readouts:
+                continue
             nodes.label.text = (f"axis {axis}  x {x:8.3f} mm\n"
                                 f"e {1e3 * float(tracking_mm[axis]):+7.1f} µm  "
                                 f"es {1e3 * float(sync_mm[axis]):+6.1f} µm")
