@@ -30,6 +30,17 @@ def launch() -> Iterator[Browser]:
 def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
     """A fresh context (no cookie) with the landing page open and the token given: the console shows."""
     context = browser.new_context(viewport=VIEWPORT, **page_kw)  # type: ignore[arg-type]
+    # The console must work with no network: every request is noted (passively; intercepting
+    # would hold each one until this thread next calls Playwright), so a test can assert that
+    # nothing was asked of anyone but this server.
+    context.offsite_requests = []  # type: ignore[attr-defined]
+
+    def note(request: Any) -> None:
+        if not (request.url.startswith(url) or request.url.startswith(url.replace("http", "ws", 1))
+                or request.url.startswith(("data:", "blob:"))):
+            context.offsite_requests.append(request.url)  # type: ignore[attr-defined]
+
+    context.on("request", note)
     page = context.new_page()
     page.goto(url + "/")
     page.get_by_label("Write token").fill(token)

@@ -22,7 +22,7 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    srv = Server(write_config(tmp_path_factory.mktemp("console")))
+    srv = Server(write_config(tmp_path_factory.mktemp("console"), sim={"fault_endpoint": True}))
     try:
         yield srv
     finally:
@@ -103,6 +103,8 @@ def test_a_move_from_the_form_reaches_its_targets_and_is_listed(machine: Server,
     assert frame.get_by_role("link", name="CSV").first.get_attribute("href") == f"/api/runs/{run_id}/trace.csv"
     events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
     assert any(e["actor"] == "console" and e["message"].startswith("queue move") for e in events)
+    # All of it came from this server: the console works with no network at all.
+    assert page.context.offsite_requests == []
 
 
 def _move_running(machine: Server) -> dict[str, Any]:
@@ -235,3 +237,37 @@ def _viser_socket_refused(url: str) -> int | None:
     except InvalidStatus as exc:
         return int(exc.response.status_code)
     return None
+
+
+def test_hold_to_jog_moves_all_axes_and_stops_when_released(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    assert machine.post("/api/enable").status_code == 200
+    start = machine.get("/api/state").json()["positions_mm"]
+    plus = frame.get_by_role("button", name="Jog +")
+    if not plus.is_visible():
+        frame.get_by_text("Jog (all axes together)").click()  # the folder starts collapsed
+    plus.wait_for()
+    _press(page, plus)
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 3.0)
+    time.sleep(1.0)
+    page.mouse.up()
+    # Released: the renewals stop and the dead-man interval (0.3 s) plus the ramp end the jog.
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 3.0)
+    end = machine.get("/api/state").json()["positions_mm"]
+    moved = [b - a for a, b in zip(start, end, strict=True)]
+    assert all(m > 3.0 for m in moved), moved  # ~1 s at 10 mm/s, all axes together
+    assert max(moved) - min(moved) < 0.05
+    time.sleep(0.5)
+    assert machine.get("/api/state").json()["positions_mm"] == pytest.approx(end, abs=0.02)  # and it stays
+
+
+def test_a_fault_is_announced_on_every_open_console(machine: Server, open_console: Any) -> None:
+    first, second = open_console(), open_console()
+    assert machine.post("/api/enable").status_code == 200
+    assert machine.post("/api/sim/faults", {"kind": "drive_fault", "axis": 1}).status_code == 200
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "fault", 2.0)
+    for page in (first, second):
+        console_frame(page).get_by_text("FAULT: drive_fault", exact=False).first.wait_for(timeout=10_000)
+        badge = console_frame(page).locator("[data-testid=state-badge]")
+        wait_for(lambda b=badge: b.get_attribute("data-state") == "fault", 5.0)
