@@ -91,10 +91,12 @@ class Scene:
             label = scene.add_label(f"/axis{axis}/readout", f"axis {axis}", position=(0.0, y, 14.0 * MM),
                                     anchor="bottom-center")
             self.stages.append(StageNodes(carriage, ghost, label))
-        # From the front, above: all three stages and their whole travel in view.
-        eye_mm = (centre_mm, -1.6 * spacing_mm - 0.9 * span_mm, 0.9 * span_mm)
+        # From the front, above: all three stages and their whole travel in view. Aimed right of
+        # the machine's centre so that it sits between the plots (left) and the controls (right).
+        aim_mm = centre_mm + 0.6 * span_mm
+        eye_mm = (aim_mm, -2.6 * spacing_mm - 1.6 * span_mm, 1.5 * span_mm)
         viser_server.initial_camera.position = tuple(v * MM for v in eye_mm)
-        viser_server.initial_camera.look_at = (centre_mm * MM, 0.0, 0.0)
+        viser_server.initial_camera.look_at = (aim_mm * MM, 0.0, 0.0)
 
     def update(self, measured_mm: FloatArray, desired_mm: FloatArray, tracking_mm: FloatArray,
                sync_mm: FloatArray, share_of_limit: FloatArray, armed: bool, readouts: bool = True) -> None:
