@@ -1,8 +1,11 @@
 """SQLite storage of runs (with their full-rate traces and metrics) and of the audit/event log.
 
-Standard library :mod:`sqlite3` plus numpy, no ORM.  One :class:`Storage` owns one connection that
-the API's threads share behind a :class:`threading.Lock`; every public method takes the lock for
-as short a time as it can, and every write is its own committed transaction.
+Standard library :mod:`sqlite3` plus numpy, no ORM.  One :class:`Storage` owns two connections
+that the API's threads share, each behind its own :class:`threading.Lock`: one for writes, one
+for reads.  In WAL mode a reader sees the last committed state without waiting for a writer, so
+listing events never queues behind a trace append or a WAL checkpoint (under API load, sharing
+one connection made reads wait up to ~0.8 s).  Every public method holds its lock as briefly as
+it can, and every write is its own committed transaction.
 
 Traces are stored as chunks: each :meth:`Storage.append_trace` call becomes one row holding a
 little-endian float64 blob of shape ``(k, n_columns)``.  Appending a chunk every ~0.2 s keeps the
@@ -254,6 +257,7 @@ class Storage:
         """Open (or create) the database file at ``path``, creating its parent directory."""
         self.path = Path(path)
         self._lock = threading.Lock()
+        self._read_lock = threading.Lock()
         self._closed = False
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -266,6 +270,10 @@ class Storage:
         self._conn.row_factory = sqlite3.Row
         try:
             self._setup()
+            # Opened after the schema exists. query_only: this connection can never write.
+            self._read_conn = sqlite3.connect(self.path, timeout=5.0, isolation_level=None, check_same_thread=False)
+            self._read_conn.row_factory = sqlite3.Row
+            self._read_conn.execute("PRAGMA query_only=ON")
         except BaseException:
             self._conn.close()
             self._closed = True
@@ -310,10 +318,11 @@ class Storage:
 
     def close(self) -> None:
         """Close the connection; later calls raise :class:`StorageError`.  Closing twice is harmless."""
-        with self._lock:
+        with self._lock, self._read_lock:
             if not self._closed:
                 self._closed = True
                 self._conn.close()
+                self._read_conn.close()
 
     def __enter__(self) -> Storage:
         return self
@@ -329,10 +338,10 @@ class Storage:
         failing half-way with SQLITE_BUSY; reads use a deferred BEGIN so that several SELECTs see one
         snapshot.  sqlite3 errors (disk full, locked for too long) become :class:`StorageError`.
         """
-        with self._lock:
+        with self._lock if write else self._read_lock:
             if self._closed:
                 raise StorageError(f"{self.path}: the storage is closed")
-            conn = self._conn
+            conn = self._conn if write else self._read_conn
             try:
                 conn.execute("BEGIN IMMEDIATE" if write else "BEGIN")
                 try:
