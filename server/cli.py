@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from arcsync_core.controllers import CONTROLLERS, AdaptiveController, ControllerKind
-from arcsync_core.errors import ArcsyncError
+from arcsync_core.errors import ArcsyncError, ParameterError
 from arcsync_core.simulate import SimResult, simulate
 
 MAX_TRIALS = 100_000
@@ -88,6 +88,15 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--browser", action="store_true",
                        help="service: add a third condition, the loaded one with the console open in Chromium")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+    ident = sub.add_parser("identify", help="fit θ1, θ2 and Coulomb friction per axis to a recorded trace")
+    ident.add_argument("--trace", required=True, type=Path, metavar="FILE.csv",
+                       help="CSV with columns t_s, measured_mm_0..2, command_v_0..2 (the service's trace CSV)")
+    ident.add_argument("--command-limit", type=_bounded_float("--command-limit", 1e-3, 1e3), default=10.0,
+                       help="command limit [V]: samples at it are saturated and not used (default 10)")
+    ident.add_argument("--min-speed", type=_bounded_float("--min-speed", 1e-3, 1e4), default=8.0,
+                       help="[mm/s] windows with a slower sample (stiction, Stribeck) are not used (default 8)")
+    ident.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return parser
 
 
@@ -200,6 +209,87 @@ def _run_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+# The trace columns the fit reads, named as in the service's trace CSV (server.machine.TRACE_COLUMNS).
+IDENTIFY_COLUMNS: tuple[str, ...] = (
+    "t_s", *(f"measured_mm_{axis}" for axis in range(3)), *(f"command_v_{axis}" for axis in range(3)),
+)
+
+
+def _read_trace_csv(path: Path) -> tuple[Any, Any, Any]:
+    """(t [s] (n,), measured [mm] (n, 3), command [V] (n, 3)) from a trace CSV; ParameterError if unreadable."""
+    import csv
+
+    import numpy as np
+
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            rows = [row for row in csv.reader(f) if row]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ParameterError(f"--trace: {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not rows:
+        raise ParameterError(f"--trace: {path}: the file is empty")
+    header = [name.strip() for name in rows[0]]
+    missing = [name for name in IDENTIFY_COLUMNS if name not in header]
+    if missing:
+        raise ParameterError(f"--trace: {path}: missing column(s) {', '.join(missing)}; the header is "
+                             f"{', '.join(header[:10])}{', ...' if len(header) > 10 else ''}")
+    where = [header.index(name) for name in IDENTIFY_COLUMNS]
+    data = np.empty((len(rows) - 1, len(IDENTIFY_COLUMNS)))
+    for i, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise ParameterError(f"--trace: {path} row {i + 2}: {len(row)} fields, the header has {len(header)}")
+        for j, col in enumerate(where):
+            try:
+                data[i, j] = float(row[col])
+            except ValueError:
+                raise ParameterError(
+                    f"--trace: {path} row {i + 2}, column {IDENTIFY_COLUMNS[j]}: {row[col]!r} is not a number"
+                ) from None
+    return data[:, 0], data[:, 1:4], data[:, 4:7]
+
+
+def format_identification(summary: dict[str, Any]) -> str:
+    """A readable table of :meth:`IdentificationResult.summary`: one column per axis, ± the 95 % half-width."""
+    axes = summary["axes"]
+    head = (f"{summary['duration_s']:.3f} s at {summary['sample_period_s'] * 1e3:g} ms, filter half-width "
+            f"{summary['filter_half_width_s'] * 1e3:g} ms, samples faster than {summary['min_speed_mm_s']:g} mm/s "
+            f"below ±{summary['command_limit_v']:g} V")
+    rows: list[tuple[str, list[str]]] = []
+    for key, label in (("theta1_v_s2_mm", "θ1 [V·s²/mm]"), ("theta2_v_s_mm", "θ2 [V·s/mm]"),
+                       ("coulomb_positive_v", "Coulomb + [V]"), ("coulomb_negative_v", "Coulomb - [V]")):
+        cells = []
+        for a in axes:
+            low, high = a[f"{key}_ci95"]
+            cells.append(f"{a[key]:.5g} ± {(high - low) / 2:.2g}")
+        rows.append((label, cells))
+    rows.append(("K0 [mm/(V·s)]", [f"{a['k0_mm_v_s']:.4g} ± {1.96 * a['k0_mm_v_s_se']:.2g}" for a in axes]))
+    rows.append(("τ [s]", [f"{a['tau_s']:.4g} ± {1.96 * a['tau_s_se']:.2g}" for a in axes]))
+    rows.append(("NRMSE [-]", [f"{a['nrmse']:.4f}" for a in axes]))
+    rows.append(("samples used +/-", [f"{a['samples_positive']}/{a['samples_negative']}" for a in axes]))
+    for j, label in enumerate(("box θ1 [V·s²/mm]", "box θ2 [V·s/mm]", "box d [V]")):
+        rows.append((label, [f"[{a['box_min'][j]:.4g}, {a['box_max'][j]:.4g}]" for a in axes]))
+    width = max(len(label) for label, _ in rows)
+    cell = max(len(c) for _, cells in rows for c in cells)
+    lines = [head, f"{'':{width}}  " + "  ".join(f"{'axis ' + str(a['axis']):>{cell}}" for a in axes)]
+    lines += [f"{label:{width}}  " + "  ".join(f"{c:>{cell}}" for c in cells) for label, cells in rows]
+    return "\n".join(lines)
+
+
+def _run_identify(args: argparse.Namespace) -> int:
+    from arcsync_core.identification import fit_trace
+
+    t_s, measured_mm, command_v = _read_trace_csv(args.trace)
+    result = fit_trace(t_s, measured_mm, command_v, command_limit_v=args.command_limit,
+                       min_speed_mm_s=args.min_speed)
+    summary = result.summary()
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(format_identification(summary))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``arcsync`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -208,6 +298,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_simulate(args)
         if args.command == "serve":
             return _run_serve(args)
+        if args.command == "identify":
+            return _run_identify(args)
         return _run_bench(args)
     except ArcsyncError as exc:
         print(f"arcsync: error: {exc}", file=sys.stderr)
