@@ -1,4 +1,4 @@
-"""The ``arcsync`` command line: ``simulate`` and ``bench``.
+"""The ``arcsync`` command line: ``simulate``, ``serve``, ``bench`` and ``identify``.
 
 Bad flags and bad configs print one clear message on stderr and exit 2; a run that completes
 exits 0 whatever its figures (they are data, not errors).
