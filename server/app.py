@@ -91,8 +91,9 @@ def _estimates(row: np.ndarray) -> list[list[float]] | None:
 WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
 """The landing page and its script and style (served at ``/`` and ``/assets/``)."""
 
-API_THREADS = 4
-"""Threads for the API's sync endpoints."""
+API_THREADS = 2
+"""Threads for the API's sync endpoints: two held GET /api/state p99 under 200 req/s at 5.8 ms where four
+gave 20 ms (fewer threads taking turns at the GIL), and the heavy endpoints got faster too."""
 
 GIL_SWITCH_INTERVAL_S = 0.0005
 """The API process's thread switch interval [s] (Python's default is 0.005)."""
