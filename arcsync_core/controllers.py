@@ -118,11 +118,6 @@ def _matrix(name: str, value: object, *, minimum: float | None = None, strict: b
     return _checked(arr, labels, minimum, strict)
 
 
-# x @ _MEAN_OVER_AXES is the mean over the axes as an (n, 1) column: one matmul instead of a
-# reduction over a length-3 axis, which numpy makes ~10× slower.
-_MEAN_OVER_AXES = np.full((3, 1), 1.0 / 3.0)
-
-
 class Controller(Protocol):
     """The step interface every controller offers."""
 
@@ -225,6 +220,8 @@ class AdaptiveController:
     _robust_weight: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
     _gamma_columns: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
     _kp_plus_ks: FloatArray = field(init=False, repr=False, compare=False)
+    _coupling: FloatArray = field(init=False, repr=False, compare=False)
+    _robust_quarter: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         name = self.kind
@@ -252,6 +249,10 @@ class AdaptiveController:
         object.__setattr__(self, "_robust_weight", tuple(weight[:, j].copy() for j in range(3)))
         object.__setattr__(self, "_gamma_columns", tuple(self.gamma[:, j].copy() for j in range(3)))
         object.__setattr__(self, "_kp_plus_ks", self.kp_1_s + self.ks_1_s)
+        # ks_j·mean(x) − (kp_j + ks_j)·x_j for every axis j is x @ C with C[i, j] = ks_j/3 − δ_ij (kp_j + ks_j).
+        coupling = np.full((3, 3), 1.0 / 3.0) * self.ks_1_s[None, :] - np.diag(self._kp_plus_ks)
+        object.__setattr__(self, "_coupling", coupling)
+        object.__setattr__(self, "_robust_quarter", tuple(0.25 * w for w in weight.T))
 
     def init(self, position_mm: FloatArray) -> AdaptiveState:
         n = np.shape(position_mm)[0]
@@ -265,9 +266,10 @@ class AdaptiveController:
         """
         x = measurement.position_mm
         v = measurement.velocity_mm_s
-        kp, ks, kpks = self.kp_1_s, self.ks_1_s, self._kp_plus_ks
-        z = (reference.velocity_mm_s + kp * reference.position_mm) - v - kpks * x + ks * (x @ _MEAN_OVER_AXES)
-        alpha = (reference.acceleration_mm_s2 + kp * reference.velocity_mm_s) - kpks * v + ks * (v @ _MEAN_OVER_AXES)
+        kp, coupling = self.kp_1_s, self._coupling
+        # x @ coupling = ks·x̄ − (kp + ks)·x in one matmul (see __post_init__).
+        z = reference.velocity_mm_s + kp * reference.position_mm - v + x @ coupling
+        alpha = reference.acceleration_mm_s2 + kp * reference.velocity_mm_s + v @ coupling
         return z, alpha
 
     def regressor(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:
@@ -289,10 +291,19 @@ class AdaptiveController:
         velocity = measurement.velocity_mm_s
         z, alpha = self.sliding(measurement, reference)
         theta1, theta2, d = theta[..., 0], theta[..., 1], theta[..., 2]
-        # Written per regressor column rather than with einsum: this runs every period.
-        raw = theta1 * alpha + theta2 * velocity + d + self.k_v_s_mm * z
+        # Written per regressor column rather than with einsum, and accumulated in place: this
+        # runs every period, and on one trial numpy's cost is per call, not per element.
+        raw = theta1 * alpha
+        raw += theta2 * velocity
+        raw += d
+        raw += self.k_v_s_mm * z
         if self.robust:
-            raw += 0.25 * self.robust_gain(alpha, velocity) * z
+            # h/4 = Σ_j (θM_j² / 4ε_j) φ_j², the quarter folded into the weights.
+            q_alpha, q_velocity, q_one = self._robust_quarter
+            h_quarter = q_alpha * alpha * alpha
+            h_quarter += q_velocity * velocity * velocity
+            h_quarter += q_one
+            raw += h_quarter * z
         command = np.minimum(np.maximum(raw, -self.command_limit_v), self.command_limit_v)
         # The plant did not receive a saturated axis's command: adapting on it would wind up.
         rate = (dt_s * z) * (raw == command)
