@@ -165,17 +165,22 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
+    """Print ``figures`` as indented JSON or as the readable ``table``; the exit code (0)."""
+    if as_json:
+        json.dump(figures, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(table(figures))
+    return 0
+
+
 def _run_bench(args: argparse.Namespace) -> int:
     if args.target == "service":
         from server.bench_service import format_service_bench, run_service_bench
 
         figures = run_service_bench(args.config, seconds=args.seconds, browser=args.browser)
-        if args.json:
-            json.dump(figures, sys.stdout, indent=2)
-            sys.stdout.write("\n")
-        else:
-            print(format_service_bench(figures))
-        return 0
+        return _emit(figures, args.json, format_service_bench)
 
     from server.bench_core import format_core_bench, run_core_bench
     from server.config import build
@@ -281,13 +286,7 @@ def _run_identify(args: argparse.Namespace) -> int:
     t_s, measured_mm, command_v = _read_trace_csv(args.trace)
     result = fit_trace(t_s, measured_mm, command_v, command_limit_v=args.command_limit,
                        min_speed_mm_s=args.min_speed)
-    summary = result.summary()
-    if args.json:
-        json.dump(summary, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print(format_identification(summary))
-    return 0
+    return _emit(result.summary(), args.json, format_identification)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
