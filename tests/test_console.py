@@ -151,17 +151,19 @@ def test_estop_clicked_during_a_move_is_reported_by_rest_within_100_ms(machine: 
     assert machine.post("/api/enable").status_code == 409
 
 
-def test_the_panels_estop_stops_a_move_too(machine: Server, open_console: Any) -> None:
+def test_the_panels_estop_acts_on_press(machine: Server, open_console: Any) -> None:
     page = open_console()
     move = _move_running(machine)
-    # viser's button acts on click (press and release); the browser renders WebGL in software
-    # here, so its input can wait a frame or two: this one is held to 1 s, not 100 ms.
+    # Pressed and held: the machine is in estop before the button is released.
     _press(page, console_frame(page).get_by_role("button", name="E-STOP"))
-    page.mouse.up()
     wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 1.0, every_s=0.005)
+    page.mouse.up()
     wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "aborted", 2.0)
+    time.sleep(0.5)  # the release's click, and any hold tick, find it stopped already
     events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    estops = [e for e in events if e["message"] == "estop" and e["actor"] == "console"]
     assert events[-1]["message"] == "estop" and events[-1]["actor"] == "console"
+    assert len(estops) == 1  # one press, one audited e-stop
 
 
 def test_a_bad_gain_shows_the_servers_message_and_changes_nothing(machine: Server, open_console: Any) -> None:

@@ -76,7 +76,10 @@ class Panel:
         self.badge = gui.add_html(state_badge_html("disabled", None, svc.cfg.loop.controller))
         # Always at the top, outside every folder: one click stops everything.
         self.estop = gui.add_button("E-STOP", color="red", icon="hand-stop")
-        self.estop.on_click(lambda event: self._act(event, "E-STOP", lambda: svc.command("estop", actor="console")))
+        # On press, like a mushroom button: viser calls a hold callback as soon as the button goes
+        # down, where a click waits for the release. The click stays for keyboard activation.
+        self.estop.on_hold(self._estop, callback_hz=1.0)
+        self.estop.on_click(self._estop)
         self.enable = gui.add_button("Enable", color="green")
         self.enable.on_click(lambda event: self._act(event, "Enable", lambda: svc.command("enable", actor="console")))
         self.disable = gui.add_button("Disable")
@@ -156,6 +159,12 @@ class Panel:
         if client is not None:
             with contextlib.suppress(Exception):
                 client.add_notification(f"{what} refused", detail, color="red", auto_close_seconds=8.0)
+
+    def _estop(self, event: Any) -> None:
+        with contextlib.suppress(ServiceError):
+            if self.svc.machine_status().get("state") == "estop":
+                return  # held, or pressed and then clicked: stopped already, nothing more to log
+        self._act(event, "E-STOP", lambda: self.svc.command("estop", actor="console"))
 
     def _queue_move(self) -> None:
         body = MoveCreate(targets_mm=[float(t.value) for t in self.targets], profile=self.profile.value,
