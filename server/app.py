@@ -247,8 +247,10 @@ def create_app(config_path: Path | str) -> FastAPI:
     # at once. It blocks it for the loop round trip and the audit write (a few ms), which is the
     # right trade for the one command that must never wait.
     @app.post("/api/estop", dependencies=[Write], summary="estop the machine")
-    async def post_estop(svc: Svc) -> dict[str, Any]:
-        return svc.command("estop")
+    async def post_estop(svc: Svc, request: Request) -> dict[str, Any]:
+        # The console page's header button comes with the session cookie, not a bearer token.
+        bearer = token_matches(svc.token, request.headers.get("authorization"))
+        return svc.command("estop", actor="api" if bearer else "console")
 
     @app.post("/api/jog", dependencies=[Write], summary="jog all axes together while renewed (dead-man)")
     def post_jog(body: JogCommand, svc: Svc) -> dict[str, Any]:

@@ -149,18 +149,21 @@ def test_estop_clicked_during_a_move_is_reported_by_rest_within_100_ms(machine: 
     # Every connected console is told, and enabling is refused until a reset.
     console_frame(page).get_by_text("All axes stopped", exact=False).first.wait_for(timeout=5_000)
     assert machine.post("/api/enable").status_code == 409
+    last = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()[-1]
+    assert last["message"] == "estop" and last["actor"] == "console"  # the page's cookie, not a bearer token
 
 
 def test_the_panels_estop_acts_on_press(machine: Server, open_console: Any) -> None:
     page = open_console()
     move = _move_running(machine)
+    since = machine.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
     # Pressed and held: the machine is in estop before the button is released.
     _press(page, console_frame(page).get_by_role("button", name="E-STOP"))
     wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 1.0, every_s=0.005)
     page.mouse.up()
     wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "aborted", 2.0)
     time.sleep(0.5)  # the release's click, and any hold tick, find it stopped already
-    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    events = machine.get("/api/events", params={"kind": "write", "since_id": since, "limit": 10000}).json()
     estops = [e for e in events if e["message"] == "estop" and e["actor"] == "console"]
     assert events[-1]["message"] == "estop" and events[-1]["actor"] == "console"
     assert len(estops) == 1  # one press, one audited e-stop
