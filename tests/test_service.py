@@ -396,3 +396,45 @@ def test_sync_error_trip(tmp_path: Path) -> None:
         assert server.state()["fault"]["code"] == "sync_error"
     finally:
         server.stop()
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ('{"direction": 1, "speed_mm_s": NaN}', "speed_mm_s: nan: Input should be a finite number"),
+        ('{"direction": 1, "speed_mm_s": -5}', "speed_mm_s: -5: Input should be greater than 0"),
+        ('{"direction": 1, "speed_mm_s": 1e9}', "speed_mm_s: 1000000000.0: Input should be less than or equal to 50"),
+        ('{"direction": 1, "hold_s": Infinity}', "hold_s: inf: Input should be a finite number"),
+        ('{"speed_mm_s": 5}', "direction: Field required"),
+        ('{"direction": 1, "axis": 0}', "axis: 0: Extra inputs are not permitted"),
+        ('{"direction": 2}', "direction: 2: Input should be -1, 0 or 1"),
+    ],
+)
+def test_bad_jogs_get_422_naming_the_field_and_move_nothing(server: Server, raw: str, message: str) -> None:
+    enabled(server)
+    before = snapshot(server)
+    r = server.http.post("/api/jog", content=raw, headers={"Authorization": "Bearer test-token-0123456789abcdef",
+                                                            "content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    assert message in r.json()["detail"]
+    state = server.get("/api/state").json()
+    assert state["state"] == "enabled" and state["running_move"] is None
+    assert snapshot(server) == before
+
+
+@pytest.mark.parametrize(
+    ("raw", "status", "message"),
+    [
+        ("{}", 422, "token: Field required"),
+        ('{"token": ""}', 422, "token: '': String should have at least 1 character"),
+        ('{"token": "x", "user": "me"}', 422, "user: 'me': Extra inputs are not permitted"),
+        ('{"token": NaN}', 422, "token: nan: Input should be a valid string"),
+        ('{"token": "' + "y" * 600 + '"}', 422, "String should have at most 512 characters"),
+        ('{"token": "wrong-token-000000000000"}', 401, "not the write token"),
+    ],
+)
+def test_bad_session_bodies_are_refused_and_set_no_cookie(server: Server, raw: str, status: int, message: str) -> None:
+    r = server.http.post("/api/session", content=raw, headers={"content-type": "application/json"})
+    assert r.status_code == status, r.text
+    assert message in r.json()["detail"]
+    assert "set-cookie" not in r.headers
