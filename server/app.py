@@ -44,7 +44,7 @@ from server.loop import (
     S_HIST,
     S_LATE,
 )
-from server.machine import COL, TRACE_COLUMNS
+from server.machine import COL, TRACE_COLUMNS, row_vector
 from server.recorder import state_of
 from server.schemas import (
     ERRORS,
@@ -60,6 +60,7 @@ from server.schemas import (
     JogCommand,
     MoveCreate,
     TelemetrySubscribe,
+    describe_errors,
 )
 from server.service import Service, ServiceError
 from server.storage import NotFound
@@ -76,9 +77,25 @@ async def get_service(request: Request) -> Service:
 Svc = Annotated[Service, Depends(get_service)]
 
 
+# async: a constant-time comparison, no reason to queue for the thread pool.
+async def writer(request: Request) -> str:
+    """Admit a write, and say whose it is for the audit log: ``api`` (bearer token) or
+    ``console`` (the console page's session cookie and header)."""
+    svc: Service = request.app.state.svc
+    if token_matches(svc.token, request.headers.get("authorization")):
+        return "api"
+    if console_write_allowed(svc.token, request):
+        return "console"
+    raise HTTPException(401, "authorization: a valid 'Bearer <token>' header is required to change anything",
+                        headers={"WWW-Authenticate": "Bearer"})
+
+
+Actor = Annotated[str, Depends(writer)]
+"""Depending on it admits only writers (401 otherwise); its value is who wrote, for the audit log."""
+
+
 def _vec(row: np.ndarray, name: str) -> list[float]:
-    start = COL[f"{name}_0"]
-    return [float(x) for x in row[start:start + 3]]
+    return [float(x) for x in row_vector(row, name)]
 
 
 def _estimates(row: np.ndarray) -> list[list[float]] | None:
@@ -152,26 +169,12 @@ def create_app(config_path: Path | str) -> FastAPI:
     app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan, responses=ERRORS,
                   description="Synchronised three-axis motion under adaptive robust control.")
 
-    # async: a constant-time comparison, no reason to queue for the thread pool.
-    async def writer(request: Request) -> None:
-        svc: Service = request.app.state.svc
-        if not token_matches(svc.token, request.headers.get("authorization")) and \
-                not console_write_allowed(svc.token, request):
-            raise HTTPException(401, "authorization: a valid 'Bearer <token>' header is required to change anything",
-                                headers={"WWW-Authenticate": "Bearer"})
-
-    Write = Depends(writer)
 
     app.add_middleware(BodyLimit, max_bytes=MAX_BODY_BYTES)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        messages = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err["loc"] if p not in ("body", "query"))
-            shown = "" if err["type"] == "missing" else f" {err.get('input')!r}:"
-            messages.append(f"{loc or 'body'}:{shown} {err['msg']}")
-        return JSONResponse({"detail": "; ".join(messages), "errors": json.loads(json.dumps(
+        return JSONResponse({"detail": describe_errors(exc.errors()), "errors": json.loads(json.dumps(
             [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]))}, 422)
 
     @app.exception_handler(ServiceError)
@@ -234,11 +237,11 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     # ---- machine commands -------------------------------------------------------------
     def command(name: str, op: str) -> None:
-        def endpoint(svc: Svc) -> dict[str, Any]:
-            return svc.command(op)
+        def endpoint(svc: Svc, actor: Actor) -> dict[str, Any]:
+            return svc.command(op, actor=actor)
 
         endpoint.__name__ = f"post_{op}"
-        app.post(f"/api/{name}", dependencies=[Write], summary=f"{name} the machine")(endpoint)
+        app.post(f"/api/{name}", summary=f"{name} the machine")(endpoint)
 
     for name in ("enable", "disable", "reset", "stop"):
         command(name, name)
@@ -246,26 +249,24 @@ def create_app(config_path: Path | str) -> FastAPI:
     # E-stop does not queue behind other requests for the thread pool: it runs on the event loop
     # at once. It blocks it for the loop round trip and the audit write (a few ms), which is the
     # right trade for the one command that must never wait.
-    @app.post("/api/estop", dependencies=[Write], summary="estop the machine")
-    async def post_estop(svc: Svc, request: Request) -> dict[str, Any]:
-        # The console page's header button comes with the session cookie, not a bearer token.
-        bearer = token_matches(svc.token, request.headers.get("authorization"))
-        return svc.command("estop", actor="api" if bearer else "console")
+    @app.post("/api/estop", summary="estop the machine")
+    async def post_estop(svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.command("estop", actor=actor)
 
-    @app.post("/api/jog", dependencies=[Write], summary="jog all axes together while renewed (dead-man)")
-    def post_jog(body: JogCommand, svc: Svc) -> dict[str, Any]:
-        return svc.jog(body)
+    @app.post("/api/jog", summary="jog all axes together while renewed (dead-man)")
+    def post_jog(body: JogCommand, svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.jog(body, actor=actor)
 
-    @app.post("/api/following-error/reset", dependencies=[Write])
-    def reset_peak(svc: Svc) -> dict[str, Any]:
+    @app.post("/api/following-error/reset")
+    def reset_peak(svc: Svc, actor: Actor) -> dict[str, Any]:
         result = svc.call("reset_peak_following_error")
-        svc.audit("reset peak following error", None, result)
+        svc.audit("reset peak following error", None, result, actor)
         return result
 
     # ---- moves ------------------------------------------------------------------------
-    @app.post("/api/moves", status_code=202, dependencies=[Write])
-    def post_move(body: MoveCreate, svc: Svc) -> dict[str, Any]:
-        return svc.queue_move(body)
+    @app.post("/api/moves", status_code=202)
+    def post_move(body: MoveCreate, svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.queue_move(body, actor=actor)
 
     @app.get("/api/moves")
     def list_moves(svc: Svc, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict[str, Any]]:
@@ -281,22 +282,22 @@ def create_app(config_path: Path | str) -> FastAPI:
                 raise HTTPException(404, f"moves/{move_id}: no such move")
             return dict(move)
 
-    @app.delete("/api/moves/{move_id}", dependencies=[Write])
-    def cancel_move(move_id: Id, svc: Svc) -> dict[str, Any]:
-        return svc.cancel_move(move_id)
+    @app.delete("/api/moves/{move_id}")
+    def cancel_move(move_id: Id, svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.cancel_move(move_id, actor=actor)
 
     # ---- gains, controller, estimates -------------------------------------------------
     @app.get("/api/gains")
     def get_gains(svc: Svc, controller: ControllerName | None = None) -> dict[str, Any]:
         return svc.gains(controller)
 
-    @app.patch("/api/gains", dependencies=[Write])
-    def patch_gains(body: GainsPatch, svc: Svc) -> dict[str, Any]:
-        return svc.patch_gains(body)
+    @app.patch("/api/gains")
+    def patch_gains(body: GainsPatch, svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.patch_gains(body, actor=actor)
 
-    @app.put("/api/controller", dependencies=[Write])
-    def put_controller(body: ControllerPut, svc: Svc) -> dict[str, Any]:
-        return svc.set_controller(body.controller)
+    @app.put("/api/controller")
+    def put_controller(body: ControllerPut, svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.set_controller(body.controller, actor=actor)
 
     @app.get("/api/estimates")
     def get_estimates(svc: Svc) -> dict[str, Any]:
@@ -335,9 +336,7 @@ def create_app(config_path: Path | str) -> FastAPI:
                     sub = TelemetrySubscribe.model_validate_json(text)
                     await ws.send_json({"subscribed": sub.model_dump()})
                 except ValidationError as exc:
-                    errors = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'message'}: {e.get('input')!r}: {e['msg']}"
-                                       for e in exc.errors())
-                    await ws.send_json({"error": errors})
+                    await ws.send_json({"error": describe_errors(exc.errors(), whole="message")})
 
         reader = asyncio.create_task(receive())
         try:
@@ -384,14 +383,14 @@ def create_app(config_path: Path | str) -> FastAPI:
         return svc.storage.list_events(since_id=since_id, limit=limit, kind=kind)
 
     # ---- experiments ------------------------------------------------------------------
-    @app.post("/api/experiments", status_code=202, dependencies=[Write])
-    def post_experiment(body: ExperimentCreate, svc: Svc) -> dict[str, Any]:
+    @app.post("/api/experiments", status_code=202)
+    def post_experiment(body: ExperimentCreate, svc: Svc, actor: Actor) -> dict[str, Any]:
         if len(set(body.controllers)) != len(body.controllers):
             raise HTTPException(422, f"controllers: {body.controllers} lists a controller twice")
         if svc.experiments.busy():
             raise HTTPException(409, "experiments: one is already running; wait for it to finish")
         exp = svc.experiments.start(list(body.controllers), body.trials, body.seed)
-        svc.audit(f"start experiment {exp.id}", None, body.model_dump())
+        svc.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
         return exp.public()
 
     @app.get("/api/experiments/{exp_id}")
@@ -440,10 +439,10 @@ def create_app(config_path: Path | str) -> FastAPI:
     # ---- sim fault injection (only when the config enables it) -------------------------
     cfg = load_config(path)
     if cfg.sim.fault_endpoint:
-        @app.post("/api/sim/faults", dependencies=[Write])
-        def inject_fault(body: FaultInject, svc: Svc) -> dict[str, Any]:
+        @app.post("/api/sim/faults")
+        def inject_fault(body: FaultInject, svc: Svc, actor: Actor) -> dict[str, Any]:
             result = svc.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm)
-            svc.audit(f"inject fault {body.kind}", None, body.model_dump())
+            svc.audit(f"inject fault {body.kind}", None, body.model_dump(), actor)
             return result
 
     return app

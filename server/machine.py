@@ -59,6 +59,17 @@ COL = {name: i for i, name in enumerate(TRACE_COLUMNS)}
 N_COLUMNS = len(TRACE_COLUMNS)
 
 
+def axis_columns(name: str) -> slice:
+    """The three per-axis columns of ``name`` (e.g. ``"measured_mm"``) in a trace row."""
+    start = COL[f"{name}_0"]
+    return slice(start, start + 3)
+
+
+def row_vector(row: NDArray[np.float64], name: str) -> NDArray[np.float64]:
+    """The per-axis values of ``name`` in one trace row, shape (3,) (a view)."""
+    return row[axis_columns(name)]
+
+
 class MachineState(StrEnum):
     DISABLED = "disabled"
     ENABLED = "enabled"

@@ -5,6 +5,7 @@ Per-axis values are lists of exactly three finite numbers; unknown fields are re
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, Literal
 
 from fastapi import Path as PathParam
@@ -21,6 +22,17 @@ PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
 ControllerName = Literal["pid", "ac", "arc"]
 TELEMETRY_FIELDS = ("desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
                     "command_v", "estimates")
+
+
+def describe_errors(errors: Sequence[Mapping[str, Any]], whole: str = "body") -> str:
+    """pydantic errors as one line: ``field: value: why`` each (the value left out when missing),
+    the request's own ``body``/``query`` prefix dropped, and ``whole`` naming a top-level error."""
+    messages = []
+    for err in errors:
+        loc = ".".join(str(p) for p in err["loc"] if p not in ("body", "query"))
+        shown = "" if err["type"] == "missing" else f" {err.get('input')!r}:"
+        messages.append(f"{loc or whole}:{shown} {err['msg']}")
+    return "; ".join(messages)
 
 
 class Strict(BaseModel):

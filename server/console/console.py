@@ -24,7 +24,7 @@ from server.config import ConsoleConfig, safety_limits
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
 from server.console.scene import Scene
-from server.machine import COL
+from server.machine import row_vector
 from server.recorder import state_of
 from server.service import Service, ServiceError
 
@@ -37,11 +37,6 @@ IDLE_PERIOD_S = 0.5
 SLOW_REFRESH_S = 1.0
 """Run list, loop figures and the estimate boxes are refreshed this often [s]."""
 ARMED = ("enabled", "moving")
-
-
-def _vec(row: np.ndarray, name: str) -> np.ndarray:
-    start = COL[f"{name}_0"]
-    return row[start:start + 3]
 
 
 class Console:
@@ -71,8 +66,6 @@ class Console:
         self._thread = threading.Thread(target=self._publish, name="arcsync-console", daemon=True)
         self._box: tuple[np.ndarray, np.ndarray] | None = None
         self._badge_key: tuple[Any, ...] | None = None
-        self.scene_updates = 0
-        self.plot_updates = 0
 
     def start(self) -> None:
         self._thread.start()
@@ -134,17 +127,16 @@ class Console:
             return
         row = rows[-1]
         state = state_of(row)
-        velocity = np.nan_to_num(_vec(row, "velocity_mm_s"))
-        tracking = _vec(row, "tracking_error_mm")
+        velocity = np.nan_to_num(row_vector(row, "velocity_mm_s"))
+        tracking = row_vector(row, "tracking_error_mm")
         share = np.abs(tracking) / self.limits.following_limit_mm(velocity)
-        self.scene.update(_vec(row, "measured_mm"), _vec(row, "desired_mm"), tracking, _vec(row, "sync_error_mm"),
-                          share, state in ARMED, readouts)
+        self.scene.update(row_vector(row, "measured_mm"), row_vector(row, "desired_mm"), tracking,
+                          row_vector(row, "sync_error_mm"), share, state in ARMED, readouts)
         status = self.svc.machine_status()
         key = (state, repr(status.get("fault")), status.get("controller"))
         if key != self._badge_key:
             self._badge_key = key
             self.panel.refresh_state(state, status.get("fault"), str(status.get("controller")))
-        self.scene_updates += 1
 
     def _update_plots(self) -> None:
         if self.frozen.value:
@@ -155,7 +147,6 @@ class Console:
             return
         lo, hi = self._box if self._box is not None else (None, None)
         self.plots.update(rows, lo, hi)
-        self.plot_updates += 1
         self.plot_status.content = f"last {self.cfg.plot_window_s:g} s, to t = {rows[-1, 0]:.2f} s"
 
     def _update_slow(self) -> None:

@@ -19,7 +19,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from server.config import ConsoleConfig
-from server.schemas import GainsPatch, JogCommand, MoveCreate
+from server.schemas import GainsPatch, JogCommand, MoveCreate, describe_errors
 from server.service import Service, ServiceError
 
 log = logging.getLogger("arcsync.console")
@@ -143,10 +143,8 @@ class Panel:
         """Run one operator action; say what happened in the message line, and to the client if refused."""
         try:
             action()
-        except ServiceError as exc:
-            self._refused(event, what, exc.detail)
-        except ValidationError as exc:
-            self._refused(event, what, _validation_message(exc))
+        except (ServiceError, ValidationError) as exc:
+            self._refused(event, what, _refusal(exc))
         except Exception as exc:  # a console callback must never take the console down
             log.exception("console: %s failed", what)
             self._refused(event, what, repr(exc))
@@ -178,8 +176,7 @@ class Panel:
                               hold_s=float(self.cfg.jog_deadman_s))
             self.svc.jog(body, actor="console")
         except (ServiceError, ValidationError) as exc:
-            detail = exc.detail if isinstance(exc, ServiceError) else _validation_message(exc)
-            self.message.content = f"**Jog refused**: {detail}"
+            self.message.content = f"**Jog refused**: {_refusal(exc)}"
 
     def _switch_controller(self) -> None:
         result = self.svc.set_controller(self.controller.value, actor="console")
@@ -201,9 +198,8 @@ class Panel:
         try:
             result = self.svc.patch_gains(GainsPatch(controller=kind, gains=changed), actor="console")
         except (ServiceError, ValidationError) as exc:
-            detail = exc.detail if isinstance(exc, ServiceError) else _validation_message(exc)
             self.load_gains()  # the inputs show what is in force again, next to why the change was refused
-            self.gains_status.content = f"**Refused, nothing applied**: {detail}"
+            self.gains_status.content = f"**Refused, nothing applied**: {_refusal(exc)}"
             raise
         self.load_gains()
         self.gains_status.content = (f"Applied {', '.join(sorted(changed))} to {kind} at loop tick "
@@ -261,9 +257,6 @@ def _micrometres(value_mm: Any) -> str:
     return "–" if value_mm is None else f"{1e3 * float(value_mm):.1f}"
 
 
-def _validation_message(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"])
-        parts.append(f"{loc}: {err.get('input')!r}: {err['msg']}")
-    return "; ".join(parts)
+def _refusal(exc: ServiceError | ValidationError) -> str:
+    """Why the service or the request model refused: field, value and bound, as REST says it."""
+    return exc.detail if isinstance(exc, ServiceError) else describe_errors(exc.errors())

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.machine import COL
+from server.machine import COL, axis_columns
 
 FloatArray = NDArray[np.float64]
 
@@ -25,12 +25,12 @@ PARAMETER_DASH = ((), (6, 3), (2, 3))
 """Line dash per parameter in the estimates chart: colour is the axis, dash the parameter."""
 
 
-def _vec_cols(name: str) -> list[int]:
-    start = COL[f"{name}_0"]
-    return [start, start + 1, start + 2]
+def _columns(name: str) -> range:
+    cols = axis_columns(name)
+    return range(cols.start, cols.stop)
 
 
-PLOT_COLUMNS = [COL["t_s"], *_vec_cols("tracking_error_mm"), *_vec_cols("sync_error_mm"), *_vec_cols("command_v"),
+PLOT_COLUMNS = [COL["t_s"], *_columns("tracking_error_mm"), *_columns("sync_error_mm"), *_columns("command_v"),
                 *range(COL["estimate_0_theta1"], COL["estimate_0_theta1"] + 9)]
 """Ring columns the plots read: t, tracking (3), sync (3), command (3), estimates (9)."""
 
