@@ -47,6 +47,7 @@ file.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -102,6 +103,7 @@ class Excitation:
     ripple_cycles: tuple[int, ...] = (3, 6, 10)
     ripple_depth: tuple[float, ...] = (0.12, 0.08, 0.05)
     _segments: tuple[tuple[str, float, float, float], ...] = field(init=False, repr=False, compare=False)
+    _starts: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         centre = np.asarray(self.centre_mm, dtype=np.float64)
@@ -128,6 +130,7 @@ class Excitation:
         if any(a < 0 for a in self.ripple_depth) or not 2 * depth < 1:
             raise ParameterError(f"excitation.ripple_depth: {self.ripple_depth} must be >= 0 with sum < 0.5")
         object.__setattr__(self, "_segments", self._layout())
+        object.__setattr__(self, "_starts", tuple(segment[1] for segment in self._segments))
 
     def _layout(self) -> tuple[tuple[str, float, float, float], ...]:
         """(kind, start time [s], direction, unit position at start [mm per mm/s]) per segment."""
@@ -234,6 +237,44 @@ class Excitation:
             return x[0], vel[0], acc[0]
         return x, vel, acc
 
+    def unit_one(self, t_s: float) -> tuple[float, float, float]:
+        """:meth:`unit_profile` at one instant, in scalar arithmetic.
+
+        The live loop samples the reference once per period; the array path costs tens of
+        microseconds per call in temporaries, this a few.
+        """
+        segments = self._segments
+        k = bisect.bisect_right(self._starts, t_s) - 1
+        if k < 0:
+            return 0.0, 0.0, 0.0
+        kind, t0, direction, p0 = segments[k]
+        tau = t_s - t0
+        w = math.pi / self.reversal_s
+        if kind == "ramp_up":
+            return (p0 + 0.5 * (tau - math.sin(w * tau) / w), 0.5 * (1.0 - math.cos(w * tau)),
+                    0.5 * w * math.sin(w * tau))
+        if kind == "ramp_down":
+            return (p0 + direction * 0.5 * (tau + math.sin(w * tau) / w), direction * 0.5 * (1.0 + math.cos(w * tau)),
+                    -direction * 0.5 * w * math.sin(w * tau))
+        if kind == "reversal":
+            return (p0 - direction * math.sin(w * tau) / w, -direction * math.cos(w * tau),
+                    direction * w * math.sin(w * tau))
+        if kind == "cruise":
+            pos, vel, acc = tau, 1.0, 0.0
+            for cycles, depth in zip(self.ripple_cycles, self.ripple_depth, strict=True):
+                wk = 2.0 * math.pi * cycles / self.cruise_s
+                pos -= depth * (tau - math.sin(wk * tau) / wk)
+                vel -= depth * (1.0 - math.cos(wk * tau))
+                acc -= depth * wk * math.sin(wk * tau)
+            return p0 + direction * pos, direction * vel, direction * acc
+        return p0, 0.0, 0.0  # rest
+
+    def peaks(self) -> tuple[float, float]:
+        """Peak |velocity| [mm/s] and |acceleration| [mm/s²] of the reference (every axis alike)."""
+        t = np.arange(0.0, self.duration_s, 1e-4)
+        _, dp, ddp = self.unit_profile(t)
+        return self.speed_mm_s * float(np.max(np.abs(dp))), self.speed_mm_s * float(np.max(np.abs(ddp)))
+
     def reference(self, sample_period_s: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """The reference precomputed per period: time [s] (k,), then position, velocity, acceleration (k, 3).
 
@@ -245,6 +286,59 @@ class Excitation:
         t: FloatArray = np.arange(n, dtype=np.float64) * sample_period_s
         x, v, a = self.sample(t)
         return t, x, v, a
+
+
+@dataclass(frozen=True)
+class ExcitationMove:
+    """An :class:`Excitation` placed in loop time: it starts at ``t0_s`` [s].
+
+    It answers what the live loop asks of a planned move (``sample``, ``start_mm``,
+    ``target_mm``, ``duration_s``, ``end_s``, ``peaks``, ``extent_mm``).  ``peak_velocity_mm_s``
+    and ``peak_acceleration_mm_s2`` are :meth:`Excitation.peaks`, computed once by whoever
+    builds the move, so that the loop never samples the whole profile.
+    """
+
+    excitation: Excitation
+    t0_s: float
+    peak_velocity_mm_s: float
+    peak_acceleration_mm_s2: float
+
+    @property
+    def start_mm(self) -> FloatArray:
+        return self.excitation.start_mm
+
+    @property
+    def target_mm(self) -> FloatArray:
+        """Where it comes to rest: the position at the end [mm], (3,)."""
+        end, _, _ = self.excitation.sample(self.excitation.duration_s + 1.0)
+        return end
+
+    @property
+    def duration_s(self) -> float:
+        return self.excitation.duration_s
+
+    @property
+    def end_s(self) -> float:
+        return self.t0_s + self.excitation.duration_s
+
+    def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """As ``Move.sample``: scalar ``t_s`` gives (3,) each, an array (k,) gives (k, 3)."""
+        if np.ndim(t_s) == 0:
+            exc = self.excitation
+            p, dp, ddp = exc.unit_one(float(t_s) - self.t0_s)
+            v = exc.speed_mm_s
+            ones = np.ones(N_AXES)
+            return exc.start_mm + v * p, ones * (v * dp), ones * (v * ddp)
+        return self.excitation.sample(np.asarray(t_s, dtype=np.float64) - self.t0_s)
+
+    def peaks(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per-axis peak |velocity| [mm/s], |acceleration| [mm/s²] and |jerk| (not bounded here: inf)."""
+        ones = np.ones(N_AXES)
+        return ones * self.peak_velocity_mm_s, ones * self.peak_acceleration_mm_s2, ones * math.inf
+
+    def extent_mm(self) -> tuple[FloatArray, FloatArray]:
+        """The lowest and highest reference position per axis [mm], each (3,)."""
+        return self.excitation.extent_mm()
 
 
 def _per_axis(name: str, value: object, *, positive: bool = False, infinite: bool = False) -> FloatArray:

@@ -197,6 +197,11 @@ class Move:
             return x[0], v[0], a[0]
         return x, v, a
 
+    def extent_mm(self) -> tuple[FloatArray, FloatArray]:
+        """The lowest and highest position per axis [mm], each (3,): every profile is monotone
+        per axis, so the path lies between its two ends."""
+        return np.minimum(self.start_mm, self.target_mm), np.maximum(self.start_mm, self.target_mm)
+
     def peaks(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Per-axis peak |velocity| [mm/s], |acceleration| [mm/s²] and |jerk| [mm/s³]."""
         sv, sa, sj = self.shape.peaks()

@@ -24,6 +24,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
 from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -33,6 +34,7 @@ from server.config import load_config
 from server.console.console import Console
 from server.console.proxy import add_proxy_routes
 from server.console.session import add_session_routes, console_write_allowed
+from server.errors import ServiceError
 from server.loop import (
     COMPUTE_BIN_US,
     COMPUTE_BINS,
@@ -57,12 +59,13 @@ from server.schemas import (
     FaultInject,
     GainsPatch,
     Id,
+    IdentifyRequest,
     JogCommand,
     MoveCreate,
     TelemetrySubscribe,
     describe_errors,
 )
-from server.service import Service, ServiceError
+from server.service import Service
 from server.storage import NotFound
 
 
@@ -399,6 +402,32 @@ def create_app(config_path: Path | str) -> FastAPI:
         if exp is None:
             raise HTTPException(404, f"experiments/{exp_id}: no such experiment")
         return exp.public()
+
+    # ---- identification ---------------------------------------------------------------
+    @app.post("/api/identify", summary="identify θ1, θ2 and friction per axis on the live machine")
+    async def post_identify(body: IdentifyRequest, svc: Svc, actor: Actor, wait: bool = True) -> JSONResponse:
+        """Run the excitation and answer with the fit (``wait=false``: answer 202 at once and
+        follow ``GET /api/identify/{id}``).  Waiting costs no worker thread: the session runs on
+        its own, this only polls it."""
+        session = await run_in_threadpool(svc.identify.start, body, actor)
+        if not wait:
+            return JSONResponse(session.public(), 202)
+        while not session.done.is_set():
+            await asyncio.sleep(0.1)
+        public = session.public()
+        if session.state == "aborted":
+            return JSONResponse({"detail": session.message, "identification": public}, 409)
+        if session.state == "failed":
+            return JSONResponse({"detail": session.message, "identification": public}, 422)
+        return JSONResponse(public, 200)
+
+    @app.get("/api/identify/{session_id}")
+    def get_identify(session_id: Id, svc: Svc) -> dict[str, Any]:
+        return svc.identify.get(session_id).public()
+
+    @app.post("/api/identify/{run_id}/apply", summary="apply an identification's nominal values and boxes")
+    def apply_identify(run_id: Id, svc: Svc, actor: Actor) -> dict[str, Any]:
+        return svc.identify.apply(run_id, actor)
 
     # ---- Prometheus -------------------------------------------------------------------
     @app.get("/metrics", response_class=PlainTextResponse)

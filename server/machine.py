@@ -38,6 +38,7 @@ from arcsync_core.controllers import (
 )
 from arcsync_core.errors import ArcsyncError, ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
+from arcsync_core.identification import Excitation, ExcitationMove
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.trajectory import Move, StopRamp, jog_step, plan_move, plan_stop
 from server.hal.base import Hal, HalFault
@@ -110,24 +111,29 @@ class SafetyLimits:
         rest, speed = self.following_error_at_rest_mm, self.following_error_at_speed_mm
         return rest + (speed - rest) * share
 
-    def check_move(self, move: Move) -> None:
+    def check_move(self, move: Move | ExcitationMove) -> None:
         """Refuse a move whose path leaves the soft limits or whose peaks exceed the limits."""
-        # Every profile is monotone per axis, so the path lies between its two ends.
-        for name, point in (("start", move.start_mm), ("targets_mm", move.target_mm)):
-            for axis in range(3):
+        low, high = move.extent_mm()
+        excitation = isinstance(move, ExcitationMove)
+        for axis in range(3):
+            lo, hi = float(self.soft_min_mm[axis]), float(self.soft_max_mm[axis])
+            if excitation and not (lo <= low[axis] and high[axis] <= hi):
+                raise CommandRefused(f"excitation[{axis}]: its path [{low[axis]:.4g}, {high[axis]:.4g}] mm leaves "
+                                     f"the soft limits [{lo}, {hi}] mm", 422)
+            for name, point in (("start", move.start_mm), ("targets_mm", move.target_mm)):
                 x = float(point[axis])
-                lo, hi = float(self.soft_min_mm[axis]), float(self.soft_max_mm[axis])
                 if not lo <= x <= hi:
                     raise CommandRefused(f"{name}[{axis}]: {x} mm is outside the soft limits [{lo}, {hi}] mm", 422)
         v_peak, a_peak, _ = move.peaks()
+        what = "the excitation" if excitation else f"duration_s: {move.duration_s} s"
         for axis in range(3):
             if v_peak[axis] > self.max_velocity_mm_s[axis] * (1 + 1e-9):
                 raise CommandRefused(
-                    f"duration_s: {move.duration_s} s makes axis {axis} reach {v_peak[axis]:.4g} mm/s, "
+                    f"{what} makes axis {axis} reach {v_peak[axis]:.4g} mm/s, "
                     f"above its limit {self.max_velocity_mm_s[axis]:g} mm/s", 422)
             if a_peak[axis] > self.max_acceleration_mm_s2[axis] * (1 + 1e-9):
                 raise CommandRefused(
-                    f"duration_s: {move.duration_s} s makes axis {axis} reach {a_peak[axis]:.4g} mm/s², "
+                    f"{what} makes axis {axis} reach {a_peak[axis]:.4g} mm/s², "
                     f"above its limit {self.max_acceleration_mm_s2[axis]:g} mm/s²", 422)
 
 
@@ -151,12 +157,42 @@ class MoveRequest:
         )
 
 
+@dataclass(frozen=True)
+class ExcitationRequest:
+    """An identification excitation as queued: it starts where the move before it ends.
+
+    ``peak_velocity_mm_s``/``peak_acceleration_mm_s2`` come from :meth:`Excitation.peaks`,
+    computed by the service so that the loop never samples the whole profile.
+    """
+
+    id: int
+    excitation: Excitation
+    peak_velocity_mm_s: float
+    peak_acceleration_mm_s2: float
+
+    @property
+    def targets_mm(self) -> tuple[float, float, float]:
+        end = ExcitationMove(self.excitation, 0.0, self.peak_velocity_mm_s, self.peak_acceleration_mm_s2).target_mm
+        return (float(end[0]), float(end[1]), float(end[2]))
+
+    def plan(self, start_mm: FloatArray, t0_s: float) -> ExcitationMove:
+        """The excitation from ``t0_s``; refused unless the axes stand where it starts."""
+        gap = float(np.max(np.abs(np.asarray(start_mm) - self.excitation.start_mm)))
+        if gap > 1e-6:
+            raise ParameterError(f"excitation: the axes are {gap:.4g} mm from its start "
+                                 f"{self.excitation.start_mm.tolist()} mm")
+        return ExcitationMove(self.excitation, t0_s, self.peak_velocity_mm_s, self.peak_acceleration_mm_s2)
+
+
+AnyRequest = MoveRequest | ExcitationRequest
+
+
 @dataclass
 class ActiveMove:
     """A move that has started: its plan, its metrics so far, and whether it is still recording."""
 
-    request: MoveRequest
-    move: Move | StopRamp
+    request: AnyRequest
+    move: Move | ExcitationMove | StopRamp
     started_tick: int
     metrics: MetricsAccumulator
     box: tuple[FloatArray, FloatArray] | None
@@ -213,7 +249,7 @@ class Machine:
         self.tick = 0
         self.state = MachineState.DISABLED
         self.fault: dict[str, Any] | None = None
-        self.queue: deque[MoveRequest] = deque()
+        self.queue: deque[AnyRequest] = deque()
         self.current: ActiveMove | None = None
         self.settling: ActiveMove | None = None
         self.events: list[Event] = []
@@ -247,6 +283,17 @@ class Machine:
     @property
     def standstill(self) -> bool:
         return self.state is not MachineState.MOVING and self.current is None
+
+    @property
+    def identifying(self) -> int | None:
+        """Id of the identification excitation queued, running or settling (None: none)."""
+        for request in self.queue:
+            if isinstance(request, ExcitationRequest):
+                return request.id
+        for active in (self.current, self.settling):
+            if active is not None and isinstance(active.request, ExcitationRequest):
+                return active.request.id
+        return None
 
     def queue_end_mm(self) -> FloatArray:
         """Where the last queued (or the running) move ends: the start of a move queued now."""
@@ -337,12 +384,65 @@ class Machine:
             raise CommandRefused(f"moves: the machine is {self.state.value}; moves need enabled")
         if self.jog is not None:
             raise CommandRefused("moves: the axes are jogging; release the jog (it stops by itself) first")
+        if self.identifying is not None:
+            raise CommandRefused("moves: an identification is running; wait for it or stop it first")
         # Planned now from where the queue ends, to refuse a bad move before it is queued.
         move = request.plan(self.queue_end_mm(), 0.0)
         self.limits.check_move(move)
         self.queue.append(request)
         self.events.append({"type": "move", "id": request.id, "state": "queued", "tick": self.tick})
         return {"id": request.id, "state": "queued", "position_in_queue": len(self.queue)}
+
+    def _op_identify(self, position: MoveRequest | None, excitation: ExcitationRequest) -> dict[str, Any]:
+        """Queue an identification: a move to the excitation's start (None: already there), then
+        the excitation.  Only from standstill with nothing queued, so that the trace is the
+        excitation alone; both are checked before either is queued."""
+        if self.state is not MachineState.ENABLED or not self.standstill or self.queue or self.jog is not None:
+            doing = ("jogging" if self.jog is not None else "with moves queued" if self.queue else self.state.value)
+            raise CommandRefused(f"identify: the machine is {doing}; identification needs enabled and at standstill")
+        start = self._hold_mm.copy()
+        if position is not None:
+            first = position.plan(start, 0.0)
+            self.limits.check_move(first)
+            start = first.target_mm
+        try:
+            self.limits.check_move(excitation.plan(start, 0.0))
+        except ParameterError as exc:
+            raise CommandRefused(str(exc), 422) from None
+        for request in (position, excitation):
+            if request is not None:
+                self.queue.append(request)
+                self.events.append({"type": "move", "id": request.id, "state": "queued", "tick": self.tick})
+        return {"id": excitation.id, "state": "queued", "position_move": position.id if position else None}
+
+    def _op_apply_identification(self, values: dict[str, list[list[float]]]) -> dict[str, Any]:
+        """Set θ0, θmin, θmax (each (3, 3): axis × (θ1, θ2, d)) of every adaptive controller at once.
+
+        At standstill only; each updated controller is built (and so validated) before any is
+        replaced, so a refusal changes nothing.  The active adaptive controller restarts from the
+        new θ0: those are its nominal values now.
+        """
+        if not self.standstill or self.queue or self.jog is not None:
+            raise CommandRefused("apply: identification results apply at standstill (no move running or queued)")
+        names = ("theta0", "theta_min", "theta_max")
+        if set(values) != set(names):
+            raise CommandRefused(f"apply: expected {', '.join(names)}, got {', '.join(sorted(values))}", 422)
+        changes: dict[str, Any] = {k: np.asarray(v, dtype=np.float64) for k, v in values.items()}
+        updated: dict[ControllerKind, AnyController] = {}
+        for kind, ctrl in self.controllers.items():
+            if isinstance(ctrl, AdaptiveController):
+                try:
+                    updated[kind] = dataclasses.replace(ctrl, **changes)
+                except ParameterError as exc:
+                    raise CommandRefused(f"apply: {kind}: {exc}", 422) from None
+        if not updated:
+            raise CommandRefused("apply: no adaptive controller is configured", 409)
+        self.controllers.update(updated)
+        if self.kind in updated:
+            self._ctrl_state = self.controller.init(self._measured)
+        self.gains_tick = self.tick
+        return {"controllers": sorted(updated), "applied_tick": self.tick,
+                **{name: changes[name].tolist() for name in names}}
 
     def _op_cancel_move(self, move_id: int) -> dict[str, Any]:
         for request in list(self.queue):
@@ -367,9 +467,11 @@ class Machine:
                 jog.until_tick = self.tick
             return {"jogging": jog is not None}
         if jog is None:
-            if self.state is not MachineState.ENABLED or self.current is not None or self.queue:
+            if (self.state is not MachineState.ENABLED or self.current is not None or self.queue
+                    or self.identifying is not None):
                 raise CommandRefused(f"jog: the machine is {self.state.value}"
                                      + (" with moves queued" if self.queue else "")
+                                     + (" identifying" if self.identifying is not None else "")
                                      + "; jogging needs enabled and at standstill")
             self.jog = jog = Jog(direction, speed_mm_s, 0, self._hold_mm.copy())
             self._set_state(MachineState.MOVING, "jog")
@@ -639,6 +741,7 @@ class Machine:
             "queue": [r.id for r in self.queue],
             "running": self.current.request.id if self.current else None,
             "jogging": self.jog is not None,
+            "identifying": self.identifying,
             "peak_following_error_mm": self.peak_following_error_mm.tolist(),
             "gains_tick": self.gains_tick,
         }

@@ -99,3 +99,17 @@ class JogCommand(Strict):
     direction: Literal[-1, 0, 1]
     speed_mm_s: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 10.0
     hold_s: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.3
+
+
+class IdentifyRequest(Strict):
+    """``POST /api/identify``: run an excitation on the live machine and fit each axis.
+
+    ``n_strokes`` cruises in alternating directions (even: it ends where it began);
+    ``command_fraction`` of the command limit is what the feed-forward of the worst plant in the
+    controller's box may use (the rest is headroom for feedback); ``apply`` applies the result
+    as soon as it is fitted (as ``POST /api/identify/{id}/apply``).
+    """
+
+    n_strokes: Annotated[int, Field(ge=2, le=12, multiple_of=2)] = 4
+    command_fraction: Annotated[float, Field(ge=0.2, le=0.9, allow_inf_nan=False)] = 0.7
+    apply: bool = False

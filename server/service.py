@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from arcsync_core.errors import ArcsyncError
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
+from server.errors import ServiceError
 from server.experiments import ExperimentRunner
+from server.identify import IdentifyRunner
 from server.loop import (
     BUSY_COL,
     COMPUTE_COL,
@@ -40,15 +41,6 @@ LOOP_STATS_MAX_AGE_S = 0.2
 summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
 
 
-class ServiceError(ArcsyncError):
-    """A refused request: ``status`` is the HTTP status, the message says why."""
-
-    def __init__(self, status: int, detail: str) -> None:
-        super().__init__(detail)
-        self.status = status
-        self.detail = detail
-
-
 class Service:
     """Everything the routes share, created by the lifespan."""
 
@@ -68,6 +60,10 @@ class Service:
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         self.recorder = Recorder(self.loop, self.storage, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
+        self.identify = IdentifyRunner(self)
+        # The sim HAL applies a command within the period it is written in; a drive that takes
+        # it at the next SYNC applies it one period late, which the identification fit must know.
+        self.command_delay_s = 0.0
         self.next_move_id = self._first_move_id()
         self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
                                                                                   "realtime": self.loop.realtime})

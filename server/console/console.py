@@ -24,9 +24,10 @@ from server.config import ConsoleConfig, safety_limits
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
 from server.console.scene import Scene
+from server.errors import ServiceError
 from server.machine import row_vector
 from server.recorder import state_of
-from server.service import Service, ServiceError
+from server.service import Service
 
 log = logging.getLogger("arcsync.console")
 

@@ -19,8 +19,9 @@ from typing import Any
 from pydantic import ValidationError
 
 from server.config import ConsoleConfig
+from server.errors import ServiceError
 from server.schemas import GainsPatch, JogCommand, MoveCreate, describe_errors
-from server.service import Service, ServiceError
+from server.service import Service
 
 log = logging.getLogger("arcsync.console")
 
