@@ -7,7 +7,6 @@ file the apply wrote, runs 100 trials on that plant.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -250,7 +249,7 @@ def test_arc_from_the_identified_values_meets_the_100_trial_goal(server: Server,
     quantised reading the controller sees."""
     enabled(server)
     applied = server.post(f"/api/identify/{identified['run_id']}/apply").json()
-    cfg, scenario, controllers = build(applied["config_path"])
+    _, scenario, controllers = build(applied["config_path"])
     truth = truth_of(server.config)
     trials = PlantTruth(*(np.repeat(getattr(truth, f), N_TRIALS, axis=0)
                           for f in ("theta1_v_s2_mm", "theta2_v_s_mm", "coulomb_v", "static_v")))
