@@ -276,3 +276,38 @@ def test_a_fault_is_announced_on_every_open_console(machine: Server, open_consol
         console_frame(page).get_by_text("FAULT: drive_fault", exact=False).first.wait_for(timeout=10_000)
         badge = console_frame(page).locator("[data-testid=state-badge]")
         wait_for(lambda b=badge: b.get_attribute("data-state") == "fault", 5.0)
+
+
+def test_identify_from_the_console_shows_results_and_applies_them(machine: Server, open_console: Any) -> None:
+    """Last in this file: it leaves the adaptive controllers with the identified estimates."""
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)
+    identify = frame.get_by_role("button", name="Identify", exact=True)
+    if not identify.is_visible():
+        frame.get_by_text("Identification", exact=True).click()  # the folder starts collapsed
+    frame.get_by_label("strokes").click()
+    frame.get_by_role("option", name="2", exact=True).click()
+    identify.click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 10.0)
+    runs = machine.get("/api/runs", params={"kind": "identify"}).json()
+    session = runs[0]["id"]
+    frame.get_by_text(f"Session {session}: exciting", exact=False).first.wait_for(timeout=15_000)
+    wait_for(lambda: machine.get(f"/api/identify/{session}").json()["state"] == "done", 40.0, every_s=0.2)
+    result = machine.get(f"/api/identify/{session}").json()["result"]
+    # The table shows the fitted θ1 of axis 0 in mV·s²/mm, as the server computed it.
+    frame.get_by_text(f"{1e3 * result['axes'][0]['theta1_v_s2_mm']:.4g}±", exact=False).first.wait_for(
+        timeout=10_000)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console-identify.png"))
+    before = machine.get("/api/gains", params={"controller": "arc"}).json()["gains"]["theta0"]
+    frame.get_by_role("button", name="Apply identified values").click()
+    wait_for(lambda: machine.get("/api/gains", params={"controller": "arc"}).json()["gains"]["theta0"] != before,
+             10.0)
+    theta0 = machine.get("/api/gains", params={"controller": "arc"}).json()["gains"]["theta0"]
+    assert theta0[1][0] == pytest.approx(result["axes"][1]["theta1_v_s2_mm"])
+    frame.get_by_text("saved as", exact=False).first.wait_for(timeout=10_000)
+    assert list(machine.config.parent.glob("*.identified-*.yaml"))
+    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    assert any(e["actor"] == "console" and e["message"] == f"apply identification {session}" for e in events)

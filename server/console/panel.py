@@ -14,13 +14,14 @@ import html
 import logging
 import math
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
 from server.config import ConsoleConfig
 from server.errors import ServiceError
-from server.schemas import GainsPatch, JogCommand, MoveCreate, describe_errors
+from server.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.service import Service
 
 log = logging.getLogger("arcsync.console")
@@ -133,6 +134,21 @@ class Panel:
             self.apply.on_click(lambda event: self._act(event, "Apply gains", self._apply_gains))
             self.gains_status = gui.add_markdown("")
 
+        with gui.add_folder("Identification", expand_by_default=False):
+            gui.add_markdown("Runs an excitation (back-and-forth across the soft range, about 20 s) and fits "
+                             "θ1, θ2 and Coulomb friction per axis. Needs enabled and at standstill; Stop or "
+                             "E-STOP abort it and nothing is applied.")
+            self.identify_strokes = gui.add_dropdown("strokes", ("2", "4", "6", "8"), initial_value="4")
+            self.identify = gui.add_button("Identify", color="violet")
+            self.identify.on_click(lambda event: self._act(event, "Identify", self._identify))
+            self.identify_progress = gui.add_progress_bar(0.0, visible=False)
+            self.identify_status = gui.add_markdown("No identification yet.")
+            self.identify_table = gui.add_markdown("")
+            self.identify_apply = gui.add_button("Apply identified values", color="blue", disabled=True)
+            self.identify_apply.on_click(lambda event: self._act(event, "Apply identified values",
+                                                                 self._apply_identified))
+        self._identify_shown: tuple[Any, ...] | None = None
+
         with gui.add_folder("Runs"):
             self.runs = gui.add_markdown("No runs yet.")
         with gui.add_folder("Loop", expand_by_default=False):
@@ -178,6 +194,46 @@ class Panel:
             self.svc.jog(body, actor="console")
         except (ServiceError, ValidationError) as exc:
             self.message.content = f"**Jog refused**: {_refusal(exc)}"
+
+    def _identify(self) -> None:
+        body = IdentifyRequest(n_strokes=int(self.identify_strokes.value))
+        session = self.svc.identify.start(body, actor="console")
+        self.message.content = f"**Identify**: session {session.id} started"
+        self.refresh_identify()
+
+    def _apply_identified(self) -> None:
+        session = self.svc.identify.current
+        if session is None or session.state != "done":
+            raise ServiceError(409, "apply: there is no finished identification to apply")
+        applied = self.svc.identify.apply(session.id, actor="console")
+        self.load_gains()
+        self.message.content = (f"**Apply identified values**: {', '.join(applied['controllers'])} at tick "
+                                f"{applied['applied_tick']}; written to {Path(applied['config_path']).name}")
+        self.refresh_identify()
+
+    def refresh_identify(self) -> None:
+        """Progress and results of the latest identification (publisher thread and actions)."""
+        session = self.svc.identify.current
+        if session is None:
+            return
+        key = (session.id, session.state, round(session.progress, 2), session.applied is not None)
+        if key == self._identify_shown:
+            return
+        self._identify_shown = key
+        running = session.state not in ("done", "failed", "aborted")
+        self.identify_progress.visible = running
+        self.identify_progress.value = 100.0 * session.progress
+        self.identify.disabled = running
+        status = f"Session {session.id}: **{session.state}**"
+        if running:
+            status += f" · {100 * session.progress:.0f} % of {session.excitation.duration_s:.1f} s"
+        if session.message:
+            status += f" · {session.message}"
+        if session.applied is not None:
+            status += f" · applied, saved as `{Path(session.applied['config_path']).name}`"
+        self.identify_status.content = status
+        self.identify_table.content = identify_markdown(session.result) if session.result else ""
+        self.identify_apply.disabled = session.state != "done"
 
     def _switch_controller(self) -> None:
         result = self.svc.set_controller(self.controller.value, actor="console")
@@ -233,6 +289,7 @@ class Panel:
         if key != self._last_runs_key:
             self._last_runs_key = key
             self.runs.content = runs_markdown(runs)
+        self.refresh_identify()
         self.loop_md.content = (
             f"rate {loop_stats['rate_hz']:.0f} Hz · p99 period {loop_stats['p99_period_us']:.0f} µs · "
             f"late periods {loop_stats['late_periods']} · controller p99 {loop_stats['p99_compute_us']:.0f} µs · "
@@ -251,6 +308,22 @@ def runs_markdown(runs: list[dict[str, Any]]) -> str:
         es = m.get("max_sync_error_mm")
         lines.append(f"| {run['id']} | {run['params'].get('move_id', '–')} | {run['state']} | {_micrometres(e)} "
                      f"| {_micrometres(es)} | [CSV](/api/runs/{run['id']}/trace.csv) |")
+    return "\n".join(lines)
+
+
+def identify_markdown(result: dict[str, Any]) -> str:
+    """An identification per axis: estimates ± their 95 % half-intervals (θ in m-units, friction in
+    mV), then the paper's K0 and τ and the fit's NRMSE; two narrow tables fit the side panel."""
+    lines = ["| axis | θ1 [mV·s²/mm] | θ2 [mV·s/mm] | f₊ [mV] | f₋ [mV] |", "|---|---|---|---|---|"]
+    for a in result["axes"]:
+        def cell(name: str, a: dict[str, Any] = a) -> str:
+            half = 1e3 * (a[f"{name}_ci95"][1] - a[f"{name}_ci95"][0]) / 2
+            return f"{1e3 * a[name]:.4g}±{half:.1g}"
+        lines.append(f"| {a['axis']} | {cell('theta1_v_s2_mm')} | {cell('theta2_v_s_mm')} | "
+                     f"{cell('coulomb_positive_v')} | {cell('coulomb_negative_v')} |")
+    lines += ["", "| axis | K0 [mm/(V·s)] | τ [ms] | NRMSE |", "|---|---|---|---|"]
+    for a in result["axes"]:
+        lines.append(f"| {a['axis']} | {a['k0_mm_v_s']:.4g} | {1e3 * a['tau_s']:.4g} | {a['nrmse']:.3f} |")
     return "\n".join(lines)
 
 
