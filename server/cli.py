@@ -58,6 +58,17 @@ def _bounded_float(name: str, low: float, high: float) -> Callable[[str], float]
     return _bounded(name, float, "a number", low, high)
 
 
+def _seed_list(text: str) -> list[int]:
+    """``--seeds 0,3,7``: distinct integers >= 0, at most 20."""
+    try:
+        seeds = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} must be comma-separated integers, e.g. 0,3,7") from None
+    if not seeds or len(seeds) > 20 or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r} must list 1 to 20 distinct seeds >= 0")
+    return seeds
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="arcsync", description="Synchronised multi-axis motion with ARC.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -79,14 +90,18 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
-    bench.add_argument("target", choices=("core", "service"),
-                       help="what to measure: core (simulator, controller step) or service (the running server)")
+    bench.add_argument("target", choices=("core", "service", "identify"),
+                       help="what to measure: core (simulator, controller step), service (the running server) "
+                            "or identify (live identification against the sim plant's truth)")
     bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
-    bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=1000)
+    bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=None,
+                       help="core: batch size (default 1000); identify: ARC trials per seed (default 100)")
     bench.add_argument("--seconds", type=_bounded_float("--seconds", 1.0, 3600.0), default=60.0,
                        help="service: length of each phase, unloaded and loaded [s] (default 60)")
     bench.add_argument("--browser", action="store_true",
                        help="service: add a third condition, the loaded one with the console open in Chromium")
+    bench.add_argument("--seeds", type=_seed_list, default=[0, 3, 7, 11, 19],
+                       help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
 
     ident = sub.add_parser("identify", help="fit θ1, θ2 and Coulomb friction per axis to a recorded trace")
@@ -176,6 +191,11 @@ def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
+    if args.target == "identify":
+        from server.bench_identify import format_identify_bench, run_identify_bench
+
+        figures = run_identify_bench(args.config, args.seeds, args.trials or 100)
+        return _emit(figures, args.json, format_identify_bench)
     if args.target == "service":
         from server.bench_service import format_service_bench, run_service_bench
 
@@ -188,7 +208,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     _, scenario, controllers = build(args.config)
     arc = controllers["arc"]
     assert isinstance(arc, AdaptiveController)
-    result = run_core_bench(scenario, arc, n_trials=args.trials)
+    result = run_core_bench(scenario, arc, n_trials=args.trials or 1000)
     if args.json:
         from dataclasses import asdict
 

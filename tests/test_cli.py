@@ -80,3 +80,14 @@ def test_bench_seconds_is_refused_before_any_server_starts(value: str, message: 
     out = arcsync("bench", "service", "--seconds", value)
     assert out.returncode == 2
     assert message in out.stderr
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [("1,x", "'1,x' must be comma-separated integers"), ("-1", "must list 1 to 20 distinct seeds >= 0"),
+     ("3,3", "must list 1 to 20 distinct seeds"), (",".join(map(str, range(21))), "1 to 20 distinct")],
+)
+def test_bench_identify_seeds_are_refused_before_any_server_starts(value: str, message: str) -> None:
+    out = arcsync("bench", "identify", f"--seeds={value}")
+    assert out.returncode == 2
+    assert message in out.stderr
