@@ -39,9 +39,10 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("arcsync.identify")
 
-FIT_COLUMNS: tuple[str, ...] = ("t_s", "position_mm_0", "position_mm_1", "position_mm_2",
+FIT_COLUMNS: tuple[str, ...] = ("t_s", "measured_mm_0", "measured_mm_1", "measured_mm_2",
                                 "command_v_0", "command_v_1", "command_v_2")
-"""Columns of an ``identify`` run's trace: exactly the samples the fit used."""
+"""Columns of an ``identify`` run's trace: exactly the samples the fit used, named as in a move's
+trace so that its CSV goes straight into ``arcsync identify --trace``."""
 
 MIN_SPEED_MM_S = 8.0
 """Samples slower than this are left out of the fit (stiction and Stribeck friction) [mm/s]."""

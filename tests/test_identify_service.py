@@ -7,6 +7,9 @@ file the apply wrote, runs 100 trials on that plant.
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -19,7 +22,7 @@ from arcsync_core.plant import PlantState, PlantTruth
 from arcsync_core.simulate import simulate
 from server.config import build
 from server.hal.sim import SimHal
-from tests.service_harness import AUTH, Server, write_config
+from tests.service_harness import AUTH, ROOT, Server, write_config
 
 SEED = 11  # the sim HAL's plant draw
 N_TRIALS = 100
@@ -181,15 +184,27 @@ def test_identified_values_match_the_truth(server: Server, identified: dict[str,
         assert fit["nrmse"] < 0.1
 
 
-def test_the_identify_run_holds_the_fitted_trace_and_the_result(server: Server, identified: dict[str, Any]) -> None:
+def test_the_identify_run_holds_the_fitted_trace_and_the_result(
+    server: Server, identified: dict[str, Any], tmp_path: Path
+) -> None:
     run = server.get(f"/api/runs/{identified['run_id']}").json()
     assert run["kind"] == "identify" and run["state"] == "done"
     assert run["metrics"]["axes"] == identified["result"]["axes"]
-    assert run["columns"][0] == "t_s" and "position_mm_2" in run["columns"] and "command_v_0" in run["columns"]
+    assert run["columns"][0] == "t_s" and "measured_mm_2" in run["columns"] and "command_v_0" in run["columns"]
     duration = identified["excitation"]["duration_s"]
     assert run["n_samples"] * 1e-3 >= duration
-    csv = server.get(f"/api/runs/{identified['run_id']}/trace.csv").text.splitlines()
-    assert len(csv) == run["n_samples"] + 1
+    csv = server.get(f"/api/runs/{identified['run_id']}/trace.csv").text
+    assert len(csv.splitlines()) == run["n_samples"] + 1
+    # The stored samples are what was fitted: the command line fits them to the same values.
+    path = tmp_path / "identify.csv"
+    path.write_text(csv)
+    out = subprocess.run([sys.executable, "-m", "server.cli", "identify", "--trace", str(path), "--json"],
+                         capture_output=True, text=True, timeout=120, check=False, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    offline = json.loads(out.stdout)["axes"]
+    for live, again in zip(identified["result"]["axes"], offline, strict=True):
+        for key in ("theta1_v_s2_mm", "theta2_v_s_mm", "coulomb_positive_v", "coulomb_negative_v"):
+            assert again[key] == pytest.approx(live[key], rel=1e-9), key
     events = server.get("/api/events", params={"kind": "identify"}).json()
     assert any(e["run_id"] == identified["run_id"] and "done" in e["message"] for e in events)
 
