@@ -1,0 +1,401 @@
+"""Three emulated CiA 402 servo drives on a python-can bus, for tests and for people without hardware.
+
+Each drive is a canopen ``LocalNode`` loading the same EDS as the master.  A ``LocalNode`` is a
+toolbox, not a device: it sends no TPDO on SYNC, does not copy received RPDO data into its object
+dictionary and accepts PDOs in any NMT state.  This module adds what a real drive does:
+
+- NMT: boot-up message, then PRE-OPERATIONAL; PDOs only in OPERATIONAL, where the PDO mappings
+  the master wrote over SDO are read from the object dictionary (on every entry to OPERATIONAL:
+  a drive takes its mapping when it starts, not while it runs).
+- Synchronous RPDOs (transmission type 0-240) are stored on receipt and applied at the next
+  SYNC; synchronous TPDOs are sent on every SYNC.  So a command sent after SYNC k acts from
+  SYNC k+1: the one-cycle command lag of a real drive.
+- The CiA 402 power state machine on the controlword (:mod:`server.hal.cia402`), mode of
+  operation 0x6060 with its display 0x6061 (cyclic synchronous torque only), EMCY on a fault.
+- The plant: :mod:`arcsync_core.plant`, the same model, trial draw and noise stream as the sim HAL
+  (:class:`server.hal.sim.SimHal`), stepped once per SYNC by the sample period.  The three drives
+  share one vectorised (1, 3) plant so that the draw is bit for bit the sim HAL's.
+
+At SYNC n the plant is advanced over [n-1, n] with the torque latched at SYNC n-1, its encoder
+read into the TPDOs, and the torques received since latched for [n, n+1].  Plant time is the
+SYNC count times the period (extra SYNCs during enabling advance it too).
+
+Faults on demand (:meth:`DriveEmulator.inject`), applied at the next SYNC:
+``drive_fault`` (FAULT with an EMCY code; a fault reset clears it), ``node_loss`` (the node falls
+silent: no PDO, SDO, NMT or heartbeat; persistent), ``heartbeat_loss`` (heartbeats stop, PDOs go
+on; persistent), ``late_tpdo`` (the drive's TPDOs go out ``cycles`` times late, after
+``late_delay_s``).
+
+Units on the bus: position 0x6064 in encoder counts, velocity 0x606C in ``velocity_units_per_mm_s``
+units, torque 0x6071/0x6077 in ‰ of rated torque with ``torque_per_mille_per_v`` ‰ per volt of
+the sim HAL's command.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+import canopen
+import numpy as np
+from canopen.objectdictionary import ODVariable
+
+from arcsync_core.errors import ParameterError
+from arcsync_core.plant import (
+    N_AXES,
+    FloatArray,
+    PlantParams,
+    PlantState,
+    PlantTruth,
+    dac_output,
+    draw_plants,
+    encoder_read,
+    plant_step,
+)
+from server.hal import cia402
+from server.hal.cia402 import DriveState
+
+log = logging.getLogger("arcsync.emulator")
+
+EmulatorFaultKind = Literal["drive_fault", "node_loss", "heartbeat_loss", "late_tpdo"]
+EMULATOR_FAULT_KINDS: tuple[EmulatorFaultKind, ...] = get_args(EmulatorFaultKind)
+DEFAULT_EMCY_CODE = 0x2310
+"""Continuous over-current: the drive fault an injection raises when no code is given."""
+
+SYNC_COB_ID = 0x080
+NMT_STATE_OPERATIONAL = 5
+NMT_STATE_INITIALISING = 0
+
+# What each mappable object is in the emulator and how it packs ('<' little endian, CANopen's order).
+_PACK = {3: "h", 4: "i", 5: "B", 6: "H", 7: "I", 2: "b"}  # CANopen data type -> struct code
+
+
+@dataclass(frozen=True)
+class DriveUnits:
+    """How the drives' integers map to the sim HAL's units (shared with the master).
+
+    ``counts_per_mm`` [counts/mm] of 0x6064; ``velocity_units_per_mm_s`` [units per mm/s] of
+    0x606C; ``torque_per_mille_per_v`` [‰ of rated torque per V] of 0x6071 and 0x6077.
+    """
+
+    counts_per_mm: float
+    velocity_units_per_mm_s: float
+    torque_per_mille_per_v: float
+
+
+@dataclass
+class _PdoMap:
+    """One PDO as a drive has it mapped: COB-ID, transmission type, struct layout, objects."""
+
+    cob_id: int
+    transmission_type: int
+    layout: struct.Struct
+    objects: tuple[int, ...]  # object indices, in order
+
+
+@dataclass
+class _Drive:
+    """One emulated drive: its node, CiA 402 state, latched command and injected faults."""
+
+    axis: int
+    node: canopen.LocalNode
+    state: DriveState = DriveState.SWITCH_ON_DISABLED
+    controlword: int = 0
+    previous_controlword: int = 0
+    pending_controlword: int = 0
+    pending_torque: int = 0
+    torque_per_mille: int = 0
+    error_code: int = 0
+    rpdos: list[_PdoMap] = field(default_factory=list)
+    tpdos: list[_PdoMap] = field(default_factory=list)
+    silent: bool = False
+    fault_pending: int | None = None
+    late_cycles: int = 0
+    refuse_mode: bool = False
+    mode_display: int = 0
+
+
+def _od_variable(node: canopen.LocalNode, index: int, subindex: int) -> ODVariable:
+    obj = node.object_dictionary[index]
+    var: ODVariable = obj if isinstance(obj, ODVariable) else obj[subindex]
+    return var
+
+
+class DriveEmulator:
+    """Three emulated CiA 402 drives (one per axis) on ``interface``/``channel``; see the module docstring.
+
+    ``node_ids`` (3,) are the drives' node ids; ``eds_path`` the EDS both sides load.  The plant is
+    trial ``trial`` of ``draw_plants(plant, trial + 1, default_rng(seed))``, as ``SimHal.from_seed``
+    draws it, at rest at ``start_mm`` [mm] (3,).  ``refuse_mode_axes``: drives that accept a write
+    of 0x6060 but keep displaying their old mode (to test the master's read-back).
+    ``late_delay_s`` [s]: how late a ``late_tpdo`` fault sends the TPDOs after SYNC.
+    """
+
+    def __init__(
+        self,
+        plant: PlantParams,
+        sample_period_s: float,
+        node_ids: tuple[int, int, int],
+        eds_path: Path,
+        units: DriveUnits,
+        *,
+        channel: str,
+        interface: str = "virtual",
+        seed: int = 0,
+        trial: int = 0,
+        start_mm: FloatArray | None = None,
+        refuse_mode_axes: tuple[int, ...] = (),
+        late_delay_s: float | None = None,
+    ) -> None:
+        if len(node_ids) != N_AXES:
+            raise ParameterError(f"node_ids: {node_ids} must be {N_AXES} node ids")
+        truth: PlantTruth = draw_plants(plant, trial + 1, np.random.default_rng(seed)).trial(trial)
+        self._plant = plant
+        self._truth = truth
+        self._dt = float(sample_period_s)
+        self._units = units
+        self._noise_rng = np.random.default_rng([seed, 1])
+        start = np.zeros(N_AXES) if start_mm is None else np.asarray(start_mm, dtype=np.float64)
+        self._state = PlantState.at_rest(1, start)
+        self._drive_v = np.zeros((1, N_AXES))
+        self._syncs = 0
+        self._late_delay_s = 0.95 * self._dt if late_delay_s is None else late_delay_s
+        self._lock = threading.Lock()  # between inject() (loop thread) and the SYNC handler (bus thread)
+        self.network = canopen.Network()
+        self.network.connect(interface=interface, channel=channel, receive_own_messages=False)
+        self.drives: list[_Drive] = []
+        for axis, node_id in enumerate(node_ids):
+            node = canopen.LocalNode(node_id, str(eds_path))
+            self.network.add_node(node)
+            drive = _Drive(axis, node, refuse_mode=axis in refuse_mode_axes)
+            node.add_write_callback(self._on_write_for(drive))
+            self.drives.append(drive)
+            self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF[drive.state])
+        self.network.subscribe(SYNC_COB_ID, self._on_sync)
+        # After each node's own NMT handler (subscribed first, so it runs first): act on the new state.
+        self.network.subscribe(0, self._on_nmt)
+        for drive in self.drives:
+            self._boot(drive)
+
+    # ---- NMT and object dictionary ----------------------------------------------------
+    def _boot(self, drive: _Drive) -> None:
+        """Boot-up message, then PRE-OPERATIONAL (a LocalNode starts in INITIALISING and stays there)."""
+        node = drive.node
+        self.network.send_message(0x700 + node.id, bytes([0]))
+        node.nmt.send_command(0x80)
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        for drive in self.drives:
+            if drive.silent:
+                continue
+            state = drive.node.nmt._state  # noqa: SLF001 - the numeric state; the string form costs a lookup
+            if state == NMT_STATE_INITIALISING:
+                self._boot(drive)  # reset node / communication: boot again
+            elif state == NMT_STATE_OPERATIONAL:
+                self._read_mappings(drive)
+            else:
+                drive.rpdos, drive.tpdos = [], []
+
+    def _on_write_for(self, drive: _Drive) -> Any:
+        def on_write(index: int, subindex: int, od: Any, data: bytes) -> None:
+            # Called before the data store updates: act on the written value itself.
+            if index == 0x6060:
+                mode = struct.unpack("<b", data)[0]
+                if not drive.refuse_mode and mode == cia402.MODE_CYCLIC_SYNC_TORQUE:
+                    drive.mode_display = mode
+                    # The display must read back the new mode once this write returns.
+                    drive.node.data_store.setdefault(0x6061, {})[0] = struct.pack("<b", mode)
+        return on_write
+
+    def _store(self, drive: _Drive, index: int, subindex: int, value: int) -> None:
+        """Write a value into the drive's object dictionary without running write callbacks."""
+        var = _od_variable(drive.node, index, subindex)
+        drive.node.data_store.setdefault(index, {})[subindex] = struct.pack("<" + _PACK[var.data_type], value)
+
+    def _value(self, drive: _Drive, index: int, subindex: int) -> int:
+        var = _od_variable(drive.node, index, subindex)
+        raw = drive.node.get_data(index, subindex)
+        value: int = struct.unpack("<" + _PACK[var.data_type], raw)[0]
+        return value
+
+    def _read_mapping(self, drive: _Drive, comm_index: int, map_index: int) -> _PdoMap | None:
+        cob_id = self._value(drive, comm_index, 1)
+        if cob_id & 0x8000_0000:
+            return None  # PDO not valid
+        count = self._value(drive, map_index, 0)
+        objects = []
+        codes = "<"
+        for sub in range(1, count + 1):
+            entry = self._value(drive, map_index, sub)
+            index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+            var = _od_variable(drive.node, index, subindex)
+            if len(var) != bits:
+                log.warning("node %d: mapping 0x%08X has a wrong length; PDO ignored", drive.node.id, entry)
+                return None
+            objects.append(index)
+            codes += _PACK[var.data_type]
+        return _PdoMap(cob_id & 0x7FF, self._value(drive, comm_index, 2), struct.Struct(codes), tuple(objects))
+
+    def _read_mappings(self, drive: _Drive) -> None:
+        for pdo in drive.rpdos:
+            self.network.unsubscribe(pdo.cob_id)
+        rpdos = [self._read_mapping(drive, 0x1400 + n, 0x1600 + n) for n in range(2)]
+        tpdos = [self._read_mapping(drive, 0x1800 + n, 0x1A00 + n) for n in range(2)]
+        drive.rpdos = [p for p in rpdos if p is not None and p.objects]
+        drive.tpdos = [p for p in tpdos if p is not None and p.objects]
+        for pdo in drive.rpdos:
+            self.network.subscribe(pdo.cob_id, self._on_rpdo_for(drive, pdo))
+
+    # ---- the cycle ----------------------------------------------------------------------
+    def _on_rpdo_for(self, drive: _Drive, pdo: _PdoMap) -> Any:
+        def on_rpdo(can_id: int, data: bytearray, timestamp: float) -> None:
+            if drive.silent or drive.node.nmt._state != NMT_STATE_OPERATIONAL:  # noqa: SLF001
+                return
+            if len(data) != pdo.layout.size:
+                return  # a real drive raises EMCY 0x8210; the master always sends the mapped length
+            for index, value in zip(pdo.objects, pdo.layout.unpack(bytes(data)), strict=True):
+                if index == 0x6040:
+                    drive.pending_controlword = value
+                elif index == 0x6071:
+                    drive.pending_torque = value
+        return on_rpdo
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            self._cycle()
+
+    def _cycle(self) -> None:
+        """One SYNC: advance the plant, apply faults and latched RPDOs, send EMCYs and TPDOs."""
+        if self._syncs > 0:
+            t_s = (self._syncs - 1) * self._dt
+            self._state = plant_step(self._plant, self._truth, self._state, self._drive_v, t_s, self._dt)
+        self._syncs += 1
+        measured_mm = encoder_read(self._plant, self._state.position_mm, self._noise_rng)[0]
+        velocity_mm_s = self._state.velocity_mm_s[0]
+        units = self._units
+        drive_v = np.zeros((1, N_AXES))
+        late: list[_Drive] = []
+        for drive in self.drives:
+            if drive.silent:
+                continue
+            operational = drive.node.nmt._state == NMT_STATE_OPERATIONAL  # noqa: SLF001
+            if drive.fault_pending is not None:
+                code, drive.fault_pending = drive.fault_pending, None
+                drive.state = DriveState.FAULT
+                drive.error_code = code
+                self._store(drive, 0x603F, 0, code)
+                self._store(drive, 0x1001, 0, 0x01)
+                drive.node.emcy.send(code, 0x01)
+            elif operational:
+                before = drive.state
+                drive.previous_controlword, drive.controlword = drive.controlword, drive.pending_controlword
+                drive.state = cia402.next_state(drive.state, drive.controlword, drive.previous_controlword)
+                if before is DriveState.FAULT and drive.state is not DriveState.FAULT:
+                    drive.error_code = 0
+                    self._store(drive, 0x603F, 0, 0)
+                    self._store(drive, 0x1001, 0, 0)
+                    drive.node.emcy.reset()
+                self._store(drive, 0x6040, 0, drive.controlword)
+                self._store(drive, 0x6071, 0, drive.pending_torque)
+            torque = 0
+            if drive.state is DriveState.OPERATION_ENABLED and drive.mode_display == cia402.MODE_CYCLIC_SYNC_TORQUE:
+                max_torque = self._value(drive, 0x6072, 0) if 0x6072 in drive.node.data_store else 3000
+                torque = max(-max_torque, min(max_torque, drive.pending_torque))
+            drive.torque_per_mille = torque
+            drive_v[0, drive.axis] = torque / units.torque_per_mille_per_v
+            self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF.get(drive.state, 0))
+            counts = round(float(measured_mm[drive.axis]) * units.counts_per_mm)
+            self._store(drive, 0x6064, 0, counts)
+            self._store(drive, 0x606C, 0, round(float(velocity_mm_s[drive.axis]) * units.velocity_units_per_mm_s))
+            self._store(drive, 0x6077, 0, torque)
+            if not operational:
+                continue
+            if drive.late_cycles > 0:
+                drive.late_cycles -= 1
+                late.append(drive)
+            else:
+                self._send_tpdos(drive)
+        self._drive_v = dac_output(self._plant, drive_v)
+        if late:
+            # Held back past the master's deadline, as a drive whose firmware overran would.
+            time.sleep(self._late_delay_s)
+            for drive in late:
+                self._send_tpdos(drive)
+
+    def _send_tpdos(self, drive: _Drive) -> None:
+        store = drive.node.data_store
+        for pdo in drive.tpdos:
+            if pdo.transmission_type > 240:
+                continue  # event-driven PDOs are not part of the cycle
+            payload = b"".join(store[index][0] for index in pdo.objects)
+            self.network.send_message(pdo.cob_id, payload)
+
+    # ---- faults and inspection ----------------------------------------------------------
+    def inject(self, kind: str, axis: int | None = None, *, emcy_code: int | None = None, cycles: int = 1) -> None:
+        """Start a fault on ``axis``'s drive (default 0); see the module docstring for the kinds."""
+        if kind not in EMULATOR_FAULT_KINDS:
+            raise ParameterError(f"fault.kind: {kind!r} must be one of {', '.join(EMULATOR_FAULT_KINDS)}")
+        axis = 0 if axis is None else axis
+        if not 0 <= axis < N_AXES:
+            raise ParameterError(f"fault.axis: {axis} must be in [0, {N_AXES - 1}]")
+        code = DEFAULT_EMCY_CODE if emcy_code is None else emcy_code
+        if not 0x1000 <= code <= 0xFFFF:
+            raise ParameterError(f"fault.emcy_code: 0x{code:X} must be in [0x1000, 0xFFFF] (an error, not a reset)")
+        if not 1 <= cycles <= 100_000:
+            raise ParameterError(f"fault.cycles: {cycles} must be in [1, 100000]")
+        drive = self.drives[axis]
+        with self._lock:
+            if kind == "drive_fault":
+                drive.fault_pending = code
+            elif kind == "late_tpdo":
+                drive.late_cycles = cycles
+            elif kind == "heartbeat_loss":
+                drive.node.nmt.stop_heartbeat()
+            else:
+                drive.silent = True
+                drive.node.nmt.stop_heartbeat()
+                drive.node.remove_network()  # no more SDO or NMT answers
+                for pdo in drive.rpdos:
+                    self.network.unsubscribe(pdo.cob_id)
+
+    def drive_state(self, axis: int) -> DriveState:
+        """The CiA 402 state of ``axis``'s drive."""
+        return self.drives[axis].state
+
+    def nmt_state(self, axis: int) -> str:
+        return str(self.drives[axis].node.nmt.state)
+
+    @property
+    def true_position_mm(self) -> FloatArray:
+        """The plant's true position [mm], shape (3,) (a copy)."""
+        out: FloatArray = self._state.position_mm[0].copy()
+        return out
+
+    @property
+    def truth(self) -> PlantTruth:
+        return self._truth
+
+    @property
+    def syncs(self) -> int:
+        """SYNCs processed so far."""
+        return self._syncs
+
+    def close(self) -> None:
+        """Stop the heartbeats and leave the bus."""
+        for drive in self.drives:
+            drive.node.nmt.stop_heartbeat()
+        self.network.disconnect()
+
+
+def check_units_match(plant: PlantParams, units: DriveUnits) -> None:
+    """Refuse units that would make the emulated encoder disagree with the plant's (ParameterError)."""
+    q = plant.encoder_mm_per_count
+    if q > 0 and not math.isclose(units.counts_per_mm * q, 1.0, rel_tol=1e-6):
+        raise ParameterError(f"hal.canopen.units.counts_per_mm: {units.counts_per_mm} must be 1/{q:.6g} = "
+                             f"{1 / q:.6g} counts/mm, the plant's encoder, for emulated drives")
