@@ -233,6 +233,7 @@ def create_app(config_path: Path | str) -> FastAPI:
             "running_move": status["running"],
             "peak_following_error_mm": status["peak_following_error_mm"],
             "loop": svc.loop_stats(),
+            **({"bus": svc.bus_stats(status)} if svc.cfg.hal.kind == "canopen" else {}),
         }
 
     # ---- machine commands -------------------------------------------------------------
@@ -441,7 +442,8 @@ def create_app(config_path: Path | str) -> FastAPI:
     if cfg.sim.fault_endpoint:
         @app.post("/api/sim/faults")
         def inject_fault(body: FaultInject, svc: Svc, actor: Actor) -> dict[str, Any]:
-            result = svc.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm)
+            extra = {k: v for k, v in (("emcy_code", body.emcy_code), ("cycles", body.cycles)) if v is not None}
+            result = svc.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm, **extra)
             svc.audit(f"inject fault {body.kind}", None, body.model_dump(), actor)
             return result
 

@@ -9,7 +9,7 @@ keys are refused (a typo is an error, not a silent default).  Any failure raises
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -22,6 +22,9 @@ from arcsync_core.plant import LoadChange, PlantParams
 from arcsync_core.simulate import Scenario
 from arcsync_core.trajectory import Move, MoveSequence, back_and_forth, plan_move
 from server.machine import SafetyLimits
+
+if TYPE_CHECKING:
+    from server.hal.canopen_hal import CanopenSettings
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -211,8 +214,65 @@ class SimConfig(Strict):
     fault_endpoint: bool = False
 
 
+CAN_BITRATES_BIT_S = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+"""The CiA 301 bit rates a CANopen bus may run at [bit/s]."""
+
+
+class CanopenUnitsConfig(Strict):
+    """How the drives' integers map to the sim HAL's units, so that the controller is unchanged."""
+
+    counts_per_mm: Annotated[float, Field(gt=0, le=1e7, allow_inf_nan=False)]  # counts/mm of 0x6064
+    velocity_units_per_mm_s: Annotated[float, Field(gt=0, le=1e7, allow_inf_nan=False)] = 1000.0  # of 0x606C
+    # ‰ of rated torque (0x6071/0x6077) per volt of controller command: the drive's torque per
+    # volt is what θ1, θ2 and d of the plant model were identified in.
+    torque_per_mille_per_v: Annotated[float, Field(gt=0, le=3276.7, allow_inf_nan=False)]
+
+
+class CanopenEmulatorConfig(Strict):
+    """Emulated drives started inside the loop process (``interface: virtual`` only)."""
+
+    refuse_mode_axes: Annotated[list[Annotated[int, Field(ge=0, le=2)]], Field(max_length=3)] = []
+
+
+class CanopenConfig(Strict):
+    """``hal.canopen``: three CiA 402 drives in cyclic synchronous torque mode on one CAN bus."""
+
+    interface: Annotated[str, Field(pattern=r"^[a-z0-9_]{1,32}$")] = "socketcan"  # python-can interface name
+    channel: Annotated[str, Field(min_length=1, max_length=64)] = "can0"
+    bitrate_bit_s: Literal[10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000] = 1_000_000
+    node_ids: Annotated[list[Annotated[int, Field(ge=1, le=127)]], Field(min_length=3, max_length=3)] = [1, 2, 3]
+    # The drives' EDS, relative to this config file; None: arcsync's generic CiA 402 EDS.
+    eds_file: Annotated[str, Field(min_length=1)] | None = None
+    units: CanopenUnitsConfig
+    heartbeat_period_s: Annotated[float, Field(ge=0.01, le=10.0, allow_inf_nan=False)] = 0.1
+    tpdo_deadline_fraction: Annotated[float, Field(ge=0.2, le=0.95, allow_inf_nan=False)] = 0.9
+    max_consecutive_late: Annotated[int, Field(ge=0, le=100)] = 3
+    sdo_timeout_s: Annotated[float, Field(gt=0, le=5.0, allow_inf_nan=False)] = 0.3
+    state_change_timeout_s: Annotated[float, Field(ge=0.01, le=10.0, allow_inf_nan=False)] = 0.5
+    emulate: bool = False  # true: start three emulated drives in the loop process
+    emulator: CanopenEmulatorConfig = CanopenEmulatorConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> CanopenConfig:
+        if len(set(self.node_ids)) != len(self.node_ids):
+            raise ValueError(f"node_ids: {self.node_ids} must be three different node ids")
+        if self.emulate and self.interface != "virtual":
+            raise ValueError(f"emulate: true needs interface 'virtual' (python-can's in-process bus), "
+                             f"not {self.interface!r}")
+        if abs(self.heartbeat_period_s * 1000 - round(self.heartbeat_period_s * 1000)) > 1e-6:
+            raise ValueError(f"heartbeat_period_s: {self.heartbeat_period_s} must be a whole number of ms (0x1017)")
+        return self
+
+
 class HalConfig(Strict):
-    kind: Literal["sim"] = "sim"
+    kind: Literal["sim", "canopen"] = "sim"
+    canopen: CanopenConfig | None = None
+
+    @model_validator(mode="after")
+    def _section(self) -> HalConfig:
+        if self.kind == "canopen" and self.canopen is None:
+            raise ValueError("canopen: kind canopen needs a hal.canopen section (interface, channel, node_ids, units)")
+        return self
 
 
 class LoopConfig(Strict):
@@ -257,6 +317,17 @@ class ArcsyncConfig(Strict):
     loop: LoopConfig = LoopConfig()
     safety: SafetyConfig = SafetyConfig()
     server: ServerConfig = ServerConfig()
+
+    @model_validator(mode="after")
+    def _torque_range(self) -> ArcsyncConfig:
+        c = self.hal.canopen
+        if c is not None:
+            peak = self.plant.command_limit_v * c.units.torque_per_mille_per_v
+            if peak > 32767:
+                raise ValueError(f"hal.canopen.units.torque_per_mille_per_v: {c.units.torque_per_mille_per_v} makes "
+                                 f"the command limit {self.plant.command_limit_v} V {peak:.0f} ‰, beyond 0x6071's "
+                                 "INT16 range (32767)")
+        return self
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
@@ -411,3 +482,43 @@ def build(path: Path | str) -> tuple[ArcsyncConfig, Scenario, dict[ControllerKin
         return cfg, scenario(cfg), {k: controller(cfg, k) for k in ("pid", "ac", "arc")}
     except ArcsyncError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+
+
+DEFAULT_EDS = Path(__file__).resolve().parent / "hal" / "eds" / "arcsync-cia402.eds"
+"""arcsync's own EDS of a generic CiA 402 drive (the emulator's, and a start for real drives)."""
+
+
+def canopen_settings(cfg: ArcsyncConfig, config_path: Path | str) -> CanopenSettings:
+    """The CANopen HAL's settings from ``hal.canopen``, with the checks that need more than the
+    file: the EDS exists, the bus load is within 70 %, emulated drives' units match the plant.
+    Raises ConfigError naming the field, the value and the bound."""
+    from server.hal.busload import MAX_BUS_LOAD
+    from server.hal.canopen_hal import CanopenSettings
+    from server.hal.drive_emulator import DriveUnits, check_units_match
+
+    c = cfg.hal.canopen
+    if c is None:
+        raise ConfigError(f"{config_path}: hal.canopen: missing (hal.kind is {cfg.hal.kind})")
+    eds = DEFAULT_EDS if c.eds_file is None else Path(c.eds_file)
+    if not eds.is_absolute():
+        eds = Path(config_path).parent / eds
+    if not eds.is_file():
+        raise ConfigError(f"{config_path}: hal.canopen.eds_file: {c.eds_file!r} ({eds}) does not exist")
+    units = DriveUnits(c.units.counts_per_mm, c.units.velocity_units_per_mm_s, c.units.torque_per_mille_per_v)
+    settings = CanopenSettings(
+        c.interface, c.channel, c.bitrate_bit_s, (c.node_ids[0], c.node_ids[1], c.node_ids[2]), eds, units,
+        c.heartbeat_period_s, cfg.sample_period_s, c.tpdo_deadline_fraction, c.max_consecutive_late,
+        c.sdo_timeout_s, c.state_change_timeout_s, cfg.plant.command_limit_v,
+    )
+    load = settings.bus_load()
+    if load.load > MAX_BUS_LOAD:
+        raise ConfigError(
+            f"{config_path}: hal.canopen: bus load {100 * load.load:.1f} % exceeds {100 * MAX_BUS_LOAD:.0f} %: "
+            f"{load.describe()}; this layout fits up to {load.highest_rate_hz:.0f} Hz at "
+            f"{c.bitrate_bit_s / 1000:g} kbit/s (raise bitrate_bit_s or sample_period_s)")
+    if c.emulate:
+        try:
+            check_units_match(plant_params(cfg), units)
+        except ArcsyncError as exc:
+            raise ConfigError(f"{config_path}: {exc}") from None
+    return settings

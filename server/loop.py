@@ -58,7 +58,9 @@ S_PEAK_FE = 8  # three slots: the peak following error per axis [mm], written ev
 S_HIST = 11
 S_CHIST = S_HIST + HIST_BINS  # controller compute
 S_BHIST = S_CHIST + COMPUTE_BINS  # busy time without the HAL, same bins
-STATUS_SLOTS = S_BHIST + COMPUTE_BINS
+S_HAL = S_BHIST + COMPUTE_BINS  # the HAL's own counters, if it keeps any (CANopen: cycles, late
+HAL_SLOTS = 6  # TPDO cycles, longest run of late cycles, heartbeat age per axis [s])
+STATUS_SLOTS = S_HAL + HAL_SLOTS
 
 
 class LoopError(ArcsyncError):
@@ -242,28 +244,77 @@ def _set_realtime(priority: int) -> bool:
 
 
 def build_machine(config_path: str) -> tuple[Any, Any]:
-    """The machine for a config file, and the config (both built in the loop process)."""
+    """The machine for a config file, and the config (both built in the loop process).
+
+    With ``hal.kind: canopen`` the drives are brought up here (and, with ``emulate: true``, three
+    emulated drives started first on the same in-process virtual bus); a refusal raises
+    ConfigError or CanopenStartupError with the reason, and nothing has been enabled.
+    """
     from server.config import build, safety_limits
-    from server.hal.sim import FaultSpec, SimHal
     from server.machine import Machine
 
     cfg, scenario, controllers = build(config_path)
-    faults = tuple(FaultSpec(f.kind, f.axis, f.at_s, f.jump_mm) for f in cfg.sim.faults)
-    hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed, trial=cfg.sim.trial,
-                           faults=faults, start_mm=np.asarray(cfg.trajectory.start_mm, dtype=np.float64))
+    start_mm = np.asarray(cfg.trajectory.start_mm, dtype=np.float64)
+    hal: Any
+    if cfg.hal.kind == "canopen":
+        hal = _canopen_hal(cfg, config_path, scenario.plant, start_mm)
+    else:
+        from server.hal.sim import FaultSpec, SimHal
+
+        faults = tuple(FaultSpec(f.kind, f.axis, f.at_s, f.jump_mm) for f in cfg.sim.faults)
+        hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed, trial=cfg.sim.trial,
+                               faults=faults, start_mm=start_mm)
     machine = Machine(hal, controllers, cfg.loop.controller, scenario.estimator, safety_limits(cfg),
                       scenario.sample_period_s, cfg.loop.settle_s)
     return machine, cfg
 
 
+def _canopen_hal(cfg: Any, config_path: str, plant: Any, start_mm: FloatArray) -> Any:
+    """Bring up the CANopen HAL of ``cfg`` (and its emulated drives, if it asks for them)."""
+    from server.config import canopen_settings
+    from server.hal.canopen_hal import CanopenHal, EmulatedCanopenHal
+    from server.hal.drive_emulator import DriveEmulator
+
+    settings = canopen_settings(cfg, config_path)
+    c = cfg.hal.canopen
+    hal: CanopenHal
+    if c.emulate:
+        # The virtual bus exists only inside one process: the drives live beside the loop.
+        emulator = DriveEmulator(plant, settings.sample_period_s, settings.node_ids, settings.eds_path, settings.units,
+                                 channel=settings.channel, interface=settings.interface, seed=cfg.sim.seed,
+                                 trial=cfg.sim.trial, start_mm=start_mm,
+                                 refuse_mode_axes=tuple(c.emulator.refuse_mode_axes))
+        hal = EmulatedCanopenHal(settings, emulator)
+    else:
+        hal = CanopenHal(settings)
+    try:
+        hal.start()
+    except BaseException:
+        if isinstance(hal, EmulatedCanopenHal):
+            hal.emulator.close()
+        raise
+    return hal
+
+
 def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     """The loop process: build the machine, then run it every period until told to stop."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    machine, cfg = build_machine(spec.config_path)
+    from server.config import load_config
+
+    try:
+        # Real-time first: the threads a CANopen HAL starts (python-can's notifier, heartbeat
+        # timers) inherit the policy, and the loop waits on them every period.
+        realtime = _set_realtime(load_config(spec.config_path).loop.realtime_priority)
+        machine, _ = build_machine(spec.config_path)
+    except ArcsyncError as exc:
+        # A refused start (bad config, bus load, a drive that does not answer): say why at once
+        # rather than let the API wait for a loop that will never be ready.
+        log.error("loop: start-up refused: %s", exc)
+        commands.send(("error", {"error": str(exc)}))
+        return
     ring = _attach_ring(spec.ring_name)
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
-    realtime = _set_realtime(cfg.loop.realtime_priority)
     st = status.values
     st[S_REALTIME] = 1.0 if realtime else 0.0
     dt = machine.dt_s
@@ -277,6 +328,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     next_deadline = clock()
     last_start = next_deadline
     row = np.zeros(RING_COLUMNS)
+    hal_counters = getattr(machine.hal, "counters", None)
     running = True
     snapshot.publish(_status_document(machine))
     commands.send(("ready", {"realtime": realtime, "pid": os.getpid()}))
@@ -319,6 +371,8 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         if changed:
             snapshot.publish(_status_document(machine))
         st[S_PEAK_FE:S_PEAK_FE + 3] = machine.peak_following_error_mm
+        if hal_counters is not None:
+            st[S_HAL:S_HAL + HAL_SLOTS] = hal_counters
         n = st[S_CYCLES] = st[S_CYCLES] + 1
         st[S_TICK] = machine.tick
         if n > 1:
@@ -357,6 +411,8 @@ def _status_document(machine: Any) -> bytes:
     status = machine.status()
     for key in ("tick", "peak_following_error_mm"):
         status.pop(key, None)
+    if hasattr(machine.hal, "last_emcy"):
+        status["last_emcy"] = machine.hal.last_emcy
     return json.dumps(status).encode("utf-8")
 
 
@@ -392,7 +448,10 @@ class LoopClient:
         if not self._commands.poll(30.0):
             self.stop()
             raise LoopError("loop: the loop process did not start within 30 s")
-        _tag, info = self._commands.recv()
+        tag, info = self._commands.recv()
+        if tag == "error":
+            self.stop()
+            raise LoopError(f"loop: start-up refused: {info['error']}")
         self.realtime = bool(info.get("realtime"))
 
     @property

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import inspect
 import math
 import time
 from collections import deque
@@ -234,6 +235,10 @@ class Machine:
         the controller's own compute."""
         self.step_time_s = 0.0
         """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
+        self.command_lag_s = int(getattr(hal, "command_lag_cycles", 0)) * sample_period_s
+        """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
+        synchronous RPDO at the next SYNC, one period on.  The controller is then given the
+        measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
 
     # ---- properties -------------------------------------------------------------------
     @property
@@ -443,12 +448,18 @@ class Machine:
         self.peak_following_error_mm = np.zeros(3)
         return {"peak_following_error_mm": [0.0, 0.0, 0.0]}
 
-    def _op_inject_fault(self, kind: str, axis: int | None = None, jump_mm: float = 1.0) -> dict[str, Any]:
+    def _op_inject_fault(self, kind: str, axis: int | None = None, jump_mm: float = 1.0,
+                         **extra: Any) -> dict[str, Any]:
+        """``extra``: what only some HALs take (the emulated CANopen drives' ``emcy_code``, ``cycles``)."""
         inject = getattr(self.hal, "inject", None)
         if inject is None:
             raise CommandRefused("faults: this HAL cannot inject faults", 404)
+        accepted = inspect.signature(inject).parameters
+        unknown = [name for name in extra if name not in accepted]
+        if unknown:
+            raise CommandRefused(f"faults: {', '.join(unknown)}: this HAL's faults take no such option", 422)
         try:
-            inject(kind, axis, jump_mm)
+            inject(kind, axis, jump_mm, **extra)
         except ParameterError as exc:
             raise CommandRefused(str(exc), 422) from None
         return {"injected": kind, "axis": axis}
@@ -543,9 +554,8 @@ class Machine:
                 xd, vd, ad = self._hold_mm, np.zeros(3), np.zeros(3)
             t_step = time.perf_counter()
             velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-            ref = Reference(xd, vd, ad)
-            command, self._ctrl_state = self.controller.step(
-                self._ctrl_state, Measurement(self._measured, velocity), ref, self.dt_s)
+            measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
+            command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
             self.step_time_s = time.perf_counter() - t_step
             tracking = xd - self._measured
             sync = axis_mean(self._measured) - self._measured
@@ -584,6 +594,38 @@ class Machine:
             row[COL["estimate_0_theta1"]:] = self._ctrl_state.estimates[0].reshape(-1)
         self.tick += 1
         return row
+
+    def _lag_compensated(
+        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
+    ) -> tuple[Measurement, Reference]:
+        """The controller's inputs for a command that acts ``command_lag_s`` from now (a Smith predictor).
+
+        Until then the drives apply the previous command, so the axes are carried forward over the
+        lag τ with the acceleration that command produces on the model θ1 a + θ2 v + d = u (the
+        adaptive controller's current estimates, or the nominal θ of the config's adaptive
+        controller under PID): x + v·τ + a·τ²/2 and v + a·τ.  The reference is carried forward
+        with its own derivatives (over one period of a cycloidal move the neglected jerk term is
+        below 10⁻⁵ mm).  Without the previous command in the prediction the loop would not know
+        its own delayed action and rings.  With no lag (the sim HAL) the inputs are unchanged.
+        """
+        tau = self.command_lag_s
+        if tau == 0.0:
+            return Measurement(self._measured, velocity), Reference(xd, vd, ad)
+        theta = self._model_estimates()
+        accel = (self._last_command - theta[..., 1] * velocity - theta[..., 2]) / theta[..., 0]
+        measured_ahead = self._measured + velocity * tau + 0.5 * accel * tau * tau
+        return (Measurement(measured_ahead, velocity + accel * tau),
+                Reference(xd + vd * tau + 0.5 * ad * tau * tau, vd + ad * tau, ad))
+
+    def _model_estimates(self) -> FloatArray:
+        """(1, 3, 3) per axis (θ1, θ2, d) for the lag predictor: the adaptive estimates in force,
+        else the initial estimates of an adaptive controller of the config."""
+        if isinstance(self._ctrl_state, AdaptiveState):
+            return self._ctrl_state.estimates
+        for ctrl in self.controllers.values():
+            if isinstance(ctrl, AdaptiveController):
+                return ctrl.theta0[None, ...]
+        raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
 
     def _check_interlocks(
         self, tracking_mm: FloatArray, sync_mm: FloatArray, desired_velocity_mm_s: FloatArray

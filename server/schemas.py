@@ -82,9 +82,15 @@ class ExperimentCreate(Strict):
 
 
 class FaultInject(Strict):
-    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+    """``POST /api/sim/faults``: the sim HAL's kinds, and the emulated CANopen drives' (drive_fault
+    with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles)."""
+
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "node_loss", "heartbeat_loss",
+                  "late_tpdo"]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
     jump_mm: Finite = 1.0
+    emcy_code: Annotated[int, Field(ge=0x1000, le=0xFFFF)] | None = None
+    cycles: Annotated[int, Field(ge=1, le=100_000)] | None = None
 
 
 

@@ -22,8 +22,10 @@ from server.loop import (
     BUSY_COL,
     COMPUTE_COL,
     HAL_COL,
+    HAL_SLOTS,
     PERIOD_COL,
     S_CYCLES,
+    S_HAL,
     S_LATE,
     S_OVERRUNS,
     S_REALTIME,
@@ -186,6 +188,13 @@ class Service:
             **cached[1],
             "realtime": bool(st[S_REALTIME]),
         }
+
+    def bus_stats(self, status: dict[str, Any]) -> dict[str, Any]:
+        """The CANopen HAL's counters: SYNC cycles, cycles whose TPDOs missed their deadline, the
+        longest run of such cycles, each node's heartbeat age [s], and the last EMCY decoded."""
+        hal = self.loop.status.values[S_HAL:S_HAL + HAL_SLOTS]
+        return {"cycles": int(hal[0]), "late_tpdo_cycles": int(hal[1]), "longest_late_run": int(hal[2]),
+                "heartbeat_age_s": [round(float(x), 4) for x in hal[3:6]], "last_emcy": status.get("last_emcy")}
 
     def _window_stats(self) -> dict[str, Any]:
         window = self.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))

@@ -153,6 +153,9 @@ class CanopenHal:
         self._enabled = False
         self._fault: HalFault | None = None
         self._consecutive_late = 0
+        self._missing: list[int] = []  # the axes whose TPDOs the last exchange missed
+        self._target: DriveState | None = None  # where enable/disable/reset are stepping the drives
+        self._resetting = False
         self.last_emcy: str | None = None
         self.counters = np.zeros(3 + N_AXES)
         """[cycles, late cycles, longest run of late cycles, heartbeat age per axis [s]] (for the status block)."""
@@ -312,7 +315,7 @@ class CanopenHal:
         self.network.send_message(SYNC_COB_ID, b"")
         self._complete.wait(max(0.0, t_sync + self._deadline_s - time.perf_counter()))
         frames = self._frames
-        missing = []
+        missing: list[int] = []
         self._missing = missing
         for axis in range(N_AXES):
             f1, f2 = frames[2 * axis], frames[2 * axis + 1]
@@ -362,10 +365,6 @@ class CanopenHal:
                     else cia402.CW_FAULT_RESET
             elif state is not target:
                 self._controlword[axis] = cia402.controlword_toward(state, target)
-
-    _target: DriveState | None = None
-    _resetting = False
-    _missing: list[int] = []
 
     def _drive_to(self, target: DriveState, *, resetting: bool = False, settle_faulted: bool = False) -> list[int]:
         """Step every drive toward ``target``; the axes not there when the time is up.
@@ -436,9 +435,9 @@ class CanopenHal:
             c[2] = max(c[2], self._consecutive_late)
             if self._consecutive_late > self.settings.max_consecutive_late:
                 nodes = ", ".join(f"axis {a} (node {self._ids[a]})" for a in missing)
-                self._latch(HalFault("tpdo_timeout", f"{nodes}: no TPDO within {self._deadline_s * 1e3:.2f} ms of "
-                                                     f"SYNC for {self._consecutive_late} cycles in a row at tick {tick}",
-                                     missing[0]))
+                message = (f"{nodes}: no TPDO within {self._deadline_s * 1e3:.2f} ms of SYNC for "
+                           f"{self._consecutive_late} cycles in a row at tick {tick}")
+                self._latch(HalFault("tpdo_timeout", message, missing[0]))
         else:
             self._consecutive_late = 0
         if self._emcy:
@@ -482,7 +481,7 @@ class CanopenHal:
             raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
         if self._enabled:
             limit = self.settings.command_limit_v
-            torque = [int(round(max(-limit, min(limit, float(v))) * self._torque_scale)) for v in command]
+            torque = [round(max(-limit, min(limit, float(v))) * self._torque_scale) for v in command]
         else:
             torque = [0] * N_AXES
         self._send_rpdos(torque)

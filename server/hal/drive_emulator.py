@@ -104,6 +104,7 @@ class _Drive:
     """One emulated drive: its node, CiA 402 state, latched command and injected faults."""
 
     axis: int
+    node_id: int
     node: canopen.LocalNode
     state: DriveState = DriveState.SWITCH_ON_DISABLED
     controlword: int = 0
@@ -125,6 +126,12 @@ def _od_variable(node: canopen.LocalNode, index: int, subindex: int) -> ODVariab
     obj = node.object_dictionary[index]
     var: ODVariable = obj if isinstance(obj, ODVariable) else obj[subindex]
     return var
+
+
+def _code(var: ODVariable) -> str:
+    """The struct code of a variable's CANopen data type (every mappable one the EDS has)."""
+    assert var.data_type is not None, f"0x{var.index:04X} has no data type in the EDS"
+    return _PACK[var.data_type]
 
 
 class DriveEmulator:
@@ -173,7 +180,7 @@ class DriveEmulator:
         for axis, node_id in enumerate(node_ids):
             node = canopen.LocalNode(node_id, str(eds_path))
             self.network.add_node(node)
-            drive = _Drive(axis, node, refuse_mode=axis in refuse_mode_axes)
+            drive = _Drive(axis, node_id, node, refuse_mode=axis in refuse_mode_axes)
             node.add_write_callback(self._on_write_for(drive))
             self.drives.append(drive)
             self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF[drive.state])
@@ -187,14 +194,14 @@ class DriveEmulator:
     def _boot(self, drive: _Drive) -> None:
         """Boot-up message, then PRE-OPERATIONAL (a LocalNode starts in INITIALISING and stays there)."""
         node = drive.node
-        self.network.send_message(0x700 + node.id, bytes([0]))
+        self.network.send_message(0x700 + drive.node_id, bytes([0]))
         node.nmt.send_command(0x80)
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         for drive in self.drives:
             if drive.silent:
                 continue
-            state = drive.node.nmt._state  # noqa: SLF001 - the numeric state; the string form costs a lookup
+            state = drive.node.nmt._state
             if state == NMT_STATE_INITIALISING:
                 self._boot(drive)  # reset node / communication: boot again
             elif state == NMT_STATE_OPERATIONAL:
@@ -216,12 +223,12 @@ class DriveEmulator:
     def _store(self, drive: _Drive, index: int, subindex: int, value: int) -> None:
         """Write a value into the drive's object dictionary without running write callbacks."""
         var = _od_variable(drive.node, index, subindex)
-        drive.node.data_store.setdefault(index, {})[subindex] = struct.pack("<" + _PACK[var.data_type], value)
+        drive.node.data_store.setdefault(index, {})[subindex] = struct.pack("<" + _code(var), value)
 
     def _value(self, drive: _Drive, index: int, subindex: int) -> int:
         var = _od_variable(drive.node, index, subindex)
         raw = drive.node.get_data(index, subindex)
-        value: int = struct.unpack("<" + _PACK[var.data_type], raw)[0]
+        value: int = struct.unpack("<" + _code(var), raw)[0]
         return value
 
     def _read_mapping(self, drive: _Drive, comm_index: int, map_index: int) -> _PdoMap | None:
@@ -236,10 +243,10 @@ class DriveEmulator:
             index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
             var = _od_variable(drive.node, index, subindex)
             if len(var) != bits:
-                log.warning("node %d: mapping 0x%08X has a wrong length; PDO ignored", drive.node.id, entry)
+                log.warning("node %d: mapping 0x%08X has a wrong length; PDO ignored", drive.node_id, entry)
                 return None
             objects.append(index)
-            codes += _PACK[var.data_type]
+            codes += _code(var)
         return _PdoMap(cob_id & 0x7FF, self._value(drive, comm_index, 2), struct.Struct(codes), tuple(objects))
 
     def _read_mappings(self, drive: _Drive) -> None:
@@ -255,7 +262,7 @@ class DriveEmulator:
     # ---- the cycle ----------------------------------------------------------------------
     def _on_rpdo_for(self, drive: _Drive, pdo: _PdoMap) -> Any:
         def on_rpdo(can_id: int, data: bytearray, timestamp: float) -> None:
-            if drive.silent or drive.node.nmt._state != NMT_STATE_OPERATIONAL:  # noqa: SLF001
+            if drive.silent or drive.node.nmt._state != NMT_STATE_OPERATIONAL:
                 return
             if len(data) != pdo.layout.size:
                 return  # a real drive raises EMCY 0x8210; the master always sends the mapped length
@@ -284,7 +291,7 @@ class DriveEmulator:
         for drive in self.drives:
             if drive.silent:
                 continue
-            operational = drive.node.nmt._state == NMT_STATE_OPERATIONAL  # noqa: SLF001
+            operational = drive.node.nmt._state == NMT_STATE_OPERATIONAL
             if drive.fault_pending is not None:
                 code, drive.fault_pending = drive.fault_pending, None
                 drive.state = DriveState.FAULT
