@@ -207,6 +207,10 @@ def _run_serve(args: argparse.Namespace) -> int:
     from server.config import load_config
 
     cfg = load_config(args.config)
+    if cfg.hal.kind == "canopen":
+        from server.config import canopen_settings
+
+        canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
     host = args.host or cfg.server.host
     port = cfg.server.port if args.port is None else args.port
     check_bind(host)

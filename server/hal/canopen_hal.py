@@ -153,6 +153,7 @@ class CanopenHal:
         self._enabled = False
         self._fault: HalFault | None = None
         self._consecutive_late = 0
+        self._sync_sent_at = 0.0  # wall clock [s] of the last SYNC, to tell late frames from current ones
         self._missing: list[int] = []  # the axes whose TPDOs the last exchange missed
         self._target: DriveState | None = None  # where enable/disable/reset are stepping the drives
         self._resetting = False
@@ -283,6 +284,12 @@ class CanopenHal:
 
     # ---- bus callbacks (python-can's notifier thread) -----------------------------------
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        age_s = timestamp - self._sync_sent_at
+        if abs(age_s) < 1.0 and not 0.0 <= age_s <= self._deadline_s:
+            # Stamped before this cycle's SYNC (a late answer to an earlier one) or after this
+            # cycle's deadline (too late to use): not this cycle's data.  Only checked where the
+            # interface stamps frames on the wall clock, as virtual and socketcan do.
+            return
         axis, which = self._axis_of_cob[can_id]
         slot = 2 * axis + which
         if self._frames[slot] is None:
@@ -312,6 +319,7 @@ class CanopenHal:
         self._got = 0
         self._complete.clear()
         t_sync = time.perf_counter()
+        self._sync_sent_at = time.time()
         self.network.send_message(SYNC_COB_ID, b"")
         self._complete.wait(max(0.0, t_sync + self._deadline_s - time.perf_counter()))
         frames = self._frames
@@ -375,9 +383,12 @@ class CanopenHal:
         self._target, self._resetting = target, resetting
         cycles = max(5, math.ceil(self.settings.state_change_timeout_s / self._dt))
         faulted = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+        silent = [0] * N_AXES  # exchanges in a row each node missed: 3 and it is taken as gone
 
         def arrived() -> bool:
-            return all(s is target or (settle_faulted and (a in self._missing or s in faulted))
+            for a in range(N_AXES):
+                silent[a] = silent[a] + 1 if a in self._missing else 0
+            return all(s is target or (settle_faulted and (silent[a] >= 3 or s in faulted))
                        for a, s in enumerate(self._drive_states))
 
         try:

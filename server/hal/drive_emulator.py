@@ -23,8 +23,8 @@ SYNC count times the period (extra SYNCs during enabling advance it too).
 Faults on demand (:meth:`DriveEmulator.inject`), applied at the next SYNC:
 ``drive_fault`` (FAULT with an EMCY code; a fault reset clears it), ``node_loss`` (the node falls
 silent: no PDO, SDO, NMT or heartbeat; persistent), ``heartbeat_loss`` (heartbeats stop, PDOs go
-on; persistent), ``late_tpdo`` (the drive's TPDOs go out ``cycles`` times late, after
-``late_delay_s``).
+on; persistent), ``late_tpdo`` (the drive's TPDOs go out ``cycles`` times late, ``late_delay_s``
+after SYNC: past the master's deadline, which rejects frames stamped after it).
 
 Units on the bus: position 0x6064 in encoder counts, velocity 0x606C in ``velocity_units_per_mm_s``
 units, torque 0x6071/0x6077 in ‰ of rated torque with ``torque_per_mille_per_v`` ‰ per volt of
@@ -141,7 +141,8 @@ class DriveEmulator:
     trial ``trial`` of ``draw_plants(plant, trial + 1, default_rng(seed))``, as ``SimHal.from_seed``
     draws it, at rest at ``start_mm`` [mm] (3,).  ``refuse_mode_axes``: drives that accept a write
     of 0x6060 but keep displaying their old mode (to test the master's read-back).
-    ``late_delay_s`` [s]: how late a ``late_tpdo`` fault sends the TPDOs after SYNC.
+    ``late_delay_s`` [s]: how long after SYNC a ``late_tpdo`` fault sends the TPDOs (default 0.91
+    period: just past a 0.9 deadline, well before the next SYNC).
     """
 
     def __init__(
@@ -172,7 +173,7 @@ class DriveEmulator:
         self._state = PlantState.at_rest(1, start)
         self._drive_v = np.zeros((1, N_AXES))
         self._syncs = 0
-        self._late_delay_s = 0.95 * self._dt if late_delay_s is None else late_delay_s
+        self._late_delay_s = 0.91 * self._dt if late_delay_s is None else late_delay_s
         self._lock = threading.Lock()  # between inject() (loop thread) and the SYNC handler (bus thread)
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, receive_own_messages=False)
@@ -275,9 +276,9 @@ class DriveEmulator:
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
-            self._cycle()
+            self._cycle(timestamp)
 
-    def _cycle(self) -> None:
+    def _cycle(self, sync_at: float) -> None:
         """One SYNC: advance the plant, apply faults and latched RPDOs, send EMCYs and TPDOs."""
         if self._syncs > 0:
             t_s = (self._syncs - 1) * self._dt
@@ -330,10 +331,12 @@ class DriveEmulator:
                 self._send_tpdos(drive)
         self._drive_v = dac_output(self._plant, drive_v)
         if late:
-            # Held back past the master's deadline, as a drive whose firmware overran would.
-            time.sleep(self._late_delay_s)
-            for drive in late:
-                self._send_tpdos(drive)
+            # Held back past the master's deadline, as a drive whose firmware overran would.  Sent
+            # from a timer, not by sleeping here: this thread must take the next SYNC on time.
+            delay_s = max(0.0, sync_at + self._late_delay_s - time.time())
+            timer = threading.Timer(delay_s, lambda: [self._send_tpdos(d) for d in late])
+            timer.daemon = True
+            timer.start()
 
     def _send_tpdos(self, drive: _Drive) -> None:
         store = drive.node.data_store
