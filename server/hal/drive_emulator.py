@@ -334,9 +334,13 @@ class DriveEmulator:
             # Held back past the master's deadline, as a drive whose firmware overran would.  Sent
             # from a timer, not by sleeping here: this thread must take the next SYNC on time.
             delay_s = max(0.0, sync_at + self._late_delay_s - time.time())
-            timer = threading.Timer(delay_s, lambda: [self._send_tpdos(d) for d in late])
+            timer = threading.Timer(delay_s, self._send_late, (late,))
             timer.daemon = True
             timer.start()
+
+    def _send_late(self, drives: list[_Drive]) -> None:
+        for drive in drives:
+            self._send_tpdos(drive)
 
     def _send_tpdos(self, drive: _Drive) -> None:
         store = drive.node.data_store
