@@ -232,6 +232,9 @@ class CanopenEmulatorConfig(Strict):
     """Emulated drives started inside the loop process (``interface: virtual`` only)."""
 
     refuse_mode_axes: Annotated[list[Annotated[int, Field(ge=0, le=2)]], Field(max_length=3)] = []
+    # The emulated drives' own node ids when they differ from hal.canopen.node_ids (to test a node
+    # id that does not answer); None: the same.
+    node_ids: Annotated[list[Annotated[int, Field(ge=1, le=127)]], Field(min_length=3, max_length=3)] | None = None
 
 
 class CanopenConfig(Strict):

@@ -21,6 +21,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -47,6 +48,8 @@ PERIOD_COL = N_COLUMNS
 COMPUTE_COL = N_COLUMNS + 1
 BUSY_COL = N_COLUMNS + 2
 HAL_COL = N_COLUMNS + 3
+LOOP_SWITCH_INTERVAL_S = 2e-4
+"""The loop process's GIL switch interval [s] (see loop_main)."""
 HIST_BIN_US = 50.0
 HIST_BINS = 100  # periods: 0-5 ms in 50 µs bins; the last bin collects everything longer
 COMPUTE_BIN_US = 10.0
@@ -243,6 +246,25 @@ def _set_realtime(priority: int) -> bool:
     return True
 
 
+def _raise_bus_threads(priority: int) -> None:
+    """SCHED_FIFO ``priority`` (one above the loop's) for the other threads of this process.
+
+    Those are a CANopen HAL's: python-can's notifier threads, which hand the TPDOs to the loop,
+    and the emulated drives' heartbeat timers.  They block nearly always and run briefly when a
+    frame arrives, so above the loop they preempt its spin before a deadline rather than wait
+    for it.  Measured at 500 Hz: at normal priority 0.1-0.2 % of cycles missed the TPDO deadline;
+    at the loop's own priority 1.3 % (equal FIFO threads do not share a core).
+    """
+    main = threading.main_thread()
+    for thread in threading.enumerate():
+        if thread is main or thread.native_id is None:
+            continue
+        try:
+            os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(min(priority, 99)))
+        except OSError as exc:
+            log.warning("loop: real-time priority for thread %s not granted (%s)", thread.name, exc)
+
+
 def build_machine(config_path: str) -> tuple[Any, Any]:
     """The machine for a config file, and the config (both built in the loop process).
 
@@ -280,7 +302,8 @@ def _canopen_hal(cfg: Any, config_path: str, plant: Any, start_mm: FloatArray) -
     hal: CanopenHal
     if c.emulate:
         # The virtual bus exists only inside one process: the drives live beside the loop.
-        emulator = DriveEmulator(plant, settings.sample_period_s, settings.node_ids, settings.eds_path, settings.units,
+        ids = settings.node_ids if c.emulator.node_ids is None else tuple(c.emulator.node_ids)
+        emulator = DriveEmulator(plant, settings.sample_period_s, ids, settings.eds_path, settings.units,
                                  channel=settings.channel, interface=settings.interface, seed=cfg.sim.seed,
                                  trial=cfg.sim.trial, start_mm=start_mm,
                                  refuse_mode_axes=tuple(c.emulator.refuse_mode_axes))
@@ -299,13 +322,8 @@ def _canopen_hal(cfg: Any, config_path: str, plant: Any, start_mm: FloatArray) -
 def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     """The loop process: build the machine, then run it every period until told to stop."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    from server.config import load_config
-
     try:
-        # Real-time first: the threads a CANopen HAL starts (python-can's notifier, heartbeat
-        # timers) inherit the policy, and the loop waits on them every period.
-        realtime = _set_realtime(load_config(spec.config_path).loop.realtime_priority)
-        machine, _ = build_machine(spec.config_path)
+        machine, cfg = build_machine(spec.config_path)
     except ArcsyncError as exc:
         # A refused start (bad config, bus load, a drive that does not answer): say why at once
         # rather than let the API wait for a loop that will never be ready.
@@ -315,6 +333,12 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     ring = _attach_ring(spec.ring_name)
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
+    realtime = _set_realtime(cfg.loop.realtime_priority)
+    if realtime:
+        _raise_bus_threads(cfg.loop.realtime_priority + 1)
+    # A thread that wants the GIL waits up to the switch interval (5 ms by default) for a busy one
+    # to let go; the CANopen cycle hands frames between three threads every period.
+    sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
     st = status.values
     st[S_REALTIME] = 1.0 if realtime else 0.0
     dt = machine.dt_s

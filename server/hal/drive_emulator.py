@@ -175,6 +175,7 @@ class DriveEmulator:
         self._syncs = 0
         self._late_delay_s = 0.91 * self._dt if late_delay_s is None else late_delay_s
         self._lock = threading.Lock()  # between inject() (loop thread) and the SYNC handler (bus thread)
+        self._packers: dict[tuple[int, int], struct.Struct] = {}
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, receive_own_messages=False)
         self.drives: list[_Drive] = []
@@ -223,8 +224,11 @@ class DriveEmulator:
 
     def _store(self, drive: _Drive, index: int, subindex: int, value: int) -> None:
         """Write a value into the drive's object dictionary without running write callbacks."""
-        var = _od_variable(drive.node, index, subindex)
-        drive.node.data_store.setdefault(index, {})[subindex] = struct.pack("<" + _code(var), value)
+        packer = self._packers.get((index, subindex))
+        if packer is None:  # once per object: this runs several times per drive every SYNC
+            packer = self._packers[(index, subindex)] = struct.Struct("<" + _code(_od_variable(drive.node, index,
+                                                                                                 subindex)))
+        drive.node.data_store.setdefault(index, {})[subindex] = packer.pack(value)
 
     def _value(self, drive: _Drive, index: int, subindex: int) -> int:
         var = _od_variable(drive.node, index, subindex)

@@ -1,0 +1,146 @@
+"""The whole console on configs/canopen-virtual.yaml: the real server, its loop process, the CANopen
+master and three emulated CiA 402 drives on the virtual bus inside it; nothing mocked."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from tests.service_harness import ROOT, Server
+
+MOVE = {"targets_mm": [30.0, 30.0, 30.0], "profile": "cycloidal", "duration_s": 1.0}
+HEARTBEAT_S = 0.05
+
+
+def canopen_config(folder: Path, **canopen: Any) -> Path:
+    """configs/canopen-virtual.yaml in ``folder`` (its own database), ``hal.canopen`` keys updated."""
+    data = yaml.safe_load((ROOT / "configs" / "canopen-virtual.yaml").read_text())
+    data["server"]["data_dir"] = "data"
+    data["server"]["console"]["enabled"] = False  # REST only: the console has tests of its own
+    section = data["hal"]["canopen"]
+    for key, value in canopen.items():
+        if isinstance(value, dict):
+            section.setdefault(key, {}).update(value)
+        else:
+            section[key] = value
+    path = folder / "config.yaml"
+    path.write_text(yaml.safe_dump(data, allow_unicode=True))
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    srv = Server(canopen_config(tmp_path_factory.mktemp("canopen")))
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+def enable(srv: Server) -> None:
+    if srv.state()["state"] in ("fault", "estop"):
+        assert srv.post("/api/reset").status_code == 200
+    if srv.state()["state"] == "disabled":
+        r = srv.post("/api/enable")
+        assert r.status_code == 200, r.text
+    srv.wait_for(lambda: srv.state()["state"] == "enabled", what="enabled")
+
+
+def wait_move(srv: Server, move_id: int, timeout_s: float = 10.0) -> dict[str, Any]:
+    srv.wait_for(lambda: srv.get(f"/api/moves/{move_id}").json()["state"] in ("done", "aborted", "failed"),
+                 timeout_s, f"move {move_id}")
+    move: dict[str, Any] = srv.get(f"/api/moves/{move_id}").json()
+    return move
+
+
+def test_starts_disabled_on_the_emulated_drives(server: Server) -> None:
+    s = server.state()
+    assert s["state"] == "disabled" and s["hal"] == "canopen"
+    assert s["loop"]["rate_hz"] == 500.0
+    bus = s["bus"]
+    assert bus["cycles"] > 0 and bus["last_emcy"] is None
+    assert all(0 <= age < 2 * HEARTBEAT_S for age in bus["heartbeat_age_s"])
+
+
+def test_a_30_mm_move_reaches_its_targets(server: Server) -> None:
+    enable(server)
+    r = server.post("/api/moves", MOVE)
+    assert r.status_code == 202, r.text
+    move = wait_move(server, r.json()["id"])
+    assert move["state"] == "done"
+    assert np.allclose(server.state()["positions_mm"], 30.0, atol=0.05)
+    metrics = move["metrics"]
+    assert metrics["max_tracking_error_mm"] < 0.4 and metrics["max_sync_error_mm"] < 0.2
+    bus = server.state()["bus"]
+    assert bus["late_tpdo_cycles"] <= 0.01 * bus["cycles"]
+
+
+def test_a_drive_fault_mid_move_stops_every_axis_and_logs_the_emcy(server: Server) -> None:
+    enable(server)
+    target = 0.0 if server.state()["positions_mm"][1] > 15.0 else 30.0
+    r = server.post("/api/moves", {**MOVE, "targets_mm": [target] * 3})
+    assert r.status_code == 202, r.text
+    server.wait_for(lambda: server.state()["state"] == "moving" and abs(server.state()["velocity_mm_s"][1]) > 20,
+                    what="moving fast")
+    r = server.post("/api/sim/faults", {"kind": "drive_fault", "axis": 1, "emcy_code": 0x2310})
+    assert r.status_code == 200, r.text
+    injected_tick = r.json()["tick"]
+    server.wait_for(lambda: server.state()["state"] == "fault", what="fault")
+    s = server.state()
+    fault = s["fault"]
+    assert fault["code"] == "drive_fault" and fault["axis"] == 1
+    assert "EMCY 0x2310 (continuous over-current)" in fault["message"] and "node 2" in fault["message"]
+    assert fault["tick"] - injected_tick <= 1  # the SYNC after the injection
+    assert s["command_v"] == [0.0, 0.0, 0.0]
+    assert "0x2310" in s["bus"]["last_emcy"]
+
+    def logged() -> bool:  # the recorder writes the loop's events to the log every 100 ms
+        events = server.get("/api/events", params={"limit": 10000}).json()
+        return any("EMCY 0x2310 (continuous over-current)" in str(e) for e in events)
+
+    server.wait_for(logged, 2.0, "the EMCY in the event log")
+    # Every axis stopped: no torque, so friction brings them to rest (τ = θ1/θ2 ≈ 0.05 s) and they stay.
+    server.wait_for(lambda: server.state()["tick"] > s["tick"] + 250, what="0.5 s of coasting")
+    resting = server.state()
+    server.wait_for(lambda: server.state()["tick"] > resting["tick"] + 300, what="0.6 s more")
+    assert np.allclose(server.state()["positions_mm"], resting["positions_mm"], atol=0.02)
+    assert server.post("/api/enable").status_code == 409  # a fault latches until reset
+    r = server.post("/api/reset")
+    assert r.status_code == 200, r.text
+    assert server.state()["state"] == "disabled" and server.state()["bus"]["last_emcy"] is None
+    enable(server)
+
+
+def test_node_loss_is_a_fault_within_three_heartbeat_periods(server: Server) -> None:
+    """Runs last in this module: a lost node does not come back, so the server stays faulted."""
+    enable(server)
+    r = server.post("/api/sim/faults", {"kind": "heartbeat_loss", "axis": 0})
+    assert r.status_code == 200, r.text
+    injected_tick = r.json()["tick"]
+    server.wait_for(lambda: server.state()["state"] == "fault", what="fault")
+    s = server.state()
+    fault = s["fault"]
+    assert fault["code"] == "node_lost" and fault["axis"] == 0 and "no heartbeat" in fault["message"]
+    assert (fault["tick"] - injected_tick) * 0.002 <= 3 * HEARTBEAT_S
+    assert s["command_v"] == [0.0, 0.0, 0.0]
+    r = server.post("/api/reset")
+    assert r.status_code == 409 and "heartbeat" in r.json()["detail"]
+    assert server.state()["state"] == "fault"
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"bitrate_bit_s": 500_000}, "hal.canopen: bus load 97.8 % exceeds 70 %: 10 frames and 806 bits per cycle"),
+    ({"eds_file": "missing.eds"}, "hal.canopen.eds_file: 'missing.eds'"),
+    ({"emulator": {"node_ids": [1, 2, 5]}, "node_ids": [1, 2, 3]}, "axis 2 (node 3): does not answer"),
+    ({"emulator": {"refuse_mode_axes": [2]}}, "axis 2 (node 3): 0x6061:0 (modes of operation display) reads back 0"),
+])
+def test_a_refused_start_up_says_why(tmp_path: Path, changes: dict[str, Any], message: str) -> None:
+    with pytest.raises(RuntimeError) as info:
+        srv = Server(canopen_config(tmp_path, **changes))
+        srv.stop()
+    assert message in str(info.value)
