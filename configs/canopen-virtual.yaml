@@ -38,10 +38,11 @@ velocity_estimator:
   # ARC's robust term amplifies; the observer is what makes the 0.06 mm goal reachable.
   kind: observer                   # backward | filtered | observer
   cutoff_hz: 150.0                 # Hz, low-pass of the filtered difference (kind: filtered)
-  # CANOPEN: 40 Hz at 500 Hz. The discrete observer's gain 2ωTs is 1.5 at 60 Hz and 500 Hz, near
+  # CANOPEN: 50 Hz at 500 Hz. The discrete observer's gain 2ωTs is 1.5 at 60 Hz and 500 Hz, near
   # its stability edge (2): the estimate rings at Nyquist, which the drives' one-period command
-  # lag turns into an oscillation. 40 Hz keeps 2ωTs at 1.0.
-  bandwidth_hz: 40.0               # Hz, tracking observer bandwidth (kind: observer)
+  # lag turns into an oscillation. 50 Hz keeps 2ωTs at 1.26. (Chosen with ε below by a sweep of a
+  # one-period-delayed sim HAL against the undelayed one over four 30 mm moves.)
+  bandwidth_hz: 50.0               # Hz, tracking observer bandwidth (kind: observer)
   use_reference_acceleration: true # feed the desired acceleration to the observer so it does not lag
 
 controllers:
@@ -72,12 +73,12 @@ controllers:
     # would make h/4 ≈ 2000 V·s/mm and amplify velocity noise into saturation. These values keep
     # each term of h/4 at peak near 0.05-0.12 V·s/mm, comparable to K, so the robust term shapes
     # the error rather than the noise; steady |Z| is bounded by √(ε/K) with ε = ε1+ε2+ε3.
-    # CANOPEN: ε × 4 of reference.yaml. The robust gain h/4 grows with α², and α carries the
+    # CANOPEN: ε × 16 of reference.yaml. The robust gain h/4 grows with α², and α carries the
     # velocity estimate's noise × (kp + ks); with a period of command lag in the loop the
     # reference ε made it ring (0.4 mm against 0.04 mm on the sim HAL at 500 Hz).
-    epsilon_theta1: [8.0, 8.0, 8.0]
-    epsilon_theta2: [320.0, 320.0, 320.0]
-    epsilon_d: [32.0, 32.0, 32.0]
+    epsilon_theta1: [32.0, 32.0, 32.0]
+    epsilon_theta2: [1280.0, 1280.0, 1280.0]
+    epsilon_d: [128.0, 128.0, 128.0]
   estimates:                       # initial estimates (the nominal plant) and the known boxes
     theta1_v_s2_mm:                # V·s²/mm, box 0.4-2.5 × nominal
       initial: [0.0025, 0.003125, 0.002]

@@ -79,12 +79,15 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
-    bench.add_argument("target", choices=("core", "service"),
-                       help="what to measure: core (simulator, controller step) or service (the running server)")
-    bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
+    bench.add_argument("target", choices=("core", "service", "canopen"),
+                       help="what to measure: core (simulator, controller step), service (the running server) or "
+                            "canopen (the reference move on emulated CiA 402 drives against the sim HAL)")
+    bench.add_argument("--config", type=Path, default=None,
+                       help="default configs/reference.yaml (canopen: configs/canopen-virtual.yaml)")
     bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=1000)
     bench.add_argument("--seconds", type=_bounded_float("--seconds", 1.0, 3600.0), default=60.0,
-                       help="service: length of each phase, unloaded and loaded [s] (default 60)")
+                       help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
+                            "canopen run [s] (default 60)")
     bench.add_argument("--browser", action="store_true",
                        help="service: add a third condition, the loaded one with the console open in Chromium")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -176,6 +179,12 @@ def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
+    if args.config is None:
+        args.config = Path("configs/canopen-virtual.yaml" if args.target == "canopen" else "configs/reference.yaml")
+    if args.target == "canopen":
+        from server.bench_canopen import format_canopen_bench, run_canopen_bench
+
+        return _emit(run_canopen_bench(args.config, seconds=args.seconds), args.json, format_canopen_bench)
     if args.target == "service":
         from server.bench_service import format_service_bench, run_service_bench
 
