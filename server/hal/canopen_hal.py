@@ -191,8 +191,9 @@ class CanopenHal:
             for node_id in self._ids:
                 network[node_id].nmt.send_command(0x01)  # OPERATIONAL, one node at a time
             self._wait_first_heartbeats()
-            self._exchange_until(lambda: False, cycles=2)
-            missing = [a for a in range(N_AXES) if self._frames[2 * a] is None]
+            # A few exchanges, not one: on a busy host a single cycle can be late without a fault.
+            self._exchange_until(lambda: not self._missing, cycles=10)
+            missing = self._missing
             if missing:
                 raise CanopenStartupError(f"axis {missing[0]} (node {self._ids[missing[0]]}): no TPDO after SYNC in "
                                           "OPERATIONAL: check the PDO configuration")
