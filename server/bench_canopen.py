@@ -7,7 +7,9 @@ compensation) and once with ``hal.kind: sim`` (the same plant draw, controller a
 commands applied at once).  Each is enabled and given the same moves: 30 mm cycloidal moves
 of 1 s, alternately to 30 mm and back to 0 mm, one every 1.5 s.  From each move's metrics (the
 ``/api/moves`` record) the figures are the mean and the worst over moves of the max tracking
-and max synchronisation errors, and the ratio canopen / sim of the means.  The canopen runs
+and max synchronisation errors (and the mean of their RMS), over the same first moves on both
+HALs, and the ratio canopen / sim.  The max synchronisation error moves in steps of a third of
+an encoder count (5 µm), a step of 20-30 % of its value here: the RMS figures are the smoother.  The canopen runs
 last ``seconds`` (default 60) and report the late-TPDO cycles over all SYNC cycles of the run.
 
 Targets: on the canopen HAL max tracking < 0.4 mm and max synchronisation < 0.2 mm (the
@@ -129,6 +131,8 @@ def run_condition(config: Path, seconds: float) -> dict[str, Any]:
         "moves": len(moves), "moves_done": len(done),
         "tracking_mm": [m["metrics"]["max_tracking_error_mm"] for m in done],
         "sync_mm": [m["metrics"]["max_sync_error_mm"] for m in done],
+        "rms_tracking_mm": [m["metrics"]["rms_tracking_error_mm"] for m in done],
+        "rms_sync_mm": [m["metrics"]["rms_sync_error_mm"] for m in done],
         "final_state": state["state"], "fault": state.get("fault"),
     }
     summarise(out, len(done))
@@ -142,7 +146,7 @@ def run_condition(config: Path, seconds: float) -> dict[str, Any]:
 
 def summarise(condition: dict[str, Any], n: int) -> None:
     """Mean and worst of the per-move maxima over the first ``n`` moves (the same moves on both HALs)."""
-    for key in ("tracking", "sync"):
+    for key in ("tracking", "sync", "rms_tracking", "rms_sync"):
         values = condition[f"{key}_mm"][:n]
         condition[f"{key}_mean_mm"] = sum(values) / len(values) if values else math.nan
         condition[f"{key}_max_mm"] = max(values, default=math.nan)
@@ -164,7 +168,8 @@ def run_canopen_bench(config: Path, seconds: float = 60.0, sim_seconds: float = 
             summarise(canopen, n)
             summarise(sim, n)
             ratios = {key: canopen[key] / sim[key] if sim[key] else math.nan
-                      for key in ("tracking_mean_mm", "sync_mean_mm", "tracking_max_mm", "sync_max_mm")}
+                      for key in ("tracking_mean_mm", "sync_mean_mm", "tracking_max_mm", "sync_max_mm",
+                                  "rms_tracking_mean_mm", "rms_sync_mean_mm")}
             late_share = canopen.get("late_tpdo_cycles", 0) / max(1, canopen.get("cycles", 0))
             figures["rates"][f"{rate:g}"] = {
                 "canopen": canopen, "sim": sim, "ratios": ratios, "late_share": late_share,
@@ -186,7 +191,9 @@ def format_canopen_bench(figures: dict[str, Any]) -> str:
         lines.append(f"\n{rate} Hz                      canopen        sim    ratio")
         for key, label in (("tracking_mean_mm", "max tracking, mean [mm]"),
                            ("tracking_max_mm", "max tracking, worst [mm]"),
-                           ("sync_mean_mm", "max sync, mean [mm]"), ("sync_max_mm", "max sync, worst [mm]")):
+                           ("sync_mean_mm", "max sync, mean [mm]"), ("sync_max_mm", "max sync, worst [mm]"),
+                           ("rms_tracking_mean_mm", "RMS tracking, mean [mm]"),
+                           ("rms_sync_mean_mm", "RMS sync, mean [mm]")):
             lines.append(f"  {label:25} {c[key]:8.4f}   {s[key]:8.4f}   {r[key]:6.3f}")
         lines.append(f"  {'moves done':25} {c['moves_done']:>4}/{c['moves']:<4} {s['moves_done']:>4}/{s['moves']:<4}"
                      f"  (figures over the first {c['moves_compared']} of each)")

@@ -182,3 +182,20 @@ def test_the_predictor_makes_a_lagging_drive_track_like_the_sim_hal() -> None:
     fixed = reference_move(compensated, compensate=True)
     assert fixed["max_tracking_error_mm"] <= 1.3 * ideal["max_tracking_error_mm"]
     assert raw["max_tracking_error_mm"] > 1.5 * fixed["max_tracking_error_mm"]
+
+
+# ---- the benchmark's configs ------------------------------------------------------------------
+
+@pytest.mark.parametrize(("rate_hz", "hal"), [(500.0, "canopen"), (250.0, "sim")])
+def test_bench_configs_change_only_rate_tuning_and_hal(tmp_path: Path, rate_hz: float, hal: str) -> None:
+    from server.bench_canopen import RATE_TUNING, bench_config
+
+    path = bench_config(VIRTUAL, tmp_path, rate_hz, hal)
+    cfg, scenario, _ = build(path)
+    assert cfg.hal.kind == hal and scenario.sample_period_s == pytest.approx(1.0 / rate_hz)
+    assert not cfg.server.console.enabled
+    base = parse_config(yaml.safe_load(VIRTUAL.read_text()))
+    expected_bw = RATE_TUNING.get(rate_hz, {}).get("velocity_estimator.bandwidth_hz",
+                                                   base.velocity_estimator.bandwidth_hz)
+    assert cfg.velocity_estimator.bandwidth_hz == expected_bw
+    assert cfg.plant == base.plant and cfg.trajectory == base.trajectory and cfg.sim == base.sim
