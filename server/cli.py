@@ -90,14 +90,17 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
-    bench.add_argument("target", choices=("core", "service", "identify"),
-                       help="what to measure: core (simulator, controller step), service (the running server) "
-                            "or identify (live identification against the sim plant's truth)")
-    bench.add_argument("--config", type=Path, default=Path("configs/reference.yaml"))
+    bench.add_argument("target", choices=("core", "service", "canopen", "identify"),
+                       help="what to measure: core (simulator, controller step), service (the running server), "
+                            "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
+                            "identify (live identification against the sim plant's truth)")
+    bench.add_argument("--config", type=Path, default=None,
+                       help="default configs/reference.yaml (canopen: configs/canopen-virtual.yaml)")
     bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=None,
                        help="core: batch size (default 1000); identify: ARC trials per seed (default 100)")
     bench.add_argument("--seconds", type=_bounded_float("--seconds", 1.0, 3600.0), default=60.0,
-                       help="service: length of each phase, unloaded and loaded [s] (default 60)")
+                       help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
+                            "canopen run [s] (default 60)")
     bench.add_argument("--browser", action="store_true",
                        help="service: add a third condition, the loaded one with the console open in Chromium")
     bench.add_argument("--seeds", type=_seed_list, default=[0, 3, 7, 11, 19],
@@ -191,6 +194,12 @@ def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
+    if args.config is None:
+        args.config = Path("configs/canopen-virtual.yaml" if args.target == "canopen" else "configs/reference.yaml")
+    if args.target == "canopen":
+        from server.bench_canopen import format_canopen_bench, run_canopen_bench
+
+        return _emit(run_canopen_bench(args.config, seconds=args.seconds), args.json, format_canopen_bench)
     if args.target == "identify":
         from server.bench_identify import format_identify_bench, run_identify_bench
 
@@ -227,6 +236,10 @@ def _run_serve(args: argparse.Namespace) -> int:
     from server.config import load_config
 
     cfg = load_config(args.config)
+    if cfg.hal.kind == "canopen":
+        from server.config import canopen_settings
+
+        canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
     host = args.host or cfg.server.host
     port = cfg.server.port if args.port is None else args.port
     check_bind(host)

@@ -23,8 +23,10 @@ from server.loop import (
     BUSY_COL,
     COMPUTE_COL,
     HAL_COL,
+    HAL_SLOTS,
     PERIOD_COL,
     S_CYCLES,
+    S_HAL,
     S_LATE,
     S_OVERRUNS,
     S_REALTIME,
@@ -61,9 +63,10 @@ class Service:
         self.recorder = Recorder(self.loop, self.storage, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
-        # The sim HAL applies a command within the period it is written in; a drive that takes
-        # it at the next SYNC applies it one period late, which the identification fit must know.
-        self.command_delay_s = 0.0
+        # The sim HAL applies a command within the period it is written in; a CiA 402 drive takes
+        # it at the next SYNC, one period late (CanopenHal.command_lag_cycles), which the
+        # identification fit must know.
+        self.command_delay_s = self.dt_s if self.cfg.hal.kind == "canopen" else 0.0
         self.next_move_id = self._first_move_id()
         self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
                                                                                   "realtime": self.loop.realtime})
@@ -182,6 +185,13 @@ class Service:
             **cached[1],
             "realtime": bool(st[S_REALTIME]),
         }
+
+    def bus_stats(self, status: dict[str, Any]) -> dict[str, Any]:
+        """The CANopen HAL's counters: SYNC cycles, cycles whose TPDOs missed their deadline, the
+        longest run of such cycles, each node's heartbeat age [s], and the last EMCY decoded."""
+        hal = self.loop.status.values[S_HAL:S_HAL + HAL_SLOTS]
+        return {"cycles": int(hal[0]), "late_tpdo_cycles": int(hal[1]), "longest_late_run": int(hal[2]),
+                "heartbeat_age_s": [round(float(x), 4) for x in hal[3:6]], "last_emcy": status.get("last_emcy")}
 
     def _window_stats(self) -> dict[str, Any]:
         window = self.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))
