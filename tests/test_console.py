@@ -117,7 +117,16 @@ def _move_running(machine: Server) -> dict[str, Any]:
 
 def _press(page: Any, locator: Any) -> float:
     """Move the mouse onto ``locator`` and press it; the monotonic time the press was sent."""
+    # A folder that was just opened is still animating: wait until the button stops moving, or
+    # the press lands where it was a frame ago.
+    locator.scroll_into_view_if_needed()
     box = locator.bounding_box()
+    for _ in range(50):
+        time.sleep(0.05)
+        again = locator.bounding_box()
+        if again == box:
+            break
+        box = again
     assert box is not None
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     t0 = time.monotonic()
