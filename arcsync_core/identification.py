@@ -760,8 +760,11 @@ def fit_trace(
             f"t_s: sampling must be uniform: period {dt[k]:g} s at sample {k + 1} (t = {t[k + 1]:g} s) "
             f"against the median {ts:g} s"
         )
-    if not (math.isfinite(command_delay_s) and 0 <= command_delay_s <= ts):
+    # A relative slack: the median of float time stamps differs from the nominal period in the
+    # last bits, and "one period late" must not be refused for that.
+    if not (math.isfinite(command_delay_s) and 0 <= command_delay_s <= ts * (1 + 1e-6)):
         raise ParameterError(f"command_delay_s: {command_delay_s} must be in [0, the sample period {ts:g} s]")
+    command_delay_s = min(command_delay_s, ts)
     if filter_half_width_s < 4 * ts:
         raise ParameterError(
             f"filter_half_width_s: {filter_half_width_s:g} s must be at least 4 sample periods ({4 * ts:g} s)"

@@ -80,6 +80,24 @@ def test_a_30_mm_move_reaches_its_targets(server: Server) -> None:
     assert bus["late_tpdo_cycles"] <= 0.01 * bus["cycles"]
 
 
+def test_identification_through_the_drives_finds_their_plant(server: Server) -> None:
+    """New hardware, as the identification is for: the fit (told the drives' one-period command
+    delay) recovers the emulated drives' plant, the sim HAL's draw of the same seed."""
+    from server.config import load_config, plant_params
+    from server.hal.sim import SimHal
+
+    enable(server)
+    r = server.post("/api/identify", {}, timeout=120)
+    assert r.status_code == 200, r.text
+    cfg = load_config(server.config)
+    truth = SimHal.from_seed(plant_params(cfg), cfg.sample_period_s, cfg.sim.seed, trial=cfg.sim.trial).truth
+    for a, fit in enumerate(r.json()["result"]["axes"]):
+        assert abs(fit["theta1_v_s2_mm"] / truth.theta1_v_s2_mm[0, a] - 1) < 0.05
+        assert abs(fit["theta2_v_s_mm"] / truth.theta2_v_s_mm[0, a] - 1) < 0.05
+        assert abs(fit["coulomb_positive_v"] - truth.coulomb_v[0, a]) < 0.05
+        assert abs(fit["coulomb_negative_v"] - truth.coulomb_v[0, a]) < 0.05
+
+
 def test_a_drive_fault_mid_move_stops_every_axis_and_logs_the_emcy(server: Server) -> None:
     enable(server)
     target = 0.0 if server.state()["positions_mm"][1] > 15.0 else 30.0

@@ -201,6 +201,17 @@ def test_fit_through_the_sim_hal(hal_run: HalRun) -> None:
     assert_matches_truth(fit_trace(t, xs, us), truth, 0)
 
 
+def test_a_delay_of_one_period_is_accepted_from_float_time_stamps(hal_run: HalRun) -> None:
+    """Time stamps k·Ts in floats have a median period a few ulps off Ts: a delay of exactly Ts
+    (a CANopen drive's) must still be accepted, and anything clearly longer refused."""
+    _, (t, xs, us), _, _ = hal_run
+    ts = 1e-3
+    stamps = np.arange(t.size) * (ts * (1 - 1e-12))
+    fit_trace(stamps, xs, us, command_delay_s=ts)
+    with pytest.raises(ParameterError, match=r"command_delay_s: 0.0011 must be in \[0, the sample period"):
+        fit_trace(t, xs, us, command_delay_s=1.1e-3)
+
+
 def test_fit_is_independent_of_the_controller(setup: Setup) -> None:
     """Under ARC (another command, another path) the same plants come out."""
     exc = setup.excitation(0.0, 40.0)
