@@ -90,6 +90,7 @@ sim:
   trial: 0                         # which trial of that draw
   faults: []                       # injected faults, e.g. {kind: encoder_jump, axis: 1, at_s: 2.0, jump_mm: 1.0}
   fault_endpoint: false            # true: POST /api/sim/faults exists to inject faults on demand
+  command_lag_cycles: 0            # 1: commands act one period late, as a CiA 402 drive's synchronous RPDO (see canopen-virtual.yaml)
 loop:
   controller: arc                  # pid | ac | arc, the controller in force after start-up
   settle_s: 0.6                    # s, a move's run keeps recording this long after its trajectory ends

@@ -8,7 +8,9 @@ commands applied at once).  Each is enabled and given the same moves: 30 mm cycl
 of 1 s, alternately to 30 mm and back to 0 mm, one every 1.5 s.  From each move's metrics (the
 ``/api/moves`` record) the figures are the mean and the worst over moves of the max tracking
 and max synchronisation errors (and the mean of their RMS), over the same first moves on both
-HALs, and the ratio canopen / sim.  The max synchronisation error moves in steps of a third of
+HALs, and the ratio canopen / sim.  A third server, the sim HAL with ``sim.command_lag_cycles: 1``
+(the same plant and the same one-period lag and compensation, no bus), gives a second ratio:
+what the CANopen path costs beyond the lag itself.  The max synchronisation error moves in steps of a third of
 an encoder count (5 µm), a step of 20-30 % of its value here: the RMS figures are the smoother.  The canopen runs
 last ``seconds`` (default 60) and report the late-TPDO cycles over all SYNC cycles of the run.
 
@@ -67,19 +69,22 @@ def _set(data: dict[str, Any], dotted: str, value: Any) -> None:
     node[last] = value
 
 
-def bench_config(source: Path, folder: Path, rate_hz: float, hal: str) -> Path:
-    """A copy of ``source`` in ``folder`` at ``rate_hz`` on ``hal`` (canopen or sim), REST only."""
+def bench_config(source: Path, folder: Path, rate_hz: float, hal: str, lag_cycles: int = 0) -> Path:
+    """A copy of ``source`` in ``folder`` at ``rate_hz`` on ``hal`` (canopen or sim; the sim HAL
+    with ``lag_cycles`` of command lag), REST only."""
     data = yaml.safe_load(source.read_text(encoding="utf-8"))
     _set(data, "sample_period_s", 1.0 / rate_hz)
     for dotted, value in RATE_TUNING.get(rate_hz, {}).items():
         _set(data, dotted, value)
     _set(data, "hal.kind", hal)
+    if hal == "sim":
+        _set(data, "sim.command_lag_cycles", lag_cycles)
     _set(data, "server.data_dir", "data")
     _set(data, "server.console.enabled", False)
     eds = data.get("hal", {}).get("canopen", {}).get("eds_file")
     if eds is not None and not Path(eds).is_absolute():
         _set(data, "hal.canopen.eds_file", str((source.parent / eds).resolve()))
-    path = folder / f"{hal}-{rate_hz:g}hz.yaml"
+    path = folder / f"{hal}{'-lag' if lag_cycles else ''}-{rate_hz:g}hz.yaml"
     path.write_text(yaml.safe_dump(data, allow_unicode=True), encoding="utf-8")
     return path
 
@@ -161,18 +166,23 @@ def run_canopen_bench(config: Path, seconds: float = 60.0, sim_seconds: float = 
         for rate in RATES_HZ:
             canopen = run_condition(bench_config(config, folder, rate, "canopen"), seconds)
             sim = run_condition(bench_config(config, folder, rate, "sim"), min(seconds, sim_seconds))
-            n = min(canopen["moves_done"], sim["moves_done"])
+            lagged = run_condition(bench_config(config, folder, rate, "sim", lag_cycles=1), min(seconds, sim_seconds))
+            n = min(canopen["moves_done"], sim["moves_done"], lagged["moves_done"])
             # The ratios compare the same moves; the spec is checked on every canopen move.
             spec_ok = (max(canopen["tracking_mm"], default=math.inf) < TARGET_TRACKING_MM
                        and max(canopen["sync_mm"], default=math.inf) < TARGET_SYNC_MM)
             summarise(canopen, n)
             summarise(sim, n)
-            ratios = {key: canopen[key] / sim[key] if sim[key] else math.nan
-                      for key in ("tracking_mean_mm", "sync_mean_mm", "tracking_max_mm", "sync_max_mm",
-                                  "rms_tracking_mean_mm", "rms_sync_mean_mm")}
+            summarise(lagged, n)
+            keys = ("tracking_mean_mm", "sync_mean_mm", "tracking_max_mm", "sync_max_mm",
+                    "rms_tracking_mean_mm", "rms_sync_mean_mm")
+            ratios = {key: canopen[key] / sim[key] if sim[key] else math.nan for key in keys}
+            # The same plant and the same one-period lag without the bus: what CANopen itself costs.
+            lag_ratios = {key: canopen[key] / lagged[key] if lagged[key] else math.nan for key in keys}
             late_share = canopen.get("late_tpdo_cycles", 0) / max(1, canopen.get("cycles", 0))
             figures["rates"][f"{rate:g}"] = {
-                "canopen": canopen, "sim": sim, "ratios": ratios, "late_share": late_share,
+                "canopen": canopen, "sim": sim, "sim_lagged": lagged, "ratios": ratios, "lag_ratios": lag_ratios,
+                "late_share": late_share,
                 "meets": {
                     "spec": spec_ok and canopen["moves_done"] == canopen["moves"] and n > 0,
                     "within_20_percent": ratios["tracking_mean_mm"] <= TARGET_RATIO
@@ -187,14 +197,15 @@ def format_canopen_bench(figures: dict[str, Any]) -> str:
     """A readable table: per rate, canopen and sim side by side with the ratio."""
     lines = [f"reference move through REST, {figures['config']}, canopen runs of {figures['seconds']:g} s"]
     for rate, f in figures["rates"].items():
-        c, s, r = f["canopen"], f["sim"], f["ratios"]
-        lines.append(f"\n{rate} Hz                      canopen        sim    ratio")
+        c, s, r, lg, lr = f["canopen"], f["sim"], f["ratios"], f["sim_lagged"], f["lag_ratios"]
+        lines.append(f"\n{rate} Hz                      canopen        sim    ratio   sim+lag    ratio")
         for key, label in (("tracking_mean_mm", "max tracking, mean [mm]"),
                            ("tracking_max_mm", "max tracking, worst [mm]"),
                            ("sync_mean_mm", "max sync, mean [mm]"), ("sync_max_mm", "max sync, worst [mm]"),
                            ("rms_tracking_mean_mm", "RMS tracking, mean [mm]"),
                            ("rms_sync_mean_mm", "RMS sync, mean [mm]")):
-            lines.append(f"  {label:25} {c[key]:8.4f}   {s[key]:8.4f}   {r[key]:6.3f}")
+            lines.append(f"  {label:25} {c[key]:8.4f}   {s[key]:8.4f}   {r[key]:6.3f}   "
+                         f"{lg[key]:8.4f}   {lr[key]:6.3f}")
         lines.append(f"  {'moves done':25} {c['moves_done']:>4}/{c['moves']:<4} {s['moves_done']:>4}/{s['moves']:<4}"
                      f"  (figures over the first {c['moves_compared']} of each)")
         lines.append(f"  {'worst of all canopen moves':25} tracking {max(c['tracking_mm'], default=math.nan):.4f} mm, "

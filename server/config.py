@@ -212,6 +212,9 @@ class SimConfig(Strict):
     trial: Annotated[int, Field(ge=0, le=100_000)] = 0
     faults: list[FaultConfig] = []
     fault_endpoint: bool = False
+    # 1: a command acts one period after it is written, as a CiA 402 drive applies a synchronous
+    # RPDO at the next SYNC (the machine then predicts one period ahead, as for CANopen).
+    command_lag_cycles: Annotated[int, Field(ge=0, le=1)] = 0
 
 
 CAN_BITRATES_BIT_S = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)

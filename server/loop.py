@@ -285,7 +285,7 @@ def build_machine(config_path: str) -> tuple[Any, Any]:
 
         faults = tuple(FaultSpec(f.kind, f.axis, f.at_s, f.jump_mm) for f in cfg.sim.faults)
         hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed, trial=cfg.sim.trial,
-                               faults=faults, start_mm=start_mm)
+                               faults=faults, start_mm=start_mm, command_lag_cycles=cfg.sim.command_lag_cycles)
     machine = Machine(hal, controllers, cfg.loop.controller, scenario.estimator, safety_limits(cfg),
                       scenario.sample_period_s, cfg.loop.settle_s)
     return machine, cfg

@@ -7,7 +7,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import yaml
 
@@ -134,28 +133,6 @@ def test_the_example_config_is_valid_apart_from_its_eds() -> None:
 
 # ---- the machine's lag compensation ----------------------------------------------------------
 
-class DelayedSimHal:
-    """The sim HAL with each command applied one period late, as a CANopen drive applies a
-    synchronous RPDO at the next SYNC."""
-
-    command_lag_cycles = 1
-
-    def __init__(self, hal: SimHal) -> None:
-        self.hal = hal
-        self.pending = np.zeros(3)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.hal, name)
-
-    def write(self, tick: int, command_v: np.ndarray) -> None:
-        self.hal.write(tick, self.pending)
-        self.pending = np.asarray(command_v, dtype=np.float64).copy()
-
-    def disable(self) -> None:
-        self.pending = np.zeros(3)
-        self.hal.disable()
-
-
 def reference_move(hal: Any, compensate: bool) -> dict[str, float]:
     cfg, scenario, controllers = build(VIRTUAL)
     machine = Machine(hal, controllers, "arc", scenario.estimator, safety_limits(cfg), scenario.sample_period_s)
@@ -175,8 +152,8 @@ def reference_move(hal: Any, compensate: bool) -> dict[str, float]:
 def test_the_predictor_makes_a_lagging_drive_track_like_the_sim_hal() -> None:
     cfg, scenario, _ = build(VIRTUAL)
     sim = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed)
-    lagging = DelayedSimHal(SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed))
-    compensated = DelayedSimHal(SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed))
+    lagging = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed, command_lag_cycles=1)
+    compensated = SimHal.from_seed(scenario.plant, scenario.sample_period_s, cfg.sim.seed, command_lag_cycles=1)
     ideal = reference_move(sim, compensate=False)
     raw = reference_move(lagging, compensate=False)
     fixed = reference_move(compensated, compensate=True)

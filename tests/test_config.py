@@ -34,6 +34,7 @@ def mutated(path: str, value: Any) -> dict[str, Any]:
          r"controllers\.estimates\.theta2_v_s_mm: .*min\[0\]: 0\.2 is above max\[0\] 0\.125"),
         ("controllers.estimates.d_v.initial", [0.0, 1.5, 0.0],
          r"controllers\.estimates\.d_v: .*initial\[1\]: 1\.5 is outside its box \[-1\.0, 1\.0\]"),
+        ("sim.command_lag_cycles", 2, r"sim\.command_lag_cycles: 2: .*less than or equal to 1"),
         ("sample_period_s", 0.0, r"sample_period_s: 0\.0: .*greater than 0"),
         ("sample_period_s", -0.001, r"sample_period_s: -0\.001: .*greater than 0"),
         ("controllers.arc.k_v_s_mm", [0.3, float("nan"), 0.3], r"controllers\.arc\.k_v_s_mm\[1\]: nan: .*finite"),

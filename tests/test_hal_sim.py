@@ -332,3 +332,36 @@ def test_bad_constructor_arguments() -> None:
         SimHal(PLANT, TRUTH, 0.0)
     with pytest.raises(ParameterError, match="start_mm"):
         SimHal(PLANT, TRUTH, DT, start_mm=np.zeros(2))
+
+
+# --- a drive's one-period command lag ------------------------------------------------------------
+
+def test_a_lagged_hal_applies_each_command_one_write_later() -> None:
+    """With ``command_lag_cycles=1`` the plant sees exactly the undelayed HAL's commands shifted by
+    one write (the first write applies 0 V), so its readings trail by one period."""
+    commands = [PUSH * (1 + 0.1 * k) for k in range(30)]
+    lagged = SimHal(PLANT, TRUTH, DT, command_lag_cycles=1)
+    prompt = SimHal(PLANT, TRUTH, DT)
+    lagged.enable()
+    prompt.enable()
+    lagged_reads, prompt_reads = [], []
+    for k, command in enumerate(commands):
+        lagged_reads.append(lagged.read(k))
+        lagged.write(k, command)
+        prompt_reads.append(prompt.read(k))
+        prompt.write(k, np.zeros(3) if k == 0 else commands[k - 1])
+    np.testing.assert_array_equal(np.array(lagged_reads), np.array(prompt_reads))
+    assert np.all(lagged_reads[1] == 0.0) and np.all(np.abs(lagged_reads[2]) > 0)
+
+
+def test_disabling_a_lagged_hal_drops_the_queued_command() -> None:
+    h = SimHal(PLANT, TRUTH, DT, command_lag_cycles=1)
+    h.enable()
+    h.write(0, PUSH)  # queued: would act during the next period
+    h.disable()
+    h.write(1, PUSH)
+    h.enable()
+    h.write(2, np.zeros(3))
+    assert np.all(h.read(3) == 0.0)  # nothing ever acted: the axes never moved
+    with pytest.raises(ParameterError, match="command_lag_cycles: 2 must be 0 or 1"):
+        SimHal(PLANT, TRUTH, DT, command_lag_cycles=2)

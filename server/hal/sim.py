@@ -122,6 +122,7 @@ class SimHal:
         faults: tuple[FaultSpec, ...] = (),
         seed: int = 0,
         start_mm: FloatArray | None = None,
+        command_lag_cycles: int = 0,
     ) -> None:
         if truth.n_trials != 1:
             raise ParameterError(f"truth: has {truth.n_trials} trials, must be 1 (use PlantTruth.trial)")
@@ -143,6 +144,12 @@ class SimHal:
         self._noise_rng = np.random.default_rng([seed, 1])
         self._state = PlantState.at_rest(1, start)
         self._drive = np.zeros((1, N_AXES))
+        if command_lag_cycles not in (0, 1):
+            raise ParameterError(f"command_lag_cycles: {command_lag_cycles} must be 0 or 1")
+        self.command_lag_cycles = command_lag_cycles
+        """Periods between a write and the drive applying it: 0 (at once), or 1 as a CiA 402 drive
+        takes a synchronous RPDO at the next SYNC, for comparing the two on the same plant."""
+        self._next_drive = np.zeros((1, N_AXES))
         # Timed faults not yet triggered; a spec leaves this list once it triggers, so clearing it
         # with reset() cannot make it trigger again on the next tick.
         self._pending: list[FaultSpec] = [f for f in faults if f.at_s is not None]
@@ -162,6 +169,7 @@ class SimHal:
         n_trials: int | None = None,
         faults: tuple[FaultSpec, ...] = (),
         start_mm: FloatArray | None = None,
+        command_lag_cycles: int = 0,
     ) -> SimHal:
         """The plant of trial ``trial`` of ``simulate(scenario, ctrl, n_trials, seed)``.
 
@@ -174,7 +182,8 @@ class SimHal:
         if not 0 <= trial < n:
             raise ParameterError(f"trial: {trial} must be in [0, {n - 1}] (n_trials {n})")
         truth = draw_plants(plant, n, np.random.default_rng(seed)).trial(trial)
-        return cls(plant, truth, sample_period_s, faults=faults, seed=seed, start_mm=start_mm)
+        return cls(plant, truth, sample_period_s, faults=faults, seed=seed, start_mm=start_mm,
+                   command_lag_cycles=command_lag_cycles)
 
     # --- Hal interface -------------------------------------------------------------------
 
@@ -230,9 +239,14 @@ class SimHal:
             raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
         self._trigger(tick)
         if self.state is HalState.ENABLED:
-            self._drive = dac_output(self._plant, command[None, :])
+            drive = dac_output(self._plant, command[None, :])
         else:
-            self._drive = np.zeros((1, N_AXES))
+            # Disabled means no torque now, lag or not, and nothing left queued to apply later.
+            drive = self._next_drive = np.zeros((1, N_AXES))
+        if self.command_lag_cycles:
+            self._drive, self._next_drive = self._next_drive, drive
+        else:
+            self._drive = drive
         held = self._state
         new = plant_step(self._plant, self._truth, held, self._drive, tick * self._dt, self._dt)
         position = new.position_mm.copy()
@@ -258,6 +272,7 @@ class SimHal:
         """0 V on every axis and DISABLED (a FAULT stays until reset); always succeeds."""
         self._enabled = False
         self._drive = np.zeros((1, N_AXES))
+        self._next_drive = np.zeros((1, N_AXES))
 
     def reset(self) -> None:
         """Clear feedback loss and drive faults (triggered or injected); leaves the drives DISABLED.
