@@ -46,7 +46,6 @@ import math
 import os
 import re
 import secrets
-import shutil
 import socket
 import subprocess
 import sys
@@ -59,6 +58,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import yaml
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import WebSocketException
 
@@ -215,7 +215,11 @@ def _log_tail(path: Path, n_chars: int = 2000) -> str:
 def _start_server(config: Path, workdir: Path, token: str) -> tuple[subprocess.Popen[bytes], str, Path]:
     """Start ``arcsync serve`` on a copy of ``config`` in ``workdir``; (process, base URL, log file)."""
     copy = workdir / config.name
-    shutil.copyfile(config, copy)
+    # The copy's database lives in ``workdir``: a relative data_dir (the reference's ../data)
+    # would otherwise land beside the temporary folder, shared by every run.
+    data = yaml.safe_load(config.read_text(encoding="utf-8"))
+    data.setdefault("server", {})["data_dir"] = "data"
+    copy.write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True), encoding="utf-8")
     port = _free_port()
     log_path = workdir / "server.log"
     env = dict(os.environ, ARCSYNC_TOKEN=token)
