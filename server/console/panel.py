@@ -290,11 +290,14 @@ class Panel:
             self._last_runs_key = key
             self.runs.content = runs_markdown(runs)
         self.refresh_identify()
-        self.loop_md.content = (
+        text = (
             f"rate {loop_stats['rate_hz']:.0f} Hz · p99 period {loop_stats['p99_period_us']:.0f} µs · "
             f"late periods {loop_stats['late_periods']} · controller p99 {loop_stats['p99_compute_us']:.0f} µs · "
             f"real-time {'yes' if loop_stats['realtime'] else 'no'}"
         )
+        if self.svc.cfg.hal.kind == "canopen":
+            text += "\n\n" + bus_markdown(self.svc.bus_stats(self.svc.machine_status()))
+        self.loop_md.content = text
 
 
 def runs_markdown(runs: list[dict[str, Any]]) -> str:
@@ -309,6 +312,14 @@ def runs_markdown(runs: list[dict[str, Any]]) -> str:
         lines.append(f"| {run['id']} | {run['params'].get('move_id', '–')} | {run['state']} | {_micrometres(e)} "
                      f"| {_micrometres(es)} | [CSV](/api/runs/{run['id']}/trace.csv) |")
     return "\n".join(lines)
+
+
+def bus_markdown(bus: dict[str, Any]) -> str:
+    """The CANopen counters an operator watches: late TPDO cycles, heartbeat ages, the last EMCY."""
+    ages = " / ".join(f"{1e3 * age:.0f}" for age in bus["heartbeat_age_s"])
+    last = html.escape(str(bus.get("last_emcy") or "none"))
+    return (f"CANopen: late TPDO cycles {bus['late_tpdo_cycles']} of {bus['cycles']} "
+            f"(longest run {bus['longest_late_run']}) · heartbeat ages {ages} ms · last EMCY {last}")
 
 
 def identify_markdown(result: dict[str, Any]) -> str:
