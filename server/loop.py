@@ -70,7 +70,35 @@ class LoopError(ArcsyncError):
     """The loop process is not running or did not answer in time."""
 
 
-class TelemetryRing:
+class _SharedBlock:
+    """A block of shared memory: created (and unlinked on close) by the loop's parent when
+    ``name`` is None, attached by name otherwise.  Subclasses map numpy views onto :attr:`_buf`
+    and list them in ``_VIEWS`` so that :meth:`close` can drop them before releasing the buffer."""
+
+    _VIEWS: tuple[str, ...] = ()
+
+    def __init__(self, name: str | None, size: int) -> None:
+        self._shm = SharedMemory(name=name, create=name is None, size=size if name is None else 0)
+        self._owner = name is None
+        buf = self._shm.buf
+        assert buf is not None
+        self._buf = buf
+
+    @property
+    def name(self) -> str:
+        return self._shm.name
+
+    def close(self) -> None:
+        # Drop our numpy views first, or the buffer cannot be released.
+        for view in self._VIEWS:
+            delattr(self, view)
+        del self._buf
+        self._shm.close()
+        if self._owner:
+            self._shm.unlink()
+
+
+class TelemetryRing(_SharedBlock):
     """A single-writer ring of trace rows in shared memory.
 
     The writer stores the row and then bumps the counter; a reader takes rows below the
@@ -78,21 +106,16 @@ class TelemetryRing:
     meanwhile.  Readers never block the writer.
     """
 
+    _VIEWS = ("_count", "_rows")
+
     def __init__(self, capacity: int, name: str | None = None) -> None:
-        size = 8 + capacity * RING_COLUMNS * 8
+        super().__init__(name, 8 + capacity * RING_COLUMNS * 8)
         self.capacity = capacity
-        self._shm = SharedMemory(name=name, create=name is None, size=size if name is None else 0)
-        self._owner = name is None
-        buf = self._shm.buf
-        assert buf is not None
+        buf = self._buf
         self._count = np.ndarray((1,), dtype=np.int64, buffer=buf, offset=0)
         self._rows = np.ndarray((capacity, RING_COLUMNS), dtype=np.float64, buffer=buf, offset=8)
         if self._owner:
             self._count[0] = 0
-
-    @property
-    def name(self) -> str:
-        return self._shm.name
 
     @property
     def count(self) -> int:
@@ -132,38 +155,21 @@ class TelemetryRing:
         rows, _, _ = self.read_since(max(0, end - n), columns)
         return rows
 
-    def close(self) -> None:
-        # Drop our numpy views first, or the buffer cannot be released.
-        del self._count, self._rows
-        self._shm.close()
-        if self._owner:
-            self._shm.unlink()
 
 
-class StatusBlock:
+class StatusBlock(_SharedBlock):
     """Loop statistics in shared memory: written by the loop, read by the API."""
 
+    _VIEWS = ("values",)
+
     def __init__(self, name: str | None = None) -> None:
-        self._shm = SharedMemory(name=name, create=name is None, size=STATUS_SLOTS * 8 if name is None else 0)
-        self._owner = name is None
-        buf = self._shm.buf
-        assert buf is not None
-        self.values = np.ndarray((STATUS_SLOTS,), dtype=np.float64, buffer=buf)
+        super().__init__(name, STATUS_SLOTS * 8)
+        self.values = np.ndarray((STATUS_SLOTS,), dtype=np.float64, buffer=self._buf)
         if self._owner:
             self.values[:] = 0.0
 
-    @property
-    def name(self) -> str:
-        return self._shm.name
 
-    def close(self) -> None:
-        del self.values
-        self._shm.close()
-        if self._owner:
-            self._shm.unlink()
-
-
-class SharedSnapshot:
+class SharedSnapshot(_SharedBlock):
     """One small JSON document in shared memory, replaced whole by the loop, read by the API.
 
     A sequence lock: the writer makes the sequence odd, writes, makes it even again; a reader
@@ -175,19 +181,15 @@ class SharedSnapshot:
 
     SIZE = 64 * 1024
 
+    _VIEWS = ("_head", "_data")
+
     def __init__(self, name: str | None = None) -> None:
-        self._shm = SharedMemory(name=name, create=name is None, size=self.SIZE if name is None else 0)
-        self._owner = name is None
-        buf = self._shm.buf
-        assert buf is not None
+        super().__init__(name, self.SIZE)
+        buf = self._buf
         self._head = np.ndarray((2,), dtype=np.int64, buffer=buf, offset=0)  # sequence, length
         self._data = np.ndarray((self.SIZE - 16,), dtype=np.uint8, buffer=buf, offset=16)
         if self._owner:
             self._head[:] = 0
-
-    @property
-    def name(self) -> str:
-        return self._shm.name
 
     @property
     def sequence(self) -> int:
@@ -216,12 +218,6 @@ class SharedSnapshot:
             if int(self._head[0]) == before:
                 return before, document
         return None
-
-    def close(self) -> None:
-        del self._head, self._data
-        self._shm.close()
-        if self._owner:
-            self._shm.unlink()
 
 
 @dataclass(frozen=True)
