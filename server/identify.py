@@ -244,7 +244,8 @@ class IdentifyRunner:
         command = rows[:, [index[f"command_v_{a}"] for a in range(3)]]
         try:
             result = fit_trace(t_s, position, command, command_limit_v=svc.cfg.plant.command_limit_v,
-                               min_speed_mm_s=MIN_SPEED_MM_S, command_delay_s=svc.command_delay_s)
+                               min_speed_mm_s=MIN_SPEED_MM_S,
+                               command_delay_s=float(svc.machine_status().get("command_lag_s", 0.0)))
         except ArcsyncError as exc:
             self._end(session, "failed", f"identify: the fit refused the trace: {exc}")
             return

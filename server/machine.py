@@ -784,6 +784,9 @@ class Machine:
             "running": self.current.request.id if self.current else None,
             "jogging": self.jog is not None,
             "identifying": self.identifying,
+            # How much later than written a command acts (the HAL's lag): what an identification
+            # fit must shift the commands by.
+            "command_lag_s": self.command_lag_s,
             "peak_following_error_mm": self.peak_following_error_mm.tolist(),
             "gains_tick": self.gains_tick,
         }

@@ -63,11 +63,6 @@ class Service:
         self.recorder = Recorder(self.loop, self.storage, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
-        # The sim HAL applies a command within the period it is written in; a CiA 402 drive takes
-        # it at the next SYNC, one period late (CanopenHal.command_lag_cycles), which the
-        # identification fit must know (the sim HAL can model it: sim.command_lag_cycles).
-        lag_cycles = 1 if self.cfg.hal.kind == "canopen" else self.cfg.sim.command_lag_cycles
-        self.command_delay_s = lag_cycles * self.dt_s
         self.next_move_id = self._first_move_id()
         self.storage.add_event("state", "server started; machine disabled", detail={"interrupted_runs": interrupted,
                                                                                   "realtime": self.loop.realtime})
