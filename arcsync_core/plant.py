@@ -171,6 +171,20 @@ def draw_plants(params: PlantParams, n_trials: int, rng: np.random.Generator) ->
     return PlantTruth(theta1, theta2, coulomb, coulomb * params.static_ratio)
 
 
+def trial_truth(params: PlantParams, seed: int, trial: int = 0, n_trials: int | None = None) -> PlantTruth:
+    """The plant of trial ``trial`` of a ``simulate(..., n_trials, seed)`` run, shape ``(1, 3)``.
+
+    ``simulate`` draws all its trials at once as ``draw_plants(params, n, default_rng(seed))``, and
+    each parameter is drawn as one ``(n, 3)`` block, so which numbers trial ``trial`` gets depends
+    on ``n``: pass the run's ``n_trials`` to get its plant (default ``trial + 1``).  The sim HAL and
+    the emulated drives use this, so that both face the plant ``simulate`` would.
+    """
+    n = trial + 1 if n_trials is None else n_trials
+    if not 0 <= trial < n:
+        raise ParameterError(f"trial: {trial} must be in [0, {n - 1}] (n_trials {n})")
+    return draw_plants(params, n, np.random.default_rng(seed)).trial(trial)
+
+
 def nominal_truth(params: PlantParams, coulomb_v: float = 0.0) -> PlantTruth:
     """The nominal plant as a single trial (shape ``(1, 3)``), with a given Coulomb friction."""
     theta1 = params.theta1_nominal_v_s2_mm[None, :].copy()

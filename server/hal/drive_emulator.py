@@ -54,9 +54,9 @@ from arcsync_core.plant import (
     PlantState,
     PlantTruth,
     dac_output,
-    draw_plants,
     encoder_read,
     plant_step,
+    trial_truth,
 )
 from server.hal import cia402
 from server.hal.cia402 import DriveState
@@ -138,8 +138,8 @@ class DriveEmulator:
     """Three emulated CiA 402 drives (one per axis) on ``interface``/``channel``; see the module docstring.
 
     ``node_ids`` (3,) are the drives' node ids; ``eds_path`` the EDS both sides load.  The plant is
-    trial ``trial`` of ``draw_plants(plant, trial + 1, default_rng(seed))``, as ``SimHal.from_seed``
-    draws it, at rest at ``start_mm`` [mm] (3,).  ``refuse_mode_axes``: drives that accept a write
+    trial ``trial`` of the seed's draw (:func:`arcsync_core.plant.trial_truth`, as
+    ``SimHal.from_seed``), at rest at ``start_mm`` [mm] (3,).  ``refuse_mode_axes``: drives that accept a write
     of 0x6060 but keep displaying their old mode (to test the master's read-back).
     ``late_delay_s`` [s]: how long after SYNC a ``late_tpdo`` fault sends the TPDOs (default 0.91
     period: just past a 0.9 deadline, well before the next SYNC).
@@ -163,7 +163,7 @@ class DriveEmulator:
     ) -> None:
         if len(node_ids) != N_AXES:
             raise ParameterError(f"node_ids: {node_ids} must be {N_AXES} node ids")
-        truth: PlantTruth = draw_plants(plant, trial + 1, np.random.default_rng(seed)).trial(trial)
+        truth: PlantTruth = trial_truth(plant, seed, trial)
         self._plant = plant
         self._truth = truth
         self._dt = float(sample_period_s)

@@ -38,9 +38,9 @@ from arcsync_core.plant import (
     PlantState,
     PlantTruth,
     dac_output,
-    draw_plants,
     encoder_read,
     plant_step,
+    trial_truth,
 )
 from server.hal.base import HalFault, HalInfo, HalState
 
@@ -171,17 +171,11 @@ class SimHal:
         start_mm: FloatArray | None = None,
         command_lag_cycles: int = 0,
     ) -> SimHal:
-        """The plant of trial ``trial`` of ``simulate(scenario, ctrl, n_trials, seed)``.
-
-        ``simulate`` draws all its trials at once as ``draw_plants(plant, n, default_rng(seed))``,
-        and each parameter is drawn as one ``(n, 3)`` block, so which numbers trial ``trial`` gets
-        depends on ``n``: pass the run's ``n_trials`` to get its plant (default ``trial + 1``).
+        """The plant of trial ``trial`` of ``simulate(scenario, ctrl, n_trials, seed)``
+        (:func:`arcsync_core.plant.trial_truth`; ``n_trials`` defaults to ``trial + 1``).
         The measurement noise matches ``simulate``'s only for a one-trial run.
         """
-        n = trial + 1 if n_trials is None else n_trials
-        if not 0 <= trial < n:
-            raise ParameterError(f"trial: {trial} must be in [0, {n - 1}] (n_trials {n})")
-        truth = draw_plants(plant, n, np.random.default_rng(seed)).trial(trial)
+        truth = trial_truth(plant, seed, trial, n_trials)
         return cls(plant, truth, sample_period_s, faults=faults, seed=seed, start_mm=start_mm,
                    command_lag_cycles=command_lag_cycles)
 
