@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from arcsync_core.plant import PlantState, PlantTruth
-from arcsync_core.simulate import simulate
+from arcsync_core.simulate import SimResult, simulate
 from server.bench_service import ServiceBenchError, _start_server, _stop_server, _wait_healthy
 from server.config import build
 from server.hal.sim import SimHal
@@ -28,17 +28,22 @@ TOKEN = "bench-identify-0123456789abcdef"
 IDENTIFY_TIMEOUT_S = 180.0
 
 
-def _trials_of(truth: PlantTruth, n: int) -> PlantTruth:
-    return PlantTruth(*(np.repeat(getattr(truth, f), n, axis=0)
-                        for f in ("theta1_v_s2_mm", "theta2_v_s_mm", "coulomb_v", "static_v")))
+def arc_on_plant(config: Path | str, truth: PlantTruth, n_trials: int, seed: int) -> SimResult:
+    """ARC of ``config`` over ``n_trials`` trials of the one plant ``truth`` (shape (1, 3)).
+
+    The trials differ in where within an encoder count each axis starts (uniform, from
+    ``seed``), which changes every quantised reading the controller sees.
+    """
+    _, scenario, controllers = build(config)
+    trials = PlantTruth(*(np.repeat(getattr(truth, f), n_trials, axis=0)
+                          for f in ("theta1_v_s2_mm", "theta2_v_s_mm", "coulomb_v", "static_v")))
+    offsets = np.random.default_rng(seed).uniform(0.0, scenario.plant.encoder_mm_per_count, (n_trials, 3))
+    return simulate(scenario, controllers["arc"], n_trials, seed, truth=trials,
+                    initial_state=PlantState.at_rest(n_trials, offsets))
 
 
 def _arc_batch(config: Path, truth: PlantTruth, n_trials: int, seed: int) -> dict[str, Any]:
-    _, scenario, controllers = build(config)
-    offsets = np.random.default_rng(seed).uniform(0.0, scenario.plant.encoder_mm_per_count, (n_trials, 3))
-    result = simulate(scenario, controllers["arc"], n_trials, seed, truth=_trials_of(truth, n_trials),
-                      initial_state=PlantState.at_rest(n_trials, offsets))
-    s = result.metrics.summary()
+    s = arc_on_plant(config, truth, n_trials, seed).metrics.summary()
     return {k: s[k] for k in ("max_tracking_error_mm", "max_sync_error_mm", "estimates_in_bounds")}
 
 

@@ -14,12 +14,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import yaml
 
-from arcsync_core.plant import PlantState, PlantTruth
-from arcsync_core.simulate import simulate
+from arcsync_core.plant import PlantTruth
+from server.bench_identify import arc_on_plant
 from server.config import build
 from server.hal.sim import SimHal
 from tests.service_harness import AUTH, ROOT, Server, write_config
@@ -264,14 +263,7 @@ def test_arc_from_the_identified_values_meets_the_100_trial_goal(server: Server,
     quantised reading the controller sees."""
     enabled(server)
     applied = server.post(f"/api/identify/{identified['run_id']}/apply").json()
-    _, scenario, controllers = build(applied["config_path"])
-    truth = truth_of(server.config)
-    trials = PlantTruth(*(np.repeat(getattr(truth, f), N_TRIALS, axis=0)
-                          for f in ("theta1_v_s2_mm", "theta2_v_s_mm", "coulomb_v", "static_v")))
-    count_mm = scenario.plant.encoder_mm_per_count
-    offsets = np.random.default_rng(SEED).uniform(0.0, count_mm, (N_TRIALS, 3))
-    result = simulate(scenario, controllers["arc"], N_TRIALS, SEED, truth=trials,
-                      initial_state=PlantState.at_rest(N_TRIALS, offsets))
+    result = arc_on_plant(applied["config_path"], truth_of(server.config), N_TRIALS, SEED)
     summary = result.metrics.summary()
     assert summary["max_tracking_error_mm"] <= 0.06, summary
     assert summary["max_sync_error_mm"] <= 0.03, summary
