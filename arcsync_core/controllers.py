@@ -1,9 +1,13 @@
 """The three controllers, with one step interface (arc-math.md).
 
-Errors, per axis i, with x̄ the mean measured position over the axes:
+Errors, per axis i, with ē the mean tracking error over the axes:
 
-    e_i  = x_d - x_i                     es_i = x̄ - x_i
+    e_i  = x_d,i - x_i                   es_i = e_i - ē
     Z_i  = ė_i + kp_i e_i + ks_i es_i     α_i  = ẍ_d + kp_i ė_i + ks_i ės_i
+
+es is taken on tracking errors: with one reference for all axes it is the paper's x̄ - x_i; with
+different references (targets 40 / 60 / 80 mm) it asks the axes to be equally late rather than
+pulling them toward each other's positions.
 
 - :class:`PidController`: independent PID per axis on e (the baseline an engineer tries first),
   with an optional cross-coupling gain on es (0 by default: no coupling).
@@ -64,6 +68,16 @@ class ErrorTerms:
     sync_rate_mm_s: FloatArray
 
 
+def sync_error(tracking_mm: FloatArray) -> FloatArray:
+    """The synchronisation error es_i = e_i - ē from tracking errors (..., 3), same shape.
+
+    Taken on tracking errors, not positions: with one reference for every axis it equals the
+    paper's x̄ - x_i, and with different references (targets 40 / 60 / 80 mm, or offsets) it still
+    asks only that the axes be equally late, where x̄ - x_i would pull them toward each other.
+    """
+    return tracking_mm - axis_mean(tracking_mm)
+
+
 def axis_mean(values: FloatArray) -> FloatArray:
     """The mean over the three axes, kept as a trailing axis of length 1: shape (n, 1).
 
@@ -73,14 +87,13 @@ def axis_mean(values: FloatArray) -> FloatArray:
 
 
 def error_terms(measurement: Measurement, reference: Reference) -> ErrorTerms:
-    """e, ė, es, ės from a measurement and the reference (cross-coupling through the mean)."""
+    """e, ė, es, ės from a measurement and the reference (cross-coupling through the mean
+    tracking error: es = e - ē, see :func:`sync_error`)."""
     x = measurement.position_mm
     v = measurement.velocity_mm_s
     e = reference.position_mm - x
     de = reference.velocity_mm_s - v
-    es = axis_mean(x) - x
-    des = axis_mean(v) - v
-    return ErrorTerms(e, de, es, des)
+    return ErrorTerms(e, de, sync_error(e), sync_error(de))
 
 
 def _checked(
@@ -249,7 +262,7 @@ class AdaptiveController:
         object.__setattr__(self, "_robust_weight", tuple(weight[:, j].copy() for j in range(3)))
         object.__setattr__(self, "_gamma_columns", tuple(self.gamma[:, j].copy() for j in range(3)))
         object.__setattr__(self, "_kp_plus_ks", self.kp_1_s + self.ks_1_s)
-        # ks_j·mean(x) − (kp_j + ks_j)·x_j for every axis j is x @ C with C[i, j] = ks_j/3 − δ_ij (kp_j + ks_j).
+        # ks_j·ē − (kp_j + ks_j)·e_j for every axis j is e @ C with C[i, j] = ks_j/3 − δ_ij (kp_j + ks_j).
         coupling = np.full((3, 3), 1.0 / 3.0) * self.ks_1_s[None, :] - np.diag(self._kp_plus_ks)
         object.__setattr__(self, "_coupling", coupling)
         object.__setattr__(self, "_robust_quarter", tuple(0.25 * w for w in weight.T))
@@ -261,15 +274,14 @@ class AdaptiveController:
     def sliding(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:
         """(Z [mm/s], α [mm/s²]), each shape (n, 3).
 
-        Expanded so that each is a handful of array operations (this runs every period):
-        Z = (ẋ_d + kp x_d) - ẋ - (kp + ks) x + ks x̄,  α = (ẍ_d + kp ẋ_d) - (kp + ks) ẋ + ks v̄.
+        Expanded so that each is a handful of array operations (this runs every period): with
+        C the coupling matrix, e @ C = ks ē - (kp + ks) e, so kp e + ks (e - ē) = -(e @ C) and
+        Z = ẋ_d - ẋ + (x - x_d) @ C,  α = ẍ_d + (ẋ - ẋ_d) @ C.
         """
-        x = measurement.position_mm
-        v = measurement.velocity_mm_s
-        kp, coupling = self.kp_1_s, self._coupling
-        # x @ coupling = ks·x̄ − (kp + ks)·x in one matmul (see __post_init__).
-        z = reference.velocity_mm_s + kp * reference.position_mm - v + x @ coupling
-        alpha = reference.acceleration_mm_s2 + kp * reference.velocity_mm_s + v @ coupling
+        coupling = self._coupling
+        z = reference.velocity_mm_s - measurement.velocity_mm_s
+        z += (measurement.position_mm - reference.position_mm) @ coupling
+        alpha = reference.acceleration_mm_s2 + (measurement.velocity_mm_s - reference.velocity_mm_s) @ coupling
         return z, alpha
 
     def regressor(self, measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray]:

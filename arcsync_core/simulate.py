@@ -21,7 +21,7 @@ from arcsync_core.controllers import (
     AnyController,
     Measurement,
     Reference,
-    axis_mean,
+    sync_error,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import VelocityEstimator
@@ -157,7 +157,7 @@ def simulate(
         command, ctrl_state = controller.step(ctrl_state, meas, ref, dt)
         drive = dac_output(plant, command)
         tracking = desired_all[k] - measured
-        sync = axis_mean(measured) - measured
+        sync = sync_error(tracking)
         estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else None
         acc.add(tracking, sync, drive, command, estimates)
         if rec:

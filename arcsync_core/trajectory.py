@@ -27,6 +27,12 @@ from arcsync_core.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
 Profile = Literal["cycloidal", "trapezoidal", "scurve"]
+MIN_DURATION_S = 1e-4
+"""Shortest move the planner makes [s]: below it a move's peaks (∝ 1/T², 1/T³) leave the range
+where they mean anything (T² underflows to 0 near 1e-162).  The live machine asks for several
+periods on top of this."""
+MAX_DURATION_S = 1e6
+"""Longest move the planner makes [s] (11.6 days); the machine's own ceiling is far lower."""
 PROFILES: tuple[Profile, ...] = ("cycloidal", "trapezoidal", "scurve")
 
 
@@ -247,8 +253,8 @@ def plan_move(
     distance = np.abs(target - start)
 
     if duration_s is not None:
-        if not (np.isfinite(duration_s) and duration_s > 0):
-            raise ParameterError(f"duration_s: {duration_s} must be finite and > 0")
+        if not (MIN_DURATION_S <= duration_s <= MAX_DURATION_S):
+            raise ParameterError(f"duration_s: {duration_s} s must be in [{MIN_DURATION_S:g}, {MAX_DURATION_S:g}] s")
         if profile == "cycloidal":
             shape = Shape("cycloidal")
         else:
@@ -285,8 +291,12 @@ def plan_move(
         if profile == "scurve" or (profile == "cycloidal" and np.all(np.isfinite(j_max))):
             need.append(np.cbrt(distance * sj / j_max))
     duration = float(np.max(np.nan_to_num(np.stack(need), nan=0.0)))
-    # Guard against round-off making an axis exceed its limit by a hair.
-    return Move(start, target, duration * (1.0 + 1e-9), shape, t0_s)
+    if not duration <= MAX_DURATION_S:
+        raise ParameterError(f"max_velocity_mm_s: these limits make the move take {duration:.4g} s, "
+                             f"above {MAX_DURATION_S:g} s")
+    # Guard against round-off making an axis exceed its limit by a hair; a tiny move still takes
+    # at least MIN_DURATION_S, so that its peaks stay finite.
+    return Move(start, target, max(duration * (1.0 + 1e-9), MIN_DURATION_S), shape, t0_s)
 
 
 @dataclass(frozen=True)
@@ -379,15 +389,40 @@ class StopRamp:
 
 
 def plan_stop(
-    position_mm: object, velocity_mm_s: object, max_deceleration_mm_s2: object, t0_s: float
+    position_mm: object,
+    velocity_mm_s: object,
+    deceleration_mm_s2: object,
+    t0_s: float,
+    *,
+    max_deceleration_mm_s2: object = None,
+    lower_mm: object = None,
+    upper_mm: object = None,
 ) -> StopRamp:
-    """The shortest synchronised stop from ``velocity_mm_s`` within the per-axis deceleration limits."""
+    """A synchronised stop from ``velocity_mm_s`` (each (3,)), all axes at rest at one instant.
+
+    The lead axis decelerates at ``deceleration_mm_s2`` (per axis, or one for all).  With
+    ``lower_mm``/``upper_mm`` the stop is shortened as needed to come to rest inside them, never
+    beyond ``max_deceleration_mm_s2``: when even that cannot stop inside, the ramp at the
+    maximum is returned and ends outside (the caller's limit check then trips).
+    """
     x = np.asarray(position_mm, dtype=np.float64).reshape(3)
     v = np.asarray(velocity_mm_s, dtype=np.float64).reshape(3)
-    a = _finite_positive_vector("max_deceleration_mm_s2", max_deceleration_mm_s2)
+    a = _finite_positive_vector("deceleration_mm_s2", deceleration_mm_s2)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
         raise ParameterError("plan_stop: position and velocity must be finite")
     duration = float(np.max(np.abs(v) / a))
+    if lower_mm is not None and upper_mm is not None:
+        lo = np.asarray(lower_mm, dtype=np.float64).reshape(3)
+        hi = np.asarray(upper_mm, dtype=np.float64).reshape(3)
+        # A stop of duration T travels v·T/2: the room ahead of each moving axis bounds T.
+        room = np.where(v > 0, hi - x, x - lo)
+        moving = np.abs(v) > 0
+        if np.any(moving):
+            longest = float(np.min(2.0 * np.maximum(room[moving], 0.0) / np.abs(v[moving])))
+            duration = min(duration, longest)
+    if max_deceleration_mm_s2 is not None:
+        a_max = _finite_positive_vector("max_deceleration_mm_s2", max_deceleration_mm_s2)
+        duration = max(duration, float(np.max(np.abs(v) / a_max)))
     return StopRamp(x.copy(), v.copy(), duration, t0_s)
 
 

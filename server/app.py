@@ -208,10 +208,13 @@ def create_app(config_path: Path | str) -> FastAPI:
     app.mount("/assets", StaticFiles(directory=WEB_ASSETS), name="assets")
 
     # ---- health, state ----------------------------------------------------------------
-    @app.get("/healthz")
-    def healthz(svc: Svc) -> dict[str, Any]:
+    @app.get("/healthz", responses={503: {"description": "the loop is not running or its heartbeat is late"}})
+    def healthz(svc: Svc) -> JSONResponse:
         alive = svc.loop.process.is_alive()
-        return {"ok": alive, "loop_alive": alive}
+        stalled = svc.loop_stalled()
+        body = {"ok": stalled is None, "loop_alive": alive,
+                **({"fault": stalled} if stalled is not None else {})}
+        return JSONResponse(body, status_code=200 if stalled is None else 503)
 
     # async: it reads shared memory only (no loop round trip, no database), so it runs on the
     # event loop and skips the thread-pool hop the other endpoints pay.
@@ -219,8 +222,13 @@ def create_app(config_path: Path | str) -> FastAPI:
     async def get_state(svc: Svc) -> dict[str, Any]:
         row = svc.latest()
         status = svc.machine_status()
+        stalled = svc.loop_stalled()
+        if stalled is not None:
+            # The last row says what the loop last did, not what it does now: nobody is in control.
+            status = {**status, "fault": stalled}
         return {
-            "state": state_of(row),
+            "state": state_of(row) if stalled is None else "fault",
+            "braking": bool(status.get("braking")),
             "tick": int(row[COL["tick"]]),
             "t_s": float(row[COL["t_s"]]),
             "positions_mm": _vec(row, "measured_mm"),

@@ -185,6 +185,22 @@ class SafetyConfig(Strict):
     max_velocity_mm_s: PositivePerAxis = [150.0, 150.0, 150.0]
     max_acceleration_mm_s2: PositivePerAxis = [1500.0, 1500.0, 1500.0]
     stop_deceleration_mm_s2: PositivePerAxis = [500.0, 500.0, 500.0]
+    # A measured position beyond a soft limit by more than this trips soft_limit (the reference
+    # itself never leaves the limits; this is how far the axis may overshoot it).
+    soft_limit_margin_mm: NonNegativePerAxis = [0.5, 0.5, 0.5]
+    # A measured speed above max_velocity_mm_s by more than this trips overspeed.
+    overspeed_margin_mm_s: NonNegativePerAxis = [20.0, 20.0, 20.0]
+    # A move is refused when the worst plant believed possible needs more than this share of
+    # the command limit to follow it; the rest is headroom for feedback.
+    feedforward_share: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.9
+    # The worst plant is the adaptive box's upper corner capped at this × the nominal θ1, θ2.
+    nominal_margin: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 1.5
+    max_move_duration_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 3600.0
+    # IEC 60204-1 stop category of the e-stop: 0 removes torque at once; 1 stops the axes
+    # together at max_acceleration_mm_s2, then removes torque (trips are always category 0).
+    estop_category: Literal[0, 1] = 1
+    # Longest controlled stop before torque is removed anyway (e-stop category 1, disable) [s].
+    brake_timeout_s: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.5
 
     @model_validator(mode="after")
     def _limits(self) -> SafetyConfig:
@@ -285,6 +301,9 @@ class LoopConfig(Strict):
     controller: Literal["pid", "ac", "arc"] = "arc"
     settle_s: NonNegative = 0.6
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = 50
+    # The API reports fault loop_stalled (and refuses writes, /healthz 503) while the loop's
+    # heartbeat is older than this [s].
+    stall_timeout_s: Annotated[float, Field(ge=0.005, le=10, allow_inf_nan=False)] = 0.05
 
 
 class ConsoleConfig(Strict):
@@ -478,6 +497,10 @@ def safety_limits(cfg: ArcsyncConfig) -> SafetyLimits:
         np.asarray(s.soft_min_mm), np.asarray(s.soft_max_mm), np.asarray(s.following_error_at_rest_mm),
         np.asarray(s.following_error_at_speed_mm), np.asarray(s.full_speed_mm_s), s.sync_error_trip_mm,
         np.asarray(s.max_velocity_mm_s), np.asarray(s.max_acceleration_mm_s2), np.asarray(s.stop_deceleration_mm_s2),
+        soft_limit_margin_mm=np.asarray(s.soft_limit_margin_mm),
+        overspeed_margin_mm_s=np.asarray(s.overspeed_margin_mm_s),
+        feedforward_share=s.feedforward_share, nominal_margin=s.nominal_margin,
+        max_move_duration_s=s.max_move_duration_s, estop_category=s.estop_category, brake_timeout_s=s.brake_timeout_s,
     )
 
 

@@ -24,6 +24,7 @@ import os
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -351,6 +352,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     hal_counters = getattr(machine.hal, "counters", None)
     running = True
     snapshot.publish(_status_document(machine))
+    st[S_ALIVE] = time.time()
     commands.send(("ready", {"realtime": realtime, "pid": os.getpid()}))
     while running:
         start = clock()
@@ -370,9 +372,20 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 commands.send((req_id, {"ok": False, "status": exc.status, "error": str(exc)}))
             except ArcsyncError as exc:
                 commands.send((req_id, {"ok": False, "status": 422, "error": str(exc)}))
+            except Exception as exc:
+                # A command that breaks the machine is a fault of the loop, not of the request.
+                _loop_error(machine, f"command {op}", exc)
+                commands.send((req_id, {"ok": False, "status": 500, "error": f"{op}: loop_error: {exc!r}"}))
         if not running:
             break
-        trace = machine.cycle()
+        try:
+            trace = machine.cycle()
+        except Exception as exc:
+            # Whatever raised, the axes get a zero command and a disabled HAL, and the loop keeps
+            # running (publishing state, answering reset) rather than dying with the drives on.
+            _loop_error(machine, "period", exc)
+            trace = _fault_row(machine)
+            machine.tick += 1
         # The HAL's share is kept apart: with the sim HAL it is the simulated plant, work that a
         # real drive does on its own processor and no part of the controller's budget.
         hal_s = machine.hal_time_s
@@ -405,6 +418,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         st[S_BHIST + min(int(busy * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
         st[S_ALIVE] = time.time()
         if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
+            log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
             break  # the API process died: stop driving (the HAL is disabled below)
         next_deadline += dt
         now = clock()
@@ -419,10 +433,36 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         while clock() < next_deadline:
             pass
     machine.hal.disable()
+    log.info("loop: HAL disabled")
     machine.hal.close()
     ring.close()
     status.close()
     snapshot.close()
+
+
+def _loop_error(machine: Any, where: str, exc: BaseException) -> None:
+    """Trip ``loop_error`` with the traceback in the event log (see :meth:`Machine.fail_safe`)."""
+    detail = "".join(traceback.format_exception(exc))
+    log.error("loop: %s raised; tripping loop_error\n%s", where, detail)
+    machine.fail_safe("loop_error", f"the loop's {where} raised {type(exc).__name__}: {exc}", detail)
+
+
+def _fault_row(machine: Any) -> FloatArray:
+    """A trace row for a period that raised: the state (fault), the last measurement, zero command."""
+    from server.machine import COL, STATE_CODES, row_vector
+
+    row = np.full(N_COLUMNS, np.nan)
+    row[COL["tick"]] = machine.tick
+    row[COL["t_s"]] = machine.t_s
+    row[COL["state"]] = STATE_CODES[machine.state]
+    row[COL["move_id"]] = -1
+    measured = machine.measured_mm
+    row_vector(row, "measured_mm")[:] = measured
+    row_vector(row, "desired_mm")[:] = measured
+    row_vector(row, "command_v")[:] = 0.0
+    for name in ("velocity_mm_s", "tracking_error_mm", "sync_error_mm"):
+        row_vector(row, name)[:] = 0.0
+    return row
 
 
 def _status_document(machine: Any) -> bytes:

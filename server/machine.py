@@ -35,10 +35,11 @@ from arcsync_core.controllers import (
     Measurement,
     PidController,
     Reference,
-    axis_mean,
+    sync_error,
 )
 from arcsync_core.errors import ArcsyncError, ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
+from arcsync_core.feasibility import WorstPlant, feedforward_peak_v, shortest_duration_s, worst_plant
 from arcsync_core.identification import Excitation, ExcitationMove
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.trajectory import Move, StopRamp, jog_step, plan_move, plan_stop
@@ -94,7 +95,11 @@ class CommandRefused(ArcsyncError):
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Per-axis interlocks, shape (3,) each; see ``server.config.SafetyConfig``."""
+    """Per-axis interlocks, shape (3,) each; see ``server.config.SafetyConfig``.
+
+    Every comparison here is written so that NaN fails it (``not x <= limit``): a NaN peak or
+    position is a refusal, never a pass.
+    """
 
     soft_min_mm: FloatArray
     soft_max_mm: FloatArray
@@ -105,6 +110,13 @@ class SafetyLimits:
     max_velocity_mm_s: FloatArray
     max_acceleration_mm_s2: FloatArray
     stop_deceleration_mm_s2: FloatArray
+    soft_limit_margin_mm: FloatArray = field(default_factory=lambda: np.full(3, 0.5))
+    overspeed_margin_mm_s: FloatArray = field(default_factory=lambda: np.full(3, 20.0))
+    feedforward_share: float = 0.9
+    nominal_margin: float = 1.5
+    max_move_duration_s: float = 3600.0
+    estop_category: int = 1
+    brake_timeout_s: float = 0.5
 
     def following_limit_mm(self, desired_velocity_mm_s: FloatArray) -> FloatArray:
         """The following-error trip per axis, linear in speed from the at-rest to the full-speed value."""
@@ -112,10 +124,15 @@ class SafetyLimits:
         rest, speed = self.following_error_at_rest_mm, self.following_error_at_speed_mm
         return rest + (speed - rest) * share
 
-    def check_move(self, move: Move | ExcitationMove) -> None:
-        """Refuse a move whose path leaves the soft limits or whose peaks exceed the limits."""
+    def check_move(self, move: Move | ExcitationMove, sample_period_s: float = 0.0) -> None:
+        """Refuse a move whose path leaves the soft limits, whose peaks exceed the limits, or
+        whose duration is under ``MIN_MOVE_PERIODS`` periods or over ``max_move_duration_s``."""
         low, high = move.extent_mm()
         excitation = isinstance(move, ExcitationMove)
+        floor_s = MIN_MOVE_PERIODS * sample_period_s
+        if not excitation and not (floor_s <= move.duration_s <= self.max_move_duration_s):
+            raise CommandRefused(f"duration_s: {move.duration_s:.6g} s must be in [{floor_s:g}, "
+                                 f"{self.max_move_duration_s:g}] s ({MIN_MOVE_PERIODS} periods at least)", 422)
         for axis in range(3):
             lo, hi = float(self.soft_min_mm[axis]), float(self.soft_max_mm[axis])
             if excitation and not (lo <= low[axis] and high[axis] <= hi):
@@ -126,16 +143,61 @@ class SafetyLimits:
                 if not lo <= x <= hi:
                     raise CommandRefused(f"{name}[{axis}]: {x} mm is outside the soft limits [{lo}, {hi}] mm", 422)
         v_peak, a_peak, _ = move.peaks()
-        what = "the excitation" if excitation else f"duration_s: {move.duration_s} s"
+        what = "the excitation" if excitation else f"duration_s: {move.duration_s:.6g} s"
         for axis in range(3):
-            if v_peak[axis] > self.max_velocity_mm_s[axis] * (1 + 1e-9):
+            if not v_peak[axis] <= self.max_velocity_mm_s[axis] * (1 + 1e-9):
                 raise CommandRefused(
                     f"{what} makes axis {axis} reach {v_peak[axis]:.4g} mm/s, "
                     f"above its limit {self.max_velocity_mm_s[axis]:g} mm/s", 422)
-            if a_peak[axis] > self.max_acceleration_mm_s2[axis] * (1 + 1e-9):
+            if not a_peak[axis] <= self.max_acceleration_mm_s2[axis] * (1 + 1e-9):
                 raise CommandRefused(
                     f"{what} makes axis {axis} reach {a_peak[axis]:.4g} mm/s², "
                     f"above its limit {self.max_acceleration_mm_s2[axis]:g} mm/s²", 422)
+
+    def check_feasible(self, move: Move, plant: WorstPlant, command_limit_v: float) -> None:
+        """Refuse a move whose worst-plant feed-forward exceeds ``feedforward_share`` of the command
+        limit on any axis, naming the axis, the peak, the budget and the shortest duration that passes."""
+        budget_v = self.feedforward_share * command_limit_v
+        peak_v = feedforward_peak_v(move, plant)
+        for axis in range(3):
+            if not peak_v[axis] <= budget_v:
+                shortest = shortest_duration_s(move, plant, np.full(3, budget_v))
+                hint = (f"; the shortest duration_s that passes is {shortest * 1.001:.4g} s"
+                        if math.isfinite(shortest) else "; friction alone uses up the budget")
+                raise CommandRefused(
+                    f"duration_s: {move.duration_s:.6g} s needs a peak command of {peak_v[axis]:.3g} V on axis "
+                    f"{axis} for the worst plant of the box (θ1 {plant.theta1_v_s2_mm[axis]:.4g}, "
+                    f"θ2 {plant.theta2_v_s_mm[axis]:.4g}, |d| {plant.friction_v[axis]:.3g} V), above "
+                    f"{self.feedforward_share:g} × {command_limit_v:g} V = {budget_v:.3g} V{hint}", 422)
+
+    def stop_deceleration(self, move: Move | ExcitationMove | StopRamp | None) -> FloatArray:
+        """The deceleration [mm/s²] per axis of a controlled stop of ``move``: never gentler than
+        the move's own peak (nor than ``stop_deceleration_mm_s2``), never above the acceleration limit."""
+        decel = self.stop_deceleration_mm_s2.copy()
+        if isinstance(move, Move | ExcitationMove):
+            _, a_peak, _ = move.peaks()
+            decel = np.maximum(decel, np.nan_to_num(np.asarray(a_peak, dtype=np.float64), nan=0.0))
+        result: FloatArray = np.minimum(decel, self.max_acceleration_mm_s2)
+        return result
+
+    def plan_stop(self, position_mm: FloatArray, velocity_mm_s: FloatArray, deceleration_mm_s2: FloatArray,
+                  t0_s: float) -> StopRamp:
+        """A synchronised stop from (position, velocity) that ends inside the soft limits, using up
+        to the acceleration limit if the room ahead needs it."""
+        return plan_stop(position_mm, velocity_mm_s, deceleration_mm_s2, t0_s,
+                         max_deceleration_mm_s2=self.max_acceleration_mm_s2,
+                         lower_mm=self.soft_min_mm, upper_mm=self.soft_max_mm)
+
+    def inside_soft_limits(self, position_mm: FloatArray, margin_mm: FloatArray | float) -> int | None:
+        """The first axis whose ``position_mm`` is beyond a soft limit by more than ``margin_mm``
+        (or not finite), else None."""
+        inside = (position_mm >= self.soft_min_mm - margin_mm) & (position_mm <= self.soft_max_mm + margin_mm)
+        outside = np.nonzero(~inside)[0]
+        return int(outside[0]) if outside.size else None
+
+
+MIN_MOVE_PERIODS = 5
+"""Shortest move the machine accepts, in periods: a move must at least be sampled a few times."""
 
 
 @dataclass(frozen=True)
@@ -219,6 +281,22 @@ class Jog:
     velocity_mm_s: float = 0.0
 
 
+@dataclass
+class Braking:
+    """A controlled stop that ends with the torque removed: disable while moving, and e-stop of
+    category 1 (IEC 60204-1: a controlled stop, then power removed).
+
+    The machine is already in ``then`` (disabled or estop: motion is refused from the first
+    instant); the loop keeps closing the loop on ``ramp`` until it ends, or until
+    ``deadline_tick`` whatever happens, and then disables the HAL.
+    """
+
+    ramp: StopRamp
+    then: MachineState
+    deadline_tick: int
+    reason: str
+
+
 MAX_JOG_SPEED_MM_S = 50.0
 """Jog speed bound [mm/s]: jogging is for setting up, not for production moves."""
 MAX_JOG_HOLD_S = 2.0
@@ -264,6 +342,7 @@ class Machine:
         self._last_command = np.zeros((1, 3))
         self._stop_pending = False
         self.jog: Jog | None = None
+        self.braking: Braking | None = None
         self._needs_position = True
         self.hal_time_s = 0.0
         """Time spent inside the HAL's read and write in the last cycle [s]: with the sim HAL that is
@@ -280,6 +359,12 @@ class Machine:
     @property
     def controller(self) -> AnyController:
         return self.controllers[self.kind]
+
+    @property
+    def measured_mm(self) -> FloatArray:
+        """The last measured position per axis [mm], shape (3,) (a copy)."""
+        measured: FloatArray = self._measured[0].copy()
+        return measured
 
     @property
     def t_s(self) -> float:
@@ -328,6 +413,14 @@ class Machine:
         if self.state is not MachineState.DISABLED:
             raise CommandRefused(f"enable: the machine is {self.state.value}; enable needs disabled"
                                  + (" (reset first)" if self.state in (MachineState.FAULT, MachineState.ESTOP) else ""))
+        if self.braking is not None:
+            raise CommandRefused("enable: the axes are still braking to rest; enable once they stand")
+        axis = self.limits.inside_soft_limits(self._measured[0], self.limits.soft_limit_margin_mm)
+        if axis is not None:
+            raise CommandRefused(
+                f"enable: axis {axis} stands at {self._measured[0, axis]:.4g} mm, outside its soft limits "
+                f"[{self.limits.soft_min_mm[axis]:g}, {self.limits.soft_max_mm[axis]:g}] mm by more than "
+                f"{self.limits.soft_limit_margin_mm[axis]:g} mm; bring it inside by hand first")
         try:
             self.hal.enable()
         except HalFault as exc:
@@ -339,27 +432,84 @@ class Machine:
 
     def _rearm(self) -> None:
         # Bumpless: start holding exactly where the axes are, with fresh controller memory.
+        # The velocity estimator runs in every state (velocities are reported at rest too), so it
+        # already knows how the axes move.
         self._hold_mm = self._measured[0].copy()
-        self._est_state = self.estimator.init(self._measured)
         self._ctrl_state = self.controller.init(self._measured)
 
     def _op_disable(self) -> dict[str, Any]:
+        """Disable; while the axes move, a controlled stop first (the move's own deceleration at
+        least), then the torque goes: cutting it at speed lets the axes coast apart."""
         if self.state in (MachineState.ENABLED, MachineState.MOVING):
-            self._abort_all("disabled")
-            self.hal.disable()
-            self._set_state(MachineState.DISABLED, "disable")
-        return {"state": self.state.value}
+            self._brake(MachineState.DISABLED, "disable", self.limits.stop_deceleration(self._moving_plan()))
+        return {"state": self.state.value, "braking": self.braking is not None}
 
     def _op_estop(self) -> dict[str, Any]:
-        self._abort_all("e-stop")
+        """E-stop: latched at once.  Category 0 removes torque now; category 1 first stops all
+        axes together at the acceleration limit (bounded by ``brake_timeout_s``), then removes it."""
+        moving = self.braking is not None or self.state in (MachineState.ENABLED, MachineState.MOVING)
+        if self.limits.estop_category == 1 and moving:
+            # A disable already braking hardens to the maximum deceleration and latches as an e-stop.
+            self._brake(MachineState.ESTOP, "e-stop", self.limits.max_acceleration_mm_s2)
+        else:
+            self._stop_now(MachineState.ESTOP, "e-stop")
+        return {"state": self.state.value, "braking": self.braking is not None}
+
+    def _moving_plan(self) -> Move | ExcitationMove | StopRamp | None:
+        return self.current.move if self.current is not None else None
+
+    def _reference_now(self) -> tuple[FloatArray, FloatArray]:
+        """Where the reference is and how fast it moves now [mm], [mm/s], each (3,)."""
+        if self.braking is not None:
+            x, v, _ = self.braking.ramp.sample(self.t_s)
+            return x, v
+        if self.current is not None:
+            x, v, _ = self.current.move.sample(self.t_s)
+            return x, v
+        if self.jog is not None:
+            return self.jog.position_mm.copy(), np.full(3, self.jog.velocity_mm_s)
+        return self._hold_mm.copy(), np.zeros(3)
+
+    def _brake(self, then: MachineState, reason: str, deceleration_mm_s2: FloatArray) -> None:
+        """Stop under control and then remove torque; the state is ``then`` from now on."""
+        x, v = self._reference_now()
+        self._abort_all(reason)
+        if not np.any(v != 0.0):
+            self._stop_now(then, reason)
+            return
+        ramp = self.limits.plan_stop(x, v, deceleration_mm_s2, self.t_s)
+        deadline = self.tick + max(1, math.ceil(self.limits.brake_timeout_s / self.dt_s))
+        self.braking = Braking(ramp, then, deadline, reason)
+        self.events.append({"type": "braking", "tick": self.tick, "reason": reason,
+                            "duration_s": ramp.duration_s, "then": then.value})
+        self._set_state(then, reason)
+
+    def _stop_now(self, then: MachineState, reason: str) -> None:
+        """Category 0: zero command, HAL disabled at once."""
+        self._abort_all(reason)
+        self.braking = None
         self._last_command = np.zeros((1, 3))
+        with contextlib.suppress(HalFault):
+            self.hal.write(self.tick, np.zeros(3))
         self.hal.disable()
-        self._set_state(MachineState.ESTOP, "e-stop")
-        return {"state": self.state.value}
+        self._set_state(then, reason)
+
+    def _end_braking(self, why: str) -> None:
+        braking = self.braking
+        assert braking is not None
+        self.braking = None
+        self._last_command = np.zeros((1, 3))
+        with contextlib.suppress(HalFault):
+            self.hal.write(self.tick, np.zeros(3))
+        self.hal.disable()
+        self.events.append({"type": "braking", "tick": self.tick, "reason": braking.reason, "ended": why,
+                            "then": braking.then.value})
 
     def _op_reset(self) -> dict[str, Any]:
         if self.state not in (MachineState.FAULT, MachineState.ESTOP):
             raise CommandRefused(f"reset: the machine is {self.state.value}; reset clears fault or estop")
+        if self.braking is not None:
+            raise CommandRefused("reset: the axes are still braking to rest; reset once they stand")
         try:
             self.hal.reset()
         except HalFault as exc:
@@ -377,9 +527,8 @@ class Machine:
         if self.jog is not None:
             self.jog.until_tick = self.tick
         if self.current is not None and not isinstance(self.current.move, StopRamp):
-            _, v, _ = self.current.move.sample(self.t_s)
-            x, _, _ = self.current.move.sample(self.t_s)
-            ramp = plan_stop(x, v, self.limits.stop_deceleration_mm_s2, self.t_s)
+            x, v, _ = self.current.move.sample(self.t_s)
+            ramp = self.limits.plan_stop(x, v, self.limits.stop_deceleration(self.current.move), self.t_s)
             self.events.append({"type": "move", "id": self.current.request.id, "state": "stopping", "tick": self.tick})
             self.current.move = ramp
         return {"state": self.state.value}
@@ -393,10 +542,40 @@ class Machine:
             raise CommandRefused("moves: an identification is running; wait for it or stop it first")
         # Planned now from where the queue ends, to refuse a bad move before it is queued.
         move = request.plan(self.queue_end_mm(), 0.0)
-        self.limits.check_move(move)
+        self._check_move(move)
         self.queue.append(request)
         self.events.append({"type": "move", "id": request.id, "state": "queued", "tick": self.tick})
         return {"id": request.id, "state": "queued", "position_in_queue": len(self.queue)}
+
+    def _check_move(self, move: Move | ExcitationMove) -> None:
+        """The soft limits, the kinematic limits, the duration bounds and (for moves) whether the
+        worst plant of the box in force can follow it.  An excitation is designed to that rule
+        already (identify.py, on the box itself), and sampling its whole length here would cost
+        the loop a period."""
+        self.limits.check_move(move, self.dt_s)
+        if isinstance(move, Move):
+            self.limits.check_feasible(move, self.worst_plant(), self.controller.command_limit_v)
+
+    def worst_plant(self) -> WorstPlant:
+        """The worst plant believed possible (:func:`worst_plant`): the active adaptive
+        controller's box and nominal estimates, or under PID those of the config's adaptive one."""
+        ctrl = self.controller
+        if not isinstance(ctrl, AdaptiveController):
+            adaptive = [c for c in self.controllers.values() if isinstance(c, AdaptiveController)]
+            if not adaptive:
+                raise CommandRefused("moves: no adaptive controller is configured to give the plant's box", 409)
+            ctrl = adaptive[-1]
+        return worst_plant(ctrl.theta_max, ctrl.theta_min, ctrl.theta0, self.limits.nominal_margin)
+
+    def max_jog_speed_mm_s(self) -> float:
+        """The fastest jog [mm/s] the worst plant follows within the feed-forward budget (and
+        ``MAX_JOG_SPEED_MM_S``): θ2·v + θ1·a + |d| ≤ share × limit at the jog's acceleration."""
+        plant = self.worst_plant()
+        accel = float(np.min(self.limits.stop_deceleration_mm_s2))
+        budget = self.limits.feedforward_share * self.controller.command_limit_v
+        room = budget - plant.friction_v - plant.theta1_v_s2_mm * accel
+        speeds = np.where(room > 0, room / np.maximum(plant.theta2_v_s_mm, 1e-300), 0.0)
+        return float(min(MAX_JOG_SPEED_MM_S, float(np.min(speeds))))
 
     def _op_identify(self, position: MoveRequest | None, excitation: ExcitationRequest) -> dict[str, Any]:
         """Queue an identification: a move to the excitation's start (None: already there), then
@@ -408,7 +587,7 @@ class Machine:
         start = self._hold_mm.copy()
         if position is not None:
             first = position.plan(start, 0.0)
-            self.limits.check_move(first)
+            self._check_move(first)
             start = first.target_mm
         try:
             self.limits.check_move(excitation.plan(start, 0.0))
@@ -464,6 +643,11 @@ class Machine:
             raise CommandRefused(f"direction: {direction} must be -1, 0 or 1", 422)
         if not (math.isfinite(speed_mm_s) and 0.0 < speed_mm_s <= MAX_JOG_SPEED_MM_S):
             raise CommandRefused(f"speed_mm_s: {speed_mm_s} must be in (0, {MAX_JOG_SPEED_MM_S:g}] mm/s", 422)
+        if direction != 0:
+            fastest = self.max_jog_speed_mm_s()
+            if not speed_mm_s <= fastest:
+                raise CommandRefused(f"speed_mm_s: {speed_mm_s} mm/s is above {fastest:.4g} mm/s, the fastest jog "
+                                     "the worst plant of the box follows within the command budget", 422)
         if not (math.isfinite(hold_s) and 0.0 < hold_s <= MAX_JOG_HOLD_S):
             raise CommandRefused(f"hold_s: {hold_s} must be in (0, {MAX_JOG_HOLD_S:g}] s", 422)
         jog = self.jog
@@ -473,7 +657,7 @@ class Machine:
             return {"jogging": jog is not None}
         if jog is None:
             if (self.state is not MachineState.ENABLED or self.current is not None or self.queue
-                    or self.identifying is not None):
+                    or self.identifying is not None or self.braking is not None):
                 raise CommandRefused(f"jog: the machine is {self.state.value}"
                                      + (" with moves queued" if self.queue else "")
                                      + (" identifying" if self.identifying is not None else "")
@@ -579,15 +763,44 @@ class Machine:
                                 "reason": reason})
         self.queue.clear()
 
-    def _trip(self, code: str, message: str, axis: int | None) -> None:
+    def _trip(self, code: str, message: str, axis: int | None, detail: str | None = None) -> None:
+        """Category 0: zero the command, disable the HAL, latch ``fault``, abort everything.
+        ``detail`` (a traceback) goes into the event log with the trip."""
         self._last_command = np.zeros((1, 3))
+        self.braking = None
         with contextlib.suppress(HalFault):  # the HAL is already failing; disabling is what matters
             self.hal.write(self.tick, np.zeros(3))
         self.hal.disable()
         self.fault = {"code": code, "message": message, "axis": axis, "tick": self.tick}
-        self.events.append({"type": "trip", "tick": self.tick, **self.fault})
+        event: Event = {"type": "trip", "tick": self.tick, **self.fault}
+        if detail is not None:
+            event["detail"] = detail
+        self.events.append(event)
         self._abort_all(f"trip: {code}")
         self._set_state(MachineState.FAULT, f"trip: {code}")
+
+    def fail_safe(self, code: str, message: str, detail: str | None = None) -> None:
+        """What the loop calls when a period or a command raised something unexpected: the same
+        trip, but every step guarded, since the machine's own state may be what is broken.  Once
+        faulted it records nothing more (a persistent error would raise every period)."""
+        if self.state is MachineState.FAULT and self.fault is not None and self.fault.get("code") == code:
+            with contextlib.suppress(Exception):
+                self.hal.disable()
+            return
+        try:
+            self._trip(code, message, None, detail)
+        except Exception:  # the HAL must end disabled whatever else failed
+            self._last_command = np.zeros((1, 3))
+            self.braking = None
+            self.jog = None
+            self.current = None
+            self.settling = None
+            self.queue.clear()
+            with contextlib.suppress(Exception):
+                self.hal.disable()
+            self.fault = {"code": code, "message": message, "axis": None, "tick": self.tick}
+            self.events.append({"type": "trip", "tick": self.tick, **self.fault, "detail": detail})
+            self.state = MachineState.FAULT
 
     def _finish(self, active: ActiveMove, state: str, reason: str | None = None) -> None:
         metrics = None
@@ -602,7 +815,7 @@ class Machine:
         request = self.queue.popleft()
         try:
             move = request.plan(self._hold_mm.copy(), t_s)
-            self.limits.check_move(move)
+            self._check_move(move)
         except (ParameterError, CommandRefused) as exc:
             self.events.append({"type": "move", "id": request.id, "state": "failed", "tick": self.tick,
                                 "reason": str(exc)})
@@ -643,30 +856,45 @@ class Machine:
             measured = None
         if measured is not None:
             self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
-        armed = self.state in (MachineState.ENABLED, MachineState.MOVING)
+        armed = self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None
 
-        if armed and self.current is None and self.queue:
+        if armed and self.braking is None and self.current is None and self.queue:
             self._start_next(t)
         if armed:
-            if self.current is not None:
+            if self.braking is not None:
+                xd, vd, ad = self.braking.ramp.sample(t)
+            elif self.current is not None:
                 xd, vd, ad = self.current.move.sample(t)
             elif self.jog is not None:
                 xd, vd, ad = self._jog_reference()
             else:
                 xd, vd, ad = self._hold_mm, np.zeros(3), np.zeros(3)
-            t_step = time.perf_counter()
-            velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
+        else:
+            xd, vd, ad = self._measured[0], np.zeros(3), np.zeros(3)
+        # The estimator runs in every state: the velocity reported at rest is the measured one.
+        t_step = time.perf_counter()
+        velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
+        if not np.all(np.isfinite(velocity)):
+            if armed:
+                self._trip("nan", f"velocity estimate is not finite: {velocity.tolist()}", None)
+                armed = False
+            self._est_state = self.estimator.init(self._measured)
+            velocity = np.zeros((1, 3))
+        self._velocity = velocity
+        if armed:
             measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
             command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
             self.step_time_s = time.perf_counter() - t_step
             tracking = xd - self._measured
-            sync = axis_mean(self._measured) - self._measured
-            self._velocity = velocity
+            sync = sync_error(tracking)
             if not np.all(np.isfinite(command)):
                 self._trip("nan", f"controller command is not finite: {command.tolist()}", None)
+            elif isinstance(self._ctrl_state, AdaptiveState) and not np.all(np.isfinite(self._ctrl_state.estimates)):
+                self._trip("nan", "adaptive estimates are not finite: "
+                           f"{self._ctrl_state.estimates.reshape(-1).tolist()}", None)
             else:
-                self._check_interlocks(tracking[0], sync[0], vd)
-            if self.state in (MachineState.ENABLED, MachineState.MOVING):
+                self._check_interlocks(tracking[0], sync[0], vd, xd)
+            if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
                 self._last_command = command
                 try:
                     self._timed(self.hal.write, self.tick, command[0])
@@ -674,6 +902,12 @@ class Machine:
                     self._trip(exc.code, exc.message, exc.axis)
             self._record(command, tracking, sync, t)
             row[COL["desired_mm_0"]:COL["desired_mm_0"] + 3] = xd
+            braking = self.braking
+            if braking is not None:
+                if t + self.dt_s > braking.ramp.end_s - 1e-12:
+                    self._end_braking("at rest")
+                elif self.tick >= braking.deadline_tick:
+                    self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
             self._hold_mm = self._measured[0].copy()
@@ -681,7 +915,7 @@ class Machine:
             with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
                 self._timed(self.hal.write, self.tick, np.zeros(3))
             tracking = np.zeros((1, 3))
-            sync = axis_mean(self._measured) - self._measured
+            sync = np.zeros((1, 3))
             row[COL["desired_mm_0"]:COL["desired_mm_0"] + 3] = self._measured[0]
 
         row[COL["state"]] = STATE_CODES[self.state]
@@ -730,12 +964,20 @@ class Machine:
         raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
 
     def _check_interlocks(
-        self, tracking_mm: FloatArray, sync_mm: FloatArray, desired_velocity_mm_s: FloatArray
+        self, tracking_mm: FloatArray, sync_mm: FloatArray, desired_velocity_mm_s: FloatArray,
+        desired_mm: FloatArray,
     ) -> None:
+        limits = self.limits
+        measured = self._measured[0]
+        axis = limits.inside_soft_limits(desired_mm, 1e-6)
+        if axis is not None:
+            self._trip("soft_limit", f"axis {axis} desired position {desired_mm[axis]:.6g} mm left the soft limits "
+                       f"[{limits.soft_min_mm[axis]:g}, {limits.soft_max_mm[axis]:g}] mm", axis)
+            return
         abs_e = np.abs(tracking_mm)
         np.maximum(self.peak_following_error_mm, abs_e, out=self.peak_following_error_mm)
         limit = self.limits.following_limit_mm(desired_velocity_mm_s)
-        over = np.nonzero(abs_e > limit)[0]
+        over = np.nonzero(~(abs_e <= limit))[0]
         if over.size:
             axis = int(over[0])
             self._trip("following_error",
@@ -744,9 +986,24 @@ class Machine:
             return
         abs_es = np.abs(sync_mm)
         worst = int(np.argmax(abs_es))
-        if abs_es[worst] > self.limits.sync_error_trip_mm:
+        if not abs_es[worst] <= self.limits.sync_error_trip_mm:
             self._trip("sync_error", f"axis {worst} synchronisation error {abs_es[worst]:.4g} mm exceeds "
                        f"{self.limits.sync_error_trip_mm:g} mm", worst)
+            return
+        # After following error: it names a failing axis best (an encoder jump is a speed spike too).
+        axis = limits.inside_soft_limits(measured, limits.soft_limit_margin_mm)
+        if axis is not None:
+            self._trip("soft_limit", f"axis {axis} measured position {measured[axis]:.6g} mm is beyond its soft "
+                       f"limits [{limits.soft_min_mm[axis]:g}, {limits.soft_max_mm[axis]:g}] mm by more than "
+                       f"{limits.soft_limit_margin_mm[axis]:g} mm", axis)
+            return
+        speed = np.abs(self._velocity[0])
+        fast = np.nonzero(~(speed <= limits.max_velocity_mm_s + limits.overspeed_margin_mm_s))[0]
+        if fast.size:
+            axis = int(fast[0])
+            self._trip("overspeed", f"axis {axis} measured speed {speed[axis]:.4g} mm/s exceeds its limit "
+                       f"{limits.max_velocity_mm_s[axis]:g} mm/s by more than {limits.overspeed_margin_mm_s[axis]:g} "
+                       "mm/s", axis)
 
     def _record(self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float) -> None:
         """Accumulate move metrics and advance the move lifecycle after this period."""
@@ -783,6 +1040,7 @@ class Machine:
             "queue": [r.id for r in self.queue],
             "running": self.current.request.id if self.current else None,
             "jogging": self.jog is not None,
+            "braking": self.braking is not None,
             "identifying": self.identifying,
             # How much later than written a command acts (the HAL's lag): what an identification
             # fit must shift the commands by.

@@ -153,7 +153,11 @@ class Recorder:
             with self.lock:
                 self.fault = {"code": event["code"], "message": event["message"], "axis": event["axis"]}
             run_id = self._record_trip(event)
-            self.storage.add_event("trip", event["message"], detail=event, run_id=run_id)
+            self.storage.add_event("trip", event["message"], detail=_finite(event), run_id=run_id)
+        elif kind == "braking":
+            what = (f"braking ended ({event['ended']}), torque removed" if "ended" in event
+                    else f"braking to rest in {event['duration_s']:.3g} s, then torque removed")
+            self.storage.add_event("state", f"{what} ({event['reason']} → {event['then']})", detail=_finite(event))
 
     def _record_trip(self, event: dict[str, Any]) -> int:
         """Store the last 2 s of trace up to the trip as a run of kind ``trip``."""

@@ -25,6 +25,7 @@ from server.loop import (
     HAL_COL,
     HAL_SLOTS,
     PERIOD_COL,
+    S_ALIVE,
     S_CYCLES,
     S_HAL,
     S_LATE,
@@ -81,8 +82,24 @@ class Service:
         self.loop.stop()
         self.storage.close()
 
+    def loop_stalled(self) -> dict[str, Any] | None:
+        """A ``loop_stalled`` fault while the loop's heartbeat is older than ``loop.stall_timeout_s``
+        (the loop stopped, hung or died), else None.  Not latched here: the API cannot disable a
+        HAL that only the loop drives, so it reports what it sees and refuses writes meanwhile."""
+        age_s = time.time() - float(self.loop.status.values[S_ALIVE])
+        limit_s = self.cfg.loop.stall_timeout_s
+        if age_s <= limit_s and self.loop.process.is_alive():
+            return None
+        alive = "alive" if self.loop.process.is_alive() else "not running"
+        return {"code": "loop_stalled", "axis": None, "heartbeat_age_s": round(age_s, 4),
+                "message": f"the loop's heartbeat is {age_s * 1e3:.0f} ms old (limit {limit_s * 1e3:.0f} ms); "
+                           f"the loop process is {alive}"}
+
     def call(self, op: str, **args: Any) -> dict[str, Any]:
         """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
+        stalled = self.loop_stalled()
+        if stalled is not None:
+            raise ServiceError(503, f"{op}: {stalled['message']}")
         try:
             answer = self.loop.call(op, **args)
         except LoopError as exc:

@@ -118,8 +118,11 @@ def test_estop_during_a_jog_ends_it_and_latches() -> None:
     hold(machine, +1, 0.2)
     machine.handle("estop", {})
     assert machine.jog is None and machine.state is MachineState.ESTOP
-    row = machine.cycle()
-    assert np.all(row[COL["command_v_0"]:COL["command_v_0"] + 3] == 0.0)
+    # Category 1 (the reference config's): a controlled stop, bounded in time, then no torque.
+    assert machine.braking is not None
+    rows = run(machine, machine.limits.brake_timeout_s + 0.01)
+    assert machine.braking is None
+    assert np.all(rows[-1][COL["command_v_0"]:COL["command_v_0"] + 3] == 0.0)
     with pytest.raises(CommandRefused):
         machine.handle("jog", {"direction": 1, "speed_mm_s": 5.0, "hold_s": 0.3})
 

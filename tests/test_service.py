@@ -91,12 +91,12 @@ def test_a_move_reaches_its_target_and_matches_simulate(server: Server) -> None:
 
 def test_queued_move_starts_within_two_cycles_of_the_previous_end(server: Server) -> None:
     enabled(server)
-    first = server.post("/api/moves", {**MOVE, "targets_mm": [10.0, 10.0, 10.0], "duration_s": 0.5}).json()["id"]
-    second = server.post("/api/moves", {**MOVE, "targets_mm": [0.0, 0.0, 0.0], "duration_s": 0.5}).json()["id"]
+    first = server.post("/api/moves", {**MOVE, "targets_mm": [10.0, 10.0, 10.0], "duration_s": 0.6}).json()["id"]
+    second = server.post("/api/moves", {**MOVE, "targets_mm": [0.0, 0.0, 0.0], "duration_s": 0.6}).json()["id"]
     wait_move(server, second)
     a = server.get(f"/api/moves/{first}").json()
     b = server.get(f"/api/moves/{second}").json()
-    assert 0 <= b["started_tick"] - (a["started_tick"] + 500) <= 2
+    assert 0 <= b["started_tick"] - (a["started_tick"] + 600) <= 2
 
 
 def test_writes_need_the_token_and_change_nothing_without_it(server: Server) -> None:
@@ -175,7 +175,9 @@ def test_gain_update_is_validated_whole_then_applied_at_one_tick(server: Server)
     assert r.status_code == 200
 
 
-def test_estop_during_a_move_zeroes_the_command_and_latches(server: Server) -> None:
+def test_estop_during_a_move_brakes_then_zeroes_the_command_and_latches(server: Server) -> None:
+    """Category 1 (the reference config's): latched at once, a controlled stop within the time
+    bound, then zero command for good."""
     enabled(server)
     move_id = server.post("/api/moves", {**MOVE, "duration_s": 2.0}).json()["id"]
     server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
@@ -183,15 +185,20 @@ def test_estop_during_a_move_zeroes_the_command_and_latches(server: Server) -> N
     r = server.post("/api/estop")
     assert r.status_code == 200
     estop_tick = r.json()["tick"]
+    assert r.json()["braking"] is True
     s = server.state()
     assert s["state"] == "estop"
-    # From the e-stop's cycle on, every command in the telemetry is zero.
-    tele = server.get("/api/telemetry", params={"seconds": 0.5, "every": 1}).json()["data"]
+    bound = round(0.5 / 1e-3)  # safety.brake_timeout_s of the reference, in periods
+    server.wait_for(lambda: server.state()["tick"] > estop_tick + bound + 50, timeout_s=5, what="time bound passed")
+    assert not server.state()["braking"]
+    tele = server.get("/api/telemetry", params={"seconds": 1.0, "every": 1}).json()["data"]
     ticks = np.array(tele["tick"])
-    after = ticks >= estop_tick
+    after = ticks >= estop_tick + bound + 1
     assert after.any()
     for axis in range(3):
         assert np.all(np.array(tele[f"command_v_{axis}"])[after] == 0.0)
+        # At rest when the torque went: the reference stopped (the velocity is the measured one).
+        assert abs(tele[f"velocity_mm_s_{axis}"][-1]) < 2.0
     assert wait_move(server, move_id, ("aborted",))["state"] == "aborted"
     assert server.post("/api/enable").status_code == 409
     assert server.post("/api/moves", MOVE).status_code == 409
@@ -249,7 +256,7 @@ def test_kill_9_during_a_move_restarts_disabled_with_history(tmp_path: Path) -> 
     srv = Server(config)
     try:
         enabled(srv)
-        first = srv.post("/api/moves", {**MOVE, "duration_s": 0.5}).json()["id"]
+        first = srv.post("/api/moves", {**MOVE, "duration_s": 0.8}).json()["id"]
         wait_move(srv, first)
         long = srv.post("/api/moves", {**MOVE, "targets_mm": [0.0, 0.0, 0.0], "duration_s": 4.0}).json()["id"]
         srv.wait_for(lambda: srv.state()["state"] == "moving", what="moving")

@@ -70,7 +70,7 @@ class LivePlots:
                                  scales={"x": {"time": False}})
 
         self.tracking = chart("tracking error e = x_d − x", "e [µm]")
-        self.sync = chart("synchronisation error e_s = x̄ − x", "e_s [µm]")
+        self.sync = chart("synchronisation error e_s = e − ē", "e_s [µm]")
         self.command = chart("command", "u [V]")
         estimate_series: list[dict[str, Any]] = [{"label": "t [s]"}]
         for axis in range(3):
