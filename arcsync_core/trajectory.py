@@ -155,13 +155,28 @@ def _time_optimal(distance: float, v_max: float, a_max: float, j_max: float) -> 
                 hi = mid
         ta, tj = accel_time(hi)
         total = 2.0 * ta
+    if not total > 0.0:
+        return 0.0, 0.5, 0.0
     return total, min(ta / total, 0.5), (tj / ta if ta > 0 else 0.0)
 
 
+LIMIT_RANGE = (1e-6, 1e12)
+"""Range a velocity [mm/s], acceleration [mm/s²] or jerk [mm/s³] limit may take: outside it the
+time-optimal arithmetic over- or underflows, and no machine has such limits."""
+MAX_POSITION_MM = 1e6
+"""Largest |position| [mm] the planner takes (a kilometre): far beyond any axis, far inside float range."""
+MIN_DISTANCE_MM = 1e-9
+"""An axis moving less than this [mm] is taken as not moving when a duration is found from limits."""
+
+
 def _finite_positive_vector(name: str, value: object) -> FloatArray:
-    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (3,)).copy()
-    if not np.all(np.isfinite(arr)) or not np.all(arr > 0):
-        raise ParameterError(f"{name}: {arr.tolist()} must be finite and > 0 on every axis")
+    try:
+        arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (3,)).copy()
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name}: {value!r} must be one number or one per axis") from None
+    lo, hi = LIMIT_RANGE
+    if not (np.all(arr >= lo) and np.all(arr <= hi)):
+        raise ParameterError(f"{name}: {arr.tolist()} must be in [{lo:g}, {hi:g}] on every axis")
     return arr
 
 
@@ -212,7 +227,9 @@ class Move:
         """Per-axis peak |velocity| [mm/s], |acceleration| [mm/s²] and |jerk| [mm/s³]."""
         sv, sa, sj = self.shape.peaks()
         d = np.abs(self.target_mm - self.start_mm)
-        return d * sv / self.duration_s, d * sa / self.duration_s**2, d * sj / self.duration_s**3
+        # An axis that does not move has no jerk, even where the shape's is infinite.
+        jerk = np.where(d > 0, d * sj if np.isfinite(sj) else np.inf, 0.0) / self.duration_s**3
+        return d * sv / self.duration_s, d * sa / self.duration_s**2, jerk
 
 
 def plan_move(
@@ -240,8 +257,8 @@ def plan_move(
     for name, arr in (("start_mm", start), ("targets_mm", target)):
         if arr.shape != (3,):
             raise ParameterError(f"{name}: expected 3 values (one per axis), got {arr.size}")
-        if not np.all(np.isfinite(arr)):
-            raise ParameterError(f"{name}: {arr.tolist()} must be finite")
+        if not np.all(np.abs(arr) <= MAX_POSITION_MM):
+            raise ParameterError(f"{name}: {arr.tolist()} must be finite and within ±{MAX_POSITION_MM:g} mm")
     if profile not in PROFILES:
         raise ParameterError(f"profile: {profile!r} must be one of {', '.join(PROFILES)}")
     if not np.isfinite(t0_s):
@@ -281,12 +298,12 @@ def plan_move(
     else:
         # The axis that needs longest sets the shape; the others are stretched to fit it.
         plans = [_time_optimal(float(distance[i]), float(v_max[i]), float(a_max[i]), float(j_max[i]))
-                 if distance[i] > 0 else (0.0, accel_fraction, 0.0) for i in range(3)]
+                 if distance[i] > MIN_DISTANCE_MM else (0.0, accel_fraction, 0.0) for i in range(3)]
         lead = int(np.argmax([p[0] for p in plans]))
         _, fa, fj = plans[lead]
         shape = _symmetric_shape(profile, fa, fj if profile == "scurve" else 0.0)
     sv, sa, sj = shape.peaks()
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         need = [distance * sv / v_max, np.sqrt(distance * sa / a_max)]
         if profile == "scurve" or (profile == "cycloidal" and np.all(np.isfinite(j_max))):
             need.append(np.cbrt(distance * sj / j_max))

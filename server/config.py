@@ -217,7 +217,7 @@ class SafetyConfig(Strict):
 
 
 class FaultConfig(Strict):
-    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error"]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
     at_s: NonNegative | None = None
     jump_mm: Finite = 1.0

@@ -159,16 +159,18 @@ class SafetyLimits:
         limit on any axis, naming the axis, the peak, the budget and the shortest duration that passes."""
         budget_v = self.feedforward_share * command_limit_v
         peak_v = feedforward_peak_v(move, plant)
-        for axis in range(3):
-            if not peak_v[axis] <= budget_v:
-                shortest = shortest_duration_s(move, plant, np.full(3, budget_v))
-                hint = (f"; the shortest duration_s that passes is {shortest * 1.001:.4g} s"
-                        if math.isfinite(shortest) else "; friction alone uses up the budget")
-                raise CommandRefused(
-                    f"duration_s: {move.duration_s:.6g} s needs a peak command of {peak_v[axis]:.3g} V on axis "
-                    f"{axis} for the worst plant of the box (θ1 {plant.theta1_v_s2_mm[axis]:.4g}, "
-                    f"θ2 {plant.theta2_v_s_mm[axis]:.4g}, |d| {plant.friction_v[axis]:.3g} V), above "
-                    f"{self.feedforward_share:g} × {command_limit_v:g} V = {budget_v:.3g} V{hint}", 422)
+        over = np.nonzero(~(peak_v <= budget_v))[0]
+        if over.size:
+            # Name the axis that needs most (NaN first: it is the least explicable).
+            axis = int(over[np.argmax(np.nan_to_num(peak_v[over], nan=np.inf))])
+            shortest = shortest_duration_s(move, plant, np.full(3, budget_v))
+            hint = (f"; the shortest duration_s that passes is {shortest * 1.001:.4g} s"
+                    if math.isfinite(shortest) else "; friction alone uses up the budget")
+            raise CommandRefused(
+                f"duration_s: {move.duration_s:.6g} s needs a peak command of {peak_v[axis]:.3g} V on axis "
+                f"{axis} for the worst plant of the box (θ1 {plant.theta1_v_s2_mm[axis]:.4g}, "
+                f"θ2 {plant.theta2_v_s_mm[axis]:.4g}, |d| {plant.friction_v[axis]:.3g} V), above "
+                f"{self.feedforward_share:g} × {command_limit_v:g} V = {budget_v:.3g} V{hint}", 422)
 
     def stop_deceleration(self, move: Move | ExcitationMove | StopRamp | None) -> FloatArray:
         """The deceleration [mm/s²] per axis of a controlled stop of ``move``: never gentler than
@@ -433,8 +435,9 @@ class Machine:
     def _rearm(self) -> None:
         # Bumpless: start holding exactly where the axes are, with fresh controller memory.
         # The velocity estimator runs in every state (velocities are reported at rest too), so it
-        # already knows how the axes move.
-        self._hold_mm = self._measured[0].copy()
+        # already knows how the axes move.  An axis that stands just past a soft limit (within
+        # the margin: enable refuses more) is held at the limit, so the reference never leaves it.
+        self._hold_mm = np.clip(self._measured[0], self.limits.soft_min_mm, self.limits.soft_max_mm)
         self._ctrl_state = self.controller.init(self._measured)
 
     def _op_disable(self) -> dict[str, Any]:
@@ -856,6 +859,11 @@ class Machine:
             measured = None
         if measured is not None:
             self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
+            if self._needs_position:
+                # The first reading: the estimator starts where the axes are, not at 0 mm (which
+                # would look like a jump of the whole distance in one period).
+                self._est_state = self.estimator.init(self._measured)
+                self._needs_position = False
         armed = self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None
 
         if armed and self.braking is None and self.current is None and self.queue:

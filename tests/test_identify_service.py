@@ -155,7 +155,7 @@ def test_an_estop_during_identification_aborts_it_and_applies_nothing(server: Se
 def test_a_stop_during_positioning_aborts_too(server: Server) -> None:
     enabled(server)
     # Stand somewhere else so that the identification starts with a move to its start.
-    move = server.post("/api/moves", {"targets_mm": [60.0, 60.0, 60.0], "duration_s": 1.0}).json()
+    move = server.post("/api/moves", {"targets_mm": [60.0, 60.0, 60.0], "duration_s": 1.5}).json()
     server.wait_for(lambda: server.get(f"/api/moves/{move['id']}").json()["state"] == "done", 10, "move done")
     started = server.post("/api/identify", {}, params={"wait": "false"}).json()
     assert started["position_move"] is not None

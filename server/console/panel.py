@@ -13,6 +13,7 @@ import contextlib
 import html
 import logging
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,8 @@ The (axis × parameter) matrices (adaptation rates, boxes, ε) stay with PATCH /
 numbers each are more than an operator should retype on a running machine."""
 JOG_RENEW_HZ = 10.0
 """A held jog button renews the jog this often; the dead-man interval must be longer than 1/this."""
+JOG_RELEASE_GUARD_S = 0.15
+"""Hold ticks handled this soon after a release [s] are ones sent before it, and are ignored."""
 
 
 def _family(controller: str) -> str:
@@ -69,6 +72,7 @@ class Panel:
     """Builds the controls once; :meth:`refresh` brings the displays up to date (publisher thread)."""
 
     def __init__(self, gui: Any, svc: Service, cfg: ConsoleConfig) -> None:
+        self._jog_released_at = -math.inf
         self.gui = gui
         self.svc = svc
         self.cfg = cfg
@@ -111,7 +115,12 @@ class Panel:
             self.jog_plus = gui.add_button("Jog +")
             self.jog_minus.on_hold(lambda event: self._jog(event, -1), callback_hz=JOG_RENEW_HZ)
             self.jog_plus.on_hold(lambda event: self._jog(event, +1), callback_hz=JOG_RENEW_HZ)
-            gui.add_markdown(f"Hold to move; the axes stop {cfg.jog_deadman_s:g} s after the last hold tick.")
+            # viser's button sends a click when the pointer is released over it: that is the
+            # release, sent at once; the dead-man timeout stays for a pointer that never comes up.
+            self.jog_minus.on_click(lambda event: self._jog_release(event))
+            self.jog_plus.on_click(lambda event: self._jog_release(event))
+            gui.add_markdown(f"Hold to move; release stops the axes (and they stop by themselves "
+                             f"{cfg.jog_deadman_s:g} s after the last hold tick if the release is lost).")
 
         with gui.add_folder("Gains"):
             self.controller = gui.add_dropdown("controller", ("pid", "ac", "arc"),
@@ -188,12 +197,24 @@ class Panel:
         self.message.content = f"**Go**: move {result['id']} queued"
 
     def _jog(self, event: Any, direction: int) -> None:
+        # Hold ticks run on viser's thread pool: one sent just before the release may be handled
+        # just after it, and must not start the jog again.
+        if time.monotonic() - self._jog_released_at < JOG_RELEASE_GUARD_S:
+            return
         try:
             body = JogCommand(direction=direction, speed_mm_s=float(self.jog_speed.value),
                               hold_s=float(self.cfg.jog_deadman_s))
             self.svc.jog(body, actor="console")
         except (ServiceError, ValidationError) as exc:
             self.message.content = f"**Jog refused**: {_refusal(exc)}"
+
+    def _jog_release(self, event: Any) -> None:
+        self._jog_released_at = time.monotonic()
+        try:
+            self.svc.jog(JogCommand(direction=0, speed_mm_s=float(self.cfg.jog_velocity_mm_s),
+                                    hold_s=float(self.cfg.jog_deadman_s)), actor="console")
+        except (ServiceError, ValidationError) as exc:
+            self.message.content = f"**Jog release refused**: {_refusal(exc)}"
 
     def _identify(self) -> None:
         body = IdentifyRequest(n_strokes=int(self.identify_strokes.value))

@@ -44,7 +44,9 @@ from arcsync_core.plant import (
 )
 from server.hal.base import HalFault, HalInfo, HalState
 
-FaultKind = Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"]
+# software_error: the next read raises a plain RuntimeError, once: a stand-in for a bug anywhere
+# in the period, so that the loop's last line of defence (trip loop_error) can be tested.
+FaultKind = Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error"]
 FAULT_KINDS: tuple[FaultKind, ...] = get_args(FaultKind)
 
 # Kinds that concern one axis and make no sense without it.
@@ -209,6 +211,10 @@ class SimHal:
         # Draw the noise even when the read fails so that the reading at a given tick does not
         # depend on whether earlier reads failed.
         measured: FloatArray = encoder_read(self._plant, self._state.position_mm, self._noise_rng)[0]
+        for fault in self._active:
+            if fault.kind == "software_error":
+                self._active.remove(fault)
+                raise RuntimeError(f"sim HAL: injected software error at tick {tick}")
         for fault in self._active:
             if fault.kind == "feedback_loss":
                 where = "all axes" if fault.axis is None else f"axis {fault.axis}"
