@@ -32,6 +32,7 @@ from arcsync_core.errors import ArcsyncError
 from server.auth import token_matches
 from server.config import load_config
 from server.console.console import Console
+from server.console.door import ViserUpstream
 from server.console.proxy import add_proxy_routes
 from server.console.session import add_session_routes, console_write_allowed
 from server.errors import ServiceError
@@ -194,12 +195,12 @@ def create_app(config_path: Path | str) -> FastAPI:
         svc: Service = conn.app.state.svc
         return svc.token
 
-    def viser_port_of(conn: HTTPConnection) -> int | None:
+    def viser_upstream_of(conn: HTTPConnection) -> ViserUpstream | None:
         console: Console | None = conn.app.state.console
-        return None if console is None else console.port
+        return None if console is None else console.upstream
 
     add_session_routes(app, token_of)
-    add_proxy_routes(app, token_of, viser_port_of)
+    add_proxy_routes(app, token_of, viser_upstream_of)
 
     @app.get("/", include_in_schema=False)
     def landing() -> FileResponse:

@@ -18,9 +18,9 @@ import time
 from typing import Any
 
 import numpy as np
-import viser
 
 from server.config import ConsoleConfig, safety_limits
+from server.console.door import start_viser
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
 from server.console.scene import Scene
@@ -41,16 +41,17 @@ ARMED = ("enabled", "moving")
 
 
 class Console:
-    """Owns the viser server (127.0.0.1 only) and the publisher; started and stopped by the lifespan."""
+    """Owns the viser server (127.0.0.1, behind the door) and the publisher; started and stopped by the lifespan."""
 
     def __init__(self, svc: Service, cfg: ConsoleConfig) -> None:
         self.svc = svc
         self.cfg = cfg
         self.limits = safety_limits(svc.cfg)
-        # Loopback only, whatever the API binds: viser checks neither Origin nor Host, so the
-        # relay at /viser (behind the session cookie) must be the only way in.
-        self.server = viser.ViserServer(host="127.0.0.1", port=cfg.viser_port, label="arcsync", verbose=False)
-        self.port: int = self.server.get_port()
+        # Loopback only, whatever the API binds, and behind the door: viser checks neither Origin
+        # nor Host, so its listener refuses every handshake without the secret the relay at /viser
+        # (behind the session cookie) sends (server.console.door).
+        self.server, self.upstream = start_viser("127.0.0.1", cfg.viser_port, label="arcsync", verbose=False)
+        self.port: int = self.upstream.port
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
         self.scene = Scene(self.server, self.limits.soft_min_mm, self.limits.soft_max_mm, cfg.stage_spacing_mm)
         self.plot_panel = self.server.gui.add_panel()

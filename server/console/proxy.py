@@ -2,10 +2,12 @@
 
 ``GET /viser/`` returns viser's client page and the WebSocket at ``/viser`` is relayed both ways
 to viser's own server.  viser checks neither Origin nor Host, so anyone who reaches its port
-drives its GUI: here nobody reaches it except through these two routes, and both need the
-session cookie.  The viser client opens its WebSocket at its page's URL without the trailing
-slash, and refuses a server that does not select its ``viser-v<version>`` subprotocol, so the
-relay offers the browser's subprotocol upstream and accepts the browser with the same one.
+drives its GUI: its listener refuses every request without the secret of this start
+(:mod:`server.console.door`), which only this relay sends, so the two routes here, both behind
+the session cookie, are the only way in.  The viser client opens its WebSocket at its
+page's URL without the trailing slash, and refuses a server that does not select its
+``viser-v<version>`` subprotocol, so the relay offers the browser's subprotocol upstream and
+accepts the browser with the same one.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import ConnectionClosed, WebSocketException
 
+from server.console.door import ViserUpstream
 from server.console.session import cookie_matches
 
 UNAUTHORISED_CLOSE = 4401
@@ -32,8 +35,12 @@ MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 """Largest relayed message: viser's own limit."""
 
 
-def add_proxy_routes(app: FastAPI, token_of: Any, viser_port_of: Any) -> None:
-    """``/viser/`` (the page) and ``/viser`` (its WebSocket); ``viser_port_of(conn)`` is viser's port."""
+def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
+    """``/viser/`` (the page) and ``/viser`` (its WebSocket).
+
+    ``token_of(conn)`` is the write token; ``upstream_of(conn)`` is the running console's
+    :class:`ViserUpstream` (viser's port and the door's secret), or ``None`` when it is off.
+    """
 
     @app.get("/viser", include_in_schema=False)
     def viser_bare() -> RedirectResponse:
@@ -44,14 +51,16 @@ def add_proxy_routes(app: FastAPI, token_of: Any, viser_port_of: Any) -> None:
         if not cookie_matches(token_of(request), request):
             # The landing page asks for the token and then shows the console.
             return RedirectResponse("/?login=1", status_code=303)
-        port = viser_port_of(request)
-        if port is None:
+        viser: ViserUpstream | None = upstream_of(request)
+        if viser is None:
             return Response("console: not running (server.console.enabled is false)", 503)
         try:
             async with httpx.AsyncClient(timeout=10.0) as client:
                 # Identity encoding: the page goes over loopback, and relaying it undecoded
-                # would need httpx's raw stream for no gain.
-                upstream = await client.get(f"http://127.0.0.1:{port}/", headers={"accept-encoding": "identity"})
+                # would need httpx's raw stream for no gain.  The page is one file (the bundle
+                # inlines its scripts and styles), so nothing else is fetched from viser's port.
+                upstream = await client.get(f"http://127.0.0.1:{viser.port}/",
+                                            headers={"accept-encoding": "identity", **viser.headers()})
         except httpx.HTTPError as exc:
             return Response(f"console: viser did not answer: {exc!r}", 502)
         content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
@@ -63,15 +72,16 @@ def add_proxy_routes(app: FastAPI, token_of: Any, viser_port_of: Any) -> None:
         if not cookie_matches(token_of(ws), ws):
             await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
             return
-        port = viser_port_of(ws)
+        viser: ViserUpstream | None = upstream_of(ws)
         offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
         viser_protocols = [p for p in offered if p.startswith("viser-v")]
-        if port is None or not viser_protocols:
+        if viser is None or not viser_protocols:
             await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
             return
         try:
-            upstream = await ws_connect(f"ws://127.0.0.1:{port}", subprotocols=viser_protocols,  # type: ignore[arg-type]
-                                        max_size=MAX_MESSAGE_BYTES, compression=None, open_timeout=10.0)
+            upstream = await ws_connect(f"ws://127.0.0.1:{viser.port}", subprotocols=viser_protocols,  # type: ignore[arg-type]
+                                        additional_headers=viser.headers(), max_size=MAX_MESSAGE_BYTES,
+                                        compression=None, open_timeout=10.0)
         except (OSError, WebSocketException, TimeoutError):
             await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
             return
