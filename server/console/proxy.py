@@ -4,8 +4,9 @@
 to viser's own server.  viser checks neither Origin nor Host, so anyone who reaches its port
 drives its GUI: its listener refuses every request without the secret of this start
 (:mod:`server.console.door`), which only this relay sends, so the two routes here, both behind
-the session cookie, are the only way in.  The viser client opens its WebSocket at its
-page's URL without the trailing slash, and refuses a server that does not select its
+the session cookie, are the only way in.  The WebSocket also refuses a browser whose ``Origin``
+is not this server's own (see :func:`origin_is_own`).  The viser client opens its WebSocket at
+its page's URL without the trailing slash, and refuses a server that does not select its
 ``viser-v<version>`` subprotocol, so the relay offers the browser's subprotocol upstream and
 accepts the browser with the same one.
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 from fastapi import FastAPI, Request, WebSocket
@@ -29,10 +31,51 @@ from server.console.session import cookie_matches
 UNAUTHORISED_CLOSE = 4401
 """WebSocket close code for a browser without the session cookie (4000-4999 are the application's).
 Closed before the handshake is accepted, uvicorn answers it as HTTP 403 and no socket opens."""
+FOREIGN_ORIGIN_CLOSE = 4403
+"""WebSocket close code for a browser whose page is not this server's (closed before accept: HTTP 403)."""
 UPSTREAM_UNAVAILABLE_CLOSE = 1013
 """WebSocket close code when viser does not answer ("try again later")."""
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 """Largest relayed message: viser's own limit."""
+
+
+DEFAULT_PORTS = {"http": 80, "https": 443}
+"""The port an origin or Host without one means, by scheme."""
+
+
+def _origin_key(scheme: str, netloc: str) -> tuple[str, str, int] | None:
+    """``(scheme, host, port)`` of ``scheme://netloc`` with the default port filled in; ``None`` if malformed."""
+    if scheme not in DEFAULT_PORTS or not netloc or any(c in netloc for c in "/?#@"):
+        return None
+    parts = urlsplit(f"{scheme}://{netloc}")
+    try:
+        port = parts.port
+    except ValueError:
+        return None
+    if not parts.hostname:
+        return None
+    return scheme, parts.hostname.lower(), DEFAULT_PORTS[scheme] if port is None else port
+
+
+def origin_is_own(ws: WebSocket) -> bool:
+    """Whether the WebSocket's ``Origin`` is this server's own origin: the scheme of the request
+    (``ws`` → ``http``, ``wss`` → ``https``) with the host and port of its ``Host`` header.
+
+    Browsers always send ``Origin`` on a WebSocket, so one without it (or with ``null``, from a
+    sandboxed frame or a file) is refused too; a non-browser client sends the right one itself.
+    The cookie is ``SameSite=Strict`` already, but this holds even where a browser would send it
+    from a sibling site on the same host (another port of 127.0.0.1 is the same *site*).
+    """
+    origin = ws.headers.get("origin")
+    host = ws.headers.get("host")
+    if origin is None or host is None:
+        return False
+    scheme, sep, netloc = origin.partition("://")
+    if not sep:
+        return False
+    own_scheme = "https" if ws.url.scheme == "wss" else "http"
+    given = _origin_key(scheme.lower(), netloc)
+    return given is not None and given == _origin_key(own_scheme, host)
 
 
 def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
@@ -69,6 +112,9 @@ def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
 
     @app.websocket("/viser")
     async def viser_socket(ws: WebSocket) -> None:
+        if not origin_is_own(ws):
+            await ws.close(code=FOREIGN_ORIGIN_CLOSE, reason="console: open it from this server's own page")
+            return
         if not cookie_matches(token_of(ws), ws):
             await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
             return
