@@ -16,6 +16,7 @@ import os
 import threading
 import time
 from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -248,6 +249,62 @@ def test_the_relay_with_the_right_origin_and_cookie_drives_the_console(machine: 
         assert ws.subprotocol == SUBPROTOCOL
         _press(ws, "Enable")
         machine.wait_for(lambda: machine.state()["state"] == "enabled", 10.0, "the relayed Enable to act")
+
+
+@contextlib.contextmanager
+def _foreign_page(html: str) -> Iterator[str]:
+    """A real HTTP server on another loopback port serving ``html`` at ``/``; its origin.
+
+    Real, not a Playwright route: Chromium's local-network checks treat a routed response as
+    coming from nowhere and block its frames for that reason alone, whatever the console says."""
+    body = html.encode()
+
+    class Page(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            self.send_response(200)
+            self.send_header("content-type", "text/html; charset=utf-8")
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: Any) -> None:  # keep the test output quiet
+            pass
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{httpd.server_address[1]}"
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+
+
+def test_a_page_on_another_port_cannot_frame_the_console(machine: Server, browser: Any) -> None:
+    # The operator's browser holds the cookie; a page served from another port of the same host
+    # (the same *site*, so SameSite=Strict still sends the cookie) frames /viser/ under its own
+    # buttons.  The console page forbids foreign frames: nothing renders there to be clicked.
+    html = f'<html><body><iframe id="c" src="{machine.url}/viser/" width="1000" height="700"></iframe></body></html>'
+    context = browser.new_context()
+    try:
+        context.add_cookies([{"name": COOKIE, "value": TOKEN, "url": machine.url, "httpOnly": True,
+                              "sameSite": "Strict"}])
+        with _foreign_page(html) as other:
+            page = context.new_page()
+            page.goto(f"{other}/")
+            enable = page.frame_locator("#c").get_by_role("button", name="Enable")
+            with contextlib.suppress(PlaywrightTimeout):
+                enable.wait_for(timeout=RENDER_WAIT_MS)
+                enable.click()
+            time.sleep(STATE_SETTLE_S)
+            assert machine.state()["state"] == "disabled"
+            assert enable.count() == 0
+    finally:
+        context.close()
+    # The page says so itself (the landing page frames it from this origin, which stays allowed).
+    headers = machine.get("/viser/", headers=_cookie()).headers
+    assert headers["content-security-policy"] == "frame-ancestors 'self'"
+    assert headers["x-frame-options"] == "SAMEORIGIN"
 
 
 # ---- the door itself, in this process ------------------------------------------------------

@@ -39,6 +39,11 @@ MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 """Largest relayed message: viser's own limit."""
 
 
+NO_FOREIGN_FRAMES = {"content-security-policy": "frame-ancestors 'self'", "x-frame-options": "SAMEORIGIN"}
+"""Headers of the console page: only this server's own pages may frame it.  Another port of the
+same host is the same *site*, so the SameSite=Strict cookie would reach a frame of /viser/ on a
+page served there, and that frame's WebSocket carries this server's Origin: without these, such
+a page could lay the console under its own buttons (clickjacking)."""
 DEFAULT_PORTS = {"http": 80, "https": 443}
 """The port an origin or Host without one means, by scheme."""
 
@@ -108,7 +113,7 @@ def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
             return Response(f"console: viser did not answer: {exc!r}", 502)
         content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
         return Response(upstream.content, upstream.status_code,
-                        headers={"content-type": content_type, "cache-control": "no-store"})
+                        headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES})
 
     @app.websocket("/viser")
     async def viser_socket(ws: WebSocket) -> None:
