@@ -79,6 +79,11 @@ TARGET_SCENE_HZ = 25.0
 """With the console open, the browser's scene must update at least this often [Hz]."""
 TARGET_PLOT_HZ = 10.0
 """... and its plots redraw at least this often [Hz]."""
+TARGET_ACHIEVED_SHARE = 0.95
+"""The load actually served, and the telemetry each WebSocket client received, must reach at least
+this share of what was offered (requests/s) or subscribed (messages/s): a server that keeps its
+latency low by answering fewer requests, or a stream that thins out under load, has not met the
+load it was given."""
 
 LATE_FACTOR = 1.5
 """A period longer than this many sample periods is late (the loop's own definition)."""
@@ -688,18 +693,55 @@ def _phase_figures(segments: list[_Phase], log: _PhaseLog, period_s: float, *,
     }
 
 
-def _verdicts(phase: dict[str, Any]) -> dict[str, bool]:
-    """Whether each target was met in one phase (a ``nan`` figure fails, as nothing was shown)."""
+def missing_figures(phase: dict[str, Any]) -> list[str]:
+    """The figures a verdict needs that one phase does not have: ``nan`` (nothing was measured) or a
+    count of zero where something must have been counted.  ``inf`` is a measurement (a value in the
+    histogram's open last bucket), not a gap."""
+    must_count = ("duration_s", "cycles", "histogram_periods", "state_requests", "state_samples")
+    must_measure = ("p99_abs_period_dev_us_bound", "sampled_p99_jitter_us_max", "share_over_1_5ms",
+                    "p99_compute_us_bound", "state_p99_ms", "achieved_rps")
+    browser = ("browser_scene_hz_min", "browser_plot_redraw_hz_min")
+    missing = [key for key in must_count if not phase.get(key, 0) > 0]
+    missing += [key for key in (*must_measure, *(k for k in browser if k in phase))
+                if not isinstance(phase.get(key), int | float) or math.isnan(phase[key])]
+    if phase.get("ws_target_hz") is not None and phase.get("ws_clients", 0) > 0:
+        rates = phase.get("ws_messages_per_s_per_client", [])
+        if len(rates) != phase["ws_clients"] or any(math.isnan(r) for r in rates):
+            missing.append("ws_messages_per_s_per_client")
+    return missing
+
+
+def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
+    """Whether each target was met in one phase (a ``nan`` figure fails, as nothing was shown).
+
+    Besides the timing targets, the phase must have carried the load it was offered: no request
+    failed or was dropped, at least :data:`TARGET_ACHIEVED_SHARE` of the offered request rate was
+    served, every move queued was accepted, and (where WebSocket clients ran) each of them received
+    at least that share of its subscribed rate without an error; and every figure a verdict needs
+    was measured (``data_complete``, see :func:`missing_figures`).
+    """
     browser = {}
     if "browser_scene_hz_min" in phase:
         browser = {"browser_scene_hz_min": phase["browser_scene_hz_min"] >= TARGET_SCENE_HZ,
                    "browser_plot_redraw_hz_min": phase["browser_plot_redraw_hz_min"] >= TARGET_PLOT_HZ}
+    ws = {}
+    if phase["ws_target_hz"] is not None and phase["ws_clients"] > 0:
+        floor_hz = TARGET_ACHIEVED_SHARE * phase["ws_target_hz"]
+        rates = phase["ws_messages_per_s_per_client"]
+        ws = {"ws_messages_per_s_per_client": len(rates) == phase["ws_clients"] and all(r >= floor_hz for r in rates),
+              "ws_errors": phase["ws_errors"] == 0}
     return {**browser,
         "p99_abs_period_dev_us_bound": phase["p99_abs_period_dev_us_bound"] <= TARGET_JITTER_US,
         "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
         "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
+        "requests_failed": phase["requests_failed"] == 0,
+        "requests_dropped": phase["requests_dropped"] == 0,
+        "achieved_rps": phase["achieved_rps"] >= TARGET_ACHIEVED_SHARE * phase["target_rps"],
+        **ws,
+        "moves_refused": phase["moves_queued"] > 0 and phase["moves_refused"] == 0,
+        "data_complete": not missing_figures(phase),
     }
 
 
@@ -721,9 +763,10 @@ def run_service_bench(
     [requests/s], ``ws_clients`` the WebSocket clients and ``ws_rate_hz`` their subscribed rate
     [Hz].  Returns ``{"config", "seconds", "rate_rps", "ws_clients", "ws_rate_hz",
     "sample_period_us", "realtime", "targets", "phases": {"unloaded": ..., "loaded": ...},
-    "verdicts": {...}}`` with the per-phase figures of :func:`_phase_figures` (units in the key
-    names: ``_us``, ``_ms``, ``_s``, ``_hz``, ``_rps``).  The server is always stopped, and its
-    temporary directory removed, whatever happens.
+    "verdicts": {...}, "passed"}`` (:func:`phase_verdicts` per phase; ``passed`` if all hold) with
+    the per-phase figures of :func:`_phase_figures` (units in the key names: ``_us``, ``_ms``,
+    ``_s``, ``_hz``, ``_rps``).  The server is always stopped, and its temporary directory
+    removed, whatever happens.
     """
     for name, value in (("seconds", seconds), ("rate_rps", rate_rps), ("ws_rate_hz", ws_rate_hz)):
         if not (math.isfinite(value) and value > 0):
@@ -771,6 +814,7 @@ def run_service_bench(
     for figures in phases.values():
         figures["segments"] = len(segments["unloaded"])
     all_pairs = [s for name in phases for pair in segments[name] for s in pair]
+    verdicts = {name: phase_verdicts(figures) for name, figures in phases.items()}
     return {
         "config": str(config),
         "seconds": seconds,
@@ -789,9 +833,12 @@ def run_service_bench(
             "state_p99_ms": TARGET_STATE_P99_MS,
             "browser_scene_hz": TARGET_SCENE_HZ,
             "browser_plot_hz": TARGET_PLOT_HZ,
+            "achieved_share_of_offered": TARGET_ACHIEVED_SHARE,
         },
         "phases": phases,
-        "verdicts": {name: _verdicts(figures) for name, figures in phases.items()},
+        "verdicts": verdicts,
+        # The one answer: every target of every condition met, with the load that was offered.
+        "passed": all(all(v.values()) for v in verdicts.values()),
     }
 
 
@@ -812,6 +859,8 @@ def format_service_bench(result: dict[str, Any]) -> str:
     names = list(result["phases"])
     phases = [result["phases"][n] for n in names]
     verdicts = [result["verdicts"][n] for n in names]
+
+    share_pct = 100 * TARGET_ACHIEVED_SHARE
 
     def ws_rate(phase: dict[str, Any]) -> str:
         rates = phase["ws_messages_per_s_per_client"]
@@ -848,11 +897,18 @@ def format_service_bench(result: dict[str, Any]) -> str:
         ("GET /api/state p50", "", plain("state_p50_ms", ".2f", " ms"), ""),
         ("GET /api/state p99", "state_p99_ms", plain("state_p99_ms", ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),
         ("GET /api/state timed", "", lambda ph: f"{ph['state_requests']}", ""),
-        ("requests/s achieved (offered)", "", lambda ph: f"{ph['achieved_rps']:.1f} ({ph['target_rps']:g})", ""),
-        ("requests failed / dropped", "", lambda ph: f"{ph['requests_failed']} / {ph['requests_dropped']}", ""),
-        (f"WS samples/s per client (subscribed {result['ws_rate_hz']:g} Hz)", "", ws_rate, ""),
-        ("WS samples received (errors)", "", lambda ph: f"{ph['ws_messages']} ({ph['ws_errors']})", ""),
-        ("moves queued / refused", "", lambda ph: f"{ph['moves_queued']} / {ph['moves_refused']}", ""),
+        ("requests/s achieved (offered)", "achieved_rps",
+         lambda ph: f"{_fmt(ph['achieved_rps'], '.1f')} ({ph['target_rps']:g})", f"≥ {share_pct:g} % of offered"),
+        ("requests failed", "requests_failed", lambda ph: f"{ph['requests_failed']}", "0"),
+        (f"requests dropped (over {MAX_IN_FLIGHT} in flight)", "requests_dropped",
+         lambda ph: f"{ph['requests_dropped']}", "0"),
+        (f"WS samples/s per client (subscribed {result['ws_rate_hz']:g} Hz)", "ws_messages_per_s_per_client",
+         ws_rate, f"≥ {share_pct:g} % of subscribed"),
+        ("WS samples received (errors)", "ws_errors", lambda ph: f"{ph['ws_messages']} ({ph['ws_errors']})",
+         "no errors"),
+        ("moves queued / refused", "moves_refused", lambda ph: f"{ph['moves_queued']} / {ph['moves_refused']}",
+         "none refused"),
+        ("figures missing", "data_complete", lambda ph: ", ".join(missing_figures(ph)) or "none", "none"),
         ("CPU, server API process (of one core)", "", share("server_api_cpu_share"), ""),
         ("CPU, loop process (of one core)", "", share("loop_cpu_share"), ""),
         ("CPU, bench client (of one core)", "", share("client_cpu_share"), ""),
@@ -887,8 +943,10 @@ def format_service_bench(result: dict[str, Any]) -> str:
             f"{result['host']['cpus']} CPUs, load average {result['host']['loadavg_start'][0]:.2f} at start, "
             f"{result['host']['loadavg_end'][0]:.2f} at end")
     out = [head, line(header), rule, *(line(r) for r in rows), rule]
-    failed = [f"{label} ({name})" for label, key, _fn, _t in specs
-              for name, v in zip(names, verdicts, strict=True) if key in v and not v[key]]
+    # Every failed verdict is named, by its row's label (or its key, should one have no row).
+    labels = {key: label for label, key, _fn, _t in specs if key}
+    failed = [f"{labels.get(key, key)} ({name})" for name, v in zip(names, verdicts, strict=True)
+              for key, ok in v.items() if not ok]
     out.append("all targets met" if not failed else "FAILED: " + ", ".join(failed))
     for name, phase in zip(names, phases, strict=True):
         if phase["failures"]:
