@@ -2,10 +2,13 @@
 
 ``GET /viser/`` returns viser's client page and the WebSocket at ``/viser`` is relayed both ways
 to viser's own server.  viser checks neither Origin nor Host, so anyone who reaches its port
-drives its GUI: here nobody reaches it except through these two routes, and both need the
-session cookie.  The viser client opens its WebSocket at its page's URL without the trailing
-slash, and refuses a server that does not select its ``viser-v<version>`` subprotocol, so the
-relay offers the browser's subprotocol upstream and accepts the browser with the same one.
+drives its GUI: its listener refuses every request without the secret of this start
+(:mod:`server.console.door`), which only this relay sends, so the two routes here, both behind
+the session cookie, are the only way in.  The WebSocket also refuses a browser whose ``Origin``
+is not this server's own (see :func:`origin_is_own`).  The viser client opens its WebSocket at
+its page's URL without the trailing slash, and refuses a server that does not select its
+``viser-v<version>`` subprotocol, so the relay offers the browser's subprotocol upstream and
+accepts the browser with the same one.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 from fastapi import FastAPI, Request, WebSocket
@@ -21,19 +25,70 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import ConnectionClosed, WebSocketException
 
+from server.console.door import ViserUpstream
 from server.console.session import cookie_matches
 
 UNAUTHORISED_CLOSE = 4401
 """WebSocket close code for a browser without the session cookie (4000-4999 are the application's).
 Closed before the handshake is accepted, uvicorn answers it as HTTP 403 and no socket opens."""
+FOREIGN_ORIGIN_CLOSE = 4403
+"""WebSocket close code for a browser whose page is not this server's (closed before accept: HTTP 403)."""
 UPSTREAM_UNAVAILABLE_CLOSE = 1013
 """WebSocket close code when viser does not answer ("try again later")."""
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 """Largest relayed message: viser's own limit."""
 
 
-def add_proxy_routes(app: FastAPI, token_of: Any, viser_port_of: Any) -> None:
-    """``/viser/`` (the page) and ``/viser`` (its WebSocket); ``viser_port_of(conn)`` is viser's port."""
+NO_FOREIGN_FRAMES = {"content-security-policy": "frame-ancestors 'self'", "x-frame-options": "SAMEORIGIN"}
+"""Headers of the console page: only this server's own pages may frame it.  Another port of the
+same host is the same *site*, so the SameSite=Strict cookie would reach a frame of /viser/ on a
+page served there, and that frame's WebSocket carries this server's Origin: without these, such
+a page could lay the console under its own buttons (clickjacking)."""
+DEFAULT_PORTS = {"http": 80, "https": 443}
+"""The port an origin or Host without one means, by scheme."""
+
+
+def _origin_key(scheme: str, netloc: str) -> tuple[str, str, int] | None:
+    """``(scheme, host, port)`` of ``scheme://netloc`` with the default port filled in; ``None`` if malformed."""
+    if scheme not in DEFAULT_PORTS or not netloc or any(c in netloc for c in "/?#@"):
+        return None
+    parts = urlsplit(f"{scheme}://{netloc}")
+    try:
+        port = parts.port
+    except ValueError:
+        return None
+    if not parts.hostname:
+        return None
+    return scheme, parts.hostname.lower(), DEFAULT_PORTS[scheme] if port is None else port
+
+
+def origin_is_own(ws: WebSocket) -> bool:
+    """Whether the WebSocket's ``Origin`` is this server's own origin: the scheme of the request
+    (``ws`` → ``http``, ``wss`` → ``https``) with the host and port of its ``Host`` header.
+
+    Browsers always send ``Origin`` on a WebSocket, so one without it (or with ``null``, from a
+    sandboxed frame or a file) is refused too; a non-browser client sends the right one itself.
+    The cookie is ``SameSite=Strict`` already, but this holds even where a browser would send it
+    from a sibling site on the same host (another port of 127.0.0.1 is the same *site*).
+    """
+    origin = ws.headers.get("origin")
+    host = ws.headers.get("host")
+    if origin is None or host is None:
+        return False
+    scheme, sep, netloc = origin.partition("://")
+    if not sep:
+        return False
+    own_scheme = "https" if ws.url.scheme == "wss" else "http"
+    given = _origin_key(scheme.lower(), netloc)
+    return given is not None and given == _origin_key(own_scheme, host)
+
+
+def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
+    """``/viser/`` (the page) and ``/viser`` (its WebSocket).
+
+    ``token_of(conn)`` is the write token; ``upstream_of(conn)`` is the running console's
+    :class:`ViserUpstream` (viser's port and the door's secret), or ``None`` when it is off.
+    """
 
     @app.get("/viser", include_in_schema=False)
     def viser_bare() -> RedirectResponse:
@@ -44,34 +99,40 @@ def add_proxy_routes(app: FastAPI, token_of: Any, viser_port_of: Any) -> None:
         if not cookie_matches(token_of(request), request):
             # The landing page asks for the token and then shows the console.
             return RedirectResponse("/?login=1", status_code=303)
-        port = viser_port_of(request)
-        if port is None:
+        viser: ViserUpstream | None = upstream_of(request)
+        if viser is None:
             return Response("console: not running (server.console.enabled is false)", 503)
         try:
             async with httpx.AsyncClient(timeout=10.0) as client:
                 # Identity encoding: the page goes over loopback, and relaying it undecoded
-                # would need httpx's raw stream for no gain.
-                upstream = await client.get(f"http://127.0.0.1:{port}/", headers={"accept-encoding": "identity"})
+                # would need httpx's raw stream for no gain.  The page is one file (the bundle
+                # inlines its scripts and styles), so nothing else is fetched from viser's port.
+                upstream = await client.get(f"http://127.0.0.1:{viser.port}/",
+                                            headers={"accept-encoding": "identity", **viser.headers()})
         except httpx.HTTPError as exc:
             return Response(f"console: viser did not answer: {exc!r}", 502)
         content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
         return Response(upstream.content, upstream.status_code,
-                        headers={"content-type": content_type, "cache-control": "no-store"})
+                        headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES})
 
     @app.websocket("/viser")
     async def viser_socket(ws: WebSocket) -> None:
+        if not origin_is_own(ws):
+            await ws.close(code=FOREIGN_ORIGIN_CLOSE, reason="console: open it from this server's own page")
+            return
         if not cookie_matches(token_of(ws), ws):
             await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
             return
-        port = viser_port_of(ws)
+        viser: ViserUpstream | None = upstream_of(ws)
         offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
         viser_protocols = [p for p in offered if p.startswith("viser-v")]
-        if port is None or not viser_protocols:
+        if viser is None or not viser_protocols:
             await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
             return
         try:
-            upstream = await ws_connect(f"ws://127.0.0.1:{port}", subprotocols=viser_protocols,  # type: ignore[arg-type]
-                                        max_size=MAX_MESSAGE_BYTES, compression=None, open_timeout=10.0)
+            upstream = await ws_connect(f"ws://127.0.0.1:{viser.port}", subprotocols=viser_protocols,  # type: ignore[arg-type]
+                                        additional_headers=viser.headers(), max_size=MAX_MESSAGE_BYTES,
+                                        compression=None, open_timeout=10.0)
         except (OSError, WebSocketException, TimeoutError):
             await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
             return
