@@ -66,6 +66,20 @@ MODE_CYCLIC_SYNC_TORQUE = 10
 DEVICE_PROFILE_402 = 402
 """The low 16 bits of the device type 0x1000 of a drive that follows CiA 402."""
 
+# Abort connection option code 0x6007 (CiA 402): what a drive does when it loses its master
+# (heartbeat or life guarding, bus off) while in operation enabled.
+ABORT_NO_ACTION = 0
+ABORT_FAULT = 1
+ABORT_DISABLE_VOLTAGE = 2
+ABORT_QUICK_STOP = 3
+
+EMCY_HEARTBEAT = 0x8130
+"""EMCY of a heartbeat consumer that lost its producer (CiA 301 "life guard or heartbeat error")."""
+EMCY_SYNC_LOST = 0x8100
+"""EMCY of a drive whose SYNC stopped (CiA 301 has no code of its own for it: "communication")."""
+EMCY_REGISTER_COMMUNICATION = 0x11
+"""Error register 0x1001 of a communication error: bit 0 generic, bit 4 communication."""
+
 
 def decode_state(statusword: int) -> DriveState:
     """The power state a statusword reports (``UNKNOWN`` for a pattern CiA 402 does not define)."""
