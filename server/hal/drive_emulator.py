@@ -20,6 +20,20 @@ At SYNC n the plant is advanced over [n-1, n] with the torque latched at SYNC n-
 read into the TPDOs, and the torques received since latched for [n, n+1].  Plant time is the
 SYNC count times the period (extra SYNCs during enabling advance it too).
 
+A lost master (CiA 301 heartbeat consumer 0x1016, CiA 402 abort connection option 0x6007): each
+drive whose 0x1016 sub 1 names a producer watches that node's heartbeat, from the first one it
+receives after the write.  A drive in operation enabled also watches the SYNC.  When the heartbeat
+(or, enabled, the SYNC) has been absent for longer than the consumer time, the drive sends EMCY
+0x8130 (heartbeat; 0x8100 for the SYNC) and, if it was in operation enabled, performs the 0x6007
+action: 1 fault, 2 disable voltage (the axis coasts), 3 quick stop: QUICK STOP ACTIVE while its
+own velocity loop (a P loop, saturating at 0x6072) follows a ramp from the velocity it had to
+rest at 0x6085, then SWITCH ON DISABLED.  Only a disable-voltage command cuts the ramp short.
+Each event is recorded with the bus's time stamps (:meth:`DriveEmulator.lost_master_events`).
+
+The plant does not stop when the SYNC does: after ``FREE_RUN_AFTER_PERIODS`` periods without
+one, a watchdog thread steps it on the wall clock (the drives holding their last torque, or
+ramping), and the next SYNC catches up to its own time stamp before it takes over again.
+
 Faults on demand (:meth:`DriveEmulator.inject`), applied at the next SYNC:
 ``drive_fault`` (FAULT with an EMCY code; a fault reset clears it), ``node_loss`` (the node falls
 silent: no PDO, SDO, NMT or heartbeat; persistent), ``heartbeat_loss`` (heartbeats stop, PDOs go
@@ -38,7 +52,7 @@ import math
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -71,6 +85,20 @@ DEFAULT_EMCY_CODE = 0x2310
 SYNC_COB_ID = 0x080
 NMT_STATE_OPERATIONAL = 5
 NMT_STATE_INITIALISING = 0
+NMT_STATE_PRE_OPERATIONAL = 127
+
+FREE_RUN_AFTER_PERIODS = 3
+"""Periods without SYNC after which the watchdog steps the plant on the wall clock."""
+WATCH_PERIOD_S = 0.002
+"""How often the watchdog thread checks the master's frames [s] (a few % of a consumer time)."""
+QUICK_STOP_GAIN_V_S_MM = 0.5
+"""The emulated drive's own velocity-loop gain during a quick stop [V per mm/s].  For the plant's
+θ1 ≥ 0.0014 V·s²/mm, θ2 ≤ 0.09 V·s/mm stepped at 2 ms the closed loop's pole per step stays in
+[0.2, 0.75]: well damped, no ringing against the ramp."""
+STANDSTILL_MM_S = 0.5
+"""A quick stop is complete when its ramp is at 0 and the axis is slower than this [mm/s]."""
+QUICK_STOP_SETTLE_S = 0.2
+"""Longest a quick stop waits at the end of its ramp for standstill before it disables anyway [s]."""
 
 # What each mappable object is in the emulator and how it packs ('<' little endian, CANopen's order).
 _PACK = {3: "h", 4: "i", 5: "B", 6: "H", 7: "I", 2: "b"}  # CANopen data type -> struct code
@@ -120,6 +148,46 @@ class _Drive:
     late_cycles: int = 0
     refuse_mode: bool = False
     mode_display: int = 0
+    consumer_node: int = 0  # 0x1016 sub 1: the heartbeat producer this drive watches (0: none)
+    consumer_s: float = 0.0  # and its consumer time [s] (0: not watching)
+    heartbeat_armed: bool = False  # a heartbeat of consumer_node has come since 0x1016 was written
+    abort_option: int = cia402.ABORT_FAULT  # 0x6007 (the EDS default)
+    refuse_abort_option: bool = False
+    quick_stop_mm_s2: float = 1000.0  # 0x6085 in mm/s² (set from the EDS default at start)
+    ramp: _Ramp | None = None  # the quick stop in progress
+    lost_master: list[LostMasterEvent] = field(default_factory=list)
+
+
+@dataclass
+class LostMasterEvent:
+    """What a drive did when it took its master as lost.  Times [s] are ``time.time()``, the clock
+    python-can's virtual bus stamps frames with.
+
+    ``last_frame_at``: the master's last heartbeat (``cause`` "heartbeat") or SYNC ("sync") the
+    drive received; ``acted_at``: when it sent the EMCY and began its 0x6007 action;
+    ``velocity_mm_s`` its axis's velocity then; ``stopped_at``: when that action left it disabled
+    (switch on disabled or fault), at rest for a quick stop; None while ramping or with no action.
+    """
+
+    cause: Literal["heartbeat", "sync"]
+    last_frame_at: float
+    acted_at: float
+    emcy_code: int
+    state_before: DriveState
+    abort_option: int
+    velocity_mm_s: float
+    stopped_at: float | None = None
+    state_after: DriveState | None = None
+
+
+@dataclass
+class _Ramp:
+    """A quick stop in progress: the velocity reference [mm/s] falling to 0 at ``decel_mm_s2``."""
+
+    velocity_mm_s: float
+    decel_mm_s2: float
+    event: LostMasterEvent
+    at_zero_since: float | None = None
 
 
 def _od_variable(node: canopen.LocalNode, index: int, subindex: int) -> ODVariable:
@@ -142,7 +210,8 @@ class DriveEmulator:
     ``SimHal.from_seed``), at rest at ``start_mm`` [mm] (3,).  ``refuse_mode_axes``: drives that accept a write
     of 0x6060 but keep displaying their old mode (to test the master's read-back).
     ``late_delay_s`` [s]: how long after SYNC a ``late_tpdo`` fault sends the TPDOs (default 0.91
-    period: just past a 0.9 deadline, well before the next SYNC).
+    period: just past a 0.9 deadline, well before the next SYNC).  ``refuse_abort_option_axes``:
+    drives that accept a write of 0x6007 but keep (and read back) their own option 1 (fault).
     """
 
     def __init__(
@@ -160,6 +229,7 @@ class DriveEmulator:
         start_mm: FloatArray | None = None,
         refuse_mode_axes: tuple[int, ...] = (),
         late_delay_s: float | None = None,
+        refuse_abort_option_axes: tuple[int, ...] = (),
     ) -> None:
         if len(node_ids) != N_AXES:
             raise ParameterError(f"node_ids: {node_ids} must be {N_AXES} node ids")
@@ -173,6 +243,11 @@ class DriveEmulator:
         self._state = PlantState.at_rest(1, start)
         self._drive_v = np.zeros((1, N_AXES))
         self._syncs = 0
+        self._steps = 0  # plant steps so far: plant time is steps × period
+        self._plant_wall_at = 0.0  # the wall-clock time [s] the plant's state is at
+        self._free_running = False  # the watchdog is stepping the plant (no SYNC for a while)
+        self.last_sync_at = 0.0  # bus time stamp [s] of the last SYNC received
+        self._master_heartbeat_at: dict[int, float] = {}  # producer node id -> its last heartbeat's time stamp [s]
         self._late_delay_s = 0.91 * self._dt if late_delay_s is None else late_delay_s
         self._lock = threading.Lock()  # between inject() (loop thread) and the SYNC handler (bus thread)
         self._packers: dict[tuple[int, int], struct.Struct] = {}
@@ -182,11 +257,18 @@ class DriveEmulator:
         for axis, node_id in enumerate(node_ids):
             node = canopen.LocalNode(node_id, str(eds_path))
             self.network.add_node(node)
-            drive = _Drive(axis, node_id, node, refuse_mode=axis in refuse_mode_axes)
+            drive = _Drive(axis, node_id, node, refuse_mode=axis in refuse_mode_axes,
+                           refuse_abort_option=axis in refuse_abort_option_axes)
+            drive.abort_option = self._value(drive, 0x6007, 0)
+            drive.quick_stop_mm_s2 = self._value(drive, 0x6085, 0) / units.velocity_units_per_mm_s
             node.add_write_callback(self._on_write_for(drive))
+            node.add_read_callback(self._on_read_for(drive))
             self.drives.append(drive)
             self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF[drive.state])
         self.network.subscribe(SYNC_COB_ID, self._on_sync)
+        self._stop = threading.Event()
+        self._watchdog = threading.Thread(target=self._watch, name="arcsync-drive-watchdog", daemon=True)
+        self._watchdog.start()
         # After each node's own NMT handler (subscribed first, so it runs first): act on the new state.
         self.network.subscribe(0, self._on_nmt)
         for drive in self.drives:
@@ -214,13 +296,43 @@ class DriveEmulator:
     def _on_write_for(self, drive: _Drive) -> Any:
         def on_write(index: int, subindex: int, od: Any, data: bytes) -> None:
             # Called before the data store updates: act on the written value itself.
-            if index == 0x6060:
+            if index == 0x1016 and subindex == 1:
+                with self._lock:
+                    self._consume(drive, struct.unpack("<I", data)[0])
+            elif index == 0x6007 and not drive.refuse_abort_option:
+                drive.abort_option = struct.unpack("<h", data)[0]
+            elif index == 0x6085:
+                drive.quick_stop_mm_s2 = struct.unpack("<I", data)[0] / self._units.velocity_units_per_mm_s
+            elif index == 0x6060:
                 mode = struct.unpack("<b", data)[0]
                 if not drive.refuse_mode and mode == cia402.MODE_CYCLIC_SYNC_TORQUE:
                     drive.mode_display = mode
                     # The display must read back the new mode once this write returns.
                     drive.node.data_store.setdefault(0x6061, {})[0] = struct.pack("<b", mode)
         return on_write
+
+    def _on_read_for(self, drive: _Drive) -> Any:
+        def on_read(index: int, subindex: int, od: Any) -> int | None:
+            # A drive that refuses the abort option reads back the one it keeps.
+            return drive.abort_option if index == 0x6007 and drive.refuse_abort_option else None
+        return on_read
+
+    def _consume(self, drive: _Drive, entry: int) -> None:
+        """0x1016 sub 1 written: watch node ``entry`` bits 16-23 for ``entry`` bits 0-15 ms (0: stop)."""
+        node, time_ms = (entry >> 16) & 0xFF, entry & 0xFFFF
+        drive.consumer_node = node if time_ms and 1 <= node <= 127 else 0
+        drive.consumer_s = time_ms / 1000 if drive.consumer_node else 0.0
+        drive.heartbeat_armed = False  # armed by the producer's next heartbeat (CiA 301)
+        if drive.consumer_node and drive.consumer_node not in self._master_heartbeat_at:
+            self._master_heartbeat_at[drive.consumer_node] = 0.0
+            self.network.subscribe(0x700 + drive.consumer_node, self._on_master_heartbeat)
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        node = can_id - 0x700
+        self._master_heartbeat_at[node] = timestamp
+        for drive in self.drives:
+            if drive.consumer_node == node:
+                drive.heartbeat_armed = True
 
     def _store(self, drive: _Drive, index: int, subindex: int, value: int) -> None:
         """Write a value into the drive's object dictionary without running write callbacks."""
@@ -282,11 +394,22 @@ class DriveEmulator:
         with self._lock:
             self._cycle(timestamp)
 
+    def _step_plant(self) -> None:
+        """Advance the plant one period with the DAC output latched in ``_drive_v``."""
+        self._state = plant_step(self._plant, self._truth, self._state, self._drive_v, self._steps * self._dt,
+                                 self._dt)
+        self._steps += 1
+
     def _cycle(self, sync_at: float) -> None:
         """One SYNC: advance the plant, apply faults and latched RPDOs, send EMCYs and TPDOs."""
-        if self._syncs > 0:
-            t_s = (self._syncs - 1) * self._dt
-            self._state = plant_step(self._plant, self._truth, self._state, self._drive_v, t_s, self._dt)
+        self.last_sync_at = sync_at
+        if self._free_running:
+            # The watchdog ran the plant while the SYNC was missing: bring it up to this SYNC's time.
+            self._free_run(sync_at)
+            self._free_running = False
+        elif self._syncs > 0:
+            self._step_plant()
+        self._plant_wall_at = sync_at
         self._syncs += 1
         measured_mm = encoder_read(self._plant, self._state.position_mm, self._noise_rng)[0]
         velocity_mm_s = self._state.velocity_mm_s[0]
@@ -307,7 +430,12 @@ class DriveEmulator:
             elif operational:
                 before = drive.state
                 drive.previous_controlword, drive.controlword = drive.controlword, drive.pending_controlword
-                drive.state = cia402.next_state(drive.state, drive.controlword, drive.previous_controlword)
+                if drive.ramp is not None:
+                    # A lost-master quick stop runs to rest; only disable voltage ends it early (CiA 402, 12).
+                    if not drive.controlword & 0x02:
+                        self._end_ramp(drive, sync_at, DriveState.SWITCH_ON_DISABLED)
+                else:
+                    drive.state = cia402.next_state(drive.state, drive.controlword, drive.previous_controlword)
                 if before is DriveState.FAULT and drive.state is not DriveState.FAULT:
                     drive.error_code = 0
                     self._store(drive, 0x603F, 0, 0)
@@ -317,8 +445,10 @@ class DriveEmulator:
                 self._store(drive, 0x6071, 0, drive.pending_torque)
             torque = 0
             if drive.state is DriveState.OPERATION_ENABLED and drive.mode_display == cia402.MODE_CYCLIC_SYNC_TORQUE:
-                max_torque = self._value(drive, 0x6072, 0) if 0x6072 in drive.node.data_store else 3000
+                max_torque = self._value(drive, 0x6072, 0)
                 torque = max(-max_torque, min(max_torque, drive.pending_torque))
+            elif drive.ramp is not None:
+                torque = self._ramp_torque(drive, float(velocity_mm_s[drive.axis]), sync_at)
             drive.torque_per_mille = torque
             drive_v[0, drive.axis] = torque / units.torque_per_mille_per_v
             self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF.get(drive.state, 0))
@@ -341,6 +471,109 @@ class DriveEmulator:
             timer = threading.Timer(delay_s, self._send_late, (late,))
             timer.daemon = True
             timer.start()
+
+    # ---- the lost master -----------------------------------------------------------------
+    def _watch(self) -> None:
+        """The watchdog thread: the master's heartbeat and SYNC, and the plant while the SYNC is missing."""
+        while not self._stop.wait(WATCH_PERIOD_S):
+            with self._lock:
+                now = time.time()
+                self._check_master(now)
+                sync_missing = self._syncs and now - self.last_sync_at > FREE_RUN_AFTER_PERIODS * self._dt
+                if sync_missing and (self._free_running or self._plant_needs_running()):
+                    self._free_running = True
+                    self._free_run(now)
+
+    def _check_master(self, now: float) -> None:
+        for drive in self.drives:
+            if drive.silent or not drive.consumer_s or drive.node.nmt._state not in (NMT_STATE_PRE_OPERATIONAL,
+                                                                                     NMT_STATE_OPERATIONAL):
+                continue
+            heartbeat_at = self._master_heartbeat_at.get(drive.consumer_node, 0.0)
+            if drive.heartbeat_armed and now - heartbeat_at > drive.consumer_s:
+                drive.heartbeat_armed = False  # one event per loss; the next heartbeat re-arms the watch
+                self._lose_master(drive, "heartbeat", heartbeat_at, now)
+            elif drive.state is DriveState.OPERATION_ENABLED and now - self.last_sync_at > drive.consumer_s:
+                self._lose_master(drive, "sync", self.last_sync_at, now)
+
+    def _lose_master(self, drive: _Drive, cause: Literal["heartbeat", "sync"], last_frame_at: float,
+                     now: float) -> None:
+        """EMCY, then the 0x6007 action if the drive was in operation enabled."""
+        if self._free_running or now - self.last_sync_at > FREE_RUN_AFTER_PERIODS * self._dt:
+            self._free_running = True
+            self._free_run(now)  # what the axis did on its held torque until now
+        code = cia402.EMCY_HEARTBEAT if cause == "heartbeat" else cia402.EMCY_SYNC_LOST
+        velocity = float(self._state.velocity_mm_s[0, drive.axis])
+        event = LostMasterEvent(cause, last_frame_at, now, code, drive.state, drive.abort_option, velocity)
+        drive.lost_master.append(event)
+        self._store(drive, 0x603F, 0, code)
+        self._store(drive, 0x1001, 0, cia402.EMCY_REGISTER_COMMUNICATION)
+        drive.node.emcy.send(code, cia402.EMCY_REGISTER_COMMUNICATION)
+        log.warning("node %d: no %s from the master for %.0f ms: EMCY 0x%04X, abort option %d", drive.node_id,
+                    cause, 1e3 * (now - last_frame_at), code, drive.abort_option)
+        if drive.state is not DriveState.OPERATION_ENABLED or drive.abort_option == cia402.ABORT_NO_ACTION:
+            return
+        if drive.abort_option == cia402.ABORT_QUICK_STOP:
+            drive.state = DriveState.QUICK_STOP_ACTIVE
+            drive.ramp = _Ramp(velocity, drive.quick_stop_mm_s2, event)
+            self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF[drive.state])
+        else:  # fault, or disable voltage (and, as a drive would, any option it does not know)
+            drive.state = DriveState.FAULT if drive.abort_option == cia402.ABORT_FAULT \
+                else DriveState.SWITCH_ON_DISABLED
+            if drive.state is DriveState.FAULT:
+                drive.error_code = code
+            self._finish(drive, event, now)
+
+    def _ramp_torque(self, drive: _Drive, velocity_mm_s: float, at: float) -> int:
+        """One period of the quick stop: the ramp steps toward 0, the velocity loop follows it [‰]."""
+        ramp = drive.ramp
+        assert ramp is not None
+        step = ramp.decel_mm_s2 * self._dt
+        ramp.velocity_mm_s = math.copysign(max(0.0, abs(ramp.velocity_mm_s) - step), ramp.velocity_mm_s)
+        if ramp.velocity_mm_s == 0.0:
+            ramp.at_zero_since = at if ramp.at_zero_since is None else ramp.at_zero_since
+            if abs(velocity_mm_s) < STANDSTILL_MM_S or at - ramp.at_zero_since > QUICK_STOP_SETTLE_S:
+                self._end_ramp(drive, at, DriveState.SWITCH_ON_DISABLED)
+                return 0
+        max_torque = self._value(drive, 0x6072, 0)
+        command_v = QUICK_STOP_GAIN_V_S_MM * (ramp.velocity_mm_s - velocity_mm_s)
+        return max(-max_torque, min(max_torque, round(command_v * self._units.torque_per_mille_per_v)))
+
+    def _end_ramp(self, drive: _Drive, at: float, state: DriveState) -> None:
+        assert drive.ramp is not None
+        event = drive.ramp.event
+        drive.ramp = None
+        drive.state = state
+        self._finish(drive, event, at)
+
+    def _finish(self, drive: _Drive, event: LostMasterEvent, at: float) -> None:
+        event.stopped_at, event.state_after = at, drive.state
+        drive.torque_per_mille = 0
+        self._drive_v[0, drive.axis] = 0.0
+        self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF.get(drive.state, 0))
+
+    def _plant_needs_running(self) -> bool:
+        """The plant would change on its own: a drive holds torque or ramps, or an axis moves."""
+        powered = any(d.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE) for d in self.drives)
+        return powered or bool(np.any(self._state.velocity_mm_s != 0.0))
+
+    def _free_run(self, now: float) -> None:
+        """Step the plant on the wall clock up to ``now``: held torques, ramps recomputed every period."""
+        units = self._units
+        while self._plant_wall_at + self._dt <= now:
+            self._plant_wall_at += self._dt
+            for drive in self.drives:
+                if drive.ramp is not None:
+                    velocity = float(self._state.velocity_mm_s[0, drive.axis])
+                    drive.torque_per_mille = self._ramp_torque(drive, velocity, self._plant_wall_at)
+                    self._drive_v[0, drive.axis] = drive.torque_per_mille / units.torque_per_mille_per_v
+            self._drive_v = dac_output(self._plant, self._drive_v)
+            self._step_plant()
+
+    def lost_master_events(self, axis: int) -> list[LostMasterEvent]:
+        """Every lost-master event of ``axis``'s drive so far, oldest first (copies)."""
+        with self._lock:
+            return [replace(e) for e in self.drives[axis].lost_master]
 
     def _send_late(self, drives: list[_Drive]) -> None:
         for drive in drives:
@@ -405,7 +638,9 @@ class DriveEmulator:
         return self._syncs
 
     def close(self) -> None:
-        """Stop the heartbeats and leave the bus."""
+        """Stop the watchdog and the heartbeats and leave the bus."""
+        self._stop.set()
+        self._watchdog.join(timeout=1.0)
         for drive in self.drives:
             drive.node.nmt.stop_heartbeat()
         self.network.disconnect()
