@@ -115,7 +115,11 @@ hal:
       torque_per_mille_per_v: 200
     heartbeat_period_s: 0.05       # s, producer heartbeat written to 0x1017; a node is lost after 2 periods without one
     tpdo_deadline_fraction: 0.9    # the TPDOs must be in by this share of the period after SYNC, or the cycle is late
-    max_consecutive_late: 3        # late cycles in a row tolerated (each reuses the last position + velocity·Ts)
+    late_tpdo_cycles_to_fault: 10  # late-TPDO cycles in a row that fault (each runs on the last position + velocity·Ts)
+    master_node_id: 127            # node id of this master's own heartbeat (0x700 + id), which the drives watch
+    master_heartbeat_ms: 20        # ms, this master's heartbeat period
+    consumer_heartbeat_ms: 100     # ms, 0x1016 on each drive: no master heartbeat (or SYNC, enabled) this long and it quick-stops
+    quick_stop_deceleration_mm_s2: 1000  # mm/s², 0x6085: the drives' own ramp to rest when they lose the master (0x6007 = 3)
     sdo_timeout_s: 0.3             # s, per SDO request at bring-up
     state_change_timeout_s: 0.5    # s, for enable/disable/reset to reach their CiA 402 state
     emulate: false                 # real drives (true needs interface: virtual)

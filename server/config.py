@@ -231,6 +231,17 @@ class CanopenUnitsConfig(Strict):
     torque_per_mille_per_v: Annotated[float, Field(gt=0, le=3276.7, allow_inf_nan=False)]
 
 
+class MasterSilenceConfig(Strict):
+    """``hal.canopen.emulator.master_silence``, for tests of the drives' lost-master reaction.
+
+    ``after_enable_s`` [s] after the first enable the master's loop blocks for ``silent_s`` [s]
+    (as a hung master's would): no SYNC, no RPDO, no heartbeat.  Then it resumes.
+    """
+
+    after_enable_s: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 0.3
+    silent_s: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.5
+
+
 class CanopenEmulatorConfig(Strict):
     """Emulated drives started inside the loop process (``interface: virtual`` only)."""
 
@@ -238,6 +249,7 @@ class CanopenEmulatorConfig(Strict):
     # The emulated drives' own node ids when they differ from hal.canopen.node_ids (to test a node
     # id that does not answer); None: the same.
     node_ids: Annotated[list[Annotated[int, Field(ge=1, le=127)]], Field(min_length=3, max_length=3)] | None = None
+    master_silence: MasterSilenceConfig | None = None  # None: the master never goes silent on purpose
 
 
 class CanopenConfig(Strict):
@@ -252,11 +264,30 @@ class CanopenConfig(Strict):
     units: CanopenUnitsConfig
     heartbeat_period_s: Annotated[float, Field(ge=0.01, le=10.0, allow_inf_nan=False)] = 0.1
     tpdo_deadline_fraction: Annotated[float, Field(ge=0.2, le=0.95, allow_inf_nan=False)] = 0.9
-    max_consecutive_late: Annotated[int, Field(ge=0, le=100)] = 3
+    # Late-TPDO cycles in a row that make the tpdo_timeout fault.  10 (20 ms blind at 500 Hz): a late
+    # cycle runs the controller on position + velocity·Ts, off by ½·a·t² after t blind, 0.04 mm at
+    # the reference move's 188 mm/s² after 20 ms; this shared host showed runs of 4 in 20 s.
+    late_tpdo_cycles_to_fault: Annotated[int, Field(ge=1, le=1000)] = 10
     sdo_timeout_s: Annotated[float, Field(gt=0, le=5.0, allow_inf_nan=False)] = 0.3
     state_change_timeout_s: Annotated[float, Field(ge=0.01, le=10.0, allow_inf_nan=False)] = 0.5
+    # The master's own heartbeat (COB-ID 0x700 + master_node_id) every master_heartbeat_ms; each drive
+    # is told (0x1016) to take the master as lost after consumer_heartbeat_ms without one, or without
+    # a SYNC while it is enabled, and then to quick-stop (0x6007 = 3) at quick_stop_deceleration_mm_s2 (0x6085).
+    master_node_id: Annotated[int, Field(ge=1, le=127)] = 127
+    master_heartbeat_ms: Annotated[int, Field(ge=5, le=5000)] = 20
+    consumer_heartbeat_ms: Annotated[int, Field(ge=20, le=30000)] = 100
+    quick_stop_deceleration_mm_s2: Annotated[float, Field(gt=0, le=100_000, allow_inf_nan=False)] = 1000.0
     emulate: bool = False  # true: start three emulated drives in the loop process
     emulator: CanopenEmulatorConfig = CanopenEmulatorConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "max_consecutive_late" in data:
+            raise ValueError(f"max_consecutive_late: {data['max_consecutive_late']!r}: renamed "
+                             "late_tpdo_cycles_to_fault, the late cycles in a row that make the fault "
+                             "(= max_consecutive_late + 1)")
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> CanopenConfig:
@@ -267,6 +298,15 @@ class CanopenConfig(Strict):
                              f"not {self.interface!r}")
         if abs(self.heartbeat_period_s * 1000 - round(self.heartbeat_period_s * 1000)) > 1e-6:
             raise ValueError(f"heartbeat_period_s: {self.heartbeat_period_s} must be a whole number of ms (0x1017)")
+        if self.master_node_id in self.node_ids:
+            raise ValueError(f"master_node_id: {self.master_node_id} must differ from the drives' node_ids "
+                             f"{self.node_ids}")
+        if self.consumer_heartbeat_ms < 2 * self.master_heartbeat_ms:
+            raise ValueError(f"consumer_heartbeat_ms: {self.consumer_heartbeat_ms} must be at least 2 × "
+                             f"master_heartbeat_ms = {2 * self.master_heartbeat_ms} ms (one late heartbeat "
+                             "must not stop the drives)")
+        if self.emulator.master_silence is not None and not self.emulate:
+            raise ValueError("emulator.master_silence: needs emulate: true (a test of the emulated drives)")
         return self
 
 
@@ -494,6 +534,10 @@ DEFAULT_EDS = Path(__file__).resolve().parent / "hal" / "eds" / "arcsync-cia402.
 """arcsync's own EDS of a generic CiA 402 drive (the emulator's, and a start for real drives)."""
 
 
+MIN_CONSUMER_PERIODS = 10
+"""The drives' consumer heartbeat time must span at least this many sample periods."""
+
+
 def canopen_settings(cfg: ArcsyncConfig, config_path: Path | str) -> CanopenSettings:
     """The CANopen HAL's settings from ``hal.canopen``, with the checks that need more than the
     file: the EDS exists, the bus load is within 70 %, emulated drives' units match the plant.
@@ -513,9 +557,20 @@ def canopen_settings(cfg: ArcsyncConfig, config_path: Path | str) -> CanopenSett
     units = DriveUnits(c.units.counts_per_mm, c.units.velocity_units_per_mm_s, c.units.torque_per_mille_per_v)
     settings = CanopenSettings(
         c.interface, c.channel, c.bitrate_bit_s, (c.node_ids[0], c.node_ids[1], c.node_ids[2]), eds, units,
-        c.heartbeat_period_s, cfg.sample_period_s, c.tpdo_deadline_fraction, c.max_consecutive_late,
+        c.heartbeat_period_s, cfg.sample_period_s, c.tpdo_deadline_fraction, c.late_tpdo_cycles_to_fault,
         c.sdo_timeout_s, c.state_change_timeout_s, cfg.plant.command_limit_v,
+        master_node_id=c.master_node_id, master_heartbeat_s=c.master_heartbeat_ms / 1000,
+        consumer_heartbeat_s=c.consumer_heartbeat_ms / 1000,
+        quick_stop_deceleration_mm_s2=c.quick_stop_deceleration_mm_s2,
+        silence_after_enable_s=None if c.emulator.master_silence is None else c.emulator.master_silence.after_enable_s,
+        silence_s=0.0 if c.emulator.master_silence is None else c.emulator.master_silence.silent_s,
     )
+    # The drives also take a missing SYNC as a lost master after the consumer time: it must span
+    # enough periods that a few late cycles of a busy host are not one.
+    if c.consumer_heartbeat_ms / 1000 < MIN_CONSUMER_PERIODS * cfg.sample_period_s:
+        raise ConfigError(f"{config_path}: hal.canopen.consumer_heartbeat_ms: {c.consumer_heartbeat_ms} must be at "
+                          f"least {MIN_CONSUMER_PERIODS} sample periods = "
+                          f"{MIN_CONSUMER_PERIODS * cfg.sample_period_s * 1000:g} ms")
     load = settings.bus_load()
     if load.load > MAX_BUS_LOAD:
         raise ConfigError(

@@ -31,16 +31,14 @@ UNITS = DriveUnits(1.0 / PLANT.encoder_mm_per_count, 1000.0, 200.0)
 
 def make_hal(*, node_ids: tuple[int, int, int] = (1, 2, 3), drive_ids: tuple[int, int, int] = (1, 2, 3),
              bitrate: int = 1_000_000, eds: Path = DEFAULT_EDS, refuse_mode_axes: tuple[int, ...] = (),
-             heartbeat_s: float = HEARTBEAT_S, max_consecutive_late: int = 10,
+             heartbeat_s: float = HEARTBEAT_S, late_tpdo_cycles_to_fault: int = 10,
              period_s: float = PERIOD_S) -> EmulatedCanopenHal:
-    """A HAL and its emulated drives on a channel of their own.  The tolerance of late cycles is
-    raised above the default 3 for the tests that are not about it: this machine is shared, and a
-    test process at normal priority is sometimes held off the CPU for a few periods."""
+    """A HAL and its emulated drives on a channel of their own (the product's tolerance of late cycles)."""
     channel = f"test-{uuid.uuid4().hex}"
     emulator = DriveEmulator(PLANT, period_s, drive_ids, DEFAULT_EDS, UNITS, channel=channel,
                              refuse_mode_axes=refuse_mode_axes)
     settings = CanopenSettings("virtual", channel, bitrate, node_ids, eds, UNITS, heartbeat_s, period_s,
-                               max_consecutive_late=max_consecutive_late, sdo_timeout_s=0.1)
+                               late_tpdo_cycles_to_fault=late_tpdo_cycles_to_fault, sdo_timeout_s=0.1)
     return EmulatedCanopenHal(settings, emulator)
 
 
@@ -164,7 +162,7 @@ def test_late_tpdos_are_counted_and_a_run_of_them_is_a_fault() -> None:
     # 10 ms periods: the emulator's late frames go out just past the deadline, and on a shared
     # machine its timer thread can be held off for a few hundred µs; at 2 ms that could push them
     # past the next SYNC, where no master can tell them from that cycle's.
-    hal = make_hal(max_consecutive_late=3, period_s=0.01)
+    hal = make_hal(late_tpdo_cycles_to_fault=4, period_s=0.01)
     hal.start()
     try:
         _late_tpdos(hal)
@@ -177,7 +175,7 @@ def _late_tpdos(hal: EmulatedCanopenHal) -> None:
     for tick in range(5):
         cycle(hal, tick)
     late_before = hal.counters[1]
-    hal.inject("late_tpdo", 0, cycles=2)  # two late cycles: tolerated (max_consecutive_late 3)
+    hal.inject("late_tpdo", 0, cycles=2)  # two late cycles: tolerated (4 make the fault)
     for tick in range(5, 15):
         cycle(hal, tick)
     assert hal.counters[1] - late_before >= 2

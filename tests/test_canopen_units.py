@@ -97,7 +97,8 @@ def virtual(**canopen: Any) -> dict[str, Any]:
     ({"units": {"counts_per_mm": 65.19, "torque_per_mille_per_v": 4000}},
      "hal.canopen.units.torque_per_mille_per_v: 4000: Input should be less than or equal to 3276.7"),
     ({"interface": "socketcan"}, "emulate: true needs interface 'virtual'"),
-    ({"max_consecutive_late": -1}, "hal.canopen.max_consecutive_late: -1: Input should be greater than or equal to 0"),
+    ({"late_tpdo_cycles_to_fault": 0}, "hal.canopen.late_tpdo_cycles_to_fault: 0: Input should be greater than or "
+                                       "equal to 1"),
 ])
 def test_bad_canopen_fields_name_field_value_and_bound(changes: dict[str, Any], message: str) -> None:
     with pytest.raises(ConfigError) as info:

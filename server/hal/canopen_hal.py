@@ -1,9 +1,12 @@
 """The real HAL: three CiA 402 servo drives in cyclic synchronous torque mode over CANopen.
 
-Bring-up (:meth:`CanopenHal.start`, before the loop runs): the bus-load check, then per node NMT
+Bring-up (:meth:`CanopenHal.start`, before the loop runs): the bus-load check, the master's own
+heartbeat (a thread sending 0x700 + master node id every ``master_heartbeat_s``), then per node NMT
 PRE-OPERATIONAL, an SDO check that the node answers and is a CiA 402 device, the SDO
-configuration (mode 10, PDO mappings, heartbeat producer, cycle period), a read-back of all of it,
-NMT OPERATIONAL and the first heartbeat.  Any failure raises :class:`CanopenStartupError` and
+configuration (mode 10, PDO mappings, heartbeat producer, cycle period, the abort connection
+option 0x6007 = 3 quick stop, the quick stop deceleration 0x6085, and last the consumer heartbeat
+0x1016 that makes the drive watch this master), a read-back of all of it, NMT OPERATIONAL and the
+first heartbeat.  Any failure raises :class:`CanopenStartupError` and
 leaves every drive as it was (switch on disabled): nothing is ever enabled by a failed start.
 
 The cycle, with no SDO in it (a round trip is ~0.2 ms):
@@ -12,10 +15,11 @@ The cycle, with no SDO in it (a round trip is ~0.2 ms):
   statusword) or the per-cycle deadline (``tpdo_deadline_fraction`` × period after SYNC) passes.
   A late cycle is counted; its missing axes reuse their last position advanced by the drive's
   last reported velocity over one period (a held position would read as a sudden stop to the
-  velocity observer).  More than ``max_consecutive_late`` late cycles in a row is a HalFault.
-  Then the EMCY queue (decoded into the fault's message), the statuswords (a drive that faulted
-  or left operation enabled) and the heartbeat watchdog (2 producer periods without one, or a
-  node reporting an NMT state other than OPERATIONAL) are checked: each a HalFault.
+  velocity observer).  ``late_tpdo_cycles_to_fault`` late cycles in a row is a HalFault.
+  Then the EMCY queue (decoded into the fault's message; a drive's heartbeat or SYNC EMCY is
+  ``drive_quick_stop``: it lost this master), the statuswords (a drive that faulted, quick-stops or
+  left operation enabled) and the heartbeat watchdog (2 producer periods without one, or a node
+  reporting an NMT state other than OPERATIONAL) are checked: each a HalFault.
 - ``write``: one RPDO per drive, controlword and target torque packed with ``struct``.  The
   RPDOs are synchronous: a drive applies them at the next SYNC, so a command acts one period
   later than on the sim HAL.  :attr:`CanopenHal.command_lag_cycles` says so, and the machine
@@ -55,6 +59,7 @@ from server.hal.drive_emulator import DriveEmulator, DriveUnits
 log = logging.getLogger("arcsync.canopen")
 
 SYNC_COB_ID = 0x080
+NMT_OPERATIONAL = 5
 
 # The PDO layout arcsync writes to every drive (COB-IDs are the CiA 301 pre-defined ones).
 RPDO1 = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 [‰]
@@ -70,6 +75,11 @@ def cycle_frame_bytes() -> list[int]:
     """Data bytes of every frame of one cycle: SYNC, 3 RPDOs, 3 + 3 TPDOs."""
     return [0] + [RPDO1.size] * N_AXES + [TPDO1.size] * N_AXES + [TPDO2.size] * N_AXES
 
+
+ABORT_CONNECTION_OPTION = cia402.ABORT_QUICK_STOP
+"""What every drive is told to do when it loses this master (0x6007)."""
+LOST_MASTER_EMCY = (cia402.EMCY_HEARTBEAT, cia402.EMCY_SYNC_LOST)
+"""EMCY codes with which a drive says it lost this master's heartbeat or SYNC."""
 
 HEARTBEAT_TIMEOUT_PERIODS = 2.0
 """A node is lost after this many heartbeat producer periods without one (so the fault comes
@@ -87,8 +97,13 @@ class CanopenSettings:
     ``node_ids`` per axis (3,); ``eds_path`` the drives' EDS; ``heartbeat_period_s`` [s] the
     producer time written to 0x1017; ``sample_period_s`` [s] the loop period (SYNC period);
     ``tpdo_deadline_fraction`` of the period after SYNC by which the TPDOs must be in;
-    ``max_consecutive_late`` late cycles in a row that are still tolerated; ``sdo_timeout_s`` [s]
+    ``late_tpdo_cycles_to_fault`` late cycles in a row that make the fault; ``sdo_timeout_s`` [s]
     per SDO request at bring-up; ``command_limit_v`` [V] the controller's command range.
+    ``master_node_id`` the node id of this master's heartbeat, sent every ``master_heartbeat_s`` [s];
+    ``consumer_heartbeat_s`` [s] how long each drive waits without it (or without SYNC, enabled)
+    before it quick-stops at ``quick_stop_deceleration_mm_s2`` [mm/s²].
+    ``silence_after_enable_s`` [s] / ``silence_s`` [s]: a test of that (emulated drives only): this long
+    after the first enable the master's read blocks for ``silence_s`` sending nothing (None: never).
     """
 
     interface: str
@@ -100,10 +115,16 @@ class CanopenSettings:
     heartbeat_period_s: float
     sample_period_s: float
     tpdo_deadline_fraction: float = 0.9
-    max_consecutive_late: int = 3
+    late_tpdo_cycles_to_fault: int = 10
     sdo_timeout_s: float = 0.3
     state_change_timeout_s: float = 0.5
     command_limit_v: float = 10.0
+    master_node_id: int = 127
+    master_heartbeat_s: float = 0.02
+    consumer_heartbeat_s: float = 0.1
+    quick_stop_deceleration_mm_s2: float = 1000.0
+    silence_after_enable_s: float | None = None
+    silence_s: float = 0.0
 
     def bus_load(self) -> BusLoad:
         return cyclic_load(cycle_frame_bytes(), 1.0 / self.sample_period_s, self.bitrate_bit_s, N_AXES,
@@ -118,6 +139,55 @@ def check_bus_load(settings: CanopenSettings) -> BusLoad:
             f"hal.canopen: bus load {100 * load.load:.1f} % exceeds {100 * MAX_BUS_LOAD:.0f} %: {load.describe()}; "
             f"this layout fits up to {load.highest_rate_hz:.0f} Hz at this bitrate (raise bitrate or lower the rate)")
     return load
+
+
+class HeartbeatProducer:
+    """This master's heartbeat: a 1-byte frame (NMT state OPERATIONAL) at 0x700 + ``node_id`` every
+    ``period_s`` [s], from a thread of its own on absolute deadlines.  :meth:`pause` stops the
+    frames (a real stop: nothing is sent) until :meth:`resume`."""
+
+    def __init__(self, network: canopen.Network, node_id: int, period_s: float) -> None:
+        self._network = network
+        self._cob_id = 0x700 + node_id
+        self._period_s = period_s
+        self._paused = False
+        self._stop = threading.Event()
+        self.last_sent_at = 0.0
+        """``time.time()`` [s] of the last heartbeat sent (0: none yet)."""
+        self._thread = threading.Thread(target=self._run, name="arcsync-master-heartbeat", daemon=True)
+
+    def start(self) -> None:
+        self._send()
+        self._thread.start()
+
+    def _send(self) -> None:
+        self._network.send_message(self._cob_id, bytes([NMT_OPERATIONAL]))
+        self.last_sent_at = time.time()
+
+    def _run(self) -> None:
+        due = time.monotonic() + self._period_s
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
+            if not self._paused:
+                try:
+                    self._send()
+                except Exception:  # the bus went away under us: the drives will notice, as they should
+                    log.exception("canopen: master heartbeat not sent")
+            due += self._period_s
+            if due < time.monotonic():  # held off for a whole period: do not burst to catch up
+                due = time.monotonic() + self._period_s
+
+    def pause(self) -> None:
+        self._paused = True
+
+    def resume(self) -> None:
+        if self._paused:
+            self._paused = False
+            self._send()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
 
 
 class CanopenHal:
@@ -161,6 +231,11 @@ class CanopenHal:
         self.counters = np.zeros(3 + N_AXES)
         """[cycles, late cycles, longest run of late cycles, heartbeat age per axis [s]] (for the status block)."""
         self.network: canopen.Network | None = None
+        self._heartbeat: HeartbeatProducer | None = None
+        self._silent = False  # silence(): no SYNC, RPDO or heartbeat until resume()
+        self.silenced_at: float | None = None
+        """``time.time()`` [s] when :meth:`silence` was last called."""
+        self._last_sync_s = 0.0  # perf_counter of the last SYNC sent, to report a stalled master
         self._closed = False
         self._torque_scale = settings.units.torque_per_mille_per_v
         self._counts_per_mm = settings.units.counts_per_mm
@@ -181,6 +256,9 @@ class CanopenHal:
             raise CanopenStartupError(f"hal.canopen: cannot open {s.interface} channel {s.channel!r}: {exc}") from None
         self.network = network
         try:
+            # Beating before any drive is told to watch for it (0x1016), so that none misses it.
+            self._heartbeat = HeartbeatProducer(network, s.master_node_id, s.master_heartbeat_s)
+            self._heartbeat.start()
             for axis, node_id in enumerate(self._ids):
                 self._bring_up(axis, node_id)
             for cob_id in self._axis_of_cob:
@@ -209,6 +287,9 @@ class CanopenHal:
             for node_id in self._ids:
                 if node_id in self.network:
                     self.network[node_id].nmt.send_command(0x80)  # stop PDO traffic: back to PRE-OPERATIONAL
+            if self._heartbeat is not None:
+                self._heartbeat.stop()  # the drives will report this master lost: it is
+                self._heartbeat = None
             self.network.disconnect()
             self.network = None
 
@@ -247,6 +328,12 @@ class CanopenHal:
             writes.append((comm, 1, "<I", cob_id, f"{label} COB-ID"))
         writes.append((0x1401, 1, "<I", 0x8000_0000 | (0x300 + node_id), "RPDO2 COB-ID (unused: disabled)"))
         writes.append((0x1017, 0, "<H", heartbeat_ms, "producer heartbeat time [ms]"))
+        decel = round(s.quick_stop_deceleration_mm_s2 * s.units.velocity_units_per_mm_s)
+        writes.append((0x6085, 0, "<I", decel, "quick stop deceleration [velocity units/s]"))
+        writes.append((0x6007, 0, "<h", ABORT_CONNECTION_OPTION, "abort connection option code (3: quick stop)"))
+        # Last: from here on the drive watches this master's heartbeat.
+        consumer = (s.master_node_id << 16) | round(s.consumer_heartbeat_s * 1e3)
+        writes.append((0x1016, 1, "<I", consumer, "consumer heartbeat time (master node id << 16 | ms)"))
         for index, sub, fmt, value, what in writes:
             try:
                 node.sdo.download(index, sub, struct.pack(fmt, value))
@@ -319,7 +406,11 @@ class CanopenHal:
         self._frames = [None] * self._expected
         self._got = 0
         self._complete.clear()
+        if self._silent:
+            self._missing = list(range(N_AXES))
+            return self._missing
         t_sync = time.perf_counter()
+        self._last_sync_s = t_sync
         self._sync_sent_at = time.time()
         self.network.send_message(SYNC_COB_ID, b"")
         self._complete.wait(max(0.0, t_sync + self._deadline_s - time.perf_counter()))
@@ -342,6 +433,8 @@ class CanopenHal:
 
     def _send_rpdos(self, torque_per_mille: list[int]) -> None:
         assert self.network is not None
+        if self._silent:
+            return
         for axis, node_id in enumerate(self._ids):
             self.network.send_message(0x200 + node_id, RPDO1.pack(self._controlword[axis], torque_per_mille[axis]))
 
@@ -431,21 +524,27 @@ class CanopenHal:
         return out
 
     def read(self, tick: int) -> FloatArray:
-        """SYNC, the TPDOs and every watchdog; positions [mm], shape (3,).  See the module docstring."""
+        """SYNC, the TPDOs and every watchdog; positions [mm], shape (3,).  See the module docstring.
+
+        While :meth:`silence` holds, nothing is sent and the last positions are returned."""
         self._check_open()
+        if self._silent:
+            out: FloatArray = self._position_mm.copy()
+            return out
+        gap_s = time.perf_counter() - self._last_sync_s
         missing = self._sync_and_wait()
         c = self.counters
         c[0] += 1
         now = time.monotonic()
         c[3:] = now - self._heartbeat_at
         if self._fault is not None:
-            out: FloatArray = self._position_mm.copy()
+            out = self._position_mm.copy()
             return out  # latched: the machine knows; keep the positions flowing for the display
         if missing:
             c[1] += 1
             self._consecutive_late += 1
             c[2] = max(c[2], self._consecutive_late)
-            if self._consecutive_late > self.settings.max_consecutive_late:
+            if self._consecutive_late >= self.settings.late_tpdo_cycles_to_fault:
                 nodes = ", ".join(f"axis {a} (node {self._ids[a]})" for a in missing)
                 message = (f"{nodes}: no TPDO within {self._deadline_s * 1e3:.2f} ms of SYNC for "
                            f"{self._consecutive_late} cycles in a row at tick {tick}")
@@ -455,6 +554,8 @@ class CanopenHal:
         if self._emcy:
             axis, code, register = self._emcy.popleft()
             self.last_emcy = f"axis {axis} (node {self._ids[axis]}): {cia402.describe_emcy(code, register)}"
+            if code in LOST_MASTER_EMCY:
+                self._latch(HalFault("drive_quick_stop", self._lost_master_message(self.last_emcy, gap_s), axis))
             self._latch(HalFault("drive_fault", f"{self.last_emcy}; the drive is in fault", axis))
         for axis, state in enumerate(self._drive_states):
             if axis in missing:
@@ -462,6 +563,10 @@ class CanopenHal:
             if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
                 self._latch(HalFault("drive_fault", f"axis {axis} (node {self._ids[axis]}): the drive reports {state}"
                                                     " (no EMCY received)", axis))
+            if state is DriveState.QUICK_STOP_ACTIVE:
+                self._latch(HalFault("drive_quick_stop", self._lost_master_message(
+                    f"axis {axis} (node {self._ids[axis]}): the drive is in quick stop (no EMCY received)", gap_s),
+                    axis))
             if self._enabled and state is not DriveState.OPERATION_ENABLED:
                 self._latch(HalFault("drive_disabled", f"axis {axis} (node {self._ids[axis]}): the drive left "
                                                        f"operation enabled, it is {state}", axis))
@@ -478,6 +583,29 @@ class CanopenHal:
         out = self._position_mm.copy()
         return out
 
+    def _lost_master_message(self, what: str, gap_s: float) -> str:
+        s = self.settings
+        text = (f"{what}: the drive lost this master (no heartbeat or SYNC for its consumer time "
+                f"{s.consumer_heartbeat_s * 1e3:g} ms) and quick-stopped (0x6007 = {ABORT_CONNECTION_OPTION})")
+        if gap_s > s.consumer_heartbeat_s:
+            text += f"; this master had sent no SYNC for {gap_s * 1e3:.0f} ms"
+        return text
+
+    def silence(self) -> None:
+        """A test hook: stop every frame this master sends (SYNC, RPDOs, its heartbeat) until
+        :meth:`resume`; frames are still received.  Not for a running machine: the drives will stop."""
+        self._silent = True
+        if self._heartbeat is not None:
+            self._heartbeat.pause()
+        self.silenced_at = time.time()
+        log.warning("canopen: master silenced (test): no SYNC, RPDO or heartbeat until resumed")
+
+    def resume(self) -> None:
+        """End :meth:`silence`: the heartbeat at once, SYNC and RPDOs from the next read and write."""
+        self._silent = False
+        if self._heartbeat is not None:
+            self._heartbeat.resume()
+
     def _latch(self, fault: HalFault) -> None:
         if self._fault is None:
             self._fault = fault
@@ -488,6 +616,8 @@ class CanopenHal:
     def write(self, tick: int, command_v: FloatArray) -> None:
         """One RPDO per drive: the controlword and the command as target torque [‰]; 0 unless enabled."""
         self._check_open()
+        if self._silent:
+            return
         command = np.asarray(command_v, dtype=np.float64)
         if command.shape != (N_AXES,) or not np.all(np.isfinite(command)):
             raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
@@ -560,6 +690,25 @@ class EmulatedCanopenHal(CanopenHal):
     def __init__(self, settings: CanopenSettings, emulator: DriveEmulator) -> None:
         super().__init__(settings)
         self.emulator = emulator
+        self._silence_due: float | None = None  # monotonic [s] when the configured silence begins
+        self._silence_done = False
+
+    def enable(self) -> None:
+        super().enable()
+        after = self.settings.silence_after_enable_s
+        if after is not None and not self._silence_done and self._silence_due is None:
+            self._silence_due = time.monotonic() + after
+
+    def read(self, tick: int) -> FloatArray:
+        """As :meth:`CanopenHal.read`; the configured silence blocks here (a hung master's loop)."""
+        if self._silence_due is not None and time.monotonic() >= self._silence_due:
+            self._silence_due, self._silence_done = None, True
+            self.silence()
+            try:
+                time.sleep(self.settings.silence_s)
+            finally:
+                self.resume()
+        return super().read(tick)
 
     def inject(self, kind: str, axis: int | None = None, jump_mm: float = 1.0, *, emcy_code: int | None = None,
                cycles: int | None = None) -> None:
