@@ -151,6 +151,43 @@ def test_node_loss_is_a_fault_within_three_heartbeat_periods(server: Server) -> 
     assert server.state()["state"] == "fault"
 
 
+def test_a_master_that_goes_silent_mid_move_finds_its_drives_quick_stopped(tmp_path: Path) -> None:
+    """hal.canopen.emulator.master_silence: 0.3 s after the enable the loop's read blocks for 0.5 s
+    (no SYNC, RPDO or heartbeat: a hung master).  The drives quick-stop on their own after the
+    consumer time; when the master resumes it faults with drive_quick_stop and the drives' EMCY."""
+    config = canopen_config(tmp_path, emulator={"master_silence": {"after_enable_s": 0.3, "silent_s": 0.5}})
+    srv = Server(config)
+    try:
+        enable(srv)
+        r = srv.post("/api/moves", MOVE)
+        assert r.status_code == 202, r.text
+        move_id = r.json()["id"]
+        srv.wait_for(lambda: srv.state()["state"] == "fault", 5.0, "the fault after the silence")
+        s = srv.state()
+        fault = s["fault"]
+        assert fault["code"] == "drive_quick_stop", fault
+        # The heartbeat's EMCY, or the SYNC's if the heartbeat thread beat once after the last SYNC.
+        emcy = "EMCY 0x8130 (life guard or heartbeat error)" if "0x8130" in fault["message"] \
+            else "EMCY 0x8100 (communication)"
+        assert emcy in fault["message"] and emcy in s["bus"]["last_emcy"]
+        assert "lost this master" in fault["message"] and "this master had sent no SYNC for" in fault["message"]
+        assert s["command_v"] == [0.0, 0.0, 0.0]
+        # Stopped mid-move, by the drives, not at the target; and at rest from there on.
+        assert all(1.0 < x < 29.0 for x in s["positions_mm"]), s["positions_mm"]
+        assert wait_move(srv, move_id)["state"] in ("aborted", "failed")
+        resting = srv.state()
+        srv.wait_for(lambda: srv.state()["tick"] > resting["tick"] + 150, what="0.3 s more")
+        assert np.allclose(srv.state()["positions_mm"], resting["positions_mm"], atol=0.02)
+        # A drive that stopped for a lost master is not in fault: a reset clears the master's fault.
+        r = srv.post("/api/reset")
+        assert r.status_code == 200, r.text
+        assert srv.state()["state"] == "disabled" and srv.state()["bus"]["last_emcy"] is None
+        # Not enabled again here: each axis ran on its held torque for the consumer time, then down
+        # its own ramp, so they stop millimetres apart, beyond the machine's synchronisation trip.
+    finally:
+        srv.stop()
+
+
 @pytest.mark.parametrize(("changes", "message"), [
     ({"bitrate_bit_s": 500_000}, "hal.canopen: bus load 97.8 % exceeds 70 %: 10 frames and 806 bits per cycle"),
     ({"eds_file": "missing.eds"}, "hal.canopen.eds_file: 'missing.eds'"),

@@ -97,6 +97,24 @@ def virtual(**canopen: Any) -> dict[str, Any]:
     ({"units": {"counts_per_mm": 65.19, "torque_per_mille_per_v": 4000}},
      "hal.canopen.units.torque_per_mille_per_v: 4000: Input should be less than or equal to 3276.7"),
     ({"interface": "socketcan"}, "emulate: true needs interface 'virtual'"),
+    ({"consumer_heartbeat_ms": 30}, "consumer_heartbeat_ms: 30 must be at least 2 × master_heartbeat_ms = 40 ms"),
+    ({"consumer_heartbeat_ms": float("nan")},
+     "hal.canopen.consumer_heartbeat_ms: nan: Input should be a finite number"),
+    ({"consumer_heartbeat_ms": 70000}, "hal.canopen.consumer_heartbeat_ms: 70000: Input should be less than or equal "
+                                       "to 30000"),
+    ({"master_heartbeat_ms": 2}, "hal.canopen.master_heartbeat_ms: 2: Input should be greater than or equal to 5"),
+    ({"master_heartbeat_ms": 20.5}, "hal.canopen.master_heartbeat_ms: 20.5: Input should be a valid integer"),
+    ({"master_node_id": 2}, "master_node_id: 2 must differ from the drives' node_ids [1, 2, 3]"),
+    ({"master_node_id": 128}, "hal.canopen.master_node_id: 128: Input should be less than or equal to 127"),
+    ({"quick_stop_deceleration_mm_s2": float("inf")},
+     "hal.canopen.quick_stop_deceleration_mm_s2: inf: Input should be a finite number"),
+    ({"quick_stop_deceleration_mm_s2": 0}, "hal.canopen.quick_stop_deceleration_mm_s2: 0: Input should be greater "
+                                           "than 0"),
+    ({"max_consecutive_late": 3}, "max_consecutive_late: 3: renamed late_tpdo_cycles_to_fault"),
+    ({"emulate": False, "interface": "socketcan", "emulator": {"master_silence": {"silent_s": 0.2}}},
+     "emulator.master_silence: needs emulate: true"),
+    ({"emulator": {"master_silence": {"silent_s": -1}}},
+     "hal.canopen.emulator.master_silence.silent_s: -1: Input should be greater than 0"),
     ({"late_tpdo_cycles_to_fault": 0}, "hal.canopen.late_tpdo_cycles_to_fault: 0: Input should be greater than or "
                                        "equal to 1"),
 ])
@@ -104,6 +122,21 @@ def test_bad_canopen_fields_name_field_value_and_bound(changes: dict[str, Any], 
     with pytest.raises(ConfigError) as info:
         parse_config(virtual(**changes), "x.yaml")
     assert message in str(info.value)
+
+
+def test_the_consumer_time_must_span_ten_sample_periods() -> None:
+    data = virtual(consumer_heartbeat_ms=50, master_heartbeat_ms=20)
+    data["sample_period_s"] = 0.01
+    with pytest.raises(ConfigError, match=r"hal\.canopen\.consumer_heartbeat_ms: 50 must be at least 10 sample "
+                                          r"periods = 100 ms"):
+        canopen_settings(parse_config(data), VIRTUAL)
+
+
+def test_the_lost_master_settings_reach_the_hal() -> None:
+    s = canopen_settings(parse_config(virtual()), VIRTUAL)
+    assert (s.master_node_id, s.master_heartbeat_s, s.consumer_heartbeat_s) == (127, 0.02, 0.1)
+    assert s.quick_stop_deceleration_mm_s2 == 1000.0 and s.late_tpdo_cycles_to_fault == 10
+    assert s.silence_after_enable_s is None
 
 
 def test_a_canopen_hal_needs_its_section() -> None:

@@ -591,11 +591,12 @@ class CanopenHal:
             text += f"; this master had sent no SYNC for {gap_s * 1e3:.0f} ms"
         return text
 
-    def silence(self) -> None:
-        """A test hook: stop every frame this master sends (SYNC, RPDOs, its heartbeat) until
-        :meth:`resume`; frames are still received.  Not for a running machine: the drives will stop."""
+    def silence(self, *, heartbeat: bool = True) -> None:
+        """A test hook: stop every frame this master sends (SYNC, RPDOs and, with ``heartbeat``, its
+        heartbeat) until :meth:`resume`; frames are still received.  ``heartbeat=False`` is a hung
+        loop beside a live heartbeat thread.  Not for a running machine: the drives will stop."""
         self._silent = True
-        if self._heartbeat is not None:
+        if heartbeat and self._heartbeat is not None:
             self._heartbeat.pause()
         self.silenced_at = time.time()
         log.warning("canopen: master silenced (test): no SYNC, RPDO or heartbeat until resumed")

@@ -629,6 +629,12 @@ class DriveEmulator:
         return out
 
     @property
+    def true_velocity_mm_s(self) -> FloatArray:
+        """The plant's true velocity [mm/s], shape (3,) (a copy)."""
+        out: FloatArray = self._state.velocity_mm_s[0].copy()
+        return out
+
+    @property
     def truth(self) -> PlantTruth:
         return self._truth
 
