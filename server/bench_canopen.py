@@ -16,7 +16,13 @@ last ``seconds`` (default 60) and report the late-TPDO cycles over all SYNC cycl
 
 Targets: on the canopen HAL max tracking < 0.4 mm and max synchronisation < 0.2 mm (the
 paper's spec) on every move, both means within 20 % of the sim HAL's at the same rate;
-late-TPDO cycles ≤ 0.1 % at 500 Hz and none at 250 Hz.
+late-TPDO cycles ≤ 0.1 % at 500 Hz and none at 250 Hz.  A server that reports no bus counters
+fails the late-TPDO verdict (``meets.bus_counters`` false): missing counters are not zero.
+
+Before each rate's canopen run, a bare loop of the bench's own (no work, no bus: sleep to 300 µs
+before each deadline, then spin, as the control loop does, at SCHED_FIFO where allowed, in a
+process of its own) measures what this host alone does to a loop at that period, so that the
+loop's jitter and late periods can be read against the host's (``host`` per rate).
 
 250 Hz needs its own tuning (``RATE_TUNING``): the reference observer bandwidth makes the
 discrete observer unstable there (gain 2ωTs = 3 at 60 Hz), and a command lag of 4 ms needs a
@@ -28,13 +34,17 @@ tuning, so the comparison holds.
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import os
 import secrets
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import yaml
 
 from arcsync_core.errors import ArcsyncError
@@ -55,6 +65,12 @@ TARGET_TRACKING_MM = 0.4
 TARGET_SYNC_MM = 0.2
 TARGET_RATIO = 1.2
 TARGET_LATE_SHARE = {500.0: 0.001, 250.0: 0.0}
+HOST_PROBE_S = 5.0
+"""Length of the bare-loop probe before each rate [s]."""
+PROBE_SPIN_S = 3e-4
+"""The probe sleeps until this long before each deadline, then spins [s] (the loop's own margin)."""
+LATE_FACTOR = 1.5
+"""A period longer than this × the target is late (as the loop counts them)."""
 
 
 class CanopenBenchError(ArcsyncError):
@@ -87,6 +103,43 @@ def bench_config(source: Path, folder: Path, rate_hz: float, hal: str, lag_cycle
     path = folder / f"{hal}{'-lag' if lag_cycles else ''}-{rate_hz:g}hz.yaml"
     path.write_text(yaml.safe_dump(data, allow_unicode=True), encoding="utf-8")
     return path
+
+
+def _bare_loop(period_s: float, seconds: float, priority: int) -> dict[str, Any]:
+    """In a process of its own: ``seconds`` of an empty loop at ``period_s`` [s]; its timing."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        realtime = True
+    except (OSError, AttributeError):
+        realtime = False  # not allowed here: the figures are then those of normal scheduling
+    n = max(2, int(seconds / period_s))
+    stamps = np.empty(n)
+    clock = time.perf_counter
+    deadline = clock() + period_s
+    for i in range(n):
+        rest = deadline - clock() - PROBE_SPIN_S
+        if rest > 0:
+            time.sleep(rest)
+        while clock() < deadline:
+            pass
+        stamps[i] = clock()
+        deadline += period_s
+        if stamps[i] > deadline:  # held off past the next deadline: restart the schedule, as the loop does
+            deadline = stamps[i] + period_s
+    periods = np.diff(stamps)
+    jitter_us = np.abs(periods - period_s) * 1e6
+    return {"period_s": period_s, "periods": len(periods), "realtime": realtime,
+            "p50_jitter_us": float(np.percentile(jitter_us, 50)), "p99_jitter_us": float(np.percentile(jitter_us, 99)),
+            "max_jitter_us": float(jitter_us.max()),
+            "late_share": float(np.mean(periods > LATE_FACTOR * period_s))}
+
+
+def host_latency(period_s: float, seconds: float = HOST_PROBE_S, priority: int = 50) -> dict[str, Any]:
+    """What this host does to an empty loop at ``period_s`` [s] over ``seconds`` [s]: jitter
+    |period - target| percentiles [µs] and the share of periods over 1.5 × target."""
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        result: dict[str, Any] = pool.submit(_bare_loop, period_s, seconds, priority).result()
+    return result
 
 
 def _run_moves(client: httpx.Client, headers: dict[str, str], seconds: float) -> list[dict[str, Any]]:
@@ -146,6 +199,12 @@ def run_condition(config: Path, seconds: float) -> dict[str, Any]:
         out["cycles"] = bus["cycles"]
         out["late_tpdo_cycles"] = bus["late_tpdo_cycles"]
         out["longest_late_run"] = bus["longest_late_run"]
+    loop = state.get("loop", {})
+    for key in ("p99_jitter_us", "late_periods", "overruns"):
+        if key in loop:
+            out[f"loop_{key}"] = loop[key]
+    if "cycles" in loop:
+        out["loop_late_share"] = loop.get("late_periods", 0) / max(1, loop["cycles"])
     return out
 
 
@@ -158,12 +217,27 @@ def summarise(condition: dict[str, Any], n: int) -> None:
     condition["moves_compared"] = n
 
 
-def run_canopen_bench(config: Path, seconds: float = 60.0, sim_seconds: float = 15.0) -> dict[str, Any]:
-    """Every rate of RATES_HZ: canopen for ``seconds``, then sim for ``sim_seconds`` (the same first moves)."""
+def late_tpdo_verdict(canopen: dict[str, Any], rate_hz: float) -> tuple[bool, float, bool]:
+    """(counters present, late-TPDO share of SYNC cycles, within TARGET_LATE_SHARE) of a canopen run.
+
+    No counters (a server that reports none, a HAL that is not canopen, zero cycles) fails: a
+    missing count is not a count of zero.  The share is NaN then."""
+    present = bool(canopen.get("cycles")) and isinstance(canopen.get("late_tpdo_cycles"), int)
+    if not present:
+        return False, math.nan, False
+    share = canopen["late_tpdo_cycles"] / canopen["cycles"]
+    return True, share, share <= TARGET_LATE_SHARE[rate_hz]
+
+
+def run_canopen_bench(config: Path, seconds: float = 60.0, sim_seconds: float = 15.0,
+                      probe_seconds: float = HOST_PROBE_S) -> dict[str, Any]:
+    """Every rate of RATES_HZ: the host's bare loop for ``probe_seconds``, canopen for ``seconds``,
+    then sim for ``sim_seconds`` (the same first moves)."""
     figures: dict[str, Any] = {"config": str(config), "seconds": seconds, "rates": {}}
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-configs-") as tmp:
         folder = Path(tmp)
         for rate in RATES_HZ:
+            host = host_latency(1.0 / rate, probe_seconds)  # alone: no server runs meanwhile
             canopen = run_condition(bench_config(config, folder, rate, "canopen"), seconds)
             sim = run_condition(bench_config(config, folder, rate, "sim"), min(seconds, sim_seconds))
             lagged = run_condition(bench_config(config, folder, rate, "sim", lag_cycles=1), min(seconds, sim_seconds))
@@ -179,15 +253,16 @@ def run_canopen_bench(config: Path, seconds: float = 60.0, sim_seconds: float = 
             ratios = {key: canopen[key] / sim[key] if sim[key] else math.nan for key in keys}
             # The same plant and the same one-period lag without the bus: what CANopen itself costs.
             lag_ratios = {key: canopen[key] / lagged[key] if lagged[key] else math.nan for key in keys}
-            late_share = canopen.get("late_tpdo_cycles", 0) / max(1, canopen.get("cycles", 0))
+            counters, late_share, late_ok = late_tpdo_verdict(canopen, rate)
             figures["rates"][f"{rate:g}"] = {
                 "canopen": canopen, "sim": sim, "sim_lagged": lagged, "ratios": ratios, "lag_ratios": lag_ratios,
-                "late_share": late_share,
+                "late_share": late_share, "host": host,
                 "meets": {
                     "spec": spec_ok and canopen["moves_done"] == canopen["moves"] and n > 0,
                     "within_20_percent": ratios["tracking_mean_mm"] <= TARGET_RATIO
                     and ratios["sync_mean_mm"] <= TARGET_RATIO,
-                    "late_tpdo": late_share <= TARGET_LATE_SHARE[rate],
+                    "late_tpdo": late_ok,
+                    "bus_counters": counters,
                 },
             }
     return figures
@@ -210,11 +285,22 @@ def format_canopen_bench(figures: dict[str, Any]) -> str:
                      f"  (figures over the first {c['moves_compared']} of each)")
         lines.append(f"  {'worst of all canopen moves':25} tracking {max(c['tracking_mm'], default=math.nan):.4f} mm, "
                      f"sync {max(c['sync_mm'], default=math.nan):.4f} mm")
-        lines.append(f"  late-TPDO cycles          {c.get('late_tpdo_cycles', 0)} of {c.get('cycles', 0)} "
-                     f"({100 * f['late_share']:.3f} %), longest run {c.get('longest_late_run', 0)}")
+        if f["meets"].get("bus_counters", True):
+            lines.append(f"  late-TPDO cycles          {c['late_tpdo_cycles']} of {c['cycles']} "
+                         f"({100 * f['late_share']:.3f} %), longest run {c.get('longest_late_run', 0)}")
+        else:
+            lines.append("  late-TPDO cycles          MISSING: the server reported no bus counters (verdict: fail)")
+        host = f.get("host")
+        if host is not None:
+            loop_jitter = c.get("loop_p99_jitter_us", math.nan)
+            loop_late = 100 * c.get("loop_late_share", math.nan)
+            lines.append(f"  p99 jitter, late periods  loop {loop_jitter:.0f} µs, {loop_late:.3f} %; this host's bare "
+                         f"loop {host['p99_jitter_us']:.0f} µs, {100 * host['late_share']:.3f} % (max "
+                         f"{host['max_jitter_us']:.0f} µs, SCHED_FIFO {'yes' if host['realtime'] else 'no'})")
         m = f["meets"]
         lines.append(f"  meets: spec (< {TARGET_TRACKING_MM} / < {TARGET_SYNC_MM} mm) {m['spec']}, "
-                     f"within 20 % of sim {m['within_20_percent']}, late TPDOs {m['late_tpdo']}")
+                     f"within 20 % of sim {m['within_20_percent']}, late TPDOs {m['late_tpdo']}, "
+                     f"bus counters {m.get('bus_counters', True)}")
         if c["fault"]:
             lines.append(f"  canopen fault: {c['fault']}")
     return "\n".join(lines)

@@ -210,3 +210,25 @@ def test_bench_configs_change_only_rate_tuning_and_hal(tmp_path: Path, rate_hz: 
                                                    base.velocity_estimator.bandwidth_hz)
     assert cfg.velocity_estimator.bandwidth_hz == expected_bw
     assert cfg.plant == base.plant and cfg.trajectory == base.trajectory and cfg.sim == base.sim
+
+
+# ---- bench canopen ------------------------------------------------------------------------------
+
+def test_the_bench_fails_its_late_tpdo_verdict_when_the_counters_are_missing() -> None:
+    from server.bench_canopen import late_tpdo_verdict
+
+    assert late_tpdo_verdict({"moves": 3}, 500.0) == (False, pytest.approx(float("nan"), nan_ok=True), False)
+    assert late_tpdo_verdict({"cycles": 0, "late_tpdo_cycles": 0}, 500.0)[::2] == (False, False)
+    assert late_tpdo_verdict({"cycles": 10_000, "late_tpdo_cycles": 10}, 500.0) == (True, 0.001, True)
+    assert late_tpdo_verdict({"cycles": 10_000, "late_tpdo_cycles": 11}, 500.0)[2] is False
+    assert late_tpdo_verdict({"cycles": 10_000, "late_tpdo_cycles": 1}, 250.0)[2] is False
+
+
+def test_the_bench_measures_the_hosts_own_bare_loop() -> None:
+    from server.bench_canopen import host_latency
+
+    host = host_latency(0.002, 0.5)
+    assert host["periods"] >= 200 and host["period_s"] == 0.002
+    # Timing of an empty loop: the median period is on target to well under a period, whatever the host.
+    assert 0 <= host["p50_jitter_us"] <= host["p99_jitter_us"] <= host["max_jitter_us"]
+    assert host["p50_jitter_us"] < 1000 and 0.0 <= host["late_share"] < 0.5
