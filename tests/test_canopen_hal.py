@@ -11,6 +11,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from server.config import DEFAULT_EDS, build
 from server.hal.base import HalFault, HalState
 from server.hal.canopen_hal import CanopenSettings, CanopenStartupError, EmulatedCanopenHal
 from server.hal.cia402 import DriveState
-from server.hal.drive_emulator import DriveEmulator, DriveUnits
+from server.hal.drive_emulator import DriveEmulator, DriveUnits, SyncRecord
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.002
@@ -85,18 +86,44 @@ def test_bring_up_enable_and_disable(hal: EmulatedCanopenHal) -> None:
 
 
 def test_the_command_acts_one_sync_later(hal: EmulatedCanopenHal) -> None:
-    """A torque written after SYNC k is applied from SYNC k+1: the lag the machine compensates."""
+    """A torque written after SYNC k is applied from SYNC k+1: the lag the machine compensates.
+
+    Read from the drives' own per-SYNC records (bus time stamps), not from this thread's timing:
+    on a busy host a read can return at its deadline before the drives have taken the SYNC, but
+    what they latched at which SYNC does not depend on that."""
     assert hal.command_lag_cycles == 1
     hal.enable()
-    cycle(hal, 0, 0.0)
-    hal.read(1)
-    hal.write(1, np.full(3, 5.0))  # sent after SYNC 1
-    hal.read(2)  # SYNC 2 latches it; the plant had no drive over [1, 2]
-    assert np.all(hal.emulator.true_position_mm == 0.0)
-    hal.write(2, np.zeros(3))
-    hal.read(3)  # the plant moved over [2, 3]
-    assert np.all(hal.emulator.true_position_mm > 0.0)
-    hal.write(3, np.zeros(3))
+    for tick in range(5):
+        cycle(hal, tick, 0.0)
+    hal.read(5)
+    sent_from = time.time()
+    hal.write(5, np.full(3, 5.0))  # one RPDO per drive carrying 1000 ‰, after SYNC 5's exchange
+    sent_by = time.time()
+    for tick in range(6, 12):
+        cycle(hal, tick, 0.0)  # zero again from the next exchange on
+    records = wait_records(hal, lambda rs: any(r.sync_at > sent_by for r in rs[-4:]))
+    applied = [r for r in records if r.torque_per_mille == (1000, 1000, 1000)]
+    assert len(applied) == 1, applied  # latched at exactly one SYNC
+    k = records.index(applied[0])
+    before, at, after = records[k - 1], records[k], records[k + 1]
+    for axis in range(3):
+        # The RPDO came between SYNC k-1 and SYNC k (the first SYNC after it) ...
+        assert sent_from <= at.rpdo_at[axis] <= sent_by
+        assert before.sync_at < at.rpdo_at[axis] < at.sync_at
+    assert before.torque_per_mille == (0, 0, 0)
+    # ... and moved the plant only from SYNC k: at rest until then, moving by SYNC k+1.
+    assert before.position_mm == at.position_mm == (0.0, 0.0, 0.0)
+    assert all(x > 0.0 for x in after.position_mm)
+
+
+def wait_records(hal: EmulatedCanopenHal, done: Any, timeout_s: float = 2.0) -> list[SyncRecord]:
+    """The drives' SYNC records once ``done(records)`` holds (the drives may still be taking the last SYNC)."""
+    end = time.monotonic() + timeout_s
+    records = hal.emulator.sync_records()
+    while not done(records) and time.monotonic() < end:
+        time.sleep(0.005)
+        records = hal.emulator.sync_records()
+    return records
 
 
 def test_drive_fault_is_a_fault_within_one_cycle_with_the_emcy_text(hal: EmulatedCanopenHal) -> None:

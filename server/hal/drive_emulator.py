@@ -52,6 +52,7 @@ import math
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -139,6 +140,7 @@ class _Drive:
     previous_controlword: int = 0
     pending_controlword: int = 0
     pending_torque: int = 0
+    pending_at: float = 0.0  # bus time stamp [s] of the RPDO that brought pending_torque
     torque_per_mille: int = 0
     error_code: int = 0
     rpdos: list[_PdoMap] = field(default_factory=list)
@@ -178,6 +180,27 @@ class LostMasterEvent:
     velocity_mm_s: float
     stopped_at: float | None = None
     state_after: DriveState | None = None
+
+
+@dataclass(frozen=True)
+class SyncRecord:
+    """What the drives did at one SYNC (their own record, for tests of timing on a busy host).
+
+    ``sync_no`` counts SYNCs from 1; ``sync_at`` [s] the SYNC's bus time stamp; ``position_mm``
+    (3,) the true position there, before the torques latched at it act; ``torque_per_mille`` (3,)
+    the torques latched at it, applied until the next; ``rpdo_at`` (3,) [s] the bus time stamp of
+    the RPDO each latched torque came in (0: none yet).
+    """
+
+    sync_no: int
+    sync_at: float
+    position_mm: tuple[float, float, float]
+    torque_per_mille: tuple[int, int, int]
+    rpdo_at: tuple[float, float, float]
+
+
+SYNC_RECORDS = 2000
+"""SYNCs the emulator keeps records of (4 s at 500 Hz)."""
 
 
 @dataclass
@@ -243,6 +266,7 @@ class DriveEmulator:
         self._state = PlantState.at_rest(1, start)
         self._drive_v = np.zeros((1, N_AXES))
         self._syncs = 0
+        self._records: deque[SyncRecord] = deque(maxlen=SYNC_RECORDS)
         self._steps = 0  # plant steps so far: plant time is steps × period
         self._plant_wall_at = 0.0  # the wall-clock time [s] the plant's state is at
         self._free_running = False  # the watchdog is stepping the plant (no SYNC for a while)
@@ -388,6 +412,7 @@ class DriveEmulator:
                     drive.pending_controlword = value
                 elif index == 0x6071:
                     drive.pending_torque = value
+                    drive.pending_at = timestamp
         return on_rpdo
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -411,6 +436,7 @@ class DriveEmulator:
             self._step_plant()
         self._plant_wall_at = sync_at
         self._syncs += 1
+        true_mm = self._state.position_mm[0]
         measured_mm = encoder_read(self._plant, self._state.position_mm, self._noise_rng)[0]
         velocity_mm_s = self._state.velocity_mm_s[0]
         units = self._units
@@ -464,6 +490,11 @@ class DriveEmulator:
             else:
                 self._send_tpdos(drive)
         self._drive_v = dac_output(self._plant, drive_v)
+        d0, d1, d2 = self.drives
+        self._records.append(SyncRecord(
+            self._syncs, sync_at, (float(true_mm[0]), float(true_mm[1]), float(true_mm[2])),
+            (d0.torque_per_mille, d1.torque_per_mille, d2.torque_per_mille),
+            (d0.pending_at, d1.pending_at, d2.pending_at)))
         if late:
             # Held back past the master's deadline, as a drive whose firmware overran would.  Sent
             # from a timer, not by sleeping here: this thread must take the next SYNC on time.
@@ -569,6 +600,11 @@ class DriveEmulator:
                     self._drive_v[0, drive.axis] = drive.torque_per_mille / units.torque_per_mille_per_v
             self._drive_v = dac_output(self._plant, self._drive_v)
             self._step_plant()
+
+    def sync_records(self) -> list[SyncRecord]:
+        """The drives' records of the last SYNC_RECORDS SYNCs, oldest first."""
+        with self._lock:
+            return list(self._records)
 
     def lost_master_events(self, axis: int) -> list[LostMasterEvent]:
         """Every lost-master event of ``axis``'s drive so far, oldest first (copies)."""
