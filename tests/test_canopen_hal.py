@@ -28,6 +28,10 @@ HEARTBEAT_S = 0.05
 _, SCENARIO, _ = build(ROOT / "configs" / "canopen-virtual.yaml")
 PLANT = SCENARIO.plant
 UNITS = DriveUnits(1.0 / PLANT.encoder_mm_per_count, 1000.0, 200.0)
+CONSUMER_S = 1.0
+"""The drives' consumer time here: this test process is no real-time master (normal priority on a
+shared host), and a held-off thread must not look like a lost master in tests about other things.
+The lost-master reaction has tests of its own (test_canopen_lost_master.py)."""
 
 
 def make_hal(*, node_ids: tuple[int, int, int] = (1, 2, 3), drive_ids: tuple[int, int, int] = (1, 2, 3),
@@ -39,7 +43,8 @@ def make_hal(*, node_ids: tuple[int, int, int] = (1, 2, 3), drive_ids: tuple[int
     emulator = DriveEmulator(PLANT, period_s, drive_ids, DEFAULT_EDS, UNITS, channel=channel,
                              refuse_mode_axes=refuse_mode_axes)
     settings = CanopenSettings("virtual", channel, bitrate, node_ids, eds, UNITS, heartbeat_s, period_s,
-                               late_tpdo_cycles_to_fault=late_tpdo_cycles_to_fault, sdo_timeout_s=0.1)
+                               late_tpdo_cycles_to_fault=late_tpdo_cycles_to_fault, sdo_timeout_s=0.1,
+                               consumer_heartbeat_s=CONSUMER_S)
     return EmulatedCanopenHal(settings, emulator)
 
 
@@ -79,7 +84,9 @@ def test_bring_up_enable_and_disable(hal: EmulatedCanopenHal) -> None:
     measured = hal.read(100)
     hal.write(100, np.zeros(3))
     assert np.all(measured > 0.5)
-    assert np.allclose(measured, hal.emulator.true_position_mm, atol=0.1)
+    # Against the drives' own record of that SYNC: the plant does not wait for this thread.
+    at_sync = wait_records(hal, lambda rs: rs and rs[-1].sync_at >= hal.last_sync_sent_at)[-1]
+    assert np.allclose(measured, at_sync.position_mm, atol=0.1)
     hal.disable()
     assert list(hal.drive_states) == emulated_states(hal) == [DriveState.SWITCHED_ON] * 3
     assert hal.state is HalState.DISABLED

@@ -518,6 +518,11 @@ class CanopenHal:
         return tuple(self._drive_states)
 
     @property
+    def last_sync_sent_at(self) -> float:
+        """``time.time()`` [s] just before the last SYNC went out (its bus time stamp is no earlier)."""
+        return self._sync_sent_at
+
+    @property
     def velocity_mm_s(self) -> FloatArray:
         """The drives' own velocity actual values [mm/s], shape (3,) (a copy)."""
         out: FloatArray = self._velocity_mm_s.copy()

@@ -521,10 +521,16 @@ class DriveEmulator:
                                                                                      NMT_STATE_OPERATIONAL):
                 continue
             heartbeat_at = self._master_heartbeat_at.get(drive.consumer_node, 0.0)
-            if drive.heartbeat_armed and now - heartbeat_at > drive.consumer_s:
+            heartbeat_due = heartbeat_at + drive.consumer_s if drive.heartbeat_armed else math.inf
+            sync_due = self.last_sync_at + drive.consumer_s if drive.state is DriveState.OPERATION_ENABLED \
+                else math.inf
+            if min(heartbeat_due, sync_due) >= now:
+                continue
+            # Both may have run out since the last look: the one that ran out first is the cause.
+            if heartbeat_due <= sync_due:
                 drive.heartbeat_armed = False  # one event per loss; the next heartbeat re-arms the watch
                 self._lose_master(drive, "heartbeat", heartbeat_at, now)
-            elif drive.state is DriveState.OPERATION_ENABLED and now - self.last_sync_at > drive.consumer_s:
+            else:
                 self._lose_master(drive, "sync", self.last_sync_at, now)
 
     def _lose_master(self, drive: _Drive, cause: Literal["heartbeat", "sync"], last_frame_at: float,
