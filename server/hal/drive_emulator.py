@@ -30,9 +30,12 @@ own velocity loop (a P loop, saturating at 0x6072) follows a ramp from the veloc
 rest at 0x6085, then SWITCH ON DISABLED.  Only a disable-voltage command cuts the ramp short.
 Each event is recorded with the bus's time stamps (:meth:`DriveEmulator.lost_master_events`).
 
-The plant does not stop when the SYNC does: after ``FREE_RUN_AFTER_PERIODS`` periods without
-one, a watchdog thread steps it on the wall clock (the drives holding their last torque, or
-ramping), and the next SYNC catches up to its own time stamp before it takes over again.
+Plant time is the SYNC count × period, so a late SYNC (a busy host) slows the plant with the
+master's loop, whose own time is its tick count, rather than letting it run ahead.  A lost master
+is different: when a drive acts on it with the SYNC missing, the plant is caught up to the wall
+clock on the torques held since the last SYNC (the motor did not wait), and a watchdog thread
+steps it on the wall clock from then on (ramps recomputed every period) until the next SYNC,
+which catches up to its own time stamp before it takes over again.
 
 Faults on demand (:meth:`DriveEmulator.inject`), applied at the next SYNC:
 ``drive_fault`` (FAULT with an EMCY code; a fault reset clears it), ``node_loss`` (the node falls
@@ -89,7 +92,7 @@ NMT_STATE_INITIALISING = 0
 NMT_STATE_PRE_OPERATIONAL = 127
 
 FREE_RUN_AFTER_PERIODS = 3
-"""Periods without SYNC after which the watchdog steps the plant on the wall clock."""
+"""A lost master with no SYNC for this many periods puts the plant on the wall clock."""
 WATCH_PERIOD_S = 0.002
 """How often the watchdog thread checks the master's frames [s] (a few % of a consumer time)."""
 QUICK_STOP_GAIN_V_S_MM = 0.5
@@ -510,9 +513,7 @@ class DriveEmulator:
             with self._lock:
                 now = time.time()
                 self._check_master(now)
-                sync_missing = self._syncs and now - self.last_sync_at > FREE_RUN_AFTER_PERIODS * self._dt
-                if sync_missing and (self._free_running or self._plant_needs_running()):
-                    self._free_running = True
+                if self._free_running:
                     self._free_run(now)
 
     def _check_master(self, now: float) -> None:
@@ -538,7 +539,7 @@ class DriveEmulator:
         """EMCY, then the 0x6007 action if the drive was in operation enabled."""
         if self._free_running or now - self.last_sync_at > FREE_RUN_AFTER_PERIODS * self._dt:
             self._free_running = True
-            self._free_run(now)  # what the axis did on its held torque until now
+            self._free_run(now)  # what the axes did on their held torques since the last SYNC
         code = cia402.EMCY_HEARTBEAT if cause == "heartbeat" else cia402.EMCY_SYNC_LOST
         velocity = float(self._state.velocity_mm_s[0, drive.axis])
         event = LostMasterEvent(cause, last_frame_at, now, code, drive.state, drive.abort_option, velocity)
@@ -588,11 +589,6 @@ class DriveEmulator:
         drive.torque_per_mille = 0
         self._drive_v[0, drive.axis] = 0.0
         self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF.get(drive.state, 0))
-
-    def _plant_needs_running(self) -> bool:
-        """The plant would change on its own: a drive holds torque or ramps, or an axis moves."""
-        powered = any(d.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE) for d in self.drives)
-        return powered or bool(np.any(self._state.velocity_mm_s != 0.0))
 
     def _free_run(self, now: float) -> None:
         """Step the plant on the wall clock up to ``now``: held torques, ramps recomputed every period."""
