@@ -11,6 +11,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from server.config import DEFAULT_EDS, build
 from server.hal.base import HalFault, HalState
 from server.hal.canopen_hal import CanopenSettings, CanopenStartupError, EmulatedCanopenHal
 from server.hal.cia402 import DriveState
-from server.hal.drive_emulator import DriveEmulator, DriveUnits
+from server.hal.drive_emulator import DriveEmulator, DriveUnits, SyncRecord
 
 ROOT = Path(__file__).resolve().parents[1]
 PERIOD_S = 0.002
@@ -27,20 +28,23 @@ HEARTBEAT_S = 0.05
 _, SCENARIO, _ = build(ROOT / "configs" / "canopen-virtual.yaml")
 PLANT = SCENARIO.plant
 UNITS = DriveUnits(1.0 / PLANT.encoder_mm_per_count, 1000.0, 200.0)
+CONSUMER_S = 1.0
+"""The drives' consumer time here: this test process is no real-time master (normal priority on a
+shared host), and a held-off thread must not look like a lost master in tests about other things.
+The lost-master reaction has tests of its own (test_canopen_lost_master.py)."""
 
 
 def make_hal(*, node_ids: tuple[int, int, int] = (1, 2, 3), drive_ids: tuple[int, int, int] = (1, 2, 3),
              bitrate: int = 1_000_000, eds: Path = DEFAULT_EDS, refuse_mode_axes: tuple[int, ...] = (),
-             heartbeat_s: float = HEARTBEAT_S, max_consecutive_late: int = 10,
+             heartbeat_s: float = HEARTBEAT_S, late_tpdo_cycles_to_fault: int = 10,
              period_s: float = PERIOD_S) -> EmulatedCanopenHal:
-    """A HAL and its emulated drives on a channel of their own.  The tolerance of late cycles is
-    raised above the default 3 for the tests that are not about it: this machine is shared, and a
-    test process at normal priority is sometimes held off the CPU for a few periods."""
+    """A HAL and its emulated drives on a channel of their own (the product's tolerance of late cycles)."""
     channel = f"test-{uuid.uuid4().hex}"
     emulator = DriveEmulator(PLANT, period_s, drive_ids, DEFAULT_EDS, UNITS, channel=channel,
                              refuse_mode_axes=refuse_mode_axes)
     settings = CanopenSettings("virtual", channel, bitrate, node_ids, eds, UNITS, heartbeat_s, period_s,
-                               max_consecutive_late=max_consecutive_late, sdo_timeout_s=0.1)
+                               late_tpdo_cycles_to_fault=late_tpdo_cycles_to_fault, sdo_timeout_s=0.1,
+                               consumer_heartbeat_s=CONSUMER_S)
     return EmulatedCanopenHal(settings, emulator)
 
 
@@ -80,25 +84,53 @@ def test_bring_up_enable_and_disable(hal: EmulatedCanopenHal) -> None:
     measured = hal.read(100)
     hal.write(100, np.zeros(3))
     assert np.all(measured > 0.5)
-    assert np.allclose(measured, hal.emulator.true_position_mm, atol=0.1)
+    # Against the drives' own record of that SYNC: the plant does not wait for this thread.
+    at_sync = wait_records(hal, lambda rs: rs and rs[-1].sync_at >= hal.last_sync_sent_at)[-1]
+    assert np.allclose(measured, at_sync.position_mm, atol=0.1)
     hal.disable()
     assert list(hal.drive_states) == emulated_states(hal) == [DriveState.SWITCHED_ON] * 3
     assert hal.state is HalState.DISABLED
 
 
 def test_the_command_acts_one_sync_later(hal: EmulatedCanopenHal) -> None:
-    """A torque written after SYNC k is applied from SYNC k+1: the lag the machine compensates."""
+    """A torque written after SYNC k is applied from SYNC k+1: the lag the machine compensates.
+
+    Read from the drives' own per-SYNC records (bus time stamps), not from this thread's timing:
+    on a busy host a read can return at its deadline before the drives have taken the SYNC, but
+    what they latched at which SYNC does not depend on that."""
     assert hal.command_lag_cycles == 1
     hal.enable()
-    cycle(hal, 0, 0.0)
-    hal.read(1)
-    hal.write(1, np.full(3, 5.0))  # sent after SYNC 1
-    hal.read(2)  # SYNC 2 latches it; the plant had no drive over [1, 2]
-    assert np.all(hal.emulator.true_position_mm == 0.0)
-    hal.write(2, np.zeros(3))
-    hal.read(3)  # the plant moved over [2, 3]
-    assert np.all(hal.emulator.true_position_mm > 0.0)
-    hal.write(3, np.zeros(3))
+    for tick in range(5):
+        cycle(hal, tick, 0.0)
+    hal.read(5)
+    sent_from = time.time()
+    hal.write(5, np.full(3, 5.0))  # one RPDO per drive carrying 1000 ‰, after SYNC 5's exchange
+    sent_by = time.time()
+    for tick in range(6, 12):
+        cycle(hal, tick, 0.0)  # zero again from the next exchange on
+    records = wait_records(hal, lambda rs: any(r.sync_at > sent_by for r in rs[-4:]))
+    applied = [r for r in records if r.torque_per_mille == (1000, 1000, 1000)]
+    assert len(applied) == 1, applied  # latched at exactly one SYNC
+    k = records.index(applied[0])
+    before, at, after = records[k - 1], records[k], records[k + 1]
+    for axis in range(3):
+        # The RPDO came between SYNC k-1 and SYNC k (the first SYNC after it) ...
+        assert sent_from <= at.rpdo_at[axis] <= sent_by
+        assert before.sync_at < at.rpdo_at[axis] < at.sync_at
+    assert before.torque_per_mille == (0, 0, 0)
+    # ... and moved the plant only from SYNC k: at rest until then, moving by SYNC k+1.
+    assert before.position_mm == at.position_mm == (0.0, 0.0, 0.0)
+    assert all(x > 0.0 for x in after.position_mm)
+
+
+def wait_records(hal: EmulatedCanopenHal, done: Any, timeout_s: float = 2.0) -> list[SyncRecord]:
+    """The drives' SYNC records once ``done(records)`` holds (the drives may still be taking the last SYNC)."""
+    end = time.monotonic() + timeout_s
+    records = hal.emulator.sync_records()
+    while not done(records) and time.monotonic() < end:
+        time.sleep(0.005)
+        records = hal.emulator.sync_records()
+    return records
 
 
 def test_drive_fault_is_a_fault_within_one_cycle_with_the_emcy_text(hal: EmulatedCanopenHal) -> None:
@@ -164,7 +196,7 @@ def test_late_tpdos_are_counted_and_a_run_of_them_is_a_fault() -> None:
     # 10 ms periods: the emulator's late frames go out just past the deadline, and on a shared
     # machine its timer thread can be held off for a few hundred µs; at 2 ms that could push them
     # past the next SYNC, where no master can tell them from that cycle's.
-    hal = make_hal(max_consecutive_late=3, period_s=0.01)
+    hal = make_hal(late_tpdo_cycles_to_fault=4, period_s=0.01)
     hal.start()
     try:
         _late_tpdos(hal)
@@ -177,7 +209,7 @@ def _late_tpdos(hal: EmulatedCanopenHal) -> None:
     for tick in range(5):
         cycle(hal, tick)
     late_before = hal.counters[1]
-    hal.inject("late_tpdo", 0, cycles=2)  # two late cycles: tolerated (max_consecutive_late 3)
+    hal.inject("late_tpdo", 0, cycles=2)  # two late cycles: tolerated (4 make the fault)
     for tick in range(5, 15):
         cycle(hal, tick)
     assert hal.counters[1] - late_before >= 2

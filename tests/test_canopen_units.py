@@ -97,12 +97,46 @@ def virtual(**canopen: Any) -> dict[str, Any]:
     ({"units": {"counts_per_mm": 65.19, "torque_per_mille_per_v": 4000}},
      "hal.canopen.units.torque_per_mille_per_v: 4000: Input should be less than or equal to 3276.7"),
     ({"interface": "socketcan"}, "emulate: true needs interface 'virtual'"),
-    ({"max_consecutive_late": -1}, "hal.canopen.max_consecutive_late: -1: Input should be greater than or equal to 0"),
+    ({"consumer_heartbeat_ms": 30}, "consumer_heartbeat_ms: 30 must be at least 2 × master_heartbeat_ms = 40 ms"),
+    ({"consumer_heartbeat_ms": float("nan")},
+     "hal.canopen.consumer_heartbeat_ms: nan: Input should be a finite number"),
+    ({"consumer_heartbeat_ms": 70000}, "hal.canopen.consumer_heartbeat_ms: 70000: Input should be less than or equal "
+                                       "to 30000"),
+    ({"master_heartbeat_ms": 2}, "hal.canopen.master_heartbeat_ms: 2: Input should be greater than or equal to 5"),
+    ({"master_heartbeat_ms": 20.5}, "hal.canopen.master_heartbeat_ms: 20.5: Input should be a valid integer"),
+    ({"master_node_id": 2}, "master_node_id: 2 must differ from the drives' node_ids [1, 2, 3]"),
+    ({"master_node_id": 128}, "hal.canopen.master_node_id: 128: Input should be less than or equal to 127"),
+    ({"quick_stop_deceleration_mm_s2": float("inf")},
+     "hal.canopen.quick_stop_deceleration_mm_s2: inf: Input should be a finite number"),
+    ({"quick_stop_deceleration_mm_s2": 0}, "hal.canopen.quick_stop_deceleration_mm_s2: 0: Input should be greater "
+                                           "than 0"),
+    ({"max_consecutive_late": 3}, "max_consecutive_late: 3: renamed late_tpdo_cycles_to_fault"),
+    ({"emulate": False, "interface": "socketcan", "emulator": {"master_silence": {"silent_s": 0.2}}},
+     "emulator.master_silence: needs emulate: true"),
+    ({"emulator": {"master_silence": {"silent_s": -1}}},
+     "hal.canopen.emulator.master_silence.silent_s: -1: Input should be greater than 0"),
+    ({"late_tpdo_cycles_to_fault": 0}, "hal.canopen.late_tpdo_cycles_to_fault: 0: Input should be greater than or "
+                                       "equal to 1"),
 ])
 def test_bad_canopen_fields_name_field_value_and_bound(changes: dict[str, Any], message: str) -> None:
     with pytest.raises(ConfigError) as info:
         parse_config(virtual(**changes), "x.yaml")
     assert message in str(info.value)
+
+
+def test_the_consumer_time_must_span_ten_sample_periods() -> None:
+    data = virtual(consumer_heartbeat_ms=50, master_heartbeat_ms=20)
+    data["sample_period_s"] = 0.01
+    with pytest.raises(ConfigError, match=r"hal\.canopen\.consumer_heartbeat_ms: 50 must be at least 10 sample "
+                                          r"periods = 100 ms"):
+        canopen_settings(parse_config(data), VIRTUAL)
+
+
+def test_the_lost_master_settings_reach_the_hal() -> None:
+    s = canopen_settings(parse_config(virtual()), VIRTUAL)
+    assert (s.master_node_id, s.master_heartbeat_s, s.consumer_heartbeat_s) == (127, 0.02, 0.1)
+    assert s.quick_stop_deceleration_mm_s2 == 1000.0 and s.late_tpdo_cycles_to_fault == 10
+    assert s.silence_after_enable_s is None
 
 
 def test_a_canopen_hal_needs_its_section() -> None:
@@ -176,3 +210,25 @@ def test_bench_configs_change_only_rate_tuning_and_hal(tmp_path: Path, rate_hz: 
                                                    base.velocity_estimator.bandwidth_hz)
     assert cfg.velocity_estimator.bandwidth_hz == expected_bw
     assert cfg.plant == base.plant and cfg.trajectory == base.trajectory and cfg.sim == base.sim
+
+
+# ---- bench canopen ------------------------------------------------------------------------------
+
+def test_the_bench_fails_its_late_tpdo_verdict_when_the_counters_are_missing() -> None:
+    from server.bench_canopen import late_tpdo_verdict
+
+    assert late_tpdo_verdict({"moves": 3}, 500.0) == (False, pytest.approx(float("nan"), nan_ok=True), False)
+    assert late_tpdo_verdict({"cycles": 0, "late_tpdo_cycles": 0}, 500.0)[::2] == (False, False)
+    assert late_tpdo_verdict({"cycles": 10_000, "late_tpdo_cycles": 10}, 500.0) == (True, 0.001, True)
+    assert late_tpdo_verdict({"cycles": 10_000, "late_tpdo_cycles": 11}, 500.0)[2] is False
+    assert late_tpdo_verdict({"cycles": 10_000, "late_tpdo_cycles": 1}, 250.0)[2] is False
+
+
+def test_the_bench_measures_the_hosts_own_bare_loop() -> None:
+    from server.bench_canopen import host_latency
+
+    host = host_latency(0.002, 0.5)
+    assert host["periods"] >= 200 and host["period_s"] == 0.002
+    # Timing of an empty loop: the median period is on target to well under a period, whatever the host.
+    assert 0 <= host["p50_jitter_us"] <= host["p99_jitter_us"] <= host["max_jitter_us"]
+    assert host["p50_jitter_us"] < 1000 and 0.0 <= host["late_share"] < 0.5
