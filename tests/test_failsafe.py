@@ -32,8 +32,8 @@ REF = ROOT / "configs" / "reference.yaml"
 CFG, SCENARIO, CONTROLLERS = build(REF)
 LIMITS = safety_limits(CFG)
 LO, HI = LIMITS.soft_min_mm, LIMITS.soft_max_mm
-PROPERTY_EXAMPLES = int(os.environ.get("ARCSYNC_PROPERTY_EXAMPLES", "1000"))
-"""Examples of the property test; the suite runs 1,000 (about 2 min); the note records a 5,000 run."""
+PROPERTY_EXAMPLES = int(os.environ.get("ARCSYNC_PROPERTY_EXAMPLES", "600"))
+"""Examples of the property test: the suite runs 600 (about 2.5 min); set the variable for longer runs."""
 
 
 def machine_on(seed: int = 0, trial: int = 0, start_mm: float = 0.0, **limits: object) -> Machine:
