@@ -138,7 +138,7 @@ safety:
   following_error_at_rest_mm: [0.5, 0.5, 0.5]    # mm, following-error trip at standstill (LinuxCNC MIN_FERROR)
   following_error_at_speed_mm: [2.0, 2.0, 2.0]   # mm, trip at full speed (FERROR), linear in between
   full_speed_mm_s: [100.0, 100.0, 100.0]         # mm/s, the speed at which the full-speed limit applies
-  sync_error_trip_mm: 1.0                        # mm, trip when any axis is this far from the axes' mean
+  sync_error_trip_mm: 1.0                        # mm, trip when any axis's tracking error is this far from their mean
   max_velocity_mm_s: [150.0, 150.0, 150.0]       # mm/s, moves whose peak velocity exceeds this are refused
   max_acceleration_mm_s2: [1500.0, 1500.0, 1500.0]  # mm/s², moves whose peak acceleration exceeds this are refused
   stop_deceleration_mm_s2: [500.0, 500.0, 500.0]    # mm/s², deceleration of a controlled stop (POST /api/stop)

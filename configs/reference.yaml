@@ -95,16 +95,24 @@ loop:
   controller: arc                  # pid | ac | arc, the controller in force after start-up
   settle_s: 0.6                    # s, a move's run keeps recording this long after its trajectory ends
   realtime_priority: 50            # SCHED_FIFO priority of the loop process (0: none); falls back with a warning
+  stall_timeout_s: 0.05            # s, the API reports fault loop_stalled while the loop's heartbeat is older than this
 safety:
   soft_min_mm: [-5.0, -5.0, -5.0]      # mm, a move whose path leaves [min, max] is refused before it starts
   soft_max_mm: [105.0, 105.0, 105.0]   # mm
   following_error_at_rest_mm: [0.5, 0.5, 0.5]    # mm, following-error trip at standstill (LinuxCNC MIN_FERROR)
   following_error_at_speed_mm: [2.0, 2.0, 2.0]   # mm, trip at full speed (FERROR), linear in between
   full_speed_mm_s: [100.0, 100.0, 100.0]         # mm/s, the speed at which the full-speed limit applies
-  sync_error_trip_mm: 1.0                        # mm, trip when any axis is this far from the axes' mean
+  sync_error_trip_mm: 1.0                        # mm, trip when any axis's tracking error is this far from their mean
   max_velocity_mm_s: [150.0, 150.0, 150.0]       # mm/s, moves whose peak velocity exceeds this are refused
   max_acceleration_mm_s2: [1500.0, 1500.0, 1500.0]  # mm/s², moves whose peak acceleration exceeds this are refused
-  stop_deceleration_mm_s2: [500.0, 500.0, 500.0]    # mm/s², deceleration of a controlled stop (POST /api/stop)
+  stop_deceleration_mm_s2: [500.0, 500.0, 500.0]    # mm/s², least deceleration of a controlled stop (a stop is never gentler than the move it ends)
+  soft_limit_margin_mm: [0.5, 0.5, 0.5]          # mm, an axis measured this far beyond a soft limit trips soft_limit
+  overspeed_margin_mm_s: [20.0, 20.0, 20.0]      # mm/s, an axis measured this much above max_velocity_mm_s trips overspeed
+  feedforward_share: 0.9                         # -, a move's worst-plant feed-forward must stay under this share of the command limit
+  nominal_margin: 1.5                            # -, the worst plant: the box's corner, θ1 and θ2 capped at this × nominal
+  max_move_duration_s: 3600.0                    # s, longest move accepted
+  estop_category: 1                              # 1: stop together at max_acceleration_mm_s2, then remove torque; 0: remove torque at once
+  brake_timeout_s: 0.5                           # s, a controlled stop (e-stop category 1, disable) removes torque by then whatever happens
 server:
   host: 127.0.0.1                  # bind address; a non-loopback address needs ARCSYNC_TOKEN set
   port: 8000                       # TCP port of the API and the console

@@ -352,12 +352,21 @@ def create_app(config_path: Path | str) -> FastAPI:
                     await ws.send_json({"error": describe_errors(exc.errors(), whole="message")})
 
         reader = asyncio.create_task(receive())
+        clock = asyncio.get_running_loop().time
         try:
+            due = clock()
             while not reader.done():
                 rows = svc.loop.ring.latest(1)
                 if len(rows):
                     await ws.send_json(_sample(rows[-1], sub.fields))
-                await asyncio.sleep(1.0 / sub.rate_hz)
+                # An absolute schedule: sleeping a whole interval after each send ran the stream
+                # slow by the send's own time (47.7 Hz of 50).  A client that falls more than an
+                # interval behind restarts the schedule rather than getting a burst.
+                due += 1.0 / sub.rate_hz
+                now = clock()
+                if due < now - 1.0 / sub.rate_hz:
+                    due = now
+                await asyncio.sleep(max(0.0, due - now))
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:

@@ -184,13 +184,14 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
 
 def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
-    """Print ``figures`` as indented JSON or as the readable ``table``; the exit code (0)."""
+    """Print ``figures`` as indented JSON or as the readable ``table``; the exit code: 1 when the
+    figures carry a verdict (``passed``) and it failed, so that scripts need not parse them."""
     if as_json:
         json.dump(figures, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(table(figures))
-    return 0
+    return 1 if isinstance(figures, dict) and figures.get("passed") is False else 0
 
 
 def _run_bench(args: argparse.Namespace) -> int:

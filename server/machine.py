@@ -374,7 +374,7 @@ class Machine:
 
     @property
     def standstill(self) -> bool:
-        return self.state is not MachineState.MOVING and self.current is None
+        return self.state is not MachineState.MOVING and self.current is None and self.braking is None
 
     @property
     def identifying(self) -> int | None:

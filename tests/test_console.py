@@ -276,6 +276,40 @@ def test_hold_to_jog_moves_all_axes_and_stops_when_released(machine: Server, ope
     assert machine.get("/api/state").json()["positions_mm"] == pytest.approx(end, abs=0.02)  # and it stays
 
 
+def test_a_jog_tap_stops_on_release_not_on_the_dead_man(machine: Server, open_console: Any) -> None:
+    """A 0.3 s tap of Jog + at 50 mm/s: the release is sent when the button comes up, so the axes
+    move no more than the speed × (the time the server saw between start and release + the
+    braking time), where the 0.3 s dead-man alone would add another 0.3 s at full speed."""
+    page = open_console()
+    frame = console_frame(page)
+    assert machine.post("/api/enable").status_code == 200
+    since = machine.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
+    plus = frame.get_by_role("button", name="Jog +")
+    if not plus.is_visible():
+        frame.get_by_text("Jog (all axes together)").click()  # the folder starts collapsed
+    plus.wait_for()
+    speed = frame.get_by_label("jog speed [mm/s]")
+    speed.fill("50")
+    speed.press("Tab")
+    start = machine.get("/api/state").json()["positions_mm"]
+    _press(page, plus)
+    time.sleep(0.3)
+    page.mouse.up()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 3.0)
+    end = machine.get("/api/state").json()["positions_mm"]
+    events = machine.get("/api/events", params={"since_id": since, "limit": 1000}).json()
+    begun = next(e for e in events if e["message"] == "jog start")
+    released = next(e for e in events if e["message"] == "jog release")
+    assert begun["actor"] == released["actor"] == "console"
+    assert begun["after"]["speed_mm_s"] == 50.0
+    held_s = released["ts"] - begun["ts"]
+    braking_s = 50.0 / 500.0  # safety.stop_deceleration_mm_s2 of the reference
+    moved = [b - a for a, b in zip(start, end, strict=True)]
+    assert all(m > 0.5 for m in moved), moved
+    assert max(moved) <= 50.0 * (held_s + braking_s) + 0.5, (moved, held_s)
+    assert max(moved) - min(moved) < 0.05
+
+
 def test_a_fault_is_announced_on_every_open_console(machine: Server, open_console: Any) -> None:
     first, second = open_console(), open_console()
     assert machine.post("/api/enable").status_code == 200
