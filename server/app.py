@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import anyio.to_thread
+import fastapi_offline
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
@@ -66,6 +67,7 @@ from server.schemas import (
     TelemetrySubscribe,
     describe_errors,
 )
+from server.security_headers import SecurityHeaders
 from server.service import Service
 from server.storage import NotFound
 
@@ -96,6 +98,26 @@ async def writer(request: Request) -> str:
 
 Actor = Annotated[str, Depends(writer)]
 """Depending on it admits only writers (401 otherwise); its value is who wrote, for the audit log."""
+
+
+async def stopper(request: Request) -> str:
+    """Admit anyone to stop the machine, and say who for the audit log: ``api`` or ``console`` as
+    :func:`writer` would, else ``anonymous`` with where the request came from (peer address,
+    Origin, User-Agent).  Stopping is never the dangerous direction: whoever can see the machine
+    must be able to stop it, token or not, as with a mushroom button on the cabinet."""
+    svc: Service = request.app.state.svc
+    if token_matches(svc.token, request.headers.get("authorization")):
+        return "api"
+    if console_write_allowed(svc.token, request):
+        return "console"
+    peer = f"{request.client.host}:{request.client.port}" if request.client else "unknown peer"
+    origin = request.headers.get("origin", "no origin")
+    agent = request.headers.get("user-agent", "no user-agent")[:120]
+    return f"anonymous ({peer}; {origin}; {agent})"
+
+
+Stopper = Annotated[str, Depends(stopper)]
+"""Depending on it admits everyone; its value is who stopped, and from where."""
 
 
 def _vec(row: np.ndarray, name: str) -> list[float]:
@@ -170,11 +192,15 @@ def create_app(config_path: Path | str) -> FastAPI:
                 app.state.console.stop()
             svc.close()
 
+    # The docs page is our own (below): FastAPI's loads Swagger UI from a CDN, and the machine
+    # this runs beside may have no internet.
     app = FastAPI(title="arcsync", version="0.1.0", lifespan=lifespan, responses=ERRORS,
-                  description="Synchronised three-axis motion under adaptive robust control.")
+                  description="Synchronised three-axis motion under adaptive robust control.",
+                  docs_url=None, redoc_url=None)
 
 
     app.add_middleware(BodyLimit, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(SecurityHeaders)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -207,6 +233,15 @@ def create_app(config_path: Path | str) -> FastAPI:
         return FileResponse(WEB_ASSETS / "index.html", headers={"cache-control": "no-store"})
 
     app.mount("/assets", StaticFiles(directory=WEB_ASSETS), name="assets")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> FileResponse:
+        return FileResponse(WEB_ASSETS / "docs.html", headers={"cache-control": "no-store"})
+
+    # Swagger UI 5 (it reads OpenAPI 3.1, which FastAPI writes) as fastapi-offline ships it; only
+    # its files are used: its page starts Swagger from an inline script, which our CSP forbids.
+    app.mount("/docs-assets", StaticFiles(directory=Path(fastapi_offline.__file__).parent / "static"),
+              name="docs-assets")
 
     # ---- health, state ----------------------------------------------------------------
     @app.get("/healthz", responses={503: {"description": "the loop is not running or its heartbeat is late"}})
@@ -256,14 +291,18 @@ def create_app(config_path: Path | str) -> FastAPI:
         endpoint.__name__ = f"post_{op}"
         app.post(f"/api/{name}", summary=f"{name} the machine")(endpoint)
 
-    for name in ("enable", "disable", "reset", "stop"):
+    for name in ("enable", "disable", "reset"):
         command(name, name)
+
+    @app.post("/api/stop", summary="stop the machine under control (no token needed)")
+    def post_stop(svc: Svc, actor: Stopper) -> dict[str, Any]:
+        return svc.command("stop", actor=actor)
 
     # E-stop does not queue behind other requests for the thread pool: it runs on the event loop
     # at once. It blocks it for the loop round trip and the audit write (a few ms), which is the
-    # right trade for the one command that must never wait.
-    @app.post("/api/estop", summary="estop the machine")
-    async def post_estop(svc: Svc, actor: Actor) -> dict[str, Any]:
+    # right trade for the one command that must never wait.  No token: anyone may stop.
+    @app.post("/api/estop", summary="estop the machine (no token needed)")
+    async def post_estop(svc: Svc, actor: Stopper) -> dict[str, Any]:
         return svc.command("estop", actor=actor)
 
     @app.post("/api/jog", summary="jog all axes together while renewed (dead-man)")

@@ -354,86 +354,93 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     snapshot.publish(_status_document(machine))
     st[S_ALIVE] = time.time()
     commands.send(("ready", {"realtime": realtime, "pid": os.getpid()}))
-    while running:
-        start = clock()
-        period = start - last_start
-        last_start = start
-        changed = False
-        while commands.poll():
-            changed = True
-            message = commands.recv()
-            if message is None:
-                running = False
+    try:
+        while running:
+            start = clock()
+            period = start - last_start
+            last_start = start
+            changed = False
+            while commands.poll():
+                changed = True
+                message = commands.recv()
+                if message is None:
+                    running = False
+                    break
+                req_id, op, args = message
+                try:
+                    commands.send((req_id, {"ok": True, "result": machine.handle(op, args)}))
+                except CommandRefused as exc:
+                    commands.send((req_id, {"ok": False, "status": exc.status, "error": str(exc)}))
+                except ArcsyncError as exc:
+                    commands.send((req_id, {"ok": False, "status": 422, "error": str(exc)}))
+                except Exception as exc:
+                    # A command that breaks the machine is a fault of the loop, not of the request.
+                    _loop_error(machine, f"command {op}", exc)
+                    commands.send((req_id, {"ok": False, "status": 500, "error": f"{op}: loop_error: {exc!r}"}))
+            if not running:
                 break
-            req_id, op, args = message
             try:
-                commands.send((req_id, {"ok": True, "result": machine.handle(op, args)}))
-            except CommandRefused as exc:
-                commands.send((req_id, {"ok": False, "status": exc.status, "error": str(exc)}))
-            except ArcsyncError as exc:
-                commands.send((req_id, {"ok": False, "status": 422, "error": str(exc)}))
+                trace = machine.cycle()
             except Exception as exc:
-                # A command that breaks the machine is a fault of the loop, not of the request.
-                _loop_error(machine, f"command {op}", exc)
-                commands.send((req_id, {"ok": False, "status": 500, "error": f"{op}: loop_error: {exc!r}"}))
-        if not running:
-            break
-        try:
-            trace = machine.cycle()
-        except Exception as exc:
-            # Whatever raised, the axes get a zero command and a disabled HAL, and the loop keeps
-            # running (publishing state, answering reset) rather than dying with the drives on.
-            _loop_error(machine, "period", exc)
-            trace = _fault_row(machine)
-            machine.tick += 1
-        # The HAL's share is kept apart: with the sim HAL it is the simulated plant, work that a
-        # real drive does on its own processor and no part of the controller's budget.
-        hal_s = machine.hal_time_s
-        busy = clock() - start - hal_s
-        compute = machine.step_time_s
-        row[:N_COLUMNS] = trace
-        row[PERIOD_COL] = period * 1e6
-        row[COMPUTE_COL] = compute * 1e6
-        row[BUSY_COL] = busy * 1e6
-        row[HAL_COL] = hal_s * 1e6
-        ring.write(row)
-        if machine.events:
-            events.send(machine.events)
-            machine.events = []
-            changed = True
-        if changed:
-            snapshot.publish(_status_document(machine))
-        st[S_PEAK_FE:S_PEAK_FE + 3] = machine.peak_following_error_mm
-        if hal_counters is not None:
-            st[S_HAL:S_HAL + HAL_SLOTS] = hal_counters
-        n = st[S_CYCLES] = st[S_CYCLES] + 1
-        st[S_TICK] = machine.tick
-        if n > 1:
-            if period > late_s:
-                st[S_LATE] += 1
-            st[S_HIST + min(int(period * 1e6 / HIST_BIN_US), HIST_BINS - 1)] += 1
-            st[S_PERIOD_MAX_US] = max(st[S_PERIOD_MAX_US], period * 1e6)
-        st[S_COMPUTE_MAX_US] = max(st[S_COMPUTE_MAX_US], compute * 1e6)
-        st[S_CHIST + min(int(compute * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
-        st[S_BHIST + min(int(busy * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
-        st[S_ALIVE] = time.time()
-        if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
-            log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
-            break  # the API process died: stop driving (the HAL is disabled below)
-        next_deadline += dt
-        now = clock()
-        if now > next_deadline + dt:
-            # More than a period behind: do not burst to catch up, restart the schedule.
-            st[S_OVERRUNS] += 1
-            next_deadline = now
-            continue
-        remaining = next_deadline - now
-        if remaining > 3e-4:
-            time.sleep(remaining - 3e-4)
-        while clock() < next_deadline:
-            pass
-    machine.hal.disable()
-    log.info("loop: HAL disabled")
+                # Whatever raised, the axes get a zero command and a disabled HAL, and the loop keeps
+                # running (publishing state, answering reset) rather than dying with the drives on.
+                _loop_error(machine, "period", exc)
+                trace = _fault_row(machine)
+                machine.tick += 1
+            # The HAL's share is kept apart: with the sim HAL it is the simulated plant, work that a
+            # real drive does on its own processor and no part of the controller's budget.
+            hal_s = machine.hal_time_s
+            busy = clock() - start - hal_s
+            compute = machine.step_time_s
+            row[:N_COLUMNS] = trace
+            row[PERIOD_COL] = period * 1e6
+            row[COMPUTE_COL] = compute * 1e6
+            row[BUSY_COL] = busy * 1e6
+            row[HAL_COL] = hal_s * 1e6
+            ring.write(row)
+            if machine.events:
+                events.send(machine.events)
+                machine.events = []
+                changed = True
+            if changed:
+                snapshot.publish(_status_document(machine))
+            st[S_PEAK_FE:S_PEAK_FE + 3] = machine.peak_following_error_mm
+            if hal_counters is not None:
+                st[S_HAL:S_HAL + HAL_SLOTS] = hal_counters
+            n = st[S_CYCLES] = st[S_CYCLES] + 1
+            st[S_TICK] = machine.tick
+            if n > 1:
+                if period > late_s:
+                    st[S_LATE] += 1
+                st[S_HIST + min(int(period * 1e6 / HIST_BIN_US), HIST_BINS - 1)] += 1
+                st[S_PERIOD_MAX_US] = max(st[S_PERIOD_MAX_US], period * 1e6)
+            st[S_COMPUTE_MAX_US] = max(st[S_COMPUTE_MAX_US], compute * 1e6)
+            st[S_CHIST + min(int(compute * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+            st[S_BHIST + min(int(busy * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+            st[S_ALIVE] = time.time()
+            if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
+                log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
+                break  # the API process died: stop driving (the HAL is disabled below)
+            next_deadline += dt
+            now = clock()
+            if now > next_deadline + dt:
+                # More than a period behind: do not burst to catch up, restart the schedule.
+                st[S_OVERRUNS] += 1
+                next_deadline = now
+                continue
+            remaining = next_deadline - now
+            if remaining > 3e-4:
+                time.sleep(remaining - 3e-4)
+            while clock() < next_deadline:
+                pass
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        # The API's end of a pipe closed: the API process is gone (killed, crashed).
+        log.error("loop: the API process's pipe closed; it is gone; disabling the HAL and exiting")
+    finally:
+        # Whatever ended the loop, the drives are left disabled.
+        with contextlib.suppress(Exception):
+            machine.hal.disable()
+        log.info("loop: HAL disabled")
     machine.hal.close()
     ring.close()
     status.close()

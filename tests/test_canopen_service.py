@@ -162,7 +162,17 @@ def test_a_master_that_goes_silent_mid_move_finds_its_drives_quick_stopped(tmp_p
         r = srv.post("/api/moves", MOVE)
         assert r.status_code == 202, r.text
         move_id = r.json()["id"]
-        srv.wait_for(lambda: srv.state()["state"] == "fault", 5.0, "the fault after the silence")
+        # While the master hangs the API sees the loop's heartbeat stop (loop_stalled); once it
+        # resumes, the loop reports what the drives did meanwhile.
+        seen: set[str] = set()
+
+        def faulted_by_the_drives() -> bool:
+            fault = srv.state()["fault"] or {}
+            seen.add(str(fault.get("code")))
+            return fault.get("code") == "drive_quick_stop"
+
+        srv.wait_for(faulted_by_the_drives, 5.0, "the fault after the silence")
+        assert "loop_stalled" in seen, seen
         s = srv.state()
         fault = s["fault"]
         assert fault["code"] == "drive_quick_stop", fault

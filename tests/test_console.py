@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -228,10 +229,7 @@ def test_without_the_token_no_control_acts(machine: Server, browser: Any) -> Non
     page.get_by_role("button", name="Unlock console").click()
     page.get_by_text("not the write token", exact=False).wait_for()
     assert page.locator("#viser").is_hidden()
-    # The header's E-STOP is a write: without the cookie it is refused, and nothing changes.
-    page.get_by_role("button", name="E-STOP").click()
-    time.sleep(0.3)
-    assert machine.get("/api/state").json()["state"] == "enabled"
+    # The header's E-STOP needs no token: whoever sees the machine may stop it (test below).
     # The console page and its WebSocket are closed to a browser without the token.
     response = page.request.get(machine.url + "/viser/", max_redirects=0)
     assert response.status == 303
@@ -302,12 +300,78 @@ def test_a_jog_tap_stops_on_release_not_on_the_dead_man(machine: Server, open_co
     released = next(e for e in events if e["message"] == "jog release")
     assert begun["actor"] == released["actor"] == "console"
     assert begun["after"]["speed_mm_s"] == 50.0
-    held_s = released["ts"] - begun["ts"]
+    held_s = (datetime.fromisoformat(released["ts"]) - datetime.fromisoformat(begun["ts"])).total_seconds()
     braking_s = 50.0 / 500.0  # safety.stop_deceleration_mm_s2 of the reference
     moved = [b - a for a, b in zip(start, end, strict=True)]
     assert all(m > 0.5 for m in moved), moved
     assert max(moved) <= 50.0 * (held_s + braking_s) + 0.5, (moved, held_s)
     assert max(moved) - min(moved) < 0.05
+
+
+def test_on_a_locked_page_the_estop_and_esc_stop_a_moving_machine(machine: Server, browser: Any) -> None:
+    """No cookie (a fresh page, or after Lock): the header's E-STOP is the first Tab stop, Esc
+    presses it, a click presses it, and the audit says an anonymous page of this origin did it."""
+    context = browser.new_context()
+    try:
+        page = context.new_page()
+        page.goto(machine.url + "/")
+        page.get_by_label("Write token").wait_for()
+        page.keyboard.press("Tab")  # the first Tab stop of a freshly loaded page
+        assert page.evaluate("document.activeElement.id") == "estop"
+        for press in ("Escape", "click"):
+            since = machine.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
+            _move_running(machine)
+            page.evaluate("document.activeElement.blur()")
+            if press == "Escape":
+                page.keyboard.press("Escape")
+            else:
+                page.get_by_role("button", name="E-STOP").click()
+            wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 3.0)
+            events = machine.get("/api/events", params={"since_id": since, "limit": 1000}).json()
+            stop = next(e for e in events if e["message"] == "estop")
+            assert stop["actor"].startswith("anonymous") and machine.url in stop["actor"], (press, stop["actor"])
+            assert machine.post("/api/reset").status_code == 200
+    finally:
+        context.close()
+
+
+def test_esc_inside_the_console_frame_presses_estop(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").wait_for()
+    _move_running(machine)
+    frame.locator("body").click(position={"x": 5, "y": 5})  # focus inside the viser frame
+    page.keyboard.press("Escape")
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 3.0)
+    last = machine.get("/api/events", params={"limit": 10000}).json()
+    assert any(e["message"] == "estop" and e["actor"] == "console" for e in last[-20:])
+
+
+def test_the_api_docs_work_offline(machine: Server, browser: Any) -> None:
+    """/docs loads Swagger UI from this server alone, under its strict policy: with every other
+    host unreachable the operations render, and nothing breaks the policy."""
+    context = browser.new_context()
+    foreign: list[str] = []
+    violations: list[str] = []
+    own = machine.url
+
+    def only_ours(route: Any) -> None:
+        if route.request.url.startswith(own) or route.request.url.startswith("data:"):
+            route.continue_()
+        else:
+            foreign.append(route.request.url)
+            route.abort()
+
+    try:
+        context.route("**/*", only_ours)
+        page = context.new_page()
+        page.on("console", lambda msg: violations.append(msg.text) if "Content Security Policy" in msg.text else None)
+        page.goto(own + "/docs")
+        page.locator(".opblock-summary-path", has_text="/api/state").first.wait_for(timeout=20_000)
+        assert page.locator(".opblock").count() > 20
+        assert foreign == [] and violations == [], (foreign, violations)
+    finally:
+        context.close()
 
 
 def test_a_fault_is_announced_on_every_open_console(machine: Server, open_console: Any) -> None:

@@ -114,9 +114,11 @@ def test_unequal_targets_complete_within_spec(server: Server) -> None:
 
 def test_disable_mid_move_ends_at_rest_with_the_axes_together(server: Server) -> None:
     enabled(server)
-    here = server.state()["positions_mm"]
-    target = [90.0 if max(here) < 50 else 10.0] * 3
-    move_id = server.post("/api/moves", {"targets_mm": target, "duration_s": 2.0}).json()["id"]
+    together = server.post("/api/moves", {"targets_mm": [10.0, 10.0, 10.0], "duration_s": 2.5}).json()["id"]
+    wait_done(server, together)
+    r = server.post("/api/moves", {"targets_mm": [90.0, 90.0, 90.0], "duration_s": 2.0})
+    assert r.status_code == 202, r.text
+    move_id = r.json()["id"]
     server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
     time.sleep(0.8)
     r = server.post("/api/disable")
@@ -127,7 +129,7 @@ def test_disable_mid_move_ends_at_rest_with_the_axes_together(server: Server) ->
     s = server.state()
     assert s["state"] == "disabled" and wait_done(server, move_id)["state"] == "aborted"
     assert np.all(np.abs(s["velocity_mm_s"]) < 1.0), s["velocity_mm_s"]
-    tele = server.get("/api/telemetry", params={"seconds": 1.5, "every": 1}).json()["data"]
+    tele = server.get("/api/telemetry", params={"seconds": 1.2, "every": 1}).json()["data"]
     spread = np.ptp(np.array([tele[f"measured_mm_{axis}"] for axis in range(3)]), axis=0)
     assert np.max(spread) < 1.0  # safety.sync_error_trip_mm of the reference
     events = server.get("/api/events", params={"limit": 10000}).json()

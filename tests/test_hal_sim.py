@@ -284,7 +284,17 @@ def test_on_demand_spec_never_triggers_by_itself() -> None:
 
 
 def test_every_fault_kind_is_covered() -> None:
-    assert set(FAULT_KINDS) == {"feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"}
+    assert set(FAULT_KINDS) == {"feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error"}
+
+
+def test_a_software_error_raises_once_from_the_next_read() -> None:
+    h = hal()
+    h.read(0)
+    h.inject("software_error")
+    with pytest.raises(RuntimeError, match="injected software error"):
+        h.read(1)
+    assert np.all(np.isfinite(h.read(2)))
+    assert h.active_faults == ()
 
 
 @pytest.mark.parametrize(

@@ -102,7 +102,9 @@ def test_queued_move_starts_within_two_cycles_of_the_previous_end(server: Server
 def test_writes_need_the_token_and_change_nothing_without_it(server: Server) -> None:
     ensure_disabled(server)
     before = snapshot(server)
-    for path, body in (("/api/enable", None), ("/api/moves", MOVE), ("/api/estop", None)):
+    # Arming and motion need the token; stopping does not (test_anyone_can_stop below).
+    for path, body in (("/api/enable", None), ("/api/moves", MOVE), ("/api/reset", None), ("/api/jog",
+                       {"direction": 1})):
         for headers in ({}, {"Authorization": "Bearer wrong-token-wrong-token"}, {"Authorization": "Basic x"}):
             r = server.http.post(path, json=body, headers=headers)
             assert r.status_code == 401, (path, headers, r.text)
@@ -110,6 +112,27 @@ def test_writes_need_the_token_and_change_nothing_without_it(server: Server) -> 
     r = server.http.patch("/api/gains", json={"gains": {"k_v_s_mm": [1.0, 1.0, 1.0]}})
     assert r.status_code == 401
     assert snapshot(server) == before
+
+
+def test_anyone_can_stop_and_estop_and_the_audit_says_who(server: Server) -> None:
+    ensure_disabled(server)
+    assert server.post("/api/enable").status_code == 200
+    move = server.post("/api/moves", {**MOVE, "duration_s": 3.0}).json()["id"]
+    server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
+    r = server.http.post("/api/stop", headers={"Origin": "http://127.0.0.1:9", "User-Agent": "panel-pc"})
+    assert r.status_code == 200, r.text
+    assert wait_move(server, move, ("aborted",))["state"] == "aborted"
+    r = server.http.post("/api/estop", headers={"Authorization": "Bearer wrong-token-wrong-token"})
+    assert r.status_code == 200 and server.state()["state"] == "estop"
+    events = server.get("/api/events", params={"limit": 10000}).json()
+    stop = next(e for e in reversed(events) if e["message"] == "stop")
+    estop = next(e for e in reversed(events) if e["message"] == "estop")
+    assert stop["actor"].startswith("anonymous (127.0.0.1:") and "http://127.0.0.1:9" in stop["actor"]
+    assert "panel-pc" in stop["actor"]
+    assert estop["actor"].startswith("anonymous")
+    # Re-arming still needs the token.
+    assert server.http.post("/api/reset").status_code == 401
+    assert server.post("/api/reset").status_code == 200
 
 
 def test_moves_refused_unless_enabled(server: Server) -> None:

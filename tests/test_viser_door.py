@@ -307,6 +307,32 @@ def test_a_page_on_another_port_cannot_frame_the_console(machine: Server, browse
     assert headers["x-frame-options"] == "SAMEORIGIN"
 
 
+def test_no_page_of_ours_can_be_framed_by_another_port(machine: Server, browser: Any) -> None:
+    """The landing page (header E-STOP, token prompt, the console frame) refuses every framer;
+    so does every other page: the strict policy and DENY on all but viser's own page."""
+    html = f'<html><body><iframe id="c" src="{machine.url}/" width="1000" height="700"></iframe></body></html>'
+    context = browser.new_context()
+    try:
+        context.add_cookies([{"name": COOKIE, "value": TOKEN, "url": machine.url, "httpOnly": True,
+                              "sameSite": "Strict"}])
+        with _foreign_page(html) as other:
+            page = context.new_page()
+            page.goto(f"{other}/")
+            estop = page.frame_locator("#c").locator("#estop")
+            with contextlib.suppress(PlaywrightTimeout):
+                estop.wait_for(timeout=RENDER_WAIT_MS)
+            assert estop.count() == 0
+            assert page.frame_locator("#c").locator("#viser").count() == 0
+    finally:
+        context.close()
+    for path in ("/", "/api/state", "/docs", "/assets/console.js", "/healthz"):
+        headers = machine.get(path).headers
+        assert headers["x-frame-options"] == "DENY", path
+        policy = headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in policy and "script-src 'self'" in policy, (path, policy)
+        assert "unsafe-inline" not in policy
+
+
 # ---- the door itself, in this process ------------------------------------------------------
 
 

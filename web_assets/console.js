@@ -32,7 +32,7 @@ function showLogin(message) {
   lock.hidden = true;
   login.hidden = false;
   loginError.textContent = message || "";
-  document.getElementById("token").focus();
+  // No autofocus on the token field: the first Tab stop of every page is the E-STOP.
 }
 
 document.getElementById("login-form").addEventListener("submit", async (event) => {
@@ -57,10 +57,16 @@ lock.addEventListener("click", async () => {
 });
 
 // E-STOP acts on press, like a mushroom button, not on release: a click would wait for the
-// mouse to come up. Keyboard activation (Enter, Space) arrives as a click with detail 0.
+// mouse to come up. Keyboard activation (Enter, Space) arrives as a click with detail 0. It needs
+// no token: whoever sees the machine may stop it (a locked page too); the server audits who.
+const estopStatus = document.getElementById("estop-status");
 async function estop() {
-  const r = await fetch("/api/estop", { method: "POST", credentials: "same-origin", headers: CONSOLE_HEADERS });
-  if (r.status === 401) showLogin("E-STOP needs the token in this browser; give the token.");
+  try {
+    const r = await fetch("/api/estop", { method: "POST", credentials: "same-origin", headers: CONSOLE_HEADERS });
+    estopStatus.textContent = r.ok ? "E-STOP sent" : `E-STOP refused (${r.status})`;
+  } catch (err) {
+    estopStatus.textContent = "E-STOP failed: the server does not answer";
+  }
 }
 const estopButton = document.getElementById("estop");
 estopButton.addEventListener("pointerdown", (event) => {
@@ -72,6 +78,24 @@ estopButton.addEventListener("pointerdown", (event) => {
                               handled_ms: performance.timeOrigin + performance.now() };
 });
 estopButton.addEventListener("click", (event) => { if (event.detail === 0) estop(); });
+
+// Esc presses E-STOP on every console page: this one, and the viser frame (same origin, so its
+// keys can be watched from here once it has loaded).
+function estopOnEscape(event) {
+  if (event.key === "Escape" && !event.repeat) {
+    event.preventDefault();
+    estop();
+    window.arcsyncLastEstop = { pressed_ms: performance.timeOrigin + event.timeStamp, key: "Escape" };
+  }
+}
+document.addEventListener("keydown", estopOnEscape, true);
+frame.addEventListener("load", () => {
+  try {
+    frame.contentWindow.addEventListener("keydown", estopOnEscape, true);
+  } catch (err) {
+    // A frame of another origin cannot be watched; ours is same-origin.
+  }
+});
 
 // Telemetry at 10 Hz for the header; reconnects by itself, and says when it is not connected.
 function connect() {
