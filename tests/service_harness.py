@@ -41,6 +41,10 @@ def write_config(folder: Path, **overrides: Any) -> Path:
     return path
 
 
+FINISHED_MOVE_STATES = ("done", "aborted", "failed")
+"""States a move does not leave."""
+
+
 class Server:
     """A running ``arcsync serve`` process and an HTTP client for it."""
 
@@ -89,6 +93,27 @@ class Server:
             if time.monotonic() > deadline:
                 raise AssertionError(f"timed out waiting for {what}")
             time.sleep(0.02)
+
+    def wait_move(self, move_id: int, states: tuple[str, ...] = FINISHED_MOVE_STATES,
+                  timeout_s: float = 15.0) -> dict[str, Any]:
+        """Wait until move ``move_id`` is in one of ``states``; the move as REST gives it."""
+        self.wait_for(lambda: self.get(f"/api/moves/{move_id}").json()["state"] in states, timeout_s,
+                      f"move {move_id}")
+        move: dict[str, Any] = self.get(f"/api/moves/{move_id}").json()
+        return move
+
+    def enable(self) -> None:
+        """Enabled and at rest, whatever the state: reset a latch, stop a move, enable."""
+        state = self.state()["state"]
+        if state in ("fault", "estop"):
+            assert self.post("/api/reset").status_code == 200
+        elif state == "moving":
+            self.post("/api/stop")
+            self.wait_for(lambda: self.state()["state"] == "enabled", what="enabled")
+        if self.state()["state"] == "disabled":
+            r = self.post("/api/enable")
+            assert r.status_code == 200, r.text
+        self.wait_for(lambda: self.state()["state"] == "enabled" and not self.state()["braking"], what="enabled")
 
     def kill9(self) -> None:
         os.kill(self.proc.pid, signal.SIGKILL)

@@ -42,22 +42,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         srv.stop()
 
 
-def enable(srv: Server) -> None:
-    if srv.state()["state"] in ("fault", "estop"):
-        assert srv.post("/api/reset").status_code == 200
-    if srv.state()["state"] == "disabled":
-        r = srv.post("/api/enable")
-        assert r.status_code == 200, r.text
-    srv.wait_for(lambda: srv.state()["state"] == "enabled", what="enabled")
-
-
-def wait_move(srv: Server, move_id: int, timeout_s: float = 10.0) -> dict[str, Any]:
-    srv.wait_for(lambda: srv.get(f"/api/moves/{move_id}").json()["state"] in ("done", "aborted", "failed"),
-                 timeout_s, f"move {move_id}")
-    move: dict[str, Any] = srv.get(f"/api/moves/{move_id}").json()
-    return move
-
-
 def test_starts_disabled_on_the_emulated_drives(server: Server) -> None:
     s = server.state()
     assert s["state"] == "disabled" and s["hal"] == "canopen"
@@ -68,10 +52,10 @@ def test_starts_disabled_on_the_emulated_drives(server: Server) -> None:
 
 
 def test_a_30_mm_move_reaches_its_targets(server: Server) -> None:
-    enable(server)
+    server.enable()
     r = server.post("/api/moves", MOVE)
     assert r.status_code == 202, r.text
-    move = wait_move(server, r.json()["id"])
+    move = server.wait_move(r.json()["id"])
     assert move["state"] == "done"
     assert np.allclose(server.state()["positions_mm"], 30.0, atol=0.05)
     metrics = move["metrics"]
@@ -86,7 +70,7 @@ def test_identification_through_the_drives_finds_their_plant(server: Server) -> 
     from server.config import load_config, plant_params
     from server.hal.sim import SimHal
 
-    enable(server)
+    server.enable()
     r = server.post("/api/identify", {}, timeout=120)
     assert r.status_code == 200, r.text
     cfg = load_config(server.config)
@@ -99,7 +83,7 @@ def test_identification_through_the_drives_finds_their_plant(server: Server) -> 
 
 
 def test_a_drive_fault_mid_move_stops_every_axis_and_logs_the_emcy(server: Server) -> None:
-    enable(server)
+    server.enable()
     target = 0.0 if server.state()["positions_mm"][1] > 15.0 else 30.0
     r = server.post("/api/moves", {**MOVE, "targets_mm": [target] * 3})
     assert r.status_code == 202, r.text
@@ -131,12 +115,12 @@ def test_a_drive_fault_mid_move_stops_every_axis_and_logs_the_emcy(server: Serve
     r = server.post("/api/reset")
     assert r.status_code == 200, r.text
     assert server.state()["state"] == "disabled" and server.state()["bus"]["last_emcy"] is None
-    enable(server)
+    server.enable()
 
 
 def test_node_loss_is_a_fault_within_three_heartbeat_periods(server: Server) -> None:
     """Runs last in this module: a lost node does not come back, so the server stays faulted."""
-    enable(server)
+    server.enable()
     r = server.post("/api/sim/faults", {"kind": "heartbeat_loss", "axis": 0})
     assert r.status_code == 200, r.text
     injected_tick = r.json()["tick"]
@@ -158,7 +142,7 @@ def test_a_master_that_goes_silent_mid_move_finds_its_drives_quick_stopped(tmp_p
     config = canopen_config(tmp_path, emulator={"master_silence": {"after_enable_s": 0.3, "silent_s": 0.5}})
     srv = Server(config)
     try:
-        enable(srv)
+        srv.enable()
         r = srv.post("/api/moves", MOVE)
         assert r.status_code == 202, r.text
         move_id = r.json()["id"]
@@ -184,7 +168,7 @@ def test_a_master_that_goes_silent_mid_move_finds_its_drives_quick_stopped(tmp_p
         assert s["command_v"] == [0.0, 0.0, 0.0]
         # Stopped mid-move, by the drives, not at the target; and at rest from there on.
         assert all(1.0 < x < 29.0 for x in s["positions_mm"]), s["positions_mm"]
-        assert wait_move(srv, move_id)["state"] in ("aborted", "failed")
+        assert srv.wait_move(move_id)["state"] in ("aborted", "failed")
         resting = srv.state()
         srv.wait_for(lambda: srv.state()["tick"] > resting["tick"] + 150, what="0.3 s more")
         assert np.allclose(srv.state()["positions_mm"], resting["positions_mm"], atol=0.02)

@@ -32,25 +32,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         srv.stop()
 
 
-def enabled(srv: Server) -> None:
-    state = srv.state()["state"]
-    if state in ("fault", "estop"):
-        assert srv.post("/api/reset").status_code == 200
-    if srv.state()["state"] in ("enabled", "moving"):
-        srv.post("/api/stop")
-        srv.wait_for(lambda: srv.state()["state"] == "enabled", what="enabled")
-        return
-    assert srv.post("/api/enable").status_code == 200, srv.state()
-    srv.wait_for(lambda: srv.state()["state"] == "enabled", what="enabled")
-
-
-def wait_done(srv: Server, move_id: int, timeout_s: float = 15.0) -> dict[str, object]:
-    srv.wait_for(lambda: srv.get(f"/api/moves/{move_id}").json()["state"] in ("done", "aborted", "failed"),
-                 timeout_s, f"move {move_id}")
-    move: dict[str, object] = srv.get(f"/api/moves/{move_id}").json()
-    return move
-
-
 def loop_pid(srv: Server) -> int:
     """The loop process: the API process's child started by multiprocessing's spawn (not its
     resource tracker)."""
@@ -63,7 +44,7 @@ def loop_pid(srv: Server) -> int:
 
 
 def test_a_move_the_plant_cannot_follow_is_refused_with_the_shortest_duration(server: Server) -> None:
-    enabled(server)
+    server.enable()
     before = server.state()
     r = server.post("/api/moves", {"targets_mm": [104.0, 104.0, 104.0], "profile": "trapezoidal",
                                    "duration_s": 1.0})
@@ -76,7 +57,7 @@ def test_a_move_the_plant_cannot_follow_is_refused_with_the_shortest_duration(se
 
 @pytest.mark.parametrize("duration_s", [1e-200, 1e-9, 1e9])
 def test_durations_outside_the_bounds_are_refused_and_the_loop_lives(server: Server, duration_s: float) -> None:
-    enabled(server)
+    server.enable()
     here = server.state()["positions_mm"]
     tick = server.state()["tick"]
     r = server.post("/api/moves", {"targets_mm": here, "duration_s": duration_s})
@@ -88,7 +69,7 @@ def test_durations_outside_the_bounds_are_refused_and_the_loop_lives(server: Ser
 
 @pytest.mark.parametrize("field", ["max_velocity_mm_s", "max_acceleration_mm_s2", "max_jerk_mm_s3", "duration_s"])
 def test_a_nan_planner_input_is_refused(server: Server, field: str) -> None:
-    enabled(server)
+    server.enable()
     limits = {"max_velocity_mm_s": "[50, 50, 50]", "max_acceleration_mm_s2": "[500, 500, 500]",
               "max_jerk_mm_s3": "[5000, 5000, 5000]"}
     limits[field] = "NaN" if field == "duration_s" else "[50, NaN, 50]"
@@ -100,11 +81,11 @@ def test_a_nan_planner_input_is_refused(server: Server, field: str) -> None:
 
 
 def test_unequal_targets_complete_within_spec(server: Server) -> None:
-    enabled(server)
+    server.enable()
     first = server.post("/api/moves", {**MOVE, "targets_mm": [20.0, 20.0, 20.0], "duration_s": 1.5}).json()["id"]
-    wait_done(server, first)
+    server.wait_move(first)
     move_id = server.post("/api/moves", {**MOVE, "targets_mm": [40.0, 60.0, 80.0], "duration_s": 2.0}).json()["id"]
-    move = wait_done(server, move_id)
+    move = server.wait_move(move_id)
     assert move["state"] == "done", move
     metrics = move["metrics"]
     assert isinstance(metrics, dict)
@@ -113,9 +94,9 @@ def test_unequal_targets_complete_within_spec(server: Server) -> None:
 
 
 def test_disable_mid_move_ends_at_rest_with_the_axes_together(server: Server) -> None:
-    enabled(server)
+    server.enable()
     together = server.post("/api/moves", {"targets_mm": [10.0, 10.0, 10.0], "duration_s": 2.5}).json()["id"]
-    wait_done(server, together)
+    server.wait_move(together)
     r = server.post("/api/moves", {"targets_mm": [90.0, 90.0, 90.0], "duration_s": 2.0})
     assert r.status_code == 202, r.text
     move_id = r.json()["id"]
@@ -127,7 +108,7 @@ def test_disable_mid_move_ends_at_rest_with_the_axes_together(server: Server) ->
     server.wait_for(lambda: not server.state()["braking"], timeout_s=3, what="braking over")
     time.sleep(0.3)
     s = server.state()
-    assert s["state"] == "disabled" and wait_done(server, move_id)["state"] == "aborted"
+    assert s["state"] == "disabled" and server.wait_move(move_id)["state"] == "aborted"
     assert np.all(np.abs(s["velocity_mm_s"]) < 1.0), s["velocity_mm_s"]
     tele = server.get("/api/telemetry", params={"seconds": 1.2, "every": 1}).json()["data"]
     spread = np.ptp(np.array([tele[f"measured_mm_{axis}"] for axis in range(3)]), axis=0)
@@ -137,7 +118,7 @@ def test_disable_mid_move_ends_at_rest_with_the_axes_together(server: Server) ->
 
 
 def test_an_exception_in_the_loop_trips_loop_error_with_its_traceback(server: Server) -> None:
-    enabled(server)
+    server.enable()
     since = server.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
     move_id = server.post("/api/moves", {**MOVE, "targets_mm": [50.0, 50.0, 50.0], "duration_s": 1.5}).json()["id"]
     server.wait_for(lambda: server.state()["state"] == "moving", what="moving")
@@ -146,7 +127,7 @@ def test_an_exception_in_the_loop_trips_loop_error_with_its_traceback(server: Se
     s = server.state()
     assert s["fault"]["code"] == "loop_error" and "RuntimeError" in s["fault"]["message"]
     assert s["command_v"] == [0.0, 0.0, 0.0]
-    assert wait_done(server, move_id)["state"] == "aborted"
+    assert server.wait_move(move_id)["state"] == "aborted"
     events = server.get("/api/events", params={"since_id": since, "limit": 1000}).json()
     trip = next(e for e in events if e["kind"] == "trip")
     assert "Traceback" in trip["detail"]["detail"] and "injected software error" in trip["detail"]["detail"]
@@ -156,11 +137,11 @@ def test_an_exception_in_the_loop_trips_loop_error_with_its_traceback(server: Se
     assert server.get("/healthz").status_code == 200
     assert server.post("/api/enable").status_code == 409
     assert server.post("/api/reset").status_code == 200
-    enabled(server)
+    server.enable()
 
 
 def test_a_stalled_loop_is_reported_and_writes_are_refused(server: Server) -> None:
-    enabled(server)
+    server.enable()
     pid = loop_pid(server)
     os.kill(pid, signal.SIGSTOP)
     try:
