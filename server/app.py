@@ -29,7 +29,7 @@ from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from arcsync_core.errors import ArcsyncError
-from server.auth import token_matches
+from server.auth import estop_admitted, token_matches
 from server.config import load_config
 from server.console.console import Console
 from server.console.door import ViserUpstream
@@ -51,7 +51,6 @@ from server.machine import COL, TRACE_COLUMNS, row_vector
 from server.recorder import state_of
 from server.schemas import (
     ERRORS,
-    MAX_BODY_BYTES,
     MAX_ID,
     TELEMETRY_FIELDS,
     ControllerName,
@@ -98,6 +97,21 @@ Actor = Annotated[str, Depends(writer)]
 """Depending on it admits only writers (401 otherwise); its value is who wrote, for the audit log."""
 
 
+async def estop_writer(request: Request) -> str:
+    """Admit an e-stop: :func:`server.auth.estop_admitted` decides, as on the e-stop port, or the
+    console's session; its value is who asked, for the audit log."""
+    svc: Service = request.app.state.svc
+    if estop_admitted(svc.token, request.headers.get("authorization")):
+        return "api"
+    if console_write_allowed(svc.token, request):
+        return "console"
+    raise HTTPException(401, "authorization: a valid 'Bearer <token>' header is required to e-stop",
+                        headers={"WWW-Authenticate": "Bearer"})
+
+
+EstopActor = Annotated[str, Depends(estop_writer)]
+
+
 def _vec(row: np.ndarray, name: str) -> list[float]:
     return [float(x) for x in row_vector(row, name)]
 
@@ -122,6 +136,8 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 class BodyLimit:
     """Refuse a request whose declared body is above ``max_bytes`` (413) before it is read.
 
+    Under ``arcsync serve`` the HTTP protocol has refused it already (server.edge, which also
+    bounds chunked bodies); this keeps the app bounded under any other ASGI server or test client.
     A plain ASGI middleware: Starlette's ``@app.middleware("http")`` wraps every request in a
     task and streams, which cost about a millisecond per request here.
     """
@@ -143,9 +159,11 @@ class BodyLimit:
         await self.app(scope, receive, send)
 
 
-def create_app(config_path: Path | str) -> FastAPI:
-    """The service for one config file; start it with uvicorn (``arcsync serve``)."""
+def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAPI:
+    """The service for one config file; start it with uvicorn (``arcsync serve``).  ``estop_port``:
+    where the e-stop listener binds (0: any free port; None: ``server.estop.port``)."""
     path = Path(config_path).resolve()
+    max_body_bytes = load_config(path).server.limits.max_body_bytes
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -157,7 +175,7 @@ def create_app(config_path: Path | str) -> FastAPI:
         # threads mostly take turns at the GIL, and each turn delays the event loop's own
         # requests; a few threads serve the same rate with a shorter latency tail.
         anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
-        svc = Service(path)
+        svc = Service(path, estop_port)
         app.state.svc = svc
         app.state.console = None
         try:
@@ -174,7 +192,7 @@ def create_app(config_path: Path | str) -> FastAPI:
                   description="Synchronised three-axis motion under adaptive robust control.")
 
 
-    app.add_middleware(BodyLimit, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -214,6 +232,7 @@ def create_app(config_path: Path | str) -> FastAPI:
         alive = svc.loop.process.is_alive()
         stalled = svc.loop_stalled()
         body = {"ok": stalled is None, "loop_alive": alive,
+                "estop_port": None if svc.estop_port is None else svc.estop_port.port,
                 **({"fault": stalled} if stalled is not None else {})}
         return JSONResponse(body, status_code=200 if stalled is None else 503)
 
@@ -263,7 +282,7 @@ def create_app(config_path: Path | str) -> FastAPI:
     # at once. It blocks it for the loop round trip and the audit write (a few ms), which is the
     # right trade for the one command that must never wait.
     @app.post("/api/estop", summary="estop the machine")
-    async def post_estop(svc: Svc, actor: Actor) -> dict[str, Any]:
+    async def post_estop(svc: Svc, actor: EstopActor) -> dict[str, Any]:
         return svc.command("estop", actor=actor)
 
     @app.post("/api/jog", summary="jog all axes together while renewed (dead-man)")

@@ -59,3 +59,13 @@ def check_bind(host: str) -> None:
         raise ConfigError(
             f"server.host: {host!r} is not a loopback address; set {ENV_TOKEN} to serve beyond this machine"
         )
+
+
+def estop_admitted(expected: str, authorization: str | None) -> bool:
+    """Whether an e-stop request with this Authorization header may act: the one place that
+    decides, for the e-stop listener and for ``POST /api/estop`` on the API alike.
+
+    Today an e-stop needs the bearer token, as every write does.  To let anyone who can reach the
+    port stop the machine (as a hardwired button can), return True here: both paths follow.
+    """
+    return token_matches(expected, authorization)

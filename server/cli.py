@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from arcsync_core.controllers import CONTROLLERS, AdaptiveController, ControllerKind
-from arcsync_core.errors import ArcsyncError, ParameterError
+from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
 from arcsync_core.simulate import SimResult, simulate
 
 MAX_TRIALS = 100_000
@@ -88,6 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--config", required=True, type=Path, help="YAML config, e.g. configs/reference.yaml")
     serve.add_argument("--host", default=None, help="bind address (default: the config's, 127.0.0.1)")
     serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
+    serve.add_argument("--estop-port", type=_bounded_int("--estop-port", 0, 65535), default=None,
+                       help="the e-stop listener's TCP port (0: any free one, see /healthz; default: "
+                            "server.estop.port, else the API's port + 1)")
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument("target", choices=("core", "service", "canopen", "identify"),
@@ -235,6 +238,7 @@ def _run_serve(args: argparse.Namespace) -> int:
     from server.app import create_app
     from server.auth import check_bind
     from server.config import load_config
+    from server.edge import EdgeLimits, protocol_class
 
     cfg = load_config(args.config)
     if cfg.hal.kind == "canopen":
@@ -244,8 +248,36 @@ def _run_serve(args: argparse.Namespace) -> int:
     host = args.host or cfg.server.host
     port = cfg.server.port if args.port is None else args.port
     check_bind(host)
-    uvicorn.run(create_app(args.config), host=host, port=port, log_level="info", ws_max_size=65536)
+    check_bind(cfg.server.estop.host)
+    estop_port = args.estop_port if args.estop_port is not None else cfg.server.estop.port
+    if estop_port is None:
+        estop_port = port + 1 if 0 < port < 65535 else 0
+    limits = cfg.server.limits
+    check_descriptors(limits.max_connections + cfg.server.estop.max_connections)
+    edge = EdgeLimits(limits.max_header_bytes, limits.max_header_count, limits.max_body_bytes,
+                      limits.header_timeout_s, limits.body_timeout_s, limits.max_connections)
+    # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
+    # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
+    uvicorn.run(create_app(args.config, estop_port), host=host, port=port, log_level="info", ws_max_size=65536,
+                http=protocol_class(edge), timeout_keep_alive=limits.keep_alive_timeout_s)
     return 0
+
+
+FD_RESERVE = 256
+"""File descriptors the API process needs beyond its connections [-]: SQLite, pipes, shared memory,
+the loop's and the console's sockets, the thread pool's."""
+
+
+def check_descriptors(connections: int) -> None:
+    """Refuse ``server.limits.max_connections`` that the process's file-descriptor limit cannot hold:
+    past it every accept fails, the e-stop's included, which is what the limit is there to prevent."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and connections + FD_RESERVE > soft:
+        raise ConfigError(f"server.limits.max_connections: {connections} connections (with the e-stop port's) "
+                          f"+ {FD_RESERVE} for the process is above its file-descriptor limit {soft} (ulimit -n); "
+                          f"lower it to at most {soft - FD_RESERVE} or raise the limit")
 
 
 # The trace columns the fit reads, named as in the service's trace CSV (server.machine.TRACE_COLUMNS).

@@ -360,11 +360,48 @@ class ConsoleConfig(Strict):
     jog_deadman_s: Annotated[float, Field(ge=0.05, le=2, allow_inf_nan=False)] = 0.3
 
 
+class LimitsConfig(Strict):
+    """``server.limits``: what one request and one client may cost the API, enforced by the HTTP
+    protocol itself (:mod:`server.edge`) before any of it reaches the app, whatever the framing."""
+
+    # The request line and all headers together [bytes]; above: 431 and the connection closed.
+    max_header_bytes: Annotated[int, Field(ge=1024, le=1_048_576)] = 16 * 1024
+    max_header_count: Annotated[int, Field(ge=8, le=1000)] = 100  # above: 431
+    # A request body [bytes], declared (Content-Length) or streamed (chunked); above: 413 and closed.
+    max_body_bytes: Annotated[int, Field(ge=0, le=16 * 1024 * 1024)] = 64 * 1024
+    # From a connection's first byte (or from its opening) to the end of its headers [s]; then 408, closed.
+    header_timeout_s: Annotated[float, Field(ge=0.1, le=60, allow_inf_nan=False)] = 5.0
+    # From the end of the headers to the end of the body [s]; then 408, closed.
+    body_timeout_s: Annotated[float, Field(ge=0.1, le=300, allow_inf_nan=False)] = 10.0
+    # An idle keep-alive connection is closed after this [s] (uvicorn's timeout_keep_alive, whole seconds).
+    keep_alive_timeout_s: Annotated[int, Field(ge=1, le=300)] = 5
+    # Open connections at once; one more is answered 503 and closed at once.  The e-stop port has its own.
+    max_connections: Annotated[int, Field(ge=8, le=100_000)] = 1000
+
+
+class EstopPortConfig(Strict):
+    """``server.estop``: the e-stop's own listener, a small process that answers only ``POST /api/estop``
+    and raises the loop's shared-memory e-stop request, so that it never queues behind the API."""
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    # None: the API's port + 1 (8001 for the reference); 0: any free port (reported by /healthz).
+    port: Annotated[int, Field(ge=0, le=65535)] | None = None
+    max_connections: Annotated[int, Field(ge=1, le=1024)] = 16  # beyond: the oldest idle one is dropped
+    max_header_bytes: Annotated[int, Field(ge=256, le=65536)] = 4096
+    header_timeout_s: Annotated[float, Field(ge=0.05, le=10, allow_inf_nan=False)] = 1.0
+    # How long the listener waits for the loop to latch the e-stop before answering 503 [s] (the request
+    # stays raised: a loop that resumes latches it at once).
+    ack_timeout_s: Annotated[float, Field(ge=0.005, le=5, allow_inf_nan=False)] = 0.2
+
+
 class ServerConfig(Strict):
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     data_dir: str = "data"
     console: ConsoleConfig = ConsoleConfig()
+    limits: LimitsConfig = LimitsConfig()
+    estop: EstopPortConfig = EstopPortConfig()
 
 
 class ArcsyncConfig(Strict):

@@ -10,7 +10,9 @@ Channels between the two processes:
 - telemetry: a shared-memory ring of trace rows (one per period) that readers poll without
   ever blocking the loop; a slow reader loses old rows, never slows the writer;
 - status: a small shared-memory block of loop statistics (period and compute histograms, late
-  periods).
+  periods);
+- e-stop: a shared-memory request the e-stop listener raises (server.estop_channel), checked at
+  the start of every period before the command pipe, so it needs no round trip through the API.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ArcsyncError
+from server.estop_channel import EstopChannel
 from server.machine import N_COLUMNS, CommandRefused
 
 FloatArray = NDArray[np.float64]
@@ -230,6 +233,7 @@ class LoopSpec:
     status_name: str
     snapshot_name: str
     parent_pid: int
+    estop_name: str
 
 
 def _set_realtime(priority: int) -> bool:
@@ -330,6 +334,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     ring = _attach_ring(spec.ring_name)
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
+    estop = EstopChannel(spec.estop_name)
     realtime = _set_realtime(cfg.loop.realtime_priority)
     if realtime:
         _raise_bus_threads(cfg.loop.realtime_priority + 1)
@@ -359,6 +364,10 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         period = start - last_start
         last_start = start
         changed = False
+        if estop.pending():
+            # Before the command pipe: whatever queues there, the e-stop is first in this period.
+            _estop_from_port(machine, estop)
+            changed = True
         while commands.poll():
             changed = True
             message = commands.recv()
@@ -438,6 +447,17 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     ring.close()
     status.close()
     snapshot.close()
+    estop.close()
+
+
+def _estop_from_port(machine: Any, estop: EstopChannel) -> None:
+    """Latch the e-stop the listener raised, audited with its source, and acknowledge it."""
+    try:
+        machine.handle("estop", {})
+        machine.events.append({"type": "estop", "source": "estop_port", "tick": machine.tick})
+    except Exception as exc:
+        _loop_error(machine, "e-stop from the e-stop port", exc)  # torque goes either way
+    estop.acknowledge(machine.tick)
 
 
 def _loop_error(machine: Any, where: str, exc: BaseException) -> None:
@@ -492,11 +512,13 @@ class LoopClient:
         self.ring = TelemetryRing(capacity)
         self.status = StatusBlock()
         self.snapshot = SharedSnapshot()
+        self.estop = EstopChannel()
         self._cached: tuple[int, dict[str, Any]] = (-1, {})
         ctx = mp.get_context("spawn")
         self._commands, child_commands = ctx.Pipe(duplex=True)
         self._events, child_events = ctx.Pipe(duplex=False)
-        spec = LoopSpec(str(config_path), self.ring.name, self.status.name, self.snapshot.name, os.getpid())
+        spec = LoopSpec(str(config_path), self.ring.name, self.status.name, self.snapshot.name, os.getpid(),
+                        self.estop.name)
         self.process = ctx.Process(target=loop_main, args=(spec, child_commands, child_events), name="arcsync-loop",
                                    daemon=True)
         self._lock = threading.Lock()
@@ -560,3 +582,4 @@ class LoopClient:
         self.ring.close()
         self.status.close()
         self.snapshot.close()
+        self.estop.close()

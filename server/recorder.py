@@ -154,6 +154,11 @@ class Recorder:
                 self.fault = {"code": event["code"], "message": event["message"], "axis": event["axis"]}
             run_id = self._record_trip(event)
             self.storage.add_event("trip", event["message"], detail=_finite(event), run_id=run_id)
+        elif kind == "estop":
+            # An e-stop that came in without the API (the e-stop port, the HAL's input): its source
+            # is who asked, as the actor of a REST write is.
+            source = str(event.get("source"))
+            self.storage.add_event("estop", f"e-stop from {source}", actor=source, detail=_finite(event))
         elif kind == "braking":
             what = (f"braking ended ({event['ended']}), torque removed" if "ended" in event
                     else f"braking to rest in {event['duration_s']:.3g} s, then torque removed")

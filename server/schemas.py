@@ -12,6 +12,7 @@ from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
 MAX_BODY_BYTES = 64 * 1024
+"""The body limit [bytes] the API was written for: the default of ``server.limits.max_body_bytes``."""
 MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
 Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]

@@ -8,6 +8,7 @@ raise :class:`ServiceError` carrying the HTTP status and a message naming field,
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ import numpy as np
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.errors import ServiceError
+from server.estop_port import EstopPort, EstopPortSettings
 from server.experiments import ExperimentRunner
 from server.identify import IdentifyRunner
 from server.loop import (
@@ -47,7 +49,9 @@ summarise 5 s of periods, and at 200 requests/s recomputing them per request cos
 class Service:
     """Everything the routes share, created by the lifespan."""
 
-    def __init__(self, config_path: Path) -> None:
+    def __init__(self, config_path: Path, estop_port: int | None = None) -> None:
+        """``estop_port``: where the e-stop listener binds (0: any free port), None: ``server.estop.port``
+        (which is None for "the API's port + 1", resolved by the caller that knows the API's port)."""
         self.config_path = config_path
         self.cfg: ArcsyncConfig = load_config(config_path)
         _, scenario, controllers = build(config_path)
@@ -61,6 +65,13 @@ class Service:
         self.storage = Storage(data_dir / "arcsync.sqlite3")
         interrupted = self.storage.mark_interrupted()
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
+        self.estop_port: EstopPort | None = None
+        try:
+            self.estop_port = self._start_estop_port(estop_port)
+        except BaseException:
+            self.loop.stop()
+            self.storage.close()
+            raise
         self.recorder = Recorder(self.loop, self.storage, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
@@ -71,6 +82,16 @@ class Service:
         self.started_at = time.time()
         self.loop_stats_cache: tuple[float, dict[str, Any]] | None = None
 
+    def _start_estop_port(self, port: int | None) -> EstopPort | None:
+        e = self.cfg.server.estop
+        if not e.enabled:
+            return None
+        bind = e.port if port is None else port
+        settings = EstopPortSettings(self.loop.estop.name, self.token, e.host, 0 if bind is None else bind,
+                                     e.max_connections, e.max_header_bytes, e.header_timeout_s, e.ack_timeout_s,
+                                     os.getpid())
+        return EstopPort(settings)
+
     def _first_move_id(self) -> int:
         runs = self.storage.list_runs(limit=1, kind="move")
         return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
@@ -79,6 +100,8 @@ class Service:
         with contextlib.suppress(Exception):
             self.loop.call("disable")
         self.recorder.stop()
+        if self.estop_port is not None:
+            self.estop_port.stop()
         self.loop.stop()
         self.storage.close()
 

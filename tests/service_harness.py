@@ -50,17 +50,23 @@ class Server:
         env = {**os.environ, "ARCSYNC_TOKEN": TOKEN}
         self.log = open(config.parent / f"server-{self.port}.log", "w")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", "--config", str(config), "--port", str(self.port)],
+            # The e-stop listener on any free port (the default, the API's port + 1, could be taken).
+            [sys.executable, "-m", "server.cli", "serve", "--config", str(config), "--port", str(self.port),
+             "--estop-port", "0"],
             cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT,
         )
         self.url = f"http://127.0.0.1:{self.port}"
         self.http = httpx.Client(base_url=self.url, timeout=10.0)
         deadline = time.monotonic() + 60
+        self.estop_port: int | None = None
+        """The e-stop listener's port (None: ``server.estop.enabled`` is false)."""
         while True:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited at start-up: {self.read_log()}")
             try:
-                if self.http.get("/healthz").status_code == 200:
+                health = self.http.get("/healthz")
+                if health.status_code == 200:
+                    self.estop_port = health.json().get("estop_port")
                     break
             except httpx.TransportError:
                 pass
