@@ -217,7 +217,9 @@ class SafetyConfig(Strict):
 
 
 class FaultConfig(Strict):
-    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error"]
+    # estop_input presses the sim HAL's e-stop input at at_s, estop_release pulls it back out.
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input",
+                  "estop_release"]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
     at_s: NonNegative | None = None
     jump_mm: Finite = 1.0
@@ -268,6 +270,26 @@ class CanopenEmulatorConfig(Strict):
     master_silence: MasterSilenceConfig | None = None  # None: the master never goes silent on purpose
 
 
+class CanopenEstopInputConfig(Strict):
+    """``hal.canopen.estop_input``: an e-stop circuit wired to a digital input of the drives, read in
+    every cycle from 0x60FD (digital inputs, mapped into TPDO2 beside the statusword).  A software
+    e-stop: the hardwired circuit (STO or the contactor) must stop the drives without it (README)."""
+
+    # The 0x60FD bit (CiA 402: 0-15 are the profile's own, limit and home switches and interlock;
+    # 16-31 are the vendor's, where drives put their general-purpose inputs).
+    bit: Annotated[int, Field(ge=0, le=31)] = 16
+    # true: an NC contact, the bit is 1 while the circuit is closed; 0 (pressed or a broken wire) stops.
+    normally_closed: bool = True
+    # The axes whose drive has the circuit on its input; any one of them reporting it stops all.
+    axes: Annotated[list[Annotated[int, Field(ge=0, le=2)]], Field(min_length=1, max_length=3)] = [0, 1, 2]
+
+    @model_validator(mode="after")
+    def _distinct(self) -> CanopenEstopInputConfig:
+        if len(set(self.axes)) != len(self.axes):
+            raise ValueError(f"axes: {self.axes} must not repeat an axis")
+        return self
+
+
 class CanopenConfig(Strict):
     """``hal.canopen``: three CiA 402 drives in cyclic synchronous torque mode on one CAN bus."""
 
@@ -293,6 +315,7 @@ class CanopenConfig(Strict):
     master_heartbeat_ms: Annotated[int, Field(ge=5, le=5000)] = 20
     consumer_heartbeat_ms: Annotated[int, Field(ge=20, le=30000)] = 100
     quick_stop_deceleration_mm_s2: Annotated[float, Field(gt=0, le=100_000, allow_inf_nan=False)] = 1000.0
+    estop_input: CanopenEstopInputConfig | None = None  # None: no e-stop input wired to the drives
     emulate: bool = False  # true: start three emulated drives in the loop process
     emulator: CanopenEmulatorConfig = CanopenEmulatorConfig()
 
@@ -624,6 +647,9 @@ def canopen_settings(cfg: ArcsyncConfig, config_path: Path | str) -> CanopenSett
         quick_stop_deceleration_mm_s2=c.quick_stop_deceleration_mm_s2,
         silence_after_enable_s=None if c.emulator.master_silence is None else c.emulator.master_silence.after_enable_s,
         silence_s=0.0 if c.emulator.master_silence is None else c.emulator.master_silence.silent_s,
+        estop_input_bit=None if c.estop_input is None else c.estop_input.bit,
+        estop_input_normally_closed=True if c.estop_input is None else c.estop_input.normally_closed,
+        estop_input_axes=(0, 1, 2) if c.estop_input is None else tuple(c.estop_input.axes),
     )
     # The drives also take a missing SYNC as a lost master after the consumer time: it must span
     # enough periods that a few late cycles of a busy host are not one.

@@ -864,6 +864,11 @@ class Machine:
                 # would look like a jump of the whole distance in one period).
                 self._est_state = self.estimator.init(self._measured)
                 self._needs_position = False
+        if self.hal.estop_input() and self.state is not MachineState.ESTOP:
+            # The HAL's e-stop input, acted on in the period it is read, with no API in between:
+            # latched like POST /api/estop (same category); while it stays active a reset re-latches.
+            self._op_estop()
+            self.events.append({"type": "estop", "source": "hal_input", "tick": self.tick})
         armed = self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None
 
         if armed and self.braking is None and self.current is None and self.queue:

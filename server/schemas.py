@@ -84,10 +84,11 @@ class ExperimentCreate(Strict):
 
 class FaultInject(Strict):
     """``POST /api/sim/faults``: the sim HAL's kinds, and the emulated CANopen drives' (drive_fault
-    with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles)."""
+    with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles); on both,
+    ``estop_input`` presses the e-stop input and ``estop_release`` releases it."""
 
     kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "node_loss",
-                  "heartbeat_loss", "late_tpdo"]
+                  "heartbeat_loss", "late_tpdo", "estop_input", "estop_release"]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
     jump_mm: Finite = 1.0
     emcy_code: Annotated[int, Field(ge=0x1000, le=0xFFFF)] | None = None

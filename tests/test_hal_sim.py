@@ -284,7 +284,8 @@ def test_on_demand_spec_never_triggers_by_itself() -> None:
 
 
 def test_every_fault_kind_is_covered() -> None:
-    assert set(FAULT_KINDS) == {"feedback_loss", "encoder_jump", "stuck_axis", "drive_fault"}
+    assert set(FAULT_KINDS) == {"feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error",
+                                "estop_input", "estop_release"}
 
 
 @pytest.mark.parametrize(

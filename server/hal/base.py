@@ -1,7 +1,7 @@
 """The hardware-layer interface the control loop drives, whatever is behind it.
 
-The loop calls, once per period and in this order: ``read()`` → (estimate, controller step)
-→ ``write(command_v)``.  ``enable()``/``disable()`` power the drives; a disabled HAL ignores
+The loop calls, once per period and in this order: ``read()`` → ``estop_input()`` → (estimate,
+controller step) → ``write(command_v)``.  ``enable()``/``disable()`` power the drives; a disabled HAL ignores
 commands and outputs 0 V.  Any failure is a :class:`HalFault`: the loop then zeroes the
 command, disables every axis and latches its own fault state.  Implementations never sleep or
 read a clock for control purposes: the loop owns time and tells the HAL the tick it is on.
@@ -66,6 +66,12 @@ class Hal(Protocol):
 
     def write(self, tick: int, command_v: FloatArray) -> None:
         """Apply the command [V], shape (3,), until the next write; HalFault on failure."""
+        ...
+
+    def estop_input(self) -> bool:
+        """Whether the e-stop input is active now (as of the last ``read``): a button wired to the
+        drives or an I/O module, which the machine acts on every period like ``POST /api/estop``.
+        A HAL without such an input returns False.  Never raises."""
         ...
 
     def enable(self) -> None:

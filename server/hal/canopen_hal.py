@@ -65,15 +65,21 @@ NMT_OPERATIONAL = 5
 RPDO1 = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 [‰]
 TPDO1 = struct.Struct("<ii")  # position actual 0x6064 [counts], velocity actual 0x606C [units]
 TPDO2 = struct.Struct("<H")  # statusword 0x6041
+# With an e-stop input configured, TPDO2 also carries the digital inputs 0x60FD (CiA 402): the
+# input then arrives with the statusword in every cycle, at no extra frame (4 more bytes each).
+TPDO2_INPUTS = struct.Struct("<HI")  # statusword 0x6041, digital inputs 0x60FD
 RPDO1_MAP = (0x60400010, 0x60710010)
 TPDO1_MAP = (0x60640020, 0x606C0020)
 TPDO2_MAP = (0x60410010,)
+TPDO2_INPUTS_MAP = (0x60410010, 0x60FD0020)
 SYNCHRONOUS = 1  # transmission type: every SYNC
 
 
-def cycle_frame_bytes() -> list[int]:
-    """Data bytes of every frame of one cycle: SYNC, 3 RPDOs, 3 + 3 TPDOs."""
-    return [0] + [RPDO1.size] * N_AXES + [TPDO1.size] * N_AXES + [TPDO2.size] * N_AXES
+def cycle_frame_bytes(digital_inputs: bool = False) -> list[int]:
+    """Data bytes of every frame of one cycle: SYNC, 3 RPDOs, 3 + 3 TPDOs (TPDO2 with 0x60FD
+    when ``digital_inputs``)."""
+    tpdo2 = TPDO2_INPUTS if digital_inputs else TPDO2
+    return [0] + [RPDO1.size] * N_AXES + [TPDO1.size] * N_AXES + [tpdo2.size] * N_AXES
 
 
 ABORT_CONNECTION_OPTION = cia402.ABORT_QUICK_STOP
@@ -125,10 +131,17 @@ class CanopenSettings:
     quick_stop_deceleration_mm_s2: float = 1000.0
     silence_after_enable_s: float | None = None
     silence_s: float = 0.0
+    estop_input_bit: int | None = None
+    """The bit of 0x60FD (digital inputs) the e-stop circuit is wired to, None: no such input."""
+    estop_input_normally_closed: bool = True
+    """NC contact: the bit is 1 while the circuit is closed (healthy); 0 (pressed, or a broken wire)
+    is an e-stop.  False: a normally-open contact, 1 is an e-stop (a broken wire goes unseen)."""
+    estop_input_axes: tuple[int, ...] = (0, 1, 2)
+    """The axes whose drive has the circuit wired to its input; any one active is an e-stop."""
 
     def bus_load(self) -> BusLoad:
-        return cyclic_load(cycle_frame_bytes(), 1.0 / self.sample_period_s, self.bitrate_bit_s, N_AXES,
-                           self.heartbeat_period_s)
+        return cyclic_load(cycle_frame_bytes(self.estop_input_bit is not None), 1.0 / self.sample_period_s,
+                           self.bitrate_bit_s, N_AXES, self.heartbeat_period_s)
 
 
 def check_bus_load(settings: CanopenSettings) -> BusLoad:
@@ -219,6 +232,8 @@ class CanopenHal:
         self._position_mm = np.zeros(N_AXES)
         self._velocity_mm_s = np.zeros(N_AXES)
         self._drive_states = [DriveState.UNKNOWN] * N_AXES
+        self._tpdo2 = TPDO2 if settings.estop_input_bit is None else TPDO2_INPUTS
+        self._digital_inputs = [0] * N_AXES  # 0x60FD per axis: read over SDO at bring-up, then from TPDO2
         self._controlword = [cia402.CW_DISABLE_VOLTAGE] * N_AXES
         self._enabled = False
         self._fault: HalFault | None = None
@@ -318,7 +333,8 @@ class CanopenHal:
         ]
         for comm, mapping, cob_id, entries in ((0x1400, 0x1600, 0x200 + node_id, RPDO1_MAP),
                                                (0x1800, 0x1A00, 0x180 + node_id, TPDO1_MAP),
-                                               (0x1801, 0x1A01, 0x280 + node_id, TPDO2_MAP)):
+                                               (0x1801, 0x1A01, 0x280 + node_id,
+                                                TPDO2_MAP if s.estop_input_bit is None else TPDO2_INPUTS_MAP)):
             label = f"{'RPDO' if comm < 0x1800 else 'TPDO'}{(comm & 0xFF) + 1}"
             writes.append((comm, 1, "<I", 0x8000_0000 | cob_id, f"{label} COB-ID (disabled while mapping)"))
             writes.append((comm, 2, "<B", SYNCHRONOUS, f"{label} transmission type"))
@@ -356,6 +372,8 @@ class CanopenHal:
                                           f"expected {value}{hint}; refusing to run")
         status = struct.unpack("<H", node.sdo.upload(0x6041, 0))[0]
         self._drive_states[axis] = cia402.decode_state(status)
+        if s.estop_input_bit is not None:
+            self._digital_inputs[axis] = struct.unpack("<I", node.sdo.upload(0x60FD, 0)[:4])[0]
 
     def _wait_first_heartbeats(self) -> None:
         deadline = time.monotonic() + 2.5 * self.settings.heartbeat_period_s + 0.1
@@ -424,7 +442,10 @@ class CanopenHal:
                 self._position_mm[axis] = counts / self._counts_per_mm
                 self._velocity_mm_s[axis] = velocity / self._velocity_scale
             if f2 is not None:
-                self._drive_states[axis] = cia402.decode_state(TPDO2.unpack(f2)[0])
+                fields = self._tpdo2.unpack(f2)
+                self._drive_states[axis] = cia402.decode_state(fields[0])
+                if len(fields) > 1:
+                    self._digital_inputs[axis] = fields[1]
             if f1 is None or f2 is None:
                 missing.append(axis)
                 if f1 is None:
@@ -634,6 +655,15 @@ class CanopenHal:
             torque = [0] * N_AXES
         self._send_rpdos(torque)
 
+    def estop_input(self) -> bool:
+        """Whether the e-stop circuit is open at any drive that has it wired (0x60FD's configured bit
+        at its e-stop level in the last TPDO2 received; a missed frame keeps the previous value)."""
+        bit = self.settings.estop_input_bit
+        if bit is None:
+            return False
+        stop_level = 0 if self.settings.estop_input_normally_closed else 1
+        return any((self._digital_inputs[axis] >> bit) & 1 == stop_level for axis in self.settings.estop_input_axes)
+
     def enable(self) -> None:
         """Step every drive to OPERATION ENABLED (zero torque meanwhile); HalFault if one does not get there."""
         self._check_open()
@@ -696,6 +726,9 @@ class EmulatedCanopenHal(CanopenHal):
     def __init__(self, settings: CanopenSettings, emulator: DriveEmulator) -> None:
         super().__init__(settings)
         self.emulator = emulator
+        if settings.estop_input_bit is not None:
+            for axis in settings.estop_input_axes:  # the circuit is wired and closed: healthy
+                self.set_estop_circuit(False, axis)
         self._silence_due: float | None = None  # monotonic [s] when the configured silence begins
         self._silence_done = False
 
@@ -704,6 +737,29 @@ class EmulatedCanopenHal(CanopenHal):
         after = self.settings.silence_after_enable_s
         if after is not None and not self._silence_done and self._silence_due is None:
             self._silence_due = time.monotonic() + after
+
+    def inject(self, kind: str, axis: int | None = None, jump_mm: float = 1.0, *, emcy_code: int | None = None,
+               cycles: int | None = None) -> None:
+        """Start a fault in the emulated drives (see :meth:`DriveEmulator.inject`); ``jump_mm`` is unused.
+        ``estop_input`` / ``estop_release`` open / close the e-stop circuit at ``axis``'s drive input
+        (default: the first of ``estop_input_axes``)."""
+        if kind in ("estop_input", "estop_release"):
+            self.set_estop_circuit(kind == "estop_input", axis)
+            return
+        self.emulator.inject(kind, axis, emcy_code=emcy_code, cycles=1 if cycles is None else cycles)
+
+    def set_estop_circuit(self, pressed: bool, axis: int | None = None) -> None:
+        """Press (``pressed``) or release the e-stop button wired to ``axis``'s drive: its 0x60FD bit
+        goes to the e-stop level (NC: 0) or back to the healthy one; the drive reports it from the next SYNC."""
+        bit = self.settings.estop_input_bit
+        if bit is None:
+            raise ParameterError("fault.kind: no e-stop input configured (hal.canopen.estop_input)")
+        axis = self.settings.estop_input_axes[0] if axis is None else axis
+        if not 0 <= axis < N_AXES:
+            raise ParameterError(f"fault.axis: {axis} must be in [0, {N_AXES - 1}]")
+        high = pressed != self.settings.estop_input_normally_closed
+        inputs = self.emulator.digital_inputs(axis)
+        self.emulator.set_digital_inputs(axis, inputs | (1 << bit) if high else inputs & ~(1 << bit))
 
     def read(self, tick: int) -> FloatArray:
         """As :meth:`CanopenHal.read`; the configured silence blocks here (a hung master's loop)."""
@@ -715,11 +771,6 @@ class EmulatedCanopenHal(CanopenHal):
             finally:
                 self.resume()
         return super().read(tick)
-
-    def inject(self, kind: str, axis: int | None = None, jump_mm: float = 1.0, *, emcy_code: int | None = None,
-               cycles: int | None = None) -> None:
-        """Start a fault in the emulated drives (see :meth:`DriveEmulator.inject`); ``jump_mm`` is unused."""
-        self.emulator.inject(kind, axis, emcy_code=emcy_code, cycles=1 if cycles is None else cycles)
 
     def close(self) -> None:
         try:

@@ -292,6 +292,7 @@ class DriveEmulator:
             node.add_read_callback(self._on_read_for(drive))
             self.drives.append(drive)
             self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF[drive.state])
+            self._store(drive, 0x60FD, 0, 0)  # digital inputs: nothing wired until set_digital_inputs
         self.network.subscribe(SYNC_COB_ID, self._on_sync)
         self._stop = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="arcsync-drive-watchdog", daemon=True)
@@ -652,6 +653,18 @@ class DriveEmulator:
                 drive.node.remove_network()  # no more SDO or NMT answers
                 for pdo in drive.rpdos:
                     self.network.unsubscribe(pdo.cob_id)
+
+    def set_digital_inputs(self, axis: int, value: int) -> None:
+        """Set ``axis``'s drive's digital inputs 0x60FD (UNSIGNED32), as its input terminals would;
+        mapped into a TPDO, they go out from the next SYNC."""
+        if not 0 <= value <= 0xFFFF_FFFF:
+            raise ParameterError(f"digital_inputs: 0x{value:X} must fit 32 bits")
+        with self._lock:
+            self._store(self.drives[axis], 0x60FD, 0, value)
+
+    def digital_inputs(self, axis: int) -> int:
+        """``axis``'s drive's digital inputs 0x60FD as they are now."""
+        return self._value(self.drives[axis], 0x60FD, 0)
 
     def drive_state(self, axis: int) -> DriveState:
         """The CiA 402 state of ``axis``'s drive."""

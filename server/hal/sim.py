@@ -15,6 +15,9 @@ Faults (``FAULT_KINDS``) are either timed (``FaultSpec.at_s``: active from the f
 * ``stuck_axis``: one axis is mechanically seized: its position is frozen and its velocity 0
   whatever the command.
 * ``drive_fault``: the HAL latches ``FAULT``: 0 V is applied, ``write`` and ``enable`` raise.
+* ``estop_input``: the e-stop input goes active (someone pressed the button):
+  :meth:`SimHal.estop_input` is True until an ``estop_release`` (pulled back out).  Not a fault of
+  the HAL; the machine acts on it every period (``Machine.cycle``).
 
 ``reset()`` clears feedback loss and drive faults; an encoder jump and a stuck axis are physical
 and persist.  Time is only what the loop passes as ``tick``: this module never reads a clock.
@@ -46,7 +49,8 @@ from server.hal.base import HalFault, HalInfo, HalState
 
 # software_error: the next read raises a plain RuntimeError, once: a stand-in for a bug anywhere
 # in the period, so that the loop's last line of defence (trip loop_error) can be tested.
-FaultKind = Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error"]
+FaultKind = Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input",
+                    "estop_release"]
 FAULT_KINDS: tuple[FaultKind, ...] = get_args(FaultKind)
 
 # Kinds that concern one axis and make no sense without it.
@@ -295,6 +299,18 @@ class SimHal:
         self._check_open()
         self._activate(FaultSpec(kind, axis, None, jump_mm))
 
+    def estop_input(self) -> bool:
+        """Whether the e-stop input is active (pressed, or its circuit open)."""
+        return any(f.kind == "estop_input" for f in self._active)
+
+    def press_estop(self) -> None:
+        """Press the e-stop button: the input is active from the next read on, until released."""
+        self.inject("estop_input")
+
+    def release_estop(self) -> None:
+        """Pull the e-stop button back out (the machine stays latched until its own reset)."""
+        self.inject("estop_release")
+
     @property
     def armed_faults(self) -> tuple[FaultSpec, ...]:
         """The constructor's specs with ``at_s`` None: declared, but only :meth:`inject` starts them."""
@@ -350,6 +366,11 @@ class SimHal:
                 self._activate(fault)
 
     def _activate(self, fault: FaultSpec) -> None:
+        if fault.kind == "estop_release":
+            self._active = [f for f in self._active if f.kind != "estop_input"]
+            return
+        if fault.kind == "estop_input" and self.estop_input():
+            return  # pressed twice is pressed
         self._active.append(fault)
         if fault.kind == "drive_fault":
             # The drive drops out; after reset() it must be enabled again explicitly.
