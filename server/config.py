@@ -416,6 +416,8 @@ class EstopPortConfig(Strict):
     # How long the listener waits for the loop to latch the e-stop before answering 503 [s] (the request
     # stays raised: a loop that resumes latches it at once).
     ack_timeout_s: Annotated[float, Field(ge=0.005, le=5, allow_inf_nan=False)] = 0.2
+    # SCHED_FIFO priority of the listener (0: normal scheduling); keep it below loop.realtime_priority.
+    realtime_priority: Annotated[int, Field(ge=0, le=98)] = 40
 
 
 class ServerConfig(Strict):
@@ -442,6 +444,14 @@ class ArcsyncConfig(Strict):
     loop: LoopConfig = LoopConfig()
     safety: SafetyConfig = SafetyConfig()
     server: ServerConfig = ServerConfig()
+
+    @model_validator(mode="after")
+    def _estop_below_loop(self) -> ArcsyncConfig:
+        e, loop = self.server.estop.realtime_priority, self.loop.realtime_priority
+        if e > 0 and loop > 0 and e >= loop:
+            raise ValueError(f"server.estop.realtime_priority: {e} must be below loop.realtime_priority {loop} "
+                             "(the listener must never preempt the loop)")
+        return self
 
     @model_validator(mode="after")
     def _torque_range(self) -> ArcsyncConfig:

@@ -15,7 +15,7 @@ from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
 
-_REQUESTS, _ACKED, _ACK_TICK = range(3)
+_REQUESTS, _ACKED, _ACK_TICK, _TICK = range(4)
 _SLOTS = 4
 
 
@@ -54,6 +54,14 @@ class EstopChannel:
             time.sleep(poll_s)
 
     # ---- the loop's side -------------------------------------------------------------------
+    def tick(self) -> int:
+        """The loop's tick as of its last period (to say, in the loop's own time, how long a latch took)."""
+        return int(self._slots[_TICK])
+
+    def publish_tick(self, tick: int) -> None:
+        """The loop, every period: the tick it is on."""
+        self._slots[_TICK] = tick
+
     def pending(self) -> bool:
         """Whether a request is raised that the loop has not latched yet (one comparison per period)."""
         return bool(self._slots[_REQUESTS] > self._slots[_ACKED])

@@ -52,6 +52,7 @@ class EstopPortSettings:
     header_timeout_s: float
     ack_timeout_s: float
     parent_pid: int
+    realtime_priority: int = 0
 
 
 def response(status: int, body: dict[str, object]) -> bytes:
@@ -168,6 +169,7 @@ class EstopListener:
         if not estop_admitted(self.settings.token, headers.get("authorization")):
             return 401, {"detail": "authorization: a valid 'Bearer <token>' header is required to e-stop"}
         t0 = time.perf_counter()
+        requested_tick = self.channel.tick()
         number = self.channel.request()
         tick = self.channel.wait_latched(number, self.settings.ack_timeout_s)
         waited_ms = round((time.perf_counter() - t0) * 1e3, 3)
@@ -175,7 +177,10 @@ class EstopListener:
             return 503, {"detail": f"loop: did not latch the e-stop within {self.settings.ack_timeout_s:g} s; "
                                    "the request stays raised and the loop latches it when it runs",
                          "waited_ms": waited_ms}
-        return 200, {"state": "estop", "tick": tick, "latched_in_ms": waited_ms, "source": "estop_port"}
+        # requested_tick: the loop's last finished period when the request was raised; the e-stop is
+        # in force from ``tick`` on (the loop checks before each period), so 1 is as soon as it gets.
+        return 200, {"state": "estop", "tick": tick, "requested_tick": requested_tick,
+                     "latched_in_ms": waited_ms, "source": "estop_port"}
 
     def _answer(self, fd: int, status: int, body: dict[str, object]) -> None:
         client = self.clients.get(fd)
@@ -196,6 +201,16 @@ class EstopListener:
 def listener_main(settings: EstopPortSettings, ready: Connection) -> None:
     """The listener process: bind, say which port (or why not) on ``ready``, then serve."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if settings.realtime_priority > 0:
+        # Below the loop, above every normal process: on a busy host the fair scheduler let this
+        # process wait 14-83 ms (p99 of 100 e-stops) behind the API and other load.  Its work per
+        # request is bounded (headers <= max_header_bytes, no body), and the kernel's RT throttling
+        # (sched_rt_runtime_us) keeps a flood of connections to it from taking a core outright.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.realtime_priority))
+        except OSError as exc:
+            log.warning("estop: real-time priority %d not granted (%s); normal scheduling",
+                        settings.realtime_priority, exc)
     try:
         sock = socket.create_server((settings.host, settings.port), backlog=64, reuse_port=False)
     except OSError as exc:

@@ -406,6 +406,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         row[BUSY_COL] = busy * 1e6
         row[HAL_COL] = hal_s * 1e6
         ring.write(row)
+        estop.publish_tick(machine.tick)
         if machine.events:
             events.send(machine.events)
             machine.events = []

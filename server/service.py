@@ -89,7 +89,7 @@ class Service:
         bind = e.port if port is None else port
         settings = EstopPortSettings(self.loop.estop.name, self.token, e.host, 0 if bind is None else bind,
                                      e.max_connections, e.max_header_bytes, e.header_timeout_s, e.ack_timeout_s,
-                                     os.getpid())
+                                     os.getpid(), e.realtime_priority)
         return EstopPort(settings)
 
     def _first_move_id(self) -> int:
