@@ -249,7 +249,7 @@ def test_hal_estop_input_stops_the_axes_with_the_api_process_stopped(tmp_path: P
     stopped = False
     try:
         assert srv.post("/api/enable").status_code == 200
-        r = srv.post("/api/moves", {"targets_mm": [60.0, 60.0, 60.0], "profile": "cycloidal", "duration_s": 8.0})
+        r = srv.post("/api/moves", {"targets_mm": [60.0, 60.0, 60.0], "profile": "cycloidal", "duration_s": 15.0})
         assert r.status_code == 202, r.text
         srv.wait_for(lambda: srv.state()["state"] == "moving", what="moving")
         t_s = srv.state()["t_s"]
