@@ -52,7 +52,6 @@ from server.machine import COL, TRACE_COLUMNS, row_vector
 from server.recorder import state_of
 from server.schemas import (
     ERRORS,
-    MAX_BODY_BYTES,
     MAX_ID,
     TELEMETRY_FIELDS,
     ControllerName,
@@ -144,6 +143,8 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 class BodyLimit:
     """Refuse a request whose declared body is above ``max_bytes`` (413) before it is read.
 
+    Under ``arcsync serve`` the HTTP protocol has refused it already (server.edge, which also
+    bounds chunked bodies); this keeps the app bounded under any other ASGI server or test client.
     A plain ASGI middleware: Starlette's ``@app.middleware("http")`` wraps every request in a
     task and streams, which cost about a millisecond per request here.
     """
@@ -165,9 +166,11 @@ class BodyLimit:
         await self.app(scope, receive, send)
 
 
-def create_app(config_path: Path | str) -> FastAPI:
-    """The service for one config file; start it with uvicorn (``arcsync serve``)."""
+def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAPI:
+    """The service for one config file; start it with uvicorn (``arcsync serve``).  ``estop_port``:
+    where the e-stop listener binds (0: any free port; None: ``server.estop.port``)."""
     path = Path(config_path).resolve()
+    max_body_bytes = load_config(path).server.limits.max_body_bytes
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -179,7 +182,7 @@ def create_app(config_path: Path | str) -> FastAPI:
         # threads mostly take turns at the GIL, and each turn delays the event loop's own
         # requests; a few threads serve the same rate with a shorter latency tail.
         anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
-        svc = Service(path)
+        svc = Service(path, estop_port)
         app.state.svc = svc
         app.state.console = None
         try:
@@ -199,7 +202,7 @@ def create_app(config_path: Path | str) -> FastAPI:
                   docs_url=None, redoc_url=None)
 
 
-    app.add_middleware(BodyLimit, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
     app.add_middleware(SecurityHeaders)
 
     @app.exception_handler(RequestValidationError)
@@ -249,6 +252,7 @@ def create_app(config_path: Path | str) -> FastAPI:
         alive = svc.loop.process.is_alive()
         stalled = svc.loop_stalled()
         body = {"ok": stalled is None, "loop_alive": alive,
+                "estop_port": None if svc.estop_port is None else svc.estop_port.port,
                 **({"fault": stalled} if stalled is not None else {})}
         return JSONResponse(body, status_code=200 if stalled is None else 503)
 

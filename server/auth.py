@@ -59,3 +59,15 @@ def check_bind(host: str) -> None:
         raise ConfigError(
             f"server.host: {host!r} is not a loopback address; set {ENV_TOKEN} to serve beyond this machine"
         )
+
+
+def estop_admitted(expected: str, authorization: str | None) -> bool:
+    """Whether an e-stop request with this Authorization header may act: the one place that
+    decides, for the e-stop listener and for ``POST /api/estop`` on the API alike.
+
+    Anyone who can reach it may stop the machine, as anyone at the cabinet may press the
+    mushroom button: stopping is never the dangerous direction (arming and motion need the token).
+    The callers still tell a token holder apart for the audit log.
+    """
+    del expected, authorization  # admitted whoever asks; kept so that a site can tighten it here
+    return True

@@ -217,7 +217,9 @@ class SafetyConfig(Strict):
 
 
 class FaultConfig(Strict):
-    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error"]
+    # estop_input presses the sim HAL's e-stop input at at_s, estop_release pulls it back out.
+    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input",
+                  "estop_release"]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
     at_s: NonNegative | None = None
     jump_mm: Finite = 1.0
@@ -268,6 +270,26 @@ class CanopenEmulatorConfig(Strict):
     master_silence: MasterSilenceConfig | None = None  # None: the master never goes silent on purpose
 
 
+class CanopenEstopInputConfig(Strict):
+    """``hal.canopen.estop_input``: an e-stop circuit wired to a digital input of the drives, read in
+    every cycle from 0x60FD (digital inputs, mapped into TPDO2 beside the statusword).  A software
+    e-stop: the hardwired circuit (STO or the contactor) must stop the drives without it (README)."""
+
+    # The 0x60FD bit (CiA 402: 0-15 are the profile's own, limit and home switches and interlock;
+    # 16-31 are the vendor's, where drives put their general-purpose inputs).
+    bit: Annotated[int, Field(ge=0, le=31)] = 16
+    # true: an NC contact, the bit is 1 while the circuit is closed; 0 (pressed or a broken wire) stops.
+    normally_closed: bool = True
+    # The axes whose drive has the circuit on its input; any one of them reporting it stops all.
+    axes: Annotated[list[Annotated[int, Field(ge=0, le=2)]], Field(min_length=1, max_length=3)] = [0, 1, 2]
+
+    @model_validator(mode="after")
+    def _distinct(self) -> CanopenEstopInputConfig:
+        if len(set(self.axes)) != len(self.axes):
+            raise ValueError(f"axes: {self.axes} must not repeat an axis")
+        return self
+
+
 class CanopenConfig(Strict):
     """``hal.canopen``: three CiA 402 drives in cyclic synchronous torque mode on one CAN bus."""
 
@@ -293,6 +315,7 @@ class CanopenConfig(Strict):
     master_heartbeat_ms: Annotated[int, Field(ge=5, le=5000)] = 20
     consumer_heartbeat_ms: Annotated[int, Field(ge=20, le=30000)] = 100
     quick_stop_deceleration_mm_s2: Annotated[float, Field(gt=0, le=100_000, allow_inf_nan=False)] = 1000.0
+    estop_input: CanopenEstopInputConfig | None = None  # None: no e-stop input wired to the drives
     emulate: bool = False  # true: start three emulated drives in the loop process
     emulator: CanopenEmulatorConfig = CanopenEmulatorConfig()
 
@@ -360,11 +383,50 @@ class ConsoleConfig(Strict):
     jog_deadman_s: Annotated[float, Field(ge=0.05, le=2, allow_inf_nan=False)] = 0.3
 
 
+class LimitsConfig(Strict):
+    """``server.limits``: what one request and one client may cost the API, enforced by the HTTP
+    protocol itself (:mod:`server.edge`) before any of it reaches the app, whatever the framing."""
+
+    # The request line and all headers together [bytes]; above: 431 and the connection closed.
+    max_header_bytes: Annotated[int, Field(ge=1024, le=1_048_576)] = 16 * 1024
+    max_header_count: Annotated[int, Field(ge=8, le=1000)] = 100  # above: 431
+    # A request body [bytes], declared (Content-Length) or streamed (chunked); above: 413 and closed.
+    max_body_bytes: Annotated[int, Field(ge=0, le=16 * 1024 * 1024)] = 64 * 1024
+    # From a connection's first byte (or from its opening) to the end of its headers [s]; then 408, closed.
+    header_timeout_s: Annotated[float, Field(ge=0.1, le=60, allow_inf_nan=False)] = 5.0
+    # From the end of the headers to the end of the body [s]; then 408, closed.
+    body_timeout_s: Annotated[float, Field(ge=0.1, le=300, allow_inf_nan=False)] = 10.0
+    # An idle keep-alive connection is closed after this [s] (uvicorn's timeout_keep_alive, whole seconds).
+    keep_alive_timeout_s: Annotated[int, Field(ge=1, le=300)] = 5
+    # Open connections at once; one more is answered 503 and closed at once.  The e-stop port has its own.
+    max_connections: Annotated[int, Field(ge=8, le=100_000)] = 1000
+
+
+class EstopPortConfig(Strict):
+    """``server.estop``: the e-stop's own listener, a small process that answers only ``POST /api/estop``
+    and raises the loop's shared-memory e-stop request, so that it never queues behind the API."""
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    # None: the API's port + 1 (8001 for the reference); 0: any free port (reported by /healthz).
+    port: Annotated[int, Field(ge=0, le=65535)] | None = None
+    max_connections: Annotated[int, Field(ge=1, le=1024)] = 16  # beyond: the oldest idle one is dropped
+    max_header_bytes: Annotated[int, Field(ge=256, le=65536)] = 4096
+    header_timeout_s: Annotated[float, Field(ge=0.05, le=10, allow_inf_nan=False)] = 1.0
+    # How long the listener waits for the loop to latch the e-stop before answering 503 [s] (the request
+    # stays raised: a loop that resumes latches it at once).
+    ack_timeout_s: Annotated[float, Field(ge=0.005, le=5, allow_inf_nan=False)] = 0.2
+    # SCHED_FIFO priority of the listener (0: normal scheduling); keep it below loop.realtime_priority.
+    realtime_priority: Annotated[int, Field(ge=0, le=98)] = 40
+
+
 class ServerConfig(Strict):
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     data_dir: str = "data"
     console: ConsoleConfig = ConsoleConfig()
+    limits: LimitsConfig = LimitsConfig()
+    estop: EstopPortConfig = EstopPortConfig()
 
 
 class ArcsyncConfig(Strict):
@@ -382,6 +444,14 @@ class ArcsyncConfig(Strict):
     loop: LoopConfig = LoopConfig()
     safety: SafetyConfig = SafetyConfig()
     server: ServerConfig = ServerConfig()
+
+    @model_validator(mode="after")
+    def _estop_below_loop(self) -> ArcsyncConfig:
+        e, loop = self.server.estop.realtime_priority, self.loop.realtime_priority
+        if e > 0 and loop > 0 and e >= loop:
+            raise ValueError(f"server.estop.realtime_priority: {e} must be below loop.realtime_priority {loop} "
+                             "(the listener must never preempt the loop)")
+        return self
 
     @model_validator(mode="after")
     def _torque_range(self) -> ArcsyncConfig:
@@ -587,6 +657,9 @@ def canopen_settings(cfg: ArcsyncConfig, config_path: Path | str) -> CanopenSett
         quick_stop_deceleration_mm_s2=c.quick_stop_deceleration_mm_s2,
         silence_after_enable_s=None if c.emulator.master_silence is None else c.emulator.master_silence.after_enable_s,
         silence_s=0.0 if c.emulator.master_silence is None else c.emulator.master_silence.silent_s,
+        estop_input_bit=None if c.estop_input is None else c.estop_input.bit,
+        estop_input_normally_closed=True if c.estop_input is None else c.estop_input.normally_closed,
+        estop_input_axes=(0, 1, 2) if c.estop_input is None else tuple(c.estop_input.axes),
     )
     # The drives also take a missing SYNC as a lost master after the consumer time: it must span
     # enough periods that a few late cycles of a busy host are not one.
