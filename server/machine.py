@@ -513,6 +513,8 @@ class Machine:
             raise CommandRefused(f"reset: the machine is {self.state.value}; reset clears fault or estop")
         if self.braking is not None:
             raise CommandRefused("reset: the axes are still braking to rest; reset once they stand")
+        if self.hal.estop_input():
+            raise CommandRefused("reset: the e-stop input is still active; release the e-stop button first")
         try:
             self.hal.reset()
         except HalFault as exc:

@@ -20,7 +20,7 @@ from server.hal.busload import frame_bits
 from server.hal.canopen_hal import CanopenSettings, EmulatedCanopenHal, cycle_frame_bytes
 from server.hal.drive_emulator import DriveEmulator, DriveUnits
 from server.hal.sim import FaultSpec, SimHal
-from server.machine import COL, STATE_CODES, Machine, MachineState, MoveRequest
+from server.machine import COL, STATE_CODES, CommandRefused, Machine, MachineState, MoveRequest
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG, SCENARIO, CONTROLLERS = build(ROOT / "configs" / "reference.yaml")
@@ -53,22 +53,23 @@ def test_a_timed_sim_input_latches_estop_in_the_tick_it_goes_active() -> None:
     assert np.all(rows[-1, COL["command_v_0"]:COL["command_v_0"] + 3] == 0.0)
 
 
-def test_a_held_input_relatches_after_reset_and_release_lets_it_rest() -> None:
+def test_a_held_input_refuses_the_reset_and_release_lets_it_rest() -> None:
     machine = sim_machine()
     hal = machine.hal
     assert isinstance(hal, SimHal)
     hal.press_estop()
     machine.cycle()
     assert machine.state is MachineState.ESTOP
-    machine.handle("reset", {})
+    with pytest.raises(CommandRefused, match="e-stop input is still active"):
+        machine.handle("reset", {})
     machine.cycle()
-    assert machine.state is MachineState.ESTOP  # still pressed: the reset does not let it run
+    assert machine.state is MachineState.ESTOP  # still pressed: nothing lets it run
     hal.release_estop()
     machine.handle("reset", {})
     for _ in range(3):
         machine.cycle()
     assert machine.state is MachineState.DISABLED
-    assert [e["source"] for e in estop_events(machine)] == ["hal_input", "hal_input"]
+    assert [e["source"] for e in estop_events(machine)] == ["hal_input"]
 
 
 # ---- CANopen: 0x60FD in TPDO2 ---------------------------------------------------------------
