@@ -24,8 +24,9 @@ loop's single trial.  Estimates are shaped ``(n, 3, 3)``: trial, axis, parameter
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,39 +97,123 @@ def error_terms(measurement: Measurement, reference: Reference) -> ErrorTerms:
     return ErrorTerms(e, de, sync_error(e), sync_error(de))
 
 
-def _checked(
-    arr: FloatArray, labels: list[str], minimum: float | None, strict: bool
-) -> FloatArray:
-    """A read-only copy of ``arr`` after checking each element (named by ``labels``)."""
-    for where, x in zip(labels, arr.reshape(-1), strict=True):
+@dataclass(frozen=True)
+class GainRange:
+    """The values a gain may take: ``minimum <= x <= maximum`` in ``unit`` (NaN and inf never)."""
+
+    unit: str
+    minimum: float
+    maximum: float
+
+    def check(self, where: str, x: float) -> None:
+        """Raise :class:`ParameterError` naming ``where`` (gain and axis), the value, the bound and the unit."""
+        span = f"[{self.minimum:g}, {self.maximum:g}] {self.unit}"
         if not np.isfinite(x):
-            raise ParameterError(f"{where}: {x} must be finite")
-        if minimum is not None and (x <= minimum if strict else x < minimum):
-            raise ParameterError(f"{where}: {x} must be {'>' if strict else '>='} {minimum}")
+            raise ParameterError(f"{where}: {x} is not a finite number; it must be in {span}")
+        if x < self.minimum:
+            raise ParameterError(f"{where}: {x:g} {self.unit} is below its bound {self.minimum:g} {self.unit} "
+                                 f"(range {span})")
+        if x > self.maximum:
+            raise ParameterError(f"{where}: {x:g} {self.unit} is above its bound {self.maximum:g} {self.unit} "
+                                 f"(range {span})")
+
+    def public(self) -> dict[str, Any]:
+        return {"unit": self.unit, "min": self.minimum, "max": self.maximum}
+
+
+PerParameter = tuple[GainRange, GainRange, GainRange]
+"""Ranges of a (3 axes, 3 parameters) gain, one per parameter column (θ1, θ2, d): their units differ."""
+
+# The ranges, for the plant family of the configs (θ1 ≈ 0.0025 V·s²/mm, θ2 ≈ 0.05 V·s/mm,
+# |d| ≲ 1 V, a 10 V command, a 15 µm encoder count, a 1 kHz loop).  Each is wide enough for any
+# tuning of such a stage (≥ 30× around the reference values) and tight enough that nothing
+# absurd passes: the upper bounds are where one encoder count or a few mm/s of velocity noise
+# alone would swing the command across its whole range, or an estimate would cross its box in
+# a few periods; the lower bounds keep divisors (ε, θ1) away from zero.
+PID_RANGES: dict[str, GainRange] = {
+    # 1000 V/mm saturates 10 V at 10 µm, less than one encoder count: a relay, not a gain.
+    "kp_v_mm": GainRange("V/mm", 0.0, 1000.0),
+    # An integral corner ki/kp up to 100 rad/s at the largest kp.
+    "ki_v_mm_s": GainRange("V/(mm·s)", 0.0, 100_000.0),
+    # 10 V·s/mm turns 1 mm/s of velocity noise into the whole command.
+    "kd_v_s_mm": GainRange("V·s/mm", 0.0, 10.0),
+    "ks_v_mm": GainRange("V/mm", 0.0, 1000.0),
+}
+THETA_RANGES: PerParameter = (
+    # θ1 (inertia): 1/250 to 100 × the nominal 0.0025 (10 V → 1e6 … 40 mm/s²); never 0 (a divisor).
+    GainRange("V·s²/mm", 1e-5, 0.25),
+    # θ2 (viscous friction): a passive plant has θ2 >= 0; 100 × nominal is 10 V at 2 mm/s.
+    GainRange("V·s/mm", 0.0, 5.0),
+    # d (Coulomb friction, disturbance): a friction beyond the whole command cannot be overcome.
+    GainRange("V", -10.0, 10.0),
+)
+ADAPTIVE_RANGES: dict[str, GainRange | PerParameter] = {
+    # The sliding surface's corners: well below the 1 kHz loop's Nyquist rate (3142 rad/s).
+    "kp_1_s": GainRange("1/s", 0.1, 1000.0),
+    "ks_1_s": GainRange("1/s", 0.0, 1000.0),
+    # K/θ1 = 4000 rad/s at the nominal plant for 10 V·s/mm, beyond any usable bandwidth.
+    "k_v_s_mm": GainRange("V·s/mm", 0.001, 10.0),
+    # γ up to 250 × the reference: each estimate could cross its box within a few periods.
+    "gamma": (GainRange("V·s⁴/mm³", 0.0, 1e-2), GainRange("V·s²/mm³", 0.0, 0.1), GainRange("V/mm", 0.0, 500.0)),
+    "theta_min": THETA_RANGES,
+    "theta_max": THETA_RANGES,
+    "theta0": THETA_RANGES,
+}
+ARC_RANGES: dict[str, GainRange | PerParameter] = {
+    **ADAPTIVE_RANGES,
+    # ε divides the robust gain h = Σ θM²φ²/ε: below 0.01 V·mm/s, h/4 on the reference box is
+    # over 25 V·s/mm and velocity noise alone saturates the command (the paper's 0.005 did).
+    "epsilon": (GainRange("V·mm/s", 0.01, 1e6), GainRange("V·mm/s", 0.01, 1e6), GainRange("V·mm/s", 0.01, 1e6)),
+}
+GAIN_RANGES: dict[ControllerKind, Mapping[str, GainRange | PerParameter]] = {
+    "pid": PID_RANGES, "ac": ADAPTIVE_RANGES, "arc": ARC_RANGES,
+}
+"""Every gain's declared range per controller kind: name → range (per-axis gains) or one range per
+parameter column (θ1, θ2, d) for the (3, 3) ones.  The controllers enforce them when built, so the
+config loader, ``PATCH /api/gains`` and an identification's apply all refuse what lies outside."""
+
+
+def gain_ranges(kind: ControllerKind) -> dict[str, Any]:
+    """The ranges of ``kind``'s gains as plain data (for ``GET /api/gains`` and the console)."""
+    out: dict[str, Any] = {}
+    for name, rng in GAIN_RANGES[kind].items():
+        if isinstance(rng, GainRange):
+            out[name] = rng.public()
+        else:
+            out[name] = {pname: r.public() for pname, r in zip(PARAMETER_NAMES, rng, strict=True)}
+    return out
+
+
+def _frozen(arr: FloatArray) -> FloatArray:
     out = arr.copy()
     out.setflags(write=False)
     return out
 
 
-def _vector(name: str, value: object, *, minimum: float | None = None, strict: bool = False) -> FloatArray:
-    """A per-axis array of shape (3,); a scalar is shared by every axis."""
+def _vector(name: str, value: object, rng: GainRange) -> FloatArray:
+    """A per-axis array of shape (3,) inside ``rng``; a scalar is shared by every axis."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
         arr = np.full(3, float(arr))
     if arr.shape != (3,):
         raise ParameterError(f"{name}: expected 3 values (one per axis), got shape {arr.shape}")
-    return _checked(arr, [f"{name}[{axis}]" for axis in range(3)], minimum, strict)
+    for axis in range(3):
+        rng.check(f"{name}[{axis}] (axis {axis})", float(arr[axis]))
+    return _frozen(arr)
 
 
-def _matrix(name: str, value: object, *, minimum: float | None = None, strict: bool = False) -> FloatArray:
-    """A per-axis, per-parameter array of shape (3, 3); a (3,) input is shared by every axis."""
+def _matrix(name: str, value: object, ranges: PerParameter) -> FloatArray:
+    """A per-axis, per-parameter array of shape (3, 3), each column inside its range; a (3,)
+    input is shared by every axis."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape == (3,):
         arr = np.broadcast_to(arr, (3, 3))
     if arr.shape != (3, 3):
         raise ParameterError(f"{name}: expected shape (3 axes, 3 parameters), got {arr.shape}")
-    labels = [f"{name}[{axis}].{pname}" for axis in range(3) for pname in PARAMETER_NAMES]
-    return _checked(arr, labels, minimum, strict)
+    for axis in range(3):
+        for j, pname in enumerate(PARAMETER_NAMES):
+            ranges[j].check(f"{name}[{axis}].{pname} (axis {axis})", float(arr[axis, j]))
+    return _frozen(arr)
 
 
 class Controller(Protocol):
@@ -178,10 +263,8 @@ class PidController:
     kind: ControllerKind = "pid"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "kp_v_mm", _vector("pid.kp_v_mm", self.kp_v_mm, minimum=0.0))
-        object.__setattr__(self, "ki_v_mm_s", _vector("pid.ki_v_mm_s", self.ki_v_mm_s, minimum=0.0))
-        object.__setattr__(self, "kd_v_s_mm", _vector("pid.kd_v_s_mm", self.kd_v_s_mm, minimum=0.0))
-        object.__setattr__(self, "ks_v_mm", _vector("pid.ks_v_mm", self.ks_v_mm, minimum=0.0))
+        for name, rng in PID_RANGES.items():
+            object.__setattr__(self, name, _vector(f"pid.{name}", getattr(self, name), rng))
         if not (np.isfinite(self.command_limit_v) and self.command_limit_v > 0):
             raise ParameterError(f"command_limit_v: {self.command_limit_v} must be finite and > 0")
 
@@ -238,14 +321,12 @@ class AdaptiveController:
 
     def __post_init__(self) -> None:
         name = self.kind
-        object.__setattr__(self, "kp_1_s", _vector(f"{name}.kp_1_s", self.kp_1_s, minimum=0.0, strict=True))
-        object.__setattr__(self, "ks_1_s", _vector(f"{name}.ks_1_s", self.ks_1_s, minimum=0.0))
-        object.__setattr__(self, "k_v_s_mm", _vector(f"{name}.k_v_s_mm", self.k_v_s_mm, minimum=0.0, strict=True))
-        object.__setattr__(self, "gamma", _matrix(f"{name}.gamma", self.gamma, minimum=0.0))
-        object.__setattr__(self, "theta_min", _matrix(f"{name}.theta_min", self.theta_min))
-        object.__setattr__(self, "theta_max", _matrix(f"{name}.theta_max", self.theta_max))
-        object.__setattr__(self, "theta0", _matrix(f"{name}.theta0", self.theta0))
-        object.__setattr__(self, "epsilon", _matrix(f"{name}.epsilon", self.epsilon, minimum=0.0, strict=True))
+        # AC carries an ε too (unused without the robust term): it is checked against ARC's range.
+        for gain, rng in ARC_RANGES.items():
+            value = getattr(self, gain)
+            checked = _vector(f"{name}.{gain}", value, rng) if isinstance(rng, GainRange) else \
+                _matrix(f"{name}.{gain}", value, rng)
+            object.__setattr__(self, gain, checked)
         for axis in range(3):
             for j, pname in enumerate(PARAMETER_NAMES):
                 lo, hi, x0 = self.theta_min[axis, j], self.theta_max[axis, j], self.theta0[axis, j]

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from arcsync_core.controllers import (
+    THETA_RANGES,
     AdaptiveController,
     AdaptiveState,
     Measurement,
@@ -64,10 +65,12 @@ def test_arc_without_robust_term_and_inactive_projection_is_ac(reference_path) -
     _, scenario, ctrls = build(reference_path)
     ac = ctrls["ac"]
     assert isinstance(ac, AdaptiveController)
-    # A box so wide the projection never acts; ARC's code path with the robust term off.
-    wide_min = np.array([[1e-9, -1e6, -1e6]] * 3)
+    # A box so wide the projection never acts (the widest the declared ranges allow); ARC's
+    # code path with the robust term off.
+    wide_min = np.array([[r.minimum for r in THETA_RANGES]] * 3)
+    wide_max = np.array([[r.maximum for r in THETA_RANGES]] * 3)
     wide = dataclasses.replace(
-        ac, theta_min=wide_min, theta_max=ac.theta_max + 1e6, robust=False, projection=True, kind="arc",
+        ac, theta_min=wide_min, theta_max=wide_max, robust=False, projection=True, kind="arc",
     )
     ra = simulate(scenario, ac, 3, 5)
     rb = simulate(scenario, wide, 3, 5)
