@@ -344,6 +344,9 @@ class LoopConfig(Strict):
     # The API reports fault loop_stalled (and refuses writes, /healthz 503) while the loop's
     # heartbeat is older than this [s].
     stall_timeout_s: Annotated[float, Field(ge=0.005, le=10, allow_inf_nan=False)] = 0.05
+    # Moves the queue may hold; one more is refused (409).  10,000 is hours of real work, and
+    # bounds what a runaway script can pile up (1,000 one-hour moves went in in 5.5 s).
+    max_queued_moves: Annotated[int, Field(ge=1, le=100_000)] = 10_000
 
 
 class ConsoleConfig(Strict):
@@ -541,6 +544,7 @@ def safety_limits(cfg: ArcsyncConfig) -> SafetyLimits:
         overspeed_margin_mm_s=np.asarray(s.overspeed_margin_mm_s),
         feedforward_share=s.feedforward_share, nominal_margin=s.nominal_margin,
         max_move_duration_s=s.max_move_duration_s, estop_category=s.estop_category, brake_timeout_s=s.brake_timeout_s,
+        max_queued_moves=cfg.loop.max_queued_moves,
     )
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import inspect
+import itertools
 import math
 import time
 from collections import deque
@@ -117,6 +118,7 @@ class SafetyLimits:
     max_move_duration_s: float = 3600.0
     estop_category: int = 1
     brake_timeout_s: float = 0.5
+    max_queued_moves: int = 10_000
 
     def following_limit_mm(self, desired_velocity_mm_s: FloatArray) -> FloatArray:
         """The following-error trip per axis, linear in speed from the at-rest to the full-speed value."""
@@ -200,6 +202,13 @@ class SafetyLimits:
 
 MIN_MOVE_PERIODS = 5
 """Shortest move the machine accepts, in periods: a move must at least be sampled a few times."""
+MIN_SPEED_LIMIT_MM_S = 0.01
+"""Lowest ``max_velocity_mm_s`` a move planned from limits may give [mm/s]: slower is not a move but a
+way to park the queue (1e-9 mm/s was accepted); such a move's duration is capped by
+``max_move_duration_s`` as well, since the cap applies to the planned duration."""
+STATUS_QUEUE_IDS = 1000
+"""How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
+not fit the loop's 64 KB status snapshot."""
 
 
 @dataclass(frozen=True)
@@ -215,6 +224,11 @@ class MoveRequest:
     max_jerk_mm_s3: tuple[float, float, float] | None = None
 
     def plan(self, start_mm: FloatArray, t0_s: float) -> Move:
+        if self.duration_s is None and self.max_velocity_mm_s is not None:
+            for axis, v in enumerate(self.max_velocity_mm_s):
+                if not v >= MIN_SPEED_LIMIT_MM_S:
+                    raise CommandRefused(f"max_velocity_mm_s[{axis}]: {v:g} mm/s is below the floor "
+                                         f"{MIN_SPEED_LIMIT_MM_S:g} mm/s for a move planned from limits", 422)
         return plan_move(
             start_mm, self.targets_mm, self.profile,  # type: ignore[arg-type]
             duration_s=self.duration_s, max_velocity_mm_s=self.max_velocity_mm_s,
@@ -378,8 +392,12 @@ class Machine:
 
     @property
     def identifying(self) -> int | None:
-        """Id of the identification excitation queued, running or settling (None: none)."""
-        for request in self.queue:
+        """Id of the identification excitation queued, running or settling (None: none).
+
+        Only the first two queued requests are looked at: an excitation is queued (behind at most
+        its positioning move) only on an empty queue, and nothing is queued behind it, so a
+        10,000-move queue costs nothing here (this runs at every status publish)."""
+        for request in itertools.islice(self.queue, 2):
             if isinstance(request, ExcitationRequest):
                 return request.id
         for active in (self.current, self.settling):
@@ -543,6 +561,10 @@ class Machine:
             raise CommandRefused("moves: the axes are jogging; release the jog (it stops by itself) first")
         if self.identifying is not None:
             raise CommandRefused("moves: an identification is running; wait for it or stop it first")
+        bound = self.limits.max_queued_moves
+        if len(self.queue) >= bound:
+            raise CommandRefused(f"moves: the queue holds {len(self.queue)} moves, its bound "
+                                 f"loop.max_queued_moves = {bound}; wait for some to run or stop", 409)
         # Planned now from where the queue ends, to refuse a bad move before it is queued.
         move = request.plan(self.queue_end_mm(), 0.0)
         self._check_move(move)
@@ -1045,7 +1067,8 @@ class Machine:
             "tick": self.tick,
             "controller": self.kind,
             "fault": self.fault,
-            "queue": [r.id for r in self.queue],
+            "queue": [r.id for r in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
+            "queue_length": len(self.queue),
             "running": self.current.request.id if self.current else None,
             "jogging": self.jog is not None,
             "braking": self.braking is not None,

@@ -11,13 +11,19 @@ from typing import Annotated, Any, Literal
 from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.machine import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
+
 MAX_BODY_BYTES = 64 * 1024
+MAX_PROGRAM_STEPS = 10_000
+"""Bound on the steps of one motion program (a later issue's endpoint): as many as the move queue holds."""
 MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
 Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 PositivePerAxis = Annotated[list[Positive], Field(min_length=3, max_length=3)]
+SpeedLimitPerAxis = Annotated[list[Annotated[float, Field(ge=MIN_SPEED_LIMIT_MM_S, allow_inf_nan=False)]],
+                              Field(min_length=3, max_length=3)]
 PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
 ControllerName = Literal["pid", "ac", "arc"]
 TELEMETRY_FIELDS = ("desired_mm", "measured_mm", "velocity_mm_s", "tracking_error_mm", "sync_error_mm",
@@ -47,7 +53,7 @@ class ErrorBody(BaseModel):
 
 
 ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 503)
+    code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 503, 507)
 }
 
 
@@ -55,7 +61,7 @@ class MoveCreate(Strict):
     targets_mm: PerAxis
     profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
     duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
-    max_velocity_mm_s: PositivePerAxis | None = None
+    max_velocity_mm_s: SpeedLimitPerAxis | None = None
     max_acceleration_mm_s2: PositivePerAxis | None = None
     max_jerk_mm_s3: PositivePerAxis | None = None
 
