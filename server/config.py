@@ -370,6 +370,19 @@ class ServerConfig(Strict):
     console: ConsoleConfig = ConsoleConfig()
 
 
+class StorageConfig(Strict):
+    """``storage``: trace retention and the free-disk floor (traces take ~390 KB per second of motion)."""
+
+    # Finished runs older than this are deleted with their traces [days].
+    retention_days: Annotated[float, Field(gt=0, le=36_500, allow_inf_nan=False)] = 30.0
+    # The traces' total bound [MB]; the oldest finished runs go first (4000 MB: ~3 h of motion).
+    max_trace_mb: Annotated[float, Field(gt=0, le=10_000_000, allow_inf_nan=False)] = 4000.0
+    # Moves are refused while the data directory's filesystem has less free than this [MB].
+    min_free_disk_mb: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] = 500.0
+    # How often retention runs, besides at start [s].
+    enforce_interval_s: Annotated[float, Field(ge=1, le=86_400, allow_inf_nan=False)] = 60.0
+
+
 class ArcsyncConfig(Strict):
     """The whole file."""
 
@@ -385,6 +398,7 @@ class ArcsyncConfig(Strict):
     loop: LoopConfig = LoopConfig()
     safety: SafetyConfig = SafetyConfig()
     server: ServerConfig = ServerConfig()
+    storage: StorageConfig = StorageConfig()
 
     @model_validator(mode="after")
     def _torque_range(self) -> ArcsyncConfig:

@@ -17,6 +17,16 @@ then survives the death of the process (the WAL is in the OS page cache, which o
 only a power cut or a kernel crash may lose the last few commits.  That is the trade the console
 wants: 1 kHz recording without an fsync per chunk.
 
+Space: deleting rows does not shrink an SQLite file, it frees pages for the next inserts.  A new
+file is created with ``auto_vacuum=INCREMENTAL``, and :meth:`Storage.reclaim` hands freed pages
+back to the filesystem a bounded number at a time (measured on this host: 100 MB of 25 kB trace
+chunks, 50 MB deleted; inserts cost 0.11-0.13 ms per chunk either way, and reclaiming the 50 MB
+took 0.24 s).  Without it retention would keep the trace store bounded inside the file but could
+never give space back, so a nearly full disk would stay nearly full.  A file made before this
+keeps ``auto_vacuum=NONE`` (changing it needs a full VACUUM, a rewrite that needs as much free
+space again, exactly what is missing when it matters); there the freed pages are reused by new
+traces, so the file stops growing at its high-water mark.
+
 JSON columns (params, columns, metrics, before/after/detail) are written strictly: NaN and
 infinity are refused with a :class:`StorageError` naming the offending key, because they are not
 JSON and the browser's ``JSON.parse`` would choke on what Python's ``json`` happily writes.
@@ -282,6 +292,10 @@ class Storage:
     def _setup(self) -> None:
         """Set the pragmas and create (or check) the schema."""
         try:
+            # Before anything else touches a new file (it only takes effect there; an existing file
+            # keeps its mode): deleted runs can then be given back to the filesystem by
+            # reclaim(), which is what lifts a low-disk refusal.  See the module docstring.
+            self._conn.execute("PRAGMA auto_vacuum=INCREMENTAL")
             # journal_mode must be set outside a transaction; it persists in the file, the other
             # two pragmas are per connection.
             mode = self._conn.execute("PRAGMA journal_mode=WAL").fetchone()[0]
@@ -532,6 +546,86 @@ class Storage:
             seq = chunk["seq"]
             for values in _decode_chunk(run_id, seq, chunk["n_rows"], chunk["data"], len(columns)).tolist():
                 yield _format_row(values)
+
+    # ------------------------------------------------------------------ retention
+
+    def trace_bytes(self) -> int:
+        """Bytes of trace data stored (the blobs; SQLite's own overhead is ~1 % on top)."""
+        with self._transaction(write=False) as conn:
+            total: int | None = conn.execute("SELECT SUM(length(data)) FROM trace_chunks").fetchone()[0]
+        return int(total or 0)
+
+    def finished_runs(self, *, ended_before: str | None = None, with_trace: bool = False,
+                      limit: int = 100) -> list[dict[str, Any]]:
+        """Finished runs (any state but ``running``), oldest first: id, kind, state, created_at,
+        ended_at and their trace's bytes; only those that ended before the ISO time ``ended_before``
+        when given, only those with a trace if ``with_trace``."""
+        _check_int("limit", limit, 1, MAX_LIMIT)
+        sql = ("SELECT r.id, r.kind, r.state, r.created_at, r.ended_at, "
+               "(SELECT COALESCE(SUM(length(c.data)), 0) FROM trace_chunks AS c WHERE c.run_id = r.id) AS bytes "
+               "FROM runs AS r WHERE r.state != 'running'")
+        args: list[Any] = []
+        if ended_before is not None:
+            sql += " AND r.ended_at < ?"
+            args.append(_check_text("ended_before", ended_before))
+        if with_trace:
+            sql += " AND EXISTS (SELECT 1 FROM trace_chunks AS c WHERE c.run_id = r.id)"
+        with self._transaction(write=False) as conn:
+            rows = conn.execute(sql + " ORDER BY r.id LIMIT ?", (*args, limit)).fetchall()
+        return [dict(row) for row in rows]
+
+    def delete_run(self, run_id: int, reason: str, *, actor: str = "retention") -> dict[str, Any] | None:
+        """Delete a finished run with its trace, and write the audit event saying which, why and how
+        much, in one transaction (no deletion without its entry).  A run that is ``running`` (or
+        gone) is left alone and None returned: the check and the delete are one statement."""
+        _check_id("run_id", run_id)
+        _check_text("reason", reason)
+        with self._transaction() as conn:
+            run = conn.execute("SELECT id, kind, state, created_at, ended_at FROM runs WHERE id = ? "
+                               "AND state != 'running'", (run_id,)).fetchone()
+            if run is None:
+                return None
+            chunks, rows, size = conn.execute(
+                "SELECT COUNT(*), COALESCE(SUM(n_rows), 0), COALESCE(SUM(length(data)), 0) FROM trace_chunks "
+                "WHERE run_id = ?", (run_id,)).fetchone()
+            conn.execute("DELETE FROM trace_chunks WHERE run_id = ?", (run_id,))
+            conn.execute("DELETE FROM runs WHERE id = ? AND state != 'running'", (run_id,))
+            detail = {"run_id": run_id, "kind": run["kind"], "state": run["state"], "created_at": run["created_at"],
+                      "ended_at": run["ended_at"], "reason": reason, "trace_chunks": chunks, "trace_rows": rows,
+                      "trace_bytes": size}
+            conn.execute(
+                "INSERT INTO events (ts, kind, message, actor, detail) VALUES (?, 'retention', ?, ?, ?)",
+                (_now_iso(), f"run {run_id} ({run['kind']}, {run['state']}) deleted: {reason}; "
+                             f"{size} bytes, {rows} trace rows", actor, _dumps(detail, "detail")))
+        return detail
+
+    def reclaim(self, max_pages: int = 2560) -> int:
+        """Give up to ``max_pages`` free pages back to the filesystem (incremental vacuum; 2560
+        pages of 4 kB, ~10 MB, hold the write lock ~50 ms); returns how many went.  Nothing in a
+        file without ``auto_vacuum=INCREMENTAL``."""
+        _check_int("max_pages", max_pages, 1)
+        with self._lock:
+            if self._closed:
+                raise StorageError(f"{self.path}: the storage is closed")
+            try:
+                before = int(self._conn.execute("PRAGMA freelist_count").fetchone()[0])
+                # executescript, not execute: the pragma frees one page per step, and execute()
+                # steps a statement that returns no rows only once.
+                self._conn.executescript(f"PRAGMA incremental_vacuum({int(max_pages)});")
+                after = int(self._conn.execute("PRAGMA freelist_count").fetchone()[0])
+            except sqlite3.Error as exc:
+                raise StorageError(f"{self.path}: {exc}") from exc
+        return before - after
+
+    def space(self) -> dict[str, Any]:
+        """The file's size, its free pages and its auto_vacuum mode (the WAL file not counted)."""
+        with self._transaction(write=False) as conn:
+            page_size = int(conn.execute("PRAGMA page_size").fetchone()[0])
+            pages = int(conn.execute("PRAGMA page_count").fetchone()[0])
+            free = int(conn.execute("PRAGMA freelist_count").fetchone()[0])
+            mode = int(conn.execute("PRAGMA auto_vacuum").fetchone()[0])
+        return {"file_bytes": page_size * pages, "free_bytes": page_size * free,
+                "auto_vacuum": {0: "none", 1: "full", 2: "incremental"}.get(mode, str(mode))}
 
     # ------------------------------------------------------------------ events
 
