@@ -20,11 +20,13 @@ from typing import Annotated, Any
 import anyio.to_thread
 import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -178,8 +180,22 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse({"detail": describe_errors(exc.errors()), "errors": json.loads(json.dumps(
+        detail = describe_errors(exc.errors())
+        if request.method in WRITE_METHODS:
+            await run_in_threadpool(_audit_edge_refusal, request, 422, detail, exc.body)
+        return JSONResponse({"detail": detail, "errors": json.loads(json.dumps(
             [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]))}, 422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        # A write refused at the door (401) is audited, aggregated and without its body (see
+        # server.audit); other HTTP errors of writes (a route's own 4xx) are audited whole.
+        if request.method in WRITE_METHODS and exc.status_code >= 400:
+            if exc.status_code == 401:
+                _audit_edge_refusal(request, 401, str(exc.detail), None)  # counted; written once per window
+            else:
+                await run_in_threadpool(_audit_edge_refusal, request, exc.status_code, str(exc.detail), None)
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
@@ -213,7 +229,8 @@ def create_app(config_path: Path | str) -> FastAPI:
     def healthz(svc: Svc) -> JSONResponse:
         alive = svc.loop.process.is_alive()
         stalled = svc.loop_stalled()
-        body = {"ok": stalled is None, "loop_alive": alive,
+        # storage.low_disk refuses moves but is not the loop's health: it does not make this 503.
+        body = {"ok": stalled is None, "loop_alive": alive, "storage": svc.storage_status(),
                 **({"fault": stalled} if stalled is not None else {})}
         return JSONResponse(body, status_code=200 if stalled is None else 503)
 
@@ -242,10 +259,12 @@ def create_app(config_path: Path | str) -> FastAPI:
             "hal": svc.cfg.hal.kind,
             "fault": status["fault"],
             "queue": status["queue"],
+            "queue_length": status.get("queue_length", len(status["queue"])),
             "running_move": status["running"],
             "peak_following_error_mm": status["peak_following_error_mm"],
             "loop": svc.loop_stats(),
             **({"bus": svc.bus_stats(status)} if svc.cfg.hal.kind == "canopen" else {}),
+            "storage": svc.storage_status(),
         }
 
     # ---- machine commands -------------------------------------------------------------
@@ -272,9 +291,7 @@ def create_app(config_path: Path | str) -> FastAPI:
 
     @app.post("/api/following-error/reset")
     def reset_peak(svc: Svc, actor: Actor) -> dict[str, Any]:
-        result = svc.call("reset_peak_following_error")
-        svc.audit("reset peak following error", None, result, actor)
-        return result
+        return svc.reset_peak_following_error(actor)
 
     # ---- moves ------------------------------------------------------------------------
     @app.post("/api/moves", status_code=202)
@@ -407,13 +424,7 @@ def create_app(config_path: Path | str) -> FastAPI:
     # ---- experiments ------------------------------------------------------------------
     @app.post("/api/experiments", status_code=202)
     def post_experiment(body: ExperimentCreate, svc: Svc, actor: Actor) -> dict[str, Any]:
-        if len(set(body.controllers)) != len(body.controllers):
-            raise HTTPException(422, f"controllers: {body.controllers} lists a controller twice")
-        if svc.experiments.busy():
-            raise HTTPException(409, "experiments: one is already running; wait for it to finish")
-        exp = svc.experiments.start(list(body.controllers), body.trials, body.seed)
-        svc.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
-        return exp.public()
+        return svc.start_experiment(body, actor)
 
     @app.get("/api/experiments/{exp_id}")
     def get_experiment(exp_id: Id, svc: Svc) -> dict[str, Any]:
@@ -489,12 +500,39 @@ def create_app(config_path: Path | str) -> FastAPI:
     if cfg.sim.fault_endpoint:
         @app.post("/api/sim/faults")
         def inject_fault(body: FaultInject, svc: Svc, actor: Actor) -> dict[str, Any]:
-            extra = {k: v for k, v in (("emcy_code", body.emcy_code), ("cycles", body.cycles)) if v is not None}
-            result = svc.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm, **extra)
-            svc.audit(f"inject fault {body.kind}", None, body.model_dump(), actor)
-            return result
+            return svc.inject_fault(body, actor)
 
     return app
+
+
+WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+"""Methods whose refusals at the edge are audited."""
+
+
+def _audit_edge_refusal(request: Request, status: int, detail: str, body: Any) -> None:
+    """Audit a write refused before it reached the service: a body or parameter that failed
+    validation (with the body, as sent), or a 401 (aggregated, without the body: it is anyone's).
+    A refusal that cannot be written must not turn the answer into a 500."""
+    svc: Service | None = getattr(request.app.state, "svc", None)
+    if svc is None:
+        return
+    what = f"{request.method} {request.url.path}"
+    with contextlib.suppress(Exception):
+        actor = _actor_of(svc, request)
+        if actor is None:
+            client = request.client.host if request.client is not None else "unknown"
+            svc.refusals.unauthorized(client, request.method, request.url.path, status)
+        else:
+            svc.refusals.refused(what, actor, detail, status, body)
+
+
+def _actor_of(svc: Service, request: Request) -> str | None:
+    """Who a request writes as (the same test as :func:`writer`), None without a valid token."""
+    if token_matches(svc.token, request.headers.get("authorization")):
+        return "api"
+    if console_write_allowed(svc.token, request):
+        return "console"
+    return None
 
 
 def _sample(row: np.ndarray, fields: Sequence[str] | None) -> dict[str, Any]:

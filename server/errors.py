@@ -12,3 +12,8 @@ class ServiceError(ArcsyncError):
         super().__init__(detail)
         self.status = status
         self.detail = detail
+
+
+class LoopUnanswered(ServiceError):
+    """The loop was sent a command but gave no answer in time: whether it applied it is unknown
+    (so a move id sent with it stays used)."""

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from server.errors import ServiceError
 from server.storage import Storage
 
 
@@ -79,23 +80,41 @@ class ExperimentRunner:
         self.config_path = config_path
         self.storage = storage
         self.lock = threading.Lock()
+        self._starting = threading.Lock()
         self.experiments: dict[int, Experiment] = {}
         self._ctx = mp.get_context("spawn")
 
     def busy(self) -> bool:
+        return self.running() is not None
+
+    def running(self) -> int | None:
+        """The id of the experiment running, or None."""
         with self.lock:
-            return any(e.state == "running" for e in self.experiments.values())
+            return next((e.id for e in self.experiments.values() if e.state == "running"), None)
 
     def start(self, controllers: list[str], trials: int, seed: int) -> Experiment:
+        """Start one; refused (409) while another runs.  The check and the registration are under
+        one lock: checked apart, two requests at once both saw none running and both started."""
         params = {"controllers": controllers, "trials": trials, "seed": seed}
-        run_id = self.storage.create_run("experiment", params, ["none"])
-        exp = Experiment(run_id, controllers, trials, seed)
+        with self._starting:
+            running = self.running()
+            if running is not None:
+                raise ServiceError(409, f"experiments: experiment {running} is already running (one at a time); "
+                                        "wait for it to finish")
+            run_id = self.storage.create_run("experiment", params, ["none"])
+            exp = Experiment(run_id, controllers, trials, seed)
+            with self.lock:
+                self.experiments[run_id] = exp
         queue = self._ctx.Queue()
         proc = self._ctx.Process(target=_worker, args=(str(self.config_path), controllers, trials, seed, queue),
                                  name=f"arcsync-experiment-{run_id}", daemon=True)
-        with self.lock:
-            self.experiments[run_id] = exp
-        proc.start()
+        try:
+            proc.start()
+        except Exception as exc:  # else it would count as running for ever and refuse every other
+            with self.lock:
+                exp.state, exp.message, exp.ended_at = "failed", f"the worker did not start: {exc}", time.time()
+            self.storage.finish_run(run_id, "failed", None, exp.message)
+            raise
         threading.Thread(target=self._follow, args=(exp, proc, queue), daemon=True).start()
         return exp
 

@@ -30,7 +30,7 @@ import yaml
 from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.identification import Excitation, design_excitation, fit_trace
 from server.config import parse_config
-from server.errors import ServiceError
+from server.errors import LoopUnanswered, ServiceError
 from server.machine import COL, ExcitationRequest, MoveRequest, axis_columns
 from server.schemas import IdentifyRequest
 
@@ -122,8 +122,14 @@ class IdentifyRunner:
             raise ServiceError(422, f"identify: {exc}") from None
 
     def start(self, request: IdentifyRequest, actor: str = "api") -> IdentifySession:
-        """Queue the excitation and follow it; refused (409) unless enabled, at standstill, idle."""
+        """Queue the excitation and follow it; refused (409) unless enabled, at standstill, idle,
+        and (507) while the disk is nearly full.  A refusal is audited."""
+        with self.svc.audited("identify", actor, request.model_dump()):
+            return self._start(request, actor)
+
+    def _start(self, request: IdentifyRequest, actor: str) -> IdentifySession:
         svc = self.svc
+        # One at a time: the check of the current session and the start are under one lock.
         with self.lock:
             if self.current is not None and self.current.state not in FINAL:
                 raise ServiceError(409, f"identify: session {self.current.id} is still {self.current.state}")
@@ -132,35 +138,17 @@ class IdentifyRunner:
                 doing = "with moves queued" if status.get("queue") else status.get("state", "unknown")
                 raise ServiceError(409, f"identify: the machine is {doing}; identification needs enabled and "
                                          "at standstill")
+            svc.refuse_on_low_disk()
             excitation = self.design(request)
             peak_v, peak_a = excitation.peaks()
             here = np.asarray(svc.latest()[axis_columns("desired_mm")], dtype=np.float64)
             distance = float(np.max(np.abs(excitation.start_mm - here)))
-            limits = svc.cfg.safety
-            with svc.recorder.lock:
+            # Move ids are taken under the service's id lock and kept only if the loop accepts.
+            with svc.move_ids:
                 position_id = svc.next_move_id if distance > 1e-6 else None
                 excitation_id = svc.next_move_id + (1 if position_id is not None else 0)
+                position_s = self._queue(excitation, distance, position_id, excitation_id, peak_v, peak_a)
                 svc.next_move_id = excitation_id + 1
-            position = None
-            position_s = 0.0
-            if position_id is not None:
-                position_s = _positioning_duration_s(distance, min(limits.max_velocity_mm_s),
-                                                     min(limits.max_acceleration_mm_s2))
-                start = excitation.start_mm
-                position = MoveRequest(position_id, (float(start[0]), float(start[1]), float(start[2])),
-                                       "cycloidal", position_s)
-            exc_request = ExcitationRequest(excitation_id, excitation, peak_v, peak_a)
-            for move_id, kind in ((position_id, "identify_position"), (excitation_id, "identify_excitation")):
-                if move_id is not None:
-                    svc.recorder.register_move({"id": move_id, "state": "queued", "kind": kind,
-                                                "created_at": time.time()})
-            try:
-                svc.call("identify", position=position, excitation=exc_request)
-            except ArcsyncError:
-                with svc.recorder.lock:
-                    for move_id in (position_id, excitation_id):
-                        svc.recorder.moves.pop(move_id or -1, None)
-                raise
             params = {"request": request.model_dump(), "position_move": position_id,
                       "excitation_move": excitation_id, "speed_mm_s": excitation.speed_mm_s,
                       "cruise_s": excitation.cruise_s, "duration_s": excitation.duration_s,
@@ -175,6 +163,39 @@ class IdentifyRunner:
         threading.Thread(target=self._follow, args=(session, actor), name=f"arcsync-identify-{run_id}",
                          daemon=True).start()
         return session
+
+    def _queue(self, excitation: Excitation, distance: float, position_id: int | None, excitation_id: int,
+               peak_v: float, peak_a: float) -> float:
+        """Send the positioning move (if any) and the excitation to the loop as one command, and
+        return the positioning move's duration [s].  On a refusal both leave the registry again
+        (their ids stay unused); with no answer at all the loop may have queued them, so the ids
+        are taken."""
+        svc = self.svc
+        limits = svc.cfg.safety
+        position = None
+        position_s = 0.0
+        if position_id is not None:
+            position_s = _positioning_duration_s(distance, min(limits.max_velocity_mm_s),
+                                                 min(limits.max_acceleration_mm_s2))
+            start = excitation.start_mm
+            position = MoveRequest(position_id, (float(start[0]), float(start[1]), float(start[2])),
+                                   "cycloidal", position_s)
+        exc_request = ExcitationRequest(excitation_id, excitation, peak_v, peak_a)
+        for move_id, kind in ((position_id, "identify_position"), (excitation_id, "identify_excitation")):
+            if move_id is not None:
+                svc.recorder.register_move({"id": move_id, "state": "queued", "kind": kind,
+                                            "created_at": time.time()})
+        try:
+            svc.call("identify", position=position, excitation=exc_request)
+        except LoopUnanswered:
+            svc.next_move_id = excitation_id + 1
+            raise
+        except ArcsyncError:
+            with svc.recorder.lock:
+                for move_id in (position_id, excitation_id):
+                    svc.recorder.moves.pop(move_id or -1, None)
+            raise
+        return position_s
 
     def get(self, session_id: int) -> IdentifySession:
         session = self.sessions.get(session_id)
@@ -266,7 +287,12 @@ class IdentifyRunner:
     # ---- apply --------------------------------------------------------------------------
     def apply(self, run_id: int, actor: str = "api") -> dict[str, Any]:
         """Set θ0 and the boxes of the adaptive controllers from identify run ``run_id``, and write
-        the config beside the one in use.  Refused (and nothing changed) if either fails."""
+        the config beside the one in use.  Refused (and nothing changed, and the refusal audited)
+        if either fails."""
+        with self.svc.audited(f"apply identification {run_id}", actor):
+            return self._apply(run_id, actor)
+
+    def _apply(self, run_id: int, actor: str) -> dict[str, Any]:
         svc = self.svc
         run = svc.storage.get_run(run_id)
         if run["kind"] != "identify" or run["state"] != "done" or not run.get("metrics"):
