@@ -187,7 +187,7 @@ def test_a_bad_gain_shows_the_servers_message_and_changes_nothing(machine: Serve
     field.fill("-5")
     field.press("Tab")
     frame.get_by_role("button", name="Apply gains").click()
-    message = frame.get_by_text("must be > 0", exact=False).first
+    message = frame.get_by_text("is below its bound", exact=False).first
     message.wait_for(timeout=10_000)
     assert "kp_1_s[0]" in message.inner_text() and "-5" in message.inner_text()
     after = machine.get("/api/gains").json()

@@ -162,7 +162,7 @@ def test_gain_update_is_validated_whole_then_applied_at_one_tick(server: Server)
     before = server.get("/api/gains").json()
     bad = {"gains": {"k_v_s_mm": [0.4, 0.4, 0.4], "kp_1_s": [40.0, -1.0, 35.0]}}
     r = server.http.patch("/api/gains", json=bad, headers={"Authorization": "Bearer test-token-0123456789abcdef"})
-    assert r.status_code == 422 and "kp_1_s[1]: -1.0 must be > 0" in r.json()["detail"]
+    assert r.status_code == 422 and "kp_1_s[1] (axis 1): -1 1/s is below its bound 0.1 1/s" in r.json()["detail"]
     assert server.get("/api/gains").json()["gains"] == before["gains"]
     good = {"gains": {"k_v_s_mm": [0.35, 0.3, 0.3]}}
     r = server.http.patch("/api/gains", json=good, headers={"Authorization": "Bearer test-token-0123456789abcdef"})
