@@ -141,8 +141,11 @@ def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
             await _relay(ws, upstream)
         finally:
             await upstream.close()
-            if ws.application_state is not WebSocketState.DISCONNECTED:
-                with contextlib.suppress(RuntimeError):
+            # A browser that went away first: closing our side then raises WebSocketDisconnect
+            # (Starlette's word for "the peer is gone"), which was logged as an unhandled traceback.
+            if (ws.application_state is not WebSocketState.DISCONNECTED
+                    and ws.client_state is not WebSocketState.DISCONNECTED):
+                with contextlib.suppress(RuntimeError, WebSocketDisconnect):
                     await ws.close()
 
 
