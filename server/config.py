@@ -367,6 +367,9 @@ class LoopConfig(Strict):
     # The API reports fault loop_stalled (and refuses writes, /healthz 503) while the loop's
     # heartbeat is older than this [s].
     stall_timeout_s: Annotated[float, Field(ge=0.005, le=10, allow_inf_nan=False)] = 0.05
+    # Moves the queue may hold; one more is refused (409).  10,000 is hours of real work, and
+    # bounds what a runaway script can pile up (1,000 one-hour moves went in in 5.5 s).
+    max_queued_moves: Annotated[int, Field(ge=1, le=100_000)] = 10_000
 
 
 class ConsoleConfig(Strict):
@@ -429,6 +432,19 @@ class ServerConfig(Strict):
     estop: EstopPortConfig = EstopPortConfig()
 
 
+class StorageConfig(Strict):
+    """``storage``: trace retention and the free-disk floor (traces take ~390 KB per second of motion)."""
+
+    # Finished runs older than this are deleted with their traces [days].
+    retention_days: Annotated[float, Field(gt=0, le=36_500, allow_inf_nan=False)] = 30.0
+    # The traces' total bound [MB]; the oldest finished runs go first (4000 MB: ~3 h of motion).
+    max_trace_mb: Annotated[float, Field(gt=0, le=10_000_000, allow_inf_nan=False)] = 4000.0
+    # Moves are refused while the data directory's filesystem has less free than this [MB].
+    min_free_disk_mb: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] = 500.0
+    # How often retention runs, besides at start [s].
+    enforce_interval_s: Annotated[float, Field(ge=1, le=86_400, allow_inf_nan=False)] = 60.0
+
+
 class ArcsyncConfig(Strict):
     """The whole file."""
 
@@ -444,6 +460,7 @@ class ArcsyncConfig(Strict):
     loop: LoopConfig = LoopConfig()
     safety: SafetyConfig = SafetyConfig()
     server: ServerConfig = ServerConfig()
+    storage: StorageConfig = StorageConfig()
 
     @model_validator(mode="after")
     def _estop_below_loop(self) -> ArcsyncConfig:
@@ -611,6 +628,7 @@ def safety_limits(cfg: ArcsyncConfig) -> SafetyLimits:
         overspeed_margin_mm_s=np.asarray(s.overspeed_margin_mm_s),
         feedforward_share=s.feedforward_share, nominal_margin=s.nominal_margin,
         max_move_duration_s=s.max_move_duration_s, estop_category=s.estop_category, brake_timeout_s=s.brake_timeout_s,
+        max_queued_moves=cfg.loop.max_queued_moves,
     )
 
 
