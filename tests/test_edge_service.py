@@ -272,8 +272,15 @@ def test_hal_estop_input_stops_the_axes_with_the_api_process_stopped(tmp_path: P
         assert tick[i] == first
         velocity = np.stack([rows[f"velocity_mm_s_{a}"] for a in range(3)], axis=1)
         assert np.all(np.abs(velocity[i - 1]) > 1.0)  # moving up to the tick before
-        events = srv.get("/api/events", params={"limit": 200}).json()
-        hal_input = [e for e in events if e["kind"] == "estop" and e["actor"] == "hal_input"]
+        # The recorder drains the loop's event pipe on its own thread once the API runs again:
+        # wait for it to reach the e-stop rather than assume it already has.
+        def logged() -> list[dict[str, Any]]:
+            events = srv.get("/api/events", params={"limit": 10000}).json()
+            return [e for e in events if e["kind"] == "estop" and e["actor"] == "hal_input"]
+
+        srv.wait_for(lambda: bool(logged()), 10.0, "the e-stop event in the audit log")
+        events = srv.get("/api/events", params={"limit": 10000}).json()
+        hal_input = logged()
         assert [e["detail"]["tick"] for e in hal_input] == [first]
         moving_to_estop = [e for e in events if e["kind"] == "state" and e["detail"].get("to") == "estop"]
         assert moving_to_estop and moving_to_estop[0]["detail"]["tick"] == first

@@ -236,7 +236,7 @@ def test_apply_sets_the_estimates_and_writes_a_new_config(server: Server, identi
     text = path.read_text()
     again = server.post(f"/api/identify/{identified['run_id']}/apply").json()
     assert Path(again["config_path"]) != path and path.read_text() == text
-    audit = server.get("/api/events", params={"kind": "write"}).json()
+    audit = server.get("/api/events", params={"kind": "write", "limit": 10000}).json()
     assert any(e["message"] == f"apply identification {identified['run_id']}" for e in audit)
 
 

@@ -191,7 +191,7 @@ def test_gain_update_is_validated_whole_then_applied_at_one_tick(server: Server)
     r = server.http.patch("/api/gains", json=good, headers={"Authorization": "Bearer test-token-0123456789abcdef"})
     assert r.status_code == 200, r.text
     assert r.json()["gains"]["k_v_s_mm"] == [0.35, 0.3, 0.3] and r.json()["applied_tick"] > 0
-    events = server.get("/api/events", params={"kind": "write"}).json()
+    events = server.get("/api/events", params={"kind": "write", "limit": 10000}).json()
     assert any(e["message"] == "gains of arc" and e["after"] == {"k_v_s_mm": [0.35, 0.3, 0.3]} for e in events)
     r = server.http.patch("/api/gains", json={"gains": {"k_v_s_mm": [0.3, 0.3, 0.3]}},
                           headers={"Authorization": "Bearer test-token-0123456789abcdef"})
