@@ -345,6 +345,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     st[S_REALTIME] = 1.0 if realtime else 0.0
     dt = machine.dt_s
     late_s = 1.5 * dt
+    stall_s = float(cfg.loop.stall_timeout_s)
     # The loop allocates only short-lived arrays; reference counting frees them. A cyclic
     # collection pass can take milliseconds, so it is switched off here.
     gc.collect()
@@ -365,6 +366,12 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
             period = start - last_start
             last_start = start
             changed = False
+            if period > stall_s and machine.armed:
+                # The loop itself was stopped or starved (the API reported loop_stalled meanwhile):
+                # the axes ran on the last command all that time.  A trip, like any other.
+                machine.fail_safe("loop_stalled", f"the loop's period was {period * 1e3:.0f} ms (limit "
+                                  f"{stall_s * 1e3:.0f} ms): the axes ran on the last command meanwhile")
+                changed = True
             if estop.pending():
                 # Before the command pipe: whatever queues there, the e-stop is first in this period.
                 _estop_from_port(machine, estop)

@@ -377,6 +377,11 @@ class Machine:
         return self.controllers[self.kind]
 
     @property
+    def armed(self) -> bool:
+        """Whether the loop closes on a reference now (enabled, moving, or braking to rest)."""
+        return self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None
+
+    @property
     def measured_mm(self) -> FloatArray:
         """The last measured position per axis [mm], shape (3,) (a copy)."""
         measured: FloatArray = self._measured[0].copy()
@@ -893,7 +898,7 @@ class Machine:
             # latched like POST /api/estop (same category); while it stays active a reset re-latches.
             self._op_estop()
             self.events.append({"type": "estop", "source": "hal_input", "tick": self.tick})
-        armed = self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None
+        armed = self.armed
 
         if armed and self.braking is None and self.current is None and self.queue:
             self._start_next(t)

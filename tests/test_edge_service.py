@@ -248,6 +248,8 @@ def test_hal_estop_input_stops_the_axes_with_the_api_process_stopped(tmp_path: P
     srv = Server(write_config(tmp_path, sim={"faults": [{"kind": "estop_input", "at_s": at_s}]}))
     stopped = False
     try:
+        # The data folder may hold other tests' events: only this server's count.
+        since = srv.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
         assert srv.post("/api/enable").status_code == 200
         r = srv.post("/api/moves", {"targets_mm": [60.0, 60.0, 60.0], "profile": "cycloidal", "duration_s": 15.0})
         assert r.status_code == 202, r.text
@@ -275,11 +277,11 @@ def test_hal_estop_input_stops_the_axes_with_the_api_process_stopped(tmp_path: P
         # The recorder drains the loop's event pipe on its own thread once the API runs again:
         # wait for it to reach the e-stop rather than assume it already has.
         def logged() -> list[dict[str, Any]]:
-            events = srv.get("/api/events", params={"limit": 10000}).json()
+            events = srv.get("/api/events", params={"since_id": since, "limit": 10000}).json()
             return [e for e in events if e["kind"] == "estop" and e["actor"] == "hal_input"]
 
         srv.wait_for(lambda: bool(logged()), 10.0, "the e-stop event in the audit log")
-        events = srv.get("/api/events", params={"limit": 10000}).json()
+        events = srv.get("/api/events", params={"since_id": since, "limit": 10000}).json()
         hal_input = logged()
         assert [e["detail"]["tick"] for e in hal_input] == [first]
         moving_to_estop = [e for e in events if e["kind"] == "state" and e["detail"].get("to") == "estop"]

@@ -155,7 +155,16 @@ def test_a_stalled_loop_is_reported_and_writes_are_refused(server: Server) -> No
     finally:
         os.kill(pid, signal.SIGCONT)
     server.wait_for(lambda: server.get("/healthz").status_code == 200, timeout_s=5, what="healthy again")
-    assert server.state()["state"] == "enabled"
+    # The loop saw its own period last 200 ms with the axes under control: it latched the trip,
+    # zeroed and disabled, and the recorder kept the last 2 s like every trip's.
+    s = server.state()
+    assert s["state"] == "fault" and s["fault"]["code"] == "loop_stalled", s["fault"]
+    assert s["command_v"] == [0.0, 0.0, 0.0]
+    server.wait_for(lambda: any(r["params"]["code"] == "loop_stalled"
+                                for r in server.get("/api/runs", params={"kind": "trip", "limit": 5}).json()),
+                    5.0, "the trip's run")
+    assert server.post("/api/enable").status_code == 409
+    assert server.post("/api/reset").status_code == 200
 
 
 def test_the_loop_disables_and_exits_when_the_api_process_dies(tmp_path: Path) -> None:
