@@ -96,6 +96,7 @@ loop:
   settle_s: 0.6                    # s, a move's run keeps recording this long after its trajectory ends
   realtime_priority: 50            # SCHED_FIFO priority of the loop process (0: none); falls back with a warning
   stall_timeout_s: 0.05            # s, the API reports fault loop_stalled while the loop's heartbeat is older than this
+  max_period_s: 0.1                # s, the loop trips loop_stalled when a period under control lasted longer than this
 safety:
   soft_min_mm: [-5.0, -5.0, -5.0]      # mm, a move whose path leaves [min, max] is refused before it starts
   soft_max_mm: [105.0, 105.0, 105.0]   # mm

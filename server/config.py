@@ -367,6 +367,18 @@ class LoopConfig(Strict):
     # The API reports fault loop_stalled (and refuses writes, /healthz 503) while the loop's
     # heartbeat is older than this [s].
     stall_timeout_s: Annotated[float, Field(ge=0.005, le=10, allow_inf_nan=False)] = 0.05
+    # The loop trips loop_stalled itself when one of its periods lasted longer than this [s] with
+    # the axes under control.  Longer than the API's report: this shared host stalled the loop
+    # 56 ms under a full test run, which the axes ride out; 0.1 s matches the CANopen drives'
+    # default consumer heartbeat, after which they quick-stop on their own anyway.
+    max_period_s: Annotated[float, Field(ge=0.005, le=10, allow_inf_nan=False)] = 0.1
+
+    @model_validator(mode="after")
+    def _stall_below_trip(self) -> LoopConfig:
+        if self.max_period_s < self.stall_timeout_s:
+            raise ValueError(f"max_period_s: {self.max_period_s} s must be at least stall_timeout_s "
+                             f"{self.stall_timeout_s} s")
+        return self
     # Moves the queue may hold; one more is refused (409).  10,000 is hours of real work, and
     # bounds what a runaway script can pile up (1,000 one-hour moves went in in 5.5 s).
     max_queued_moves: Annotated[int, Field(ge=1, le=100_000)] = 10_000

@@ -345,7 +345,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     st[S_REALTIME] = 1.0 if realtime else 0.0
     dt = machine.dt_s
     late_s = 1.5 * dt
-    stall_s = float(cfg.loop.stall_timeout_s)
+    stall_s = float(cfg.loop.max_period_s)
     # The loop allocates only short-lived arrays; reference counting frees them. A cyclic
     # collection pass can take milliseconds, so it is switched off here.
     gc.collect()

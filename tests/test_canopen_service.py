@@ -84,7 +84,8 @@ def test_identification_through_the_drives_finds_their_plant(server: Server) -> 
 
 def test_a_drive_fault_mid_move_stops_every_axis_and_logs_the_emcy(server: Server) -> None:
     server.enable()
-    target = 0.0 if server.state()["positions_mm"][1] > 15.0 else 30.0
+    here = server.state()["positions_mm"][1]  # 30 mm from wherever an earlier test left the axes
+    target = here - 30.0 if here > 35.0 else here + 30.0
     r = server.post("/api/moves", {**MOVE, "targets_mm": [target] * 3})
     assert r.status_code == 202, r.text
     server.wait_for(lambda: server.state()["state"] == "moving" and abs(server.state()["velocity_mm_s"][1]) > 20,

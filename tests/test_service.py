@@ -351,6 +351,9 @@ def test_experiment_runs_offline_with_progress_and_a_comparison(server: Server) 
 
 def test_cancel_a_queued_move_and_stop_decelerates_and_clears_the_queue(server: Server) -> None:
     enabled(server)
+    # Where each axis starts: an e-stop before may have left them a little apart, and a stop ends
+    # each on its own reference (the synchronisation error is taken on tracking errors).
+    start = np.array(server.state()["positions_mm"])
     running = server.post("/api/moves", {**MOVE, "targets_mm": [40.0, 40.0, 40.0], "duration_s": 2.0}).json()["id"]
     queued = server.post("/api/moves", {**MOVE, "targets_mm": [0.0, 0.0, 0.0]}).json()["id"]
     third = server.post("/api/moves", {**MOVE, "targets_mm": [5.0, 5.0, 5.0]}).json()["id"]
@@ -368,7 +371,8 @@ def test_cancel_a_queued_move_and_stop_decelerates_and_clears_the_queue(server: 
     # Decelerated under control: still enabled (not a trip), short of the target, all axes together.
     assert s["fault"] is None
     assert all(10.0 < x < 39.0 for x in s["positions_mm"])
-    assert max(s["positions_mm"]) - min(s["positions_mm"]) < 0.1
+    travelled = np.array(s["positions_mm"]) - start
+    assert np.ptp(travelled) < 0.5 and np.ptp(s["positions_mm"]) < np.ptp(start) + 0.1, (start, s["positions_mm"])
     assert wait_move(server, running, ("aborted",))["reason"] == "stopped"
 
 
