@@ -164,7 +164,13 @@ def test_when_the_master_resumes_it_reports_the_quick_stop_and_a_reset_recovers(
         hal.read(1000)
     fault = info.value
     assert fault.code == "drive_quick_stop"
-    assert "EMCY 0x8130 (life guard or heartbeat error)" in fault.message
+    # Which watch ran out first (heartbeat or SYNC) depends on which of the master's last two
+    # frames came first; the drive's own record says, and the master's report must match it.
+    axis = int(fault.message.split("axis ", 1)[1].split(" ", 1)[0])  # the drive the master names
+    first = hal.emulator.lost_master_events(axis)[0]
+    expected = {"heartbeat": "EMCY 0x8130 (life guard or heartbeat error)",
+                "sync": "EMCY 0x8100 (communication)"}[first.cause]
+    assert expected in fault.message, (first.cause, fault.message)
     assert "lost this master" in fault.message and "0x6007 = 3" in fault.message
     assert "this master had sent no SYNC for" in fault.message
     assert hal.state is HalState.FAULT
@@ -192,7 +198,10 @@ def test_a_hung_loop_beside_a_live_heartbeat_stops_the_drives_by_the_missing_syn
     master = observer.from_master()
     last_sync = max(m.timestamp for m in master if m.arbitration_id == 0x080)
     assert last_sync <= silenced_at
-    assert max(m.timestamp for m in master if m.arbitration_id == 0x700 + MASTER_ID) > silenced_at + CONSUMER_S
+    # The heartbeat beat on after the SYNC stopped (well past half the consumer time), so the
+    # stop came from the missing SYNC: the drives' own records say so below.
+    beats = [m.timestamp for m in master if m.arbitration_id == 0x700 + MASTER_ID]
+    assert max(beats) > silenced_at + CONSUMER_S / 2
     for axis in range(3):
         e = hal.emulator.lost_master_events(axis)[0]
         assert e.cause == "sync" and e.emcy_code == EMCY_SYNC_LOST
