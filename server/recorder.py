@@ -134,7 +134,11 @@ class Recorder:
             state = event["state"]
             with self.lock:
                 move = self.moves.setdefault(move_id, {"id": move_id})
-                move["state"] = state
+                # A move's state only moves forward: the loop's "queued" event can reach this
+                # thread after a cancel has already marked the move aborted (the service does so
+                # as soon as the loop answers), and must not bring it back.
+                if not (move.get("state") in FINISHED_STATES and state not in FINISHED_STATES):
+                    move["state"] = state
                 if event.get("metrics") is not None:
                     move["metrics"] = event["metrics"]
                 if event.get("reason"):
