@@ -10,6 +10,7 @@ import contextlib
 from collections.abc import Iterator
 from typing import Any
 
+import pytest
 from playwright.sync_api import Browser, FrameLocator, Page, sync_playwright
 
 from server.bench_browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
@@ -77,3 +78,13 @@ def settle(page: Page) -> None:
 
 def console_frame(page: Page) -> FrameLocator:
     return page.frame_locator("#viser")
+
+
+@contextlib.contextmanager
+def launch_or_fail() -> Iterator[Browser]:
+    """:func:`launch`, failing (never skipping) the test when Debian's chromium is missing: the
+    browser tests are part of the suite, and scripts/test.sh installs it."""
+    if not CHROMIUM.exists():
+        pytest.fail(f"{CHROMIUM} is missing: scripts/test.sh installs Debian's chromium (scripts/ensure-chromium.sh)")
+    with launch() as b:
+        yield b

@@ -15,7 +15,7 @@ import pytest
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
-from tests.browser import CHROMIUM, console_frame, launch, unlock
+from tests.browser import console_frame, launch_or_fail, unlock
 from tests.service_harness import TOKEN, Server, write_config
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
@@ -32,9 +32,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    if not CHROMIUM.exists():  # a failure, not a skip: these tests are part of the suite
-        pytest.fail(f"{CHROMIUM} is missing: scripts/test.sh installs Debian's chromium (scripts/ensure-chromium.sh)")
-    with launch() as b:
+    with launch_or_fail() as b:
         yield b
 
 

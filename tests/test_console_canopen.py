@@ -13,15 +13,13 @@ from typing import Any
 
 import pytest
 
-from tests.browser import CHROMIUM, console_frame, launch, unlock
+from tests.browser import console_frame, launch_or_fail, unlock
 from tests.service_harness import TOKEN, Server
 
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    if not CHROMIUM.exists():  # a failure, not a skip: these tests are part of the suite
-        pytest.fail(f"{CHROMIUM} is missing: scripts/test.sh installs Debian's chromium (scripts/ensure-chromium.sh)")
-    with launch() as b:
+    with launch_or_fail() as b:
         yield b
 
 

@@ -35,7 +35,7 @@ from websockets.sync.client import connect as ws_connect
 from server.console.door import DOOR_HEADER, VISER_VERSION, DoorError, knock, start_viser
 from server.console.proxy import origin_is_own
 from server.console.session import COOKIE
-from tests.browser import CHROMIUM, launch
+from tests.browser import launch_or_fail
 from tests.service_harness import TOKEN, Server, write_config
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
@@ -101,9 +101,7 @@ def machine(server: Server) -> Server:
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    if not CHROMIUM.exists():  # a failure, not a skip: these tests are part of the suite
-        pytest.fail(f"{CHROMIUM} is missing: scripts/test.sh installs Debian's chromium (scripts/ensure-chromium.sh)")
-    with launch() as b:
+    with launch_or_fail() as b:
         yield b
 
 
