@@ -111,11 +111,13 @@ class GainRange:
         if not np.isfinite(x):
             raise ParameterError(f"{where}: {x} is not a finite number; it must be in {span}")
         if x < self.minimum:
-            raise ParameterError(f"{where}: {x:g} {self.unit} is below its bound {self.minimum:g} {self.unit} "
-                                 f"(range {span})")
+            raise ParameterError(
+                f"{where}: {x:g} {self.unit} is below its bound {self.minimum:g} {self.unit} (range {span})"
+            )
         if x > self.maximum:
-            raise ParameterError(f"{where}: {x:g} {self.unit} is above its bound {self.maximum:g} {self.unit} "
-                                 f"(range {span})")
+            raise ParameterError(
+                f"{where}: {x:g} {self.unit} is above its bound {self.maximum:g} {self.unit} (range {span})"
+            )
 
     def public(self) -> dict[str, Any]:
         return {"unit": self.unit, "min": self.minimum, "max": self.maximum}
@@ -166,7 +168,9 @@ ARC_RANGES: dict[str, GainRange | PerParameter] = {
     "epsilon": (GainRange("V·mm/s", 0.01, 1e6), GainRange("V·mm/s", 0.01, 1e6), GainRange("V·mm/s", 0.01, 1e6)),
 }
 GAIN_RANGES: dict[ControllerKind, Mapping[str, GainRange | PerParameter]] = {
-    "pid": PID_RANGES, "ac": ADAPTIVE_RANGES, "arc": ARC_RANGES,
+    "pid": PID_RANGES,
+    "ac": ADAPTIVE_RANGES,
+    "arc": ARC_RANGES,
 }
 """Every gain's declared range per controller kind: name → range (per-axis gains) or one range per
 parameter column (θ1, θ2, d) for the (3, 3) ones.  The controllers enforce them when built, so the
@@ -324,8 +328,11 @@ class AdaptiveController:
         # AC carries an ε too (unused without the robust term): it is checked against ARC's range.
         for gain, rng in ARC_RANGES.items():
             value = getattr(self, gain)
-            checked = _vector(f"{name}.{gain}", value, rng) if isinstance(rng, GainRange) else \
-                _matrix(f"{name}.{gain}", value, rng)
+            checked = (
+                _vector(f"{name}.{gain}", value, rng)
+                if isinstance(rng, GainRange)
+                else _matrix(f"{name}.{gain}", value, rng)
+            )
             object.__setattr__(self, gain, checked)
         for axis in range(3):
             for j, pname in enumerate(PARAMETER_NAMES):
@@ -411,9 +418,7 @@ class AdaptiveController:
         return command, AdaptiveState(updated)
 
 
-def project_update(
-    estimate: FloatArray, update: FloatArray, lower: FloatArray, upper: FloatArray
-) -> FloatArray:
+def project_update(estimate: FloatArray, update: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:
     """Eq. (18) of the paper: zero the update where it pushes an estimate past its bound."""
     blocked = ((estimate >= upper) & (update > 0)) | ((estimate <= lower) & (update < 0))
     return np.where(blocked, 0.0, update)

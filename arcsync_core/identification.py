@@ -251,14 +251,23 @@ class Excitation:
         tau = t_s - t0
         w = math.pi / self.reversal_s
         if kind == "ramp_up":
-            return (p0 + 0.5 * (tau - math.sin(w * tau) / w), 0.5 * (1.0 - math.cos(w * tau)),
-                    0.5 * w * math.sin(w * tau))
+            return (
+                p0 + 0.5 * (tau - math.sin(w * tau) / w),
+                0.5 * (1.0 - math.cos(w * tau)),
+                0.5 * w * math.sin(w * tau),
+            )
         if kind == "ramp_down":
-            return (p0 + direction * 0.5 * (tau + math.sin(w * tau) / w), direction * 0.5 * (1.0 + math.cos(w * tau)),
-                    -direction * 0.5 * w * math.sin(w * tau))
+            return (
+                p0 + direction * 0.5 * (tau + math.sin(w * tau) / w),
+                direction * 0.5 * (1.0 + math.cos(w * tau)),
+                -direction * 0.5 * w * math.sin(w * tau),
+            )
         if kind == "reversal":
-            return (p0 - direction * math.sin(w * tau) / w, -direction * math.cos(w * tau),
-                    direction * w * math.sin(w * tau))
+            return (
+                p0 - direction * math.sin(w * tau) / w,
+                -direction * math.cos(w * tau),
+                direction * w * math.sin(w * tau),
+            )
         if kind == "cruise":
             pos, vel, acc = tau, 1.0, 0.0
             for cycles, depth in zip(self.ripple_cycles, self.ripple_depth, strict=True):
@@ -463,8 +472,9 @@ def design_excitation(
     ext_lo, ext_hi = shape.extent_mm()
     # Centre the path's extent (not its cruises) in the free range.
     centre = (low + high) / 2 - (float(ext_lo[0]) + float(ext_hi[0])) / 2
-    return Excitation(np.full(N_AXES, centre), speed, cruise_s, reversal_s, n_strokes, shape.ripple_cycles,
-                      ripple_depth)
+    return Excitation(
+        np.full(N_AXES, centre), speed, cruise_s, reversal_s, n_strokes, shape.ripple_cycles, ripple_depth
+    )
 
 
 # --- the fit ----------------------------------------------------------------------------------
@@ -523,8 +533,10 @@ class AxisFit:
         cov = self.covariance[:2, :2]
         grad_k0 = np.array([0.0, -1.0 / t2**2])
         grad_tau = np.array([1.0 / t2, -t1 / t2**2])
-        return (math.sqrt(max(float(grad_k0 @ cov @ grad_k0), 0.0)),
-                math.sqrt(max(float(grad_tau @ cov @ grad_tau), 0.0)))
+        return (
+            math.sqrt(max(float(grad_k0 @ cov @ grad_k0), 0.0)),
+            math.sqrt(max(float(grad_tau @ cov @ grad_tau), 0.0)),
+        )
 
 
 @dataclass(frozen=True)
@@ -583,17 +595,28 @@ class IdentificationResult:
                 entry[name] = float(fit.estimates[j])
                 entry[f"{name}_se"] = float(se[j])
                 entry[f"{name}_ci95"] = [float(low[j]), float(high[j])]
-            entry.update({
-                "k0_mm_v_s": fit.k0_mm_v_s, "k0_mm_v_s_se": k0_se, "tau_s": fit.tau_s, "tau_s_se": tau_se,
-                "nrmse": fit.nrmse, "samples_used": fit.samples_used,
-                "samples_positive": fit.samples_positive, "samples_negative": fit.samples_negative,
-                "box_min": box.theta_min[fit.axis].tolist(), "box_max": box.theta_max[fit.axis].tolist(),
-            })
+            entry.update(
+                {
+                    "k0_mm_v_s": fit.k0_mm_v_s,
+                    "k0_mm_v_s_se": k0_se,
+                    "tau_s": fit.tau_s,
+                    "tau_s_se": tau_se,
+                    "nrmse": fit.nrmse,
+                    "samples_used": fit.samples_used,
+                    "samples_positive": fit.samples_positive,
+                    "samples_negative": fit.samples_negative,
+                    "box_min": box.theta_min[fit.axis].tolist(),
+                    "box_max": box.theta_max[fit.axis].tolist(),
+                }
+            )
             axes.append(entry)
         return {
-            "sample_period_s": self.sample_period_s, "duration_s": self.duration_s,
-            "filter_half_width_s": self.filter_half_width_s, "min_speed_mm_s": self.min_speed_mm_s,
-            "command_limit_v": self.command_limit_v, "box_columns": ["theta1_v_s2_mm", "theta2_v_s_mm", "d_v"],
+            "sample_period_s": self.sample_period_s,
+            "duration_s": self.duration_s,
+            "filter_half_width_s": self.filter_half_width_s,
+            "min_speed_mm_s": self.min_speed_mm_s,
+            "command_limit_v": self.command_limit_v,
+            "box_columns": ["theta1_v_s2_mm", "theta2_v_s_mm", "d_v"],
             "axes": axes,
         }
 
@@ -655,7 +678,7 @@ def _filter(kernel: FloatArray, reach: int, signal: FloatArray) -> FloatArray:
     for col in range(signal.shape[1]):
         full = np.convolve(signal[:, col], kernel, mode="full")
         # full[i] = Σ_p kernel[p] signal[i - p] with p = m + reach, so y_j = full[j + reach].
-        out[reach:n - reach, col] = full[2 * reach:n]
+        out[reach : n - reach, col] = full[2 * reach : n]
     return out
 
 
@@ -663,10 +686,10 @@ def _dilate(bad: BoolArray, radius: int) -> BoolArray:
     """True where any sample within ``radius`` of it (either side) is bad, per column."""
     n = bad.shape[0]
     padded = np.zeros((n + 2 * radius + 1, bad.shape[1]), dtype=np.int64)
-    padded[radius + 1:radius + 1 + n] = bad
+    padded[radius + 1 : radius + 1 + n] = bad
     counts = np.cumsum(padded, axis=0)
     # Bad count over [j - radius, j + radius] from the prefix sums.
-    window = counts[2 * radius + 1:] - counts[:n]
+    window = counts[2 * radius + 1 :] - counts[:n]
     out: BoolArray = window > 0
     return out
 
@@ -740,8 +763,11 @@ def fit_trace(
     or estimates of θ1, θ2 that are not positive.
     """
     t, x, v = _check_trace(t_s, position_mm, command_v)
-    for name, value in (("command_limit_v", command_limit_v), ("min_speed_mm_s", min_speed_mm_s),
-                        ("filter_half_width_s", filter_half_width_s)):
+    for name, value in (
+        ("command_limit_v", command_limit_v),
+        ("min_speed_mm_s", min_speed_mm_s),
+        ("filter_half_width_s", filter_half_width_s),
+    ):
         if not (math.isfinite(value) and value > 0):
             raise ParameterError(f"{name}: {value} must be finite and > 0")
     if not 0 < max_saturated_fraction <= 1:
@@ -792,7 +818,7 @@ def fit_trace(
     # under the threshold), shifted so that it is centred on its sample.
     h = _SPEED_HALF_SPAN
     speed = np.full(x.shape, np.nan)
-    speed[h:n - h] = (x[2 * h:] - x[:n - 2 * h]) / (2 * h * ts)
+    speed[h : n - h] = (x[2 * h :] - x[: n - 2 * h]) / (2 * h * ts)
     direction = np.sign(np.nan_to_num(speed))
     slow = ~(np.abs(np.nan_to_num(speed)) >= min_speed_mm_s)
     # A window is kept when no sample in it (and in the stencil of its speeds) is slow or
@@ -800,7 +826,7 @@ def fit_trace(
     radius = reach + h + 1
     excluded = _dilate(slow | saturated, radius)
     excluded[:radius] = True
-    excluded[n - radius:] = True
+    excluded[n - radius :] = True
     positive = (~excluded) & (direction > 0)
     negative = (~excluded) & (direction < 0)
     # A reversal inside a window passes through slow samples (at any physical acceleration), so
@@ -830,10 +856,14 @@ def fit_trace(
                 )
         used = positive[:, axis] | negative[:, axis]
         index = np.flatnonzero(used)
-        regressors = np.column_stack((
-            acc[index, axis], vel[index, axis],
-            positive[index, axis].astype(np.float64), -negative[index, axis].astype(np.float64),
-        ))
+        regressors = np.column_stack(
+            (
+                acc[index, axis],
+                vel[index, axis],
+                positive[index, axis].astype(np.float64),
+                -negative[index, axis].astype(np.float64),
+            )
+        )
         target = y[index, axis]
         # Scale columns before solving: θ1's column is ~1e4 times θ2's in these units.
         scale = np.sqrt(np.mean(regressors**2, axis=0))
@@ -846,8 +876,18 @@ def fit_trace(
         nrmse = float(np.sqrt(np.mean(residual**2)) / spread) if spread > 0 else math.inf
         cov_scaled = _hac_covariance(regressors / scale, residual, index, window)
         covariance = cov_scaled / np.outer(scale, scale)
-        fit = AxisFit(axis, float(estimates[0]), float(estimates[1]), float(estimates[2]), float(estimates[3]),
-                      covariance, nrmse, int(index.size), n_pos, n_neg)
+        fit = AxisFit(
+            axis,
+            float(estimates[0]),
+            float(estimates[1]),
+            float(estimates[2]),
+            float(estimates[3]),
+            covariance,
+            nrmse,
+            int(index.size),
+            n_pos,
+            n_neg,
+        )
         for j, name in ((0, "theta1_v_s2_mm"), (1, "theta2_v_s_mm")):
             if not estimates[j] > 0:
                 raise ParameterError(
@@ -855,5 +895,6 @@ def fit_trace(
                     "the trace does not excite the axis enough to identify it"
                 )
         fits.append(fit)
-    return IdentificationResult(tuple(fits), ts, float(t[-1] - t[0] + ts), filter_half_width_s, min_speed_mm_s,
-                                command_limit_v)
+    return IdentificationResult(
+        tuple(fits), ts, float(t[-1] - t[0] + ts), filter_half_width_s, min_speed_mm_s, command_limit_v
+    )

@@ -46,6 +46,7 @@ class RunMetrics:
 
     def summary(self) -> dict[str, Any]:
         """The overall figures as plain numbers (mm, V, fractions), plus per-axis maxima."""
+
         def rms(a: FloatArray) -> float:
             return float(np.sqrt(np.mean(a**2)))
 
@@ -75,9 +76,7 @@ class RunMetrics:
 class MetricsAccumulator:
     """Accumulates :class:`RunMetrics` one sample at a time for ``n_trials`` trials."""
 
-    def __init__(
-        self, n_trials: int, box: tuple[FloatArray, FloatArray] | None, command_limit_v: float
-    ) -> None:
+    def __init__(self, n_trials: int, box: tuple[FloatArray, FloatArray] | None, command_limit_v: float) -> None:
         # The controllers clip at exactly the limit, so equality marks a saturated sample.
         self._limit_v = command_limit_v
         shape = (n_trials, 3)

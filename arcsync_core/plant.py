@@ -226,9 +226,7 @@ def dac_output(params: PlantParams, command_v: FloatArray) -> FloatArray:
     return np.clip(np.round(limited / step) * step, -params.command_limit_v, params.command_limit_v)
 
 
-def encoder_read(
-    params: PlantParams, position_mm: FloatArray, rng: np.random.Generator | None = None
-) -> FloatArray:
+def encoder_read(params: PlantParams, position_mm: FloatArray, rng: np.random.Generator | None = None) -> FloatArray:
     """The encoder's reading [mm]: optional Gaussian noise, then truncation to whole counts."""
     x = position_mm
     if params.position_noise_mm > 0.0:
@@ -296,8 +294,15 @@ def plant_step(
     slow = ~(exact | stuck)
     if np.any(slow):
         xs, vs = _substeps(
-            params, x[slow], v[slow], u[slow], tau_s[slow], inv_theta2[slow],
-            truth.coulomb_v[slow], fs[slow], dt_s,
+            params,
+            x[slow],
+            v[slow],
+            u[slow],
+            tau_s[slow],
+            inv_theta2[slow],
+            truth.coulomb_v[slow],
+            fs[slow],
+            dt_s,
         )
         x_next[slow] = xs
         v_next[slow] = vs

@@ -138,10 +138,7 @@ def simulate(
     adaptive = isinstance(controller, AdaptiveController)
     box = (controller.theta_min, controller.theta_max) if isinstance(controller, AdaptiveController) else None
     acc = MetricsAccumulator(n_trials, box, controller.command_limit_v)
-    tr = {
-        name: np.zeros((rec, k_total, 3))
-        for name in ("measured", "true", "velocity", "tracking", "sync", "command")
-    }
+    tr = {name: np.zeros((rec, k_total, 3)) for name in ("measured", "true", "velocity", "tracking", "sync", "command")}
     est_trace = np.zeros((rec, k_total, 3, 3)) if adaptive else None
     every = max(1, k_total // 100)
     for k in range(k_total):
@@ -176,7 +173,14 @@ def simulate(
     finite = bool(np.all(np.isfinite(state.position_mm)))
     message = "ok" if finite else "the state became non-finite"
     traces = Traces(
-        time_s, desired_all, tr["measured"], tr["true"], tr["velocity"], tr["tracking"], tr["sync"],
-        tr["command"], est_trace,
+        time_s,
+        desired_all,
+        tr["measured"],
+        tr["true"],
+        tr["velocity"],
+        tr["tracking"],
+        tr["sync"],
+        tr["command"],
+        est_trace,
     )
     return SimResult(controller.kind, n_trials, seed, metrics, traces, truth, finite and metrics.finite, message)

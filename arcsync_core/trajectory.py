@@ -132,6 +132,7 @@ def _symmetric_shape(kind: Profile, accel_fraction: float, jerk_fraction: float)
 
 def _time_optimal(distance: float, v_max: float, a_max: float, j_max: float) -> tuple[float, float, float]:
     """Shortest (T, accel_fraction, jerk_fraction) for one axis of the symmetric profile."""
+
     def accel_time(v: float) -> tuple[float, float]:
         if np.isinf(j_max):
             return v / a_max, 0.0
@@ -205,8 +206,7 @@ class Move:
             # per-axis products, costs a fraction of the array path's temporaries.
             s0, ds0, dds0 = self.shape.evaluate_one((float(t_s) - self.t0_s) / self.duration_s)
             span = self.target_mm - self.start_mm
-            return (self.start_mm + span * s0, span * (ds0 / self.duration_s),
-                    span * (dds0 / self.duration_s**2))
+            return (self.start_mm + span * s0, span * (ds0 / self.duration_s), span * (dds0 / self.duration_s**2))
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         tau = (t - self.t0_s) / self.duration_s
         s, ds, dds = self.shape.evaluate(tau)
@@ -297,8 +297,12 @@ def plan_move(
         shape = Shape("cycloidal")
     else:
         # The axis that needs longest sets the shape; the others are stretched to fit it.
-        plans = [_time_optimal(float(distance[i]), float(v_max[i]), float(a_max[i]), float(j_max[i]))
-                 if distance[i] > MIN_DISTANCE_MM else (0.0, accel_fraction, 0.0) for i in range(3)]
+        plans = [
+            _time_optimal(float(distance[i]), float(v_max[i]), float(a_max[i]), float(j_max[i]))
+            if distance[i] > MIN_DISTANCE_MM
+            else (0.0, accel_fraction, 0.0)
+            for i in range(3)
+        ]
         lead = int(np.argmax([p[0] for p in plans]))
         _, fa, fj = plans[lead]
         shape = _symmetric_shape(profile, fa, fj if profile == "scurve" else 0.0)
@@ -309,8 +313,9 @@ def plan_move(
             need.append(np.cbrt(distance * sj / j_max))
     duration = float(np.max(np.nan_to_num(np.stack(need), nan=0.0)))
     if not duration <= MAX_DURATION_S:
-        raise ParameterError(f"max_velocity_mm_s: these limits make the move take {duration:.4g} s, "
-                             f"above {MAX_DURATION_S:g} s")
+        raise ParameterError(
+            f"max_velocity_mm_s: these limits make the move take {duration:.4g} s, above {MAX_DURATION_S:g} s"
+        )
     # Guard against round-off making an axis exceed its limit by a hair; a tiny move still takes
     # at least MIN_DURATION_S, so that its peaks stay finite.
     return Move(start, target, max(duration * (1.0 + 1e-9), MIN_DURATION_S), shape, t0_s)

@@ -41,7 +41,7 @@ def token_matches(expected: str, header: str | None) -> bool:
     """Whether an Authorization header carries the expected bearer token (constant-time)."""
     if not header or not header.startswith("Bearer "):
         return False
-    return hmac.compare_digest(header[len("Bearer "):].strip().encode(), expected.encode())
+    return hmac.compare_digest(header[len("Bearer ") :].strip().encode(), expected.encode())
 
 
 def is_loopback(host: str) -> bool:

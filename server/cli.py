@@ -37,6 +37,7 @@ TABLE_ROWS: tuple[tuple[str, str, str], ...] = (
 
 def _bounded(name: str, convert: Callable[[str], T], noun: str, low: T, high: T) -> Callable[[str], T]:
     """An argparse type: ``convert`` the text, then require ``low <= value <= high``."""
+
     def parse(text: str) -> T:
         try:
             value = convert(text)
@@ -78,8 +79,12 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--controller", choices=CONTROLLERS, default="arc", help="controller to run (default arc)")
     sim.add_argument("--compare", action="store_true", help="run pid, ac and arc on the same trials side by side")
     sim.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=10, help="number of trials")
-    sim.add_argument("--seed", type=_bounded_int("--seed", 0, 2**32 - 1), default=None,
-                     help="seed of the plant draws (default: the config's seed)")
+    sim.add_argument(
+        "--seed",
+        type=_bounded_int("--seed", 0, 2**32 - 1),
+        default=None,
+        help="seed of the plant draws (default: the config's seed)",
+    )
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write the paper's figures as PNG")
     sim.add_argument("--no-progress", action="store_true", help="never show a progress bar")
@@ -88,35 +93,74 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--config", required=True, type=Path, help="YAML config, e.g. configs/reference.yaml")
     serve.add_argument("--host", default=None, help="bind address (default: the config's, 127.0.0.1)")
     serve.add_argument("--port", type=_bounded_int("--port", 0, 65535), default=None, help="TCP port")
-    serve.add_argument("--estop-port", type=_bounded_int("--estop-port", 0, 65535), default=None,
-                       help="the e-stop listener's TCP port (0: any free one, see /healthz; default: "
-                            "server.estop.port, else the API's port + 1)")
+    serve.add_argument(
+        "--estop-port",
+        type=_bounded_int("--estop-port", 0, 65535),
+        default=None,
+        help="the e-stop listener's TCP port (0: any free one, see /healthz; default: "
+        "server.estop.port, else the API's port + 1)",
+    )
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
-    bench.add_argument("target", choices=("core", "service", "canopen", "identify"),
-                       help="what to measure: core (simulator, controller step), service (the running server), "
-                            "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
-                            "identify (live identification against the sim plant's truth)")
-    bench.add_argument("--config", type=Path, default=None,
-                       help="default configs/reference.yaml (canopen: configs/canopen-virtual.yaml)")
-    bench.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=None,
-                       help="core: batch size (default 1000); identify: ARC trials per seed (default 100)")
-    bench.add_argument("--seconds", type=_bounded_float("--seconds", 1.0, 3600.0), default=60.0,
-                       help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
-                            "canopen run [s] (default 60)")
-    bench.add_argument("--browser", action="store_true",
-                       help="service: add a third condition, the loaded one with the console open in Chromium")
-    bench.add_argument("--seeds", type=_seed_list, default=[0, 3, 7, 11, 19],
-                       help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)")
+    bench.add_argument(
+        "target",
+        choices=("core", "service", "canopen", "identify"),
+        help="what to measure: core (simulator, controller step), service (the running server), "
+        "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
+        "identify (live identification against the sim plant's truth)",
+    )
+    bench.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="default configs/reference.yaml (canopen: configs/canopen-virtual.yaml)",
+    )
+    bench.add_argument(
+        "--trials",
+        type=_bounded_int("--trials", 1, MAX_TRIALS),
+        default=None,
+        help="core: batch size (default 1000); identify: ARC trials per seed (default 100)",
+    )
+    bench.add_argument(
+        "--seconds",
+        type=_bounded_float("--seconds", 1.0, 3600.0),
+        default=60.0,
+        help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
+        "canopen run [s] (default 60)",
+    )
+    bench.add_argument(
+        "--browser",
+        action="store_true",
+        help="service: add a third condition, the loaded one with the console open in Chromium",
+    )
+    bench.add_argument(
+        "--seeds",
+        type=_seed_list,
+        default=[0, 3, 7, 11, 19],
+        help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)",
+    )
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
 
     ident = sub.add_parser("identify", help="fit θ1, θ2 and Coulomb friction per axis to a recorded trace")
-    ident.add_argument("--trace", required=True, type=Path, metavar="FILE.csv",
-                       help="CSV with columns t_s, measured_mm_0..2, command_v_0..2 (the service's trace CSV)")
-    ident.add_argument("--command-limit", type=_bounded_float("--command-limit", 1e-3, 1e3), default=10.0,
-                       help="command limit [V]: samples at it are saturated and not used (default 10)")
-    ident.add_argument("--min-speed", type=_bounded_float("--min-speed", 1e-3, 1e4), default=8.0,
-                       help="[mm/s] windows with a slower sample (stiction, Stribeck) are not used (default 8)")
+    ident.add_argument(
+        "--trace",
+        required=True,
+        type=Path,
+        metavar="FILE.csv",
+        help="CSV with columns t_s, measured_mm_0..2, command_v_0..2 (the service's trace CSV)",
+    )
+    ident.add_argument(
+        "--command-limit",
+        type=_bounded_float("--command-limit", 1e-3, 1e3),
+        default=10.0,
+        help="command limit [V]: samples at it are saturated and not used (default 10)",
+    )
+    ident.add_argument(
+        "--min-speed",
+        type=_bounded_float("--min-speed", 1e-3, 1e4),
+        default=8.0,
+        help="[mm/s] windows with a slower sample (stiction, Stribeck) are not used (default 8)",
+    )
     ident.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return parser
 
@@ -170,7 +214,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
             bar.close()
     summaries = {k: result_summary(r) for k, r in results.items()}
     if args.plots is not None:
-        from server.plots import write_figures
+        from server.service.figures import write_figures
 
         boxes: dict[str, tuple[Any, Any]] = {
             k: (c.theta_min, c.theta_max) for k, c in controllers.items() if isinstance(c, AdaptiveController)
@@ -201,21 +245,21 @@ def _run_bench(args: argparse.Namespace) -> int:
     if args.config is None:
         args.config = Path("configs/canopen-virtual.yaml" if args.target == "canopen" else "configs/reference.yaml")
     if args.target == "canopen":
-        from server.bench_canopen import format_canopen_bench, run_canopen_bench
+        from server.bench.canopen import format_canopen_bench, run_canopen_bench
 
         return _emit(run_canopen_bench(args.config, seconds=args.seconds), args.json, format_canopen_bench)
     if args.target == "identify":
-        from server.bench_identify import format_identify_bench, run_identify_bench
+        from server.bench.identify import format_identify_bench, run_identify_bench
 
         figures = run_identify_bench(args.config, args.seeds, args.trials or 100)
         return _emit(figures, args.json, format_identify_bench)
     if args.target == "service":
-        from server.bench_service import format_service_bench, run_service_bench
+        from server.bench.service import format_service_bench, run_service_bench
 
         figures = run_service_bench(args.config, seconds=args.seconds, browser=args.browser)
         return _emit(figures, args.json, format_service_bench)
 
-    from server.bench_core import format_core_bench, run_core_bench
+    from server.bench.core import format_core_bench, run_core_bench
     from server.config import build
 
     _, scenario, controllers = build(args.config)
@@ -235,14 +279,14 @@ def _run_bench(args: argparse.Namespace) -> int:
 def _run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from server.app import create_app
+    from server.api.app import create_app
+    from server.api.edge import EdgeLimits, protocol_class
     from server.auth import check_bind
     from server.config import load_config
-    from server.edge import EdgeLimits, protocol_class
 
     cfg = load_config(args.config)
     if cfg.hal.kind == "canopen":
-        from server.config import canopen_settings
+        from server.hal.canopen.settings import canopen_settings
 
         canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
     host = args.host or cfg.server.host
@@ -254,12 +298,25 @@ def _run_serve(args: argparse.Namespace) -> int:
         estop_port = port + 1 if 0 < port < 65535 else 0
     limits = cfg.server.limits
     check_descriptors(limits.max_connections + cfg.server.estop.max_connections)
-    edge = EdgeLimits(limits.max_header_bytes, limits.max_header_count, limits.max_body_bytes,
-                      limits.header_timeout_s, limits.body_timeout_s, limits.max_connections)
+    edge = EdgeLimits(
+        limits.max_header_bytes,
+        limits.max_header_count,
+        limits.max_body_bytes,
+        limits.header_timeout_s,
+        limits.body_timeout_s,
+        limits.max_connections,
+    )
     # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
     # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
-    uvicorn.run(create_app(args.config, estop_port), host=host, port=port, log_level="info", ws_max_size=65536,
-                http=protocol_class(edge), timeout_keep_alive=limits.keep_alive_timeout_s)
+    uvicorn.run(
+        create_app(args.config, estop_port),
+        host=host,
+        port=port,
+        log_level="info",
+        ws_max_size=65536,
+        http=protocol_class(edge),
+        timeout_keep_alive=limits.keep_alive_timeout_s,
+    )
     return 0
 
 
@@ -275,14 +332,18 @@ def check_descriptors(connections: int) -> None:
 
     soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
     if soft != resource.RLIM_INFINITY and connections + FD_RESERVE > soft:
-        raise ConfigError(f"server.limits.max_connections: {connections} connections (with the e-stop port's) "
-                          f"+ {FD_RESERVE} for the process is above its file-descriptor limit {soft} (ulimit -n); "
-                          f"lower it to at most {soft - FD_RESERVE} or raise the limit")
+        raise ConfigError(
+            f"server.limits.max_connections: {connections} connections (with the e-stop port's) "
+            f"+ {FD_RESERVE} for the process is above its file-descriptor limit {soft} (ulimit -n); "
+            f"lower it to at most {soft - FD_RESERVE} or raise the limit"
+        )
 
 
-# The trace columns the fit reads, named as in the service's trace CSV (server.machine.TRACE_COLUMNS).
+# The trace columns the fit reads, named as in the service's trace CSV (server.machine.trace.TRACE_COLUMNS).
 IDENTIFY_COLUMNS: tuple[str, ...] = (
-    "t_s", *(f"measured_mm_{axis}" for axis in range(3)), *(f"command_v_{axis}" for axis in range(3)),
+    "t_s",
+    *(f"measured_mm_{axis}" for axis in range(3)),
+    *(f"command_v_{axis}" for axis in range(3)),
 )
 
 
@@ -302,8 +363,10 @@ def _read_trace_csv(path: Path) -> tuple[Any, Any, Any]:
     header = [name.strip() for name in rows[0]]
     missing = [name for name in IDENTIFY_COLUMNS if name not in header]
     if missing:
-        raise ParameterError(f"--trace: {path}: missing column(s) {', '.join(missing)}; the header is "
-                             f"{', '.join(header[:10])}{', ...' if len(header) > 10 else ''}")
+        raise ParameterError(
+            f"--trace: {path}: missing column(s) {', '.join(missing)}; the header is "
+            f"{', '.join(header[:10])}{', ...' if len(header) > 10 else ''}"
+        )
     where = [header.index(name) for name in IDENTIFY_COLUMNS]
     data = np.empty((len(rows) - 1, len(IDENTIFY_COLUMNS)))
     for i, row in enumerate(rows[1:]):
@@ -322,12 +385,18 @@ def _read_trace_csv(path: Path) -> tuple[Any, Any, Any]:
 def format_identification(summary: dict[str, Any]) -> str:
     """A readable table of :meth:`IdentificationResult.summary`: one column per axis, ± the 95 % half-width."""
     axes = summary["axes"]
-    head = (f"{summary['duration_s']:.3f} s at {summary['sample_period_s'] * 1e3:g} ms, filter half-width "
-            f"{summary['filter_half_width_s'] * 1e3:g} ms, samples faster than {summary['min_speed_mm_s']:g} mm/s "
-            f"below ±{summary['command_limit_v']:g} V")
+    head = (
+        f"{summary['duration_s']:.3f} s at {summary['sample_period_s'] * 1e3:g} ms, filter half-width "
+        f"{summary['filter_half_width_s'] * 1e3:g} ms, samples faster than {summary['min_speed_mm_s']:g} mm/s "
+        f"below ±{summary['command_limit_v']:g} V"
+    )
     rows: list[tuple[str, list[str]]] = []
-    for key, label in (("theta1_v_s2_mm", "θ1 [V·s²/mm]"), ("theta2_v_s_mm", "θ2 [V·s/mm]"),
-                       ("coulomb_positive_v", "Coulomb + [V]"), ("coulomb_negative_v", "Coulomb - [V]")):
+    for key, label in (
+        ("theta1_v_s2_mm", "θ1 [V·s²/mm]"),
+        ("theta2_v_s_mm", "θ2 [V·s/mm]"),
+        ("coulomb_positive_v", "Coulomb + [V]"),
+        ("coulomb_negative_v", "Coulomb - [V]"),
+    ):
         cells = []
         for a in axes:
             low, high = a[f"{key}_ci95"]
@@ -350,8 +419,7 @@ def _run_identify(args: argparse.Namespace) -> int:
     from arcsync_core.identification import fit_trace
 
     t_s, measured_mm, command_v = _read_trace_csv(args.trace)
-    result = fit_trace(t_s, measured_mm, command_v, command_limit_v=args.command_limit,
-                       min_speed_mm_s=args.min_speed)
+    result = fit_trace(t_s, measured_mm, command_v, command_limit_v=args.command_limit, min_speed_mm_s=args.min_speed)
     return _emit(result.summary(), args.json, format_identification)
 
 

@@ -9,7 +9,7 @@ keys are refused (a typo is an error, not a silent default).  Any failure raises
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
@@ -21,10 +21,6 @@ from arcsync_core.estimators import VelocityEstimator
 from arcsync_core.plant import LoadChange, PlantParams
 from arcsync_core.simulate import Scenario
 from arcsync_core.trajectory import Move, MoveSequence, back_and_forth, plan_move
-from server.machine import SafetyLimits
-
-if TYPE_CHECKING:
-    from server.hal.canopen_hal import CanopenSettings
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -218,8 +214,9 @@ class SafetyConfig(Strict):
 
 class FaultConfig(Strict):
     # estop_input presses the sim HAL's e-stop input at at_s, estop_release pulls it back out.
-    kind: Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input",
-                  "estop_release"]
+    kind: Literal[
+        "feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input", "estop_release"
+    ]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
     at_s: NonNegative | None = None
     jump_mm: Finite = 1.0
@@ -323,9 +320,11 @@ class CanopenConfig(Strict):
     @classmethod
     def _renamed(cls, data: Any) -> Any:
         if isinstance(data, dict) and "max_consecutive_late" in data:
-            raise ValueError(f"max_consecutive_late: {data['max_consecutive_late']!r}: renamed "
-                             "late_tpdo_cycles_to_fault, the late cycles in a row that make the fault "
-                             "(= max_consecutive_late + 1)")
+            raise ValueError(
+                f"max_consecutive_late: {data['max_consecutive_late']!r}: renamed "
+                "late_tpdo_cycles_to_fault, the late cycles in a row that make the fault "
+                "(= max_consecutive_late + 1)"
+            )
         return data
 
     @model_validator(mode="after")
@@ -333,17 +332,21 @@ class CanopenConfig(Strict):
         if len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"node_ids: {self.node_ids} must be three different node ids")
         if self.emulate and self.interface != "virtual":
-            raise ValueError(f"emulate: true needs interface 'virtual' (python-can's in-process bus), "
-                             f"not {self.interface!r}")
+            raise ValueError(
+                f"emulate: true needs interface 'virtual' (python-can's in-process bus), not {self.interface!r}"
+            )
         if abs(self.heartbeat_period_s * 1000 - round(self.heartbeat_period_s * 1000)) > 1e-6:
             raise ValueError(f"heartbeat_period_s: {self.heartbeat_period_s} must be a whole number of ms (0x1017)")
         if self.master_node_id in self.node_ids:
-            raise ValueError(f"master_node_id: {self.master_node_id} must differ from the drives' node_ids "
-                             f"{self.node_ids}")
+            raise ValueError(
+                f"master_node_id: {self.master_node_id} must differ from the drives' node_ids {self.node_ids}"
+            )
         if self.consumer_heartbeat_ms < 2 * self.master_heartbeat_ms:
-            raise ValueError(f"consumer_heartbeat_ms: {self.consumer_heartbeat_ms} must be at least 2 × "
-                             f"master_heartbeat_ms = {2 * self.master_heartbeat_ms} ms (one late heartbeat "
-                             "must not stop the drives)")
+            raise ValueError(
+                f"consumer_heartbeat_ms: {self.consumer_heartbeat_ms} must be at least 2 × "
+                f"master_heartbeat_ms = {2 * self.master_heartbeat_ms} ms (one late heartbeat "
+                "must not stop the drives)"
+            )
         if self.emulator.master_silence is not None and not self.emulate:
             raise ValueError("emulator.master_silence: needs emulate: true (a test of the emulated drives)")
         return self
@@ -376,9 +379,11 @@ class LoopConfig(Strict):
     @model_validator(mode="after")
     def _stall_below_trip(self) -> LoopConfig:
         if self.max_period_s < self.stall_timeout_s:
-            raise ValueError(f"max_period_s: {self.max_period_s} s must be at least stall_timeout_s "
-                             f"{self.stall_timeout_s} s")
+            raise ValueError(
+                f"max_period_s: {self.max_period_s} s must be at least stall_timeout_s {self.stall_timeout_s} s"
+            )
         return self
+
     # Moves the queue may hold; one more is refused (409).  10,000 is hours of real work, and
     # bounds what a runaway script can pile up (1,000 one-hour moves went in in 5.5 s).
     max_queued_moves: Annotated[int, Field(ge=1, le=100_000)] = 10_000
@@ -400,7 +405,7 @@ class ConsoleConfig(Strict):
 
 class LimitsConfig(Strict):
     """``server.limits``: what one request and one client may cost the API, enforced by the HTTP
-    protocol itself (:mod:`server.edge`) before any of it reaches the app, whatever the framing."""
+    protocol itself (:mod:`server.api.edge`) before any of it reaches the app, whatever the framing."""
 
     # The request line and all headers together [bytes]; above: 431 and the connection closed.
     max_header_bytes: Annotated[int, Field(ge=1024, le=1_048_576)] = 16 * 1024
@@ -478,8 +483,10 @@ class ArcsyncConfig(Strict):
     def _estop_below_loop(self) -> ArcsyncConfig:
         e, loop = self.server.estop.realtime_priority, self.loop.realtime_priority
         if e > 0 and loop > 0 and e >= loop:
-            raise ValueError(f"server.estop.realtime_priority: {e} must be below loop.realtime_priority {loop} "
-                             "(the listener must never preempt the loop)")
+            raise ValueError(
+                f"server.estop.realtime_priority: {e} must be below loop.realtime_priority {loop} "
+                "(the listener must never preempt the loop)"
+            )
         return self
 
     @model_validator(mode="after")
@@ -488,9 +495,11 @@ class ArcsyncConfig(Strict):
         if c is not None:
             peak = self.plant.command_limit_v * c.units.torque_per_mille_per_v
             if peak > 32767:
-                raise ValueError(f"hal.canopen.units.torque_per_mille_per_v: {c.units.torque_per_mille_per_v} makes "
-                                 f"the command limit {self.plant.command_limit_v} V {peak:.0f} ‰, beyond 0x6071's "
-                                 "INT16 range (32767)")
+                raise ValueError(
+                    f"hal.canopen.units.torque_per_mille_per_v: {c.units.torque_per_mille_per_v} makes "
+                    f"the command limit {self.plant.command_limit_v} V {peak:.0f} ‰, beyond 0x6071's "
+                    "INT16 range (32767)"
+                )
         return self
 
 
@@ -625,22 +634,11 @@ def controller(cfg: ArcsyncConfig, kind: ControllerKind) -> AnyController:
         columns("min"),
         columns("max"),
         columns("initial"),
-        epsilon, robust=robust, projection=robust, command_limit_v=limit, kind=kind,
-    )
-
-
-def safety_limits(cfg: ArcsyncConfig) -> SafetyLimits:
-    """The loop's interlocks from the config."""
-    s = cfg.safety
-    return SafetyLimits(
-        np.asarray(s.soft_min_mm), np.asarray(s.soft_max_mm), np.asarray(s.following_error_at_rest_mm),
-        np.asarray(s.following_error_at_speed_mm), np.asarray(s.full_speed_mm_s), s.sync_error_trip_mm,
-        np.asarray(s.max_velocity_mm_s), np.asarray(s.max_acceleration_mm_s2), np.asarray(s.stop_deceleration_mm_s2),
-        soft_limit_margin_mm=np.asarray(s.soft_limit_margin_mm),
-        overspeed_margin_mm_s=np.asarray(s.overspeed_margin_mm_s),
-        feedforward_share=s.feedforward_share, nominal_margin=s.nominal_margin,
-        max_move_duration_s=s.max_move_duration_s, estop_category=s.estop_category, brake_timeout_s=s.brake_timeout_s,
-        max_queued_moves=cfg.loop.max_queued_moves,
+        epsilon,
+        robust=robust,
+        projection=robust,
+        command_limit_v=limit,
+        kind=kind,
     )
 
 
@@ -651,61 +649,3 @@ def build(path: Path | str) -> tuple[ArcsyncConfig, Scenario, dict[ControllerKin
         return cfg, scenario(cfg), {k: controller(cfg, k) for k in ("pid", "ac", "arc")}
     except ArcsyncError as exc:
         raise ConfigError(f"{path}: {exc}") from None
-
-
-DEFAULT_EDS = Path(__file__).resolve().parent / "hal" / "eds" / "arcsync-cia402.eds"
-"""arcsync's own EDS of a generic CiA 402 drive (the emulator's, and a start for real drives)."""
-
-
-MIN_CONSUMER_PERIODS = 10
-"""The drives' consumer heartbeat time must span at least this many sample periods."""
-
-
-def canopen_settings(cfg: ArcsyncConfig, config_path: Path | str) -> CanopenSettings:
-    """The CANopen HAL's settings from ``hal.canopen``, with the checks that need more than the
-    file: the EDS exists, the bus load is within 70 %, emulated drives' units match the plant.
-    Raises ConfigError naming the field, the value and the bound."""
-    from server.hal.busload import MAX_BUS_LOAD
-    from server.hal.canopen_hal import CanopenSettings
-    from server.hal.drive_emulator import DriveUnits, check_units_match
-
-    c = cfg.hal.canopen
-    if c is None:
-        raise ConfigError(f"{config_path}: hal.canopen: missing (hal.kind is {cfg.hal.kind})")
-    eds = DEFAULT_EDS if c.eds_file is None else Path(c.eds_file)
-    if not eds.is_absolute():
-        eds = Path(config_path).parent / eds
-    if not eds.is_file():
-        raise ConfigError(f"{config_path}: hal.canopen.eds_file: {c.eds_file!r} ({eds}) does not exist")
-    units = DriveUnits(c.units.counts_per_mm, c.units.velocity_units_per_mm_s, c.units.torque_per_mille_per_v)
-    settings = CanopenSettings(
-        c.interface, c.channel, c.bitrate_bit_s, (c.node_ids[0], c.node_ids[1], c.node_ids[2]), eds, units,
-        c.heartbeat_period_s, cfg.sample_period_s, c.tpdo_deadline_fraction, c.late_tpdo_cycles_to_fault,
-        c.sdo_timeout_s, c.state_change_timeout_s, cfg.plant.command_limit_v,
-        master_node_id=c.master_node_id, master_heartbeat_s=c.master_heartbeat_ms / 1000,
-        consumer_heartbeat_s=c.consumer_heartbeat_ms / 1000,
-        quick_stop_deceleration_mm_s2=c.quick_stop_deceleration_mm_s2,
-        silence_after_enable_s=None if c.emulator.master_silence is None else c.emulator.master_silence.after_enable_s,
-        silence_s=0.0 if c.emulator.master_silence is None else c.emulator.master_silence.silent_s,
-        estop_input_bit=None if c.estop_input is None else c.estop_input.bit,
-        estop_input_normally_closed=True if c.estop_input is None else c.estop_input.normally_closed,
-        estop_input_axes=(0, 1, 2) if c.estop_input is None else tuple(c.estop_input.axes),
-    )
-    # The drives also take a missing SYNC as a lost master after the consumer time: it must span
-    # enough periods that a few late cycles of a busy host are not one.
-    if c.consumer_heartbeat_ms / 1000 < MIN_CONSUMER_PERIODS * cfg.sample_period_s:
-        raise ConfigError(f"{config_path}: hal.canopen.consumer_heartbeat_ms: {c.consumer_heartbeat_ms} must be at "
-                          f"least {MIN_CONSUMER_PERIODS} sample periods = "
-                          f"{MIN_CONSUMER_PERIODS * cfg.sample_period_s * 1000:g} ms")
-    load = settings.bus_load()
-    if load.load > MAX_BUS_LOAD:
-        raise ConfigError(
-            f"{config_path}: hal.canopen: bus load {100 * load.load:.1f} % exceeds {100 * MAX_BUS_LOAD:.0f} %: "
-            f"{load.describe()}; this layout fits up to {load.highest_rate_hz:.0f} Hz at "
-            f"{c.bitrate_bit_s / 1000:g} kbit/s (raise bitrate_bit_s or sample_period_s)")
-    if c.emulate:
-        try:
-            check_units_match(plant_params(cfg), units)
-        except ArcsyncError as exc:
-            raise ConfigError(f"{config_path}: {exc}") from None
-    return settings

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, FrameLocator, Page, sync_playwright
 
-from server.bench_browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
+from server.bench.browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
 
 __all__ = ["CHROMIUM", "console_frame", "launch", "unlock"]
 
@@ -37,8 +37,11 @@ def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
     context.offsite_requests = []  # type: ignore[attr-defined]
 
     def note(request: Any) -> None:
-        if not (request.url.startswith(url) or request.url.startswith(url.replace("http", "ws", 1))
-                or request.url.startswith(("data:", "blob:"))):
+        if not (
+            request.url.startswith(url)
+            or request.url.startswith(url.replace("http", "ws", 1))
+            or request.url.startswith(("data:", "blob:"))
+        ):
             context.offsite_requests.append(request.url)  # type: ignore[attr-defined]
 
     context.on("request", note)

@@ -19,7 +19,8 @@ from typing import Any
 import httpx
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.paths import ROOT
+
 TOKEN = "test-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -55,9 +56,22 @@ class Server:
         self.log = open(config.parent / f"server-{self.port}.log", "w")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
             # The e-stop listener on any free port (the default, the API's port + 1, could be taken).
-            [sys.executable, "-m", "server.cli", "serve", "--config", str(config), "--port", str(self.port),
-             "--estop-port", "0"],
-            cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT,
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "serve",
+                "--config",
+                str(config),
+                "--port",
+                str(self.port),
+                "--estop-port",
+                "0",
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
         )
         self.url = f"http://127.0.0.1:{self.port}"
         self.http = httpx.Client(base_url=self.url, timeout=10.0)
@@ -100,11 +114,11 @@ class Server:
                 raise AssertionError(f"timed out waiting for {what}")
             time.sleep(0.02)
 
-    def wait_move(self, move_id: int, states: tuple[str, ...] = FINISHED_MOVE_STATES,
-                  timeout_s: float = 15.0) -> dict[str, Any]:
+    def wait_move(
+        self, move_id: int, states: tuple[str, ...] = FINISHED_MOVE_STATES, timeout_s: float = 15.0
+    ) -> dict[str, Any]:
         """Wait until move ``move_id`` is in one of ``states``; the move as REST gives it."""
-        self.wait_for(lambda: self.get(f"/api/moves/{move_id}").json()["state"] in states, timeout_s,
-                      f"move {move_id}")
+        self.wait_for(lambda: self.get(f"/api/moves/{move_id}").json()["state"] in states, timeout_s, f"move {move_id}")
         move: dict[str, Any] = self.get(f"/api/moves/{move_id}").json()
         return move
 

@@ -19,15 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from server.config import ConsoleConfig, safety_limits
+from server.config import ConsoleConfig
 from server.console.door import start_viser
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
 from server.console.scene import Scene
-from server.errors import ServiceError
-from server.machine import row_vector
-from server.recorder import state_of
-from server.service import Service
+from server.machine.safety import safety_limits
+from server.machine.trace import row_vector
+from server.service.errors import ServiceError
+from server.service.recorder import state_of
+from server.service.service import Service
 
 log = logging.getLogger("arcsync.console")
 
@@ -132,8 +133,15 @@ class Console:
         velocity = np.nan_to_num(row_vector(row, "velocity_mm_s"))
         tracking = row_vector(row, "tracking_error_mm")
         share = np.abs(tracking) / self.limits.following_limit_mm(velocity)
-        self.scene.update(row_vector(row, "measured_mm"), row_vector(row, "desired_mm"), tracking,
-                          row_vector(row, "sync_error_mm"), share, state in ARMED, readouts)
+        self.scene.update(
+            row_vector(row, "measured_mm"),
+            row_vector(row, "desired_mm"),
+            tracking,
+            row_vector(row, "sync_error_mm"),
+            share,
+            state in ARMED,
+            readouts,
+        )
         status = self.svc.machine_status()
         key = (state, repr(status.get("fault")), status.get("controller"))
         if key != self._badge_key:

@@ -24,7 +24,7 @@ Why a patch, and what it relies on (viser==1.1.1, pinned exactly in pyproject.to
   sees the wrapper; a ``serve`` call from any other module in that window passes unchanged.
 - If viser stops calling ``serve`` that way, the door would not be installed: :func:`start_viser`
   then refuses to start, and it also knocks at the door (without and with the secret) before it
-  returns, so a console never runs with the door open.  ``tests/test_viser_door.py`` checks the
+  returns, so a console never runs with the door open.  ``tests/e2e/test_viser_door.py`` checks the
   same facts and fails loudly if viser's internals change.
 """
 

@@ -20,18 +20,27 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from server.api.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.config import ConsoleConfig
-from server.errors import ServiceError
-from server.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
-from server.service import Service
+from server.service.errors import ServiceError
+from server.service.service import Service
 
 log = logging.getLogger("arcsync.console")
 
-STATE_COLOURS = {"disabled": "#6b7280", "enabled": "#15803d", "moving": "#1d4ed8", "fault": "#b45309",
-                 "estop": "#b91c1c"}
+STATE_COLOURS = {
+    "disabled": "#6b7280",
+    "enabled": "#15803d",
+    "moving": "#1d4ed8",
+    "fault": "#b45309",
+    "estop": "#b91c1c",
+}
 VECTOR_GAINS = {
-    "pid": (("kp_v_mm", "kp [V/mm]"), ("ki_v_mm_s", "ki [V/(mm·s)]"), ("kd_v_s_mm", "kd [V·s/mm]"),
-            ("ks_v_mm", "ks [V/mm]")),
+    "pid": (
+        ("kp_v_mm", "kp [V/mm]"),
+        ("ki_v_mm_s", "ki [V/(mm·s)]"),
+        ("kd_v_s_mm", "kd [V·s/mm]"),
+        ("ks_v_mm", "ks [V/mm]"),
+    ),
     "adaptive": (("kp_1_s", "kp [1/s]"), ("ks_1_s", "ks [1/s]"), ("k_v_s_mm", "k [V·s/mm]")),
 }
 """The per-axis gains the console edits, per controller family: (API name, label with unit).
@@ -62,10 +71,12 @@ def state_badge_html(state: str, fault: dict[str, Any] | None, controller: str, 
     if fault:
         detail = f"<div style='font-size:0.8em;margin-top:2px'>{html.escape(str(fault.get('message', '')))}</div>"
     hint = {"estop": " — reset, then enable", "fault": " — reset, then enable", "disabled": " — enable to move"}
-    return (f"<div data-testid='state-badge' data-state='{html.escape(state)}' style='background:{colour};"
-            f"color:white;border-radius:6px;padding:6px 10px;font-weight:600;font-family:sans-serif'>"
-            f"{html.escape(state.upper())}<span style='font-weight:400'>{html.escape(hint.get(state, ''))}"
-            f" · {html.escape(controller.upper())}</span>{detail}</div>")
+    return (
+        f"<div data-testid='state-badge' data-state='{html.escape(state)}' style='background:{colour};"
+        f"color:white;border-radius:6px;padding:6px 10px;font-weight:600;font-family:sans-serif'>"
+        f"{html.escape(state.upper())}<span style='font-weight:400'>{html.escape(hint.get(state, ''))}"
+        f" · {html.escape(controller.upper())}</span>{detail}</div>"
+    )
 
 
 class Panel:
@@ -89,20 +100,27 @@ class Panel:
         self.enable = gui.add_button("Enable", color="green")
         self.enable.on_click(lambda event: self._act(event, "Enable", lambda: svc.command("enable", actor="console")))
         self.disable = gui.add_button("Disable")
-        self.disable.on_click(lambda event: self._act(event, "Disable",
-                                                      lambda: svc.command("disable", actor="console")))
+        self.disable.on_click(
+            lambda event: self._act(event, "Disable", lambda: svc.command("disable", actor="console"))
+        )
         self.reset = gui.add_button("Reset")
         self.reset.on_click(lambda event: self._act(event, "Reset", lambda: svc.command("reset", actor="console")))
         self.message = gui.add_markdown("")
 
         with gui.add_folder("Move"):
             self.targets = [
-                gui.add_number(f"target axis {axis} [mm]", initial_value=0.0, step=0.1,
-                               min=float(limits.soft_min_mm[axis]), max=float(limits.soft_max_mm[axis]))
+                gui.add_number(
+                    f"target axis {axis} [mm]",
+                    initial_value=0.0,
+                    step=0.1,
+                    min=float(limits.soft_min_mm[axis]),
+                    max=float(limits.soft_max_mm[axis]),
+                )
                 for axis in range(3)
             ]
-            self.profile = gui.add_dropdown("profile", ("cycloidal", "trapezoidal", "scurve"),
-                                            initial_value="cycloidal")
+            self.profile = gui.add_dropdown(
+                "profile", ("cycloidal", "trapezoidal", "scurve"), initial_value="cycloidal"
+            )
             self.duration = gui.add_number("duration [s]", initial_value=1.0, step=0.1)
             self.go = gui.add_button("Go", color="blue")
             self.go.on_click(lambda event: self._act(event, "Go", self._queue_move))
@@ -119,12 +137,15 @@ class Panel:
             # release, sent at once; the dead-man timeout stays for a pointer that never comes up.
             self.jog_minus.on_click(lambda event: self._jog_release(event))
             self.jog_plus.on_click(lambda event: self._jog_release(event))
-            gui.add_markdown(f"Hold to move; release stops the axes (and they stop by themselves "
-                             f"{cfg.jog_deadman_s:g} s after the last hold tick if the release is lost).")
+            gui.add_markdown(
+                f"Hold to move; release stops the axes (and they stop by themselves "
+                f"{cfg.jog_deadman_s:g} s after the last hold tick if the release is lost)."
+            )
 
         with gui.add_folder("Gains"):
-            self.controller = gui.add_dropdown("controller", ("pid", "ac", "arc"),
-                                               initial_value=svc.cfg.loop.controller)
+            self.controller = gui.add_dropdown(
+                "controller", ("pid", "ac", "arc"), initial_value=svc.cfg.loop.controller
+            )
             self.switch = gui.add_button("Switch controller")
             self.switch.on_click(lambda event: self._act(event, "Switch controller", self._switch_controller))
             self.gain_inputs: dict[str, dict[str, list[Any]]] = {}
@@ -136,17 +157,21 @@ class Panel:
                 with group:
                     for name, label in names:
                         self.gain_inputs[family][name] = [
-                            gui.add_number(f"{name}[{axis}]", initial_value=0.0, step=0.001,
-                                           hint=f"{label}, axis {axis}")
-                            for axis in range(3)]
+                            gui.add_number(
+                                f"{name}[{axis}]", initial_value=0.0, step=0.001, hint=f"{label}, axis {axis}"
+                            )
+                            for axis in range(3)
+                        ]
             self.apply = gui.add_button("Apply gains", color="blue")
             self.apply.on_click(lambda event: self._act(event, "Apply gains", self._apply_gains))
             self.gains_status = gui.add_markdown("")
 
         with gui.add_folder("Identification", expand_by_default=False):
-            gui.add_markdown("Runs an excitation (back-and-forth across the soft range, about 20 s) and fits "
-                             "θ1, θ2 and Coulomb friction per axis. Needs enabled and at standstill; Stop or "
-                             "E-STOP abort it and nothing is applied.")
+            gui.add_markdown(
+                "Runs an excitation (back-and-forth across the soft range, about 20 s) and fits "
+                "θ1, θ2 and Coulomb friction per axis. Needs enabled and at standstill; Stop or "
+                "E-STOP abort it and nothing is applied."
+            )
             self.identify_strokes = gui.add_dropdown("strokes", ("2", "4", "6", "8"), initial_value="4")
             self.identify = gui.add_button("Identify", color="violet")
             self.identify.on_click(lambda event: self._act(event, "Identify", self._identify))
@@ -154,8 +179,9 @@ class Panel:
             self.identify_status = gui.add_markdown("No identification yet.")
             self.identify_table = gui.add_markdown("")
             self.identify_apply = gui.add_button("Apply identified values", color="blue", disabled=True)
-            self.identify_apply.on_click(lambda event: self._act(event, "Apply identified values",
-                                                                 self._apply_identified))
+            self.identify_apply.on_click(
+                lambda event: self._act(event, "Apply identified values", self._apply_identified)
+            )
         self._identify_shown: tuple[Any, ...] | None = None
 
         with gui.add_folder("Runs"):
@@ -191,8 +217,11 @@ class Panel:
         self._act(event, "E-STOP", lambda: self.svc.command("estop", actor="console"))
 
     def _queue_move(self) -> None:
-        body = MoveCreate(targets_mm=[float(t.value) for t in self.targets], profile=self.profile.value,
-                          duration_s=float(self.duration.value))
+        body = MoveCreate(
+            targets_mm=[float(t.value) for t in self.targets],
+            profile=self.profile.value,
+            duration_s=float(self.duration.value),
+        )
         result = self.svc.queue_move(body, actor="console")
         self.message.content = f"**Go**: move {result['id']} queued"
 
@@ -202,8 +231,9 @@ class Panel:
         if time.monotonic() - self._jog_released_at < JOG_RELEASE_GUARD_S:
             return
         try:
-            body = JogCommand(direction=direction, speed_mm_s=float(self.jog_speed.value),
-                              hold_s=float(self.cfg.jog_deadman_s))
+            body = JogCommand(
+                direction=direction, speed_mm_s=float(self.jog_speed.value), hold_s=float(self.cfg.jog_deadman_s)
+            )
             self.svc.jog(body, actor="console")
         except (ServiceError, ValidationError) as exc:
             self.message.content = f"**Jog refused**: {_refusal(exc)}"
@@ -211,8 +241,12 @@ class Panel:
     def _jog_release(self, event: Any) -> None:
         self._jog_released_at = time.monotonic()
         try:
-            self.svc.jog(JogCommand(direction=0, speed_mm_s=float(self.cfg.jog_velocity_mm_s),
-                                    hold_s=float(self.cfg.jog_deadman_s)), actor="console")
+            self.svc.jog(
+                JogCommand(
+                    direction=0, speed_mm_s=float(self.cfg.jog_velocity_mm_s), hold_s=float(self.cfg.jog_deadman_s)
+                ),
+                actor="console",
+            )
         except (ServiceError, ValidationError) as exc:
             self.message.content = f"**Jog release refused**: {_refusal(exc)}"
 
@@ -228,8 +262,10 @@ class Panel:
             raise ServiceError(409, "apply: there is no finished identification to apply")
         applied = self.svc.identify.apply(session.id, actor="console")
         self.load_gains()
-        self.message.content = (f"**Apply identified values**: {', '.join(applied['controllers'])} at tick "
-                                f"{applied['applied_tick']}; written to {Path(applied['config_path']).name}")
+        self.message.content = (
+            f"**Apply identified values**: {', '.join(applied['controllers'])} at tick "
+            f"{applied['applied_tick']}; written to {Path(applied['config_path']).name}"
+        )
         self.refresh_identify()
 
     def refresh_identify(self) -> None:
@@ -280,8 +316,9 @@ class Panel:
             self.gains_status.content = f"**Refused, nothing applied**: {_refusal(exc)}"
             raise
         self.load_gains()
-        self.gains_status.content = (f"Applied {', '.join(sorted(changed))} to {kind} at loop tick "
-                                     f"{result['applied_tick']}.")
+        self.gains_status.content = (
+            f"Applied {', '.join(sorted(changed))} to {kind} at loop tick {result['applied_tick']}."
+        )
 
     def load_gains(self) -> None:
         """Show the active controller's gains in force (and only its group)."""
@@ -330,8 +367,10 @@ def runs_markdown(runs: list[dict[str, Any]]) -> str:
         m = run.get("metrics") or {}
         e = m.get("max_tracking_error_mm")
         es = m.get("max_sync_error_mm")
-        lines.append(f"| {run['id']} | {run['params'].get('move_id', '–')} | {run['state']} | {_micrometres(e)} "
-                     f"| {_micrometres(es)} | [CSV](/api/runs/{run['id']}/trace.csv) |")
+        lines.append(
+            f"| {run['id']} | {run['params'].get('move_id', '–')} | {run['state']} | {_micrometres(e)} "
+            f"| {_micrometres(es)} | [CSV](/api/runs/{run['id']}/trace.csv) |"
+        )
     return "\n".join(lines)
 
 
@@ -339,8 +378,10 @@ def bus_markdown(bus: dict[str, Any]) -> str:
     """The CANopen counters an operator watches: late TPDO cycles, heartbeat ages, the last EMCY."""
     ages = " / ".join(f"{1e3 * age:.0f}" for age in bus["heartbeat_age_s"])
     last = html.escape(str(bus.get("last_emcy") or "none"))
-    return (f"CANopen: late TPDO cycles {bus['late_tpdo_cycles']} of {bus['cycles']} "
-            f"(longest run {bus['longest_late_run']}) · heartbeat ages {ages} ms · last EMCY {last}")
+    return (
+        f"CANopen: late TPDO cycles {bus['late_tpdo_cycles']} of {bus['cycles']} "
+        f"(longest run {bus['longest_late_run']}) · heartbeat ages {ages} ms · last EMCY {last}"
+    )
 
 
 def identify_markdown(result: dict[str, Any]) -> str:
@@ -348,11 +389,15 @@ def identify_markdown(result: dict[str, Any]) -> str:
     mV), then the paper's K0 and τ and the fit's NRMSE; two narrow tables fit the side panel."""
     lines = ["| axis | θ1 [mV·s²/mm] | θ2 [mV·s/mm] | f₊ [mV] | f₋ [mV] |", "|---|---|---|---|---|"]
     for a in result["axes"]:
+
         def cell(name: str, a: dict[str, Any] = a) -> str:
             half = 1e3 * (a[f"{name}_ci95"][1] - a[f"{name}_ci95"][0]) / 2
             return f"{1e3 * a[name]:.4g}±{half:.1g}"
-        lines.append(f"| {a['axis']} | {cell('theta1_v_s2_mm')} | {cell('theta2_v_s_mm')} | "
-                     f"{cell('coulomb_positive_v')} | {cell('coulomb_negative_v')} |")
+
+        lines.append(
+            f"| {a['axis']} | {cell('theta1_v_s2_mm')} | {cell('theta2_v_s_mm')} | "
+            f"{cell('coulomb_positive_v')} | {cell('coulomb_negative_v')} |"
+        )
     lines += ["", "| axis | K0 [mm/(V·s)] | τ [ms] | NRMSE |", "|---|---|---|---|"]
     for a in result["axes"]:
         lines.append(f"| {a['axis']} | {a['k0_mm_v_s']:.4g} | {1e3 * a['tau_s']:.4g} | {a['nrmse']:.3f} |")

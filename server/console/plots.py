@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.machine import COL, axis_columns
+from server.machine.trace import COL, axis_columns
 
 FloatArray = NDArray[np.float64]
 
@@ -30,8 +30,13 @@ def _columns(name: str) -> range:
     return range(cols.start, cols.stop)
 
 
-PLOT_COLUMNS = [COL["t_s"], *_columns("tracking_error_mm"), *_columns("sync_error_mm"), *_columns("command_v"),
-                *range(COL["estimate_0_theta1"], COL["estimate_0_theta1"] + 9)]
+PLOT_COLUMNS = [
+    COL["t_s"],
+    *_columns("tracking_error_mm"),
+    *_columns("sync_error_mm"),
+    *_columns("command_v"),
+    *range(COL["estimate_0_theta1"], COL["estimate_0_theta1"] + 9),
+]
 """Ring columns the plots read: t, tracking (3), sync (3), command (3), estimates (9)."""
 
 
@@ -61,13 +66,20 @@ class LivePlots:
         t_axis = {"label": "t [s]"}
 
         def three() -> tuple[Any, ...]:
-            return ({"label": "t [s]"}, *({"label": f"axis {a}", "stroke": AXIS_COLOURS[a], "width": 1.5}
-                                          for a in range(3)))
+            return (
+                {"label": "t [s]"},
+                *({"label": f"axis {a}", "stroke": AXIS_COLOURS[a], "width": 1.5} for a in range(3)),
+            )
 
         def chart(title: str, y_label: str) -> Any:
-            return gui.add_uplot(data=(empty, empty, empty, empty), series=three(), title=title,
-                                 axes=(t_axis, {"label": y_label}), aspect=2.0,
-                                 scales={"x": {"time": False}})
+            return gui.add_uplot(
+                data=(empty, empty, empty, empty),
+                series=three(),
+                title=title,
+                axes=(t_axis, {"label": y_label}),
+                aspect=2.0,
+                scales={"x": {"time": False}},
+            )
 
         self.tracking = chart("tracking error e = x_d − x", "e [µm]")
         self.sync = chart("synchronisation error e_s = e − ē", "e_s [µm]")
@@ -75,14 +87,24 @@ class LivePlots:
         estimate_series: list[dict[str, Any]] = [{"label": "t [s]"}]
         for axis in range(3):
             for j, name in enumerate(PARAMETERS):
-                estimate_series.append({"label": f"{name} axis {axis}", "stroke": AXIS_COLOURS[axis], "width": 1.2,
-                                        "dash": list(PARAMETER_DASH[j])})
-        estimate_series += [{"label": "box min", "stroke": "#bbbbbb", "width": 1},
-                            {"label": "box max", "stroke": "#bbbbbb", "width": 1}]
+                estimate_series.append(
+                    {
+                        "label": f"{name} axis {axis}",
+                        "stroke": AXIS_COLOURS[axis],
+                        "width": 1.2,
+                        "dash": list(PARAMETER_DASH[j]),
+                    }
+                )
+        estimate_series += [
+            {"label": "box min", "stroke": "#bbbbbb", "width": 1},
+            {"label": "box max", "stroke": "#bbbbbb", "width": 1},
+        ]
         self.estimates = gui.add_uplot(
-            data=tuple(empty for _ in range(12)), series=tuple(estimate_series),
+            data=tuple(empty for _ in range(12)),
+            series=tuple(estimate_series),
             title="estimates as % of their box (ARC keeps them inside)",
-            axes=(t_axis, {"label": "share of box [%]"}), aspect=2.0,
+            axes=(t_axis, {"label": "share of box [%]"}),
+            aspect=2.0,
             bands=({"series": (11, 10), "fill": "rgba(120, 160, 255, 0.12)"},),
             scales={"x": {"time": False}, "y": {"auto": False, "range": [-10, 110]}},
         )

@@ -107,13 +107,17 @@ def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
                 # Identity encoding: the page goes over loopback, and relaying it undecoded
                 # would need httpx's raw stream for no gain.  The page is one file (the bundle
                 # inlines its scripts and styles), so nothing else is fetched from viser's port.
-                upstream = await client.get(f"http://127.0.0.1:{viser.port}/",
-                                            headers={"accept-encoding": "identity", **viser.headers()})
+                upstream = await client.get(
+                    f"http://127.0.0.1:{viser.port}/", headers={"accept-encoding": "identity", **viser.headers()}
+                )
         except httpx.HTTPError as exc:
             return Response(f"console: viser did not answer: {exc!r}", 502)
         content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
-        return Response(upstream.content, upstream.status_code,
-                        headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES})
+        return Response(
+            upstream.content,
+            upstream.status_code,
+            headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES},
+        )
 
     @app.websocket("/viser")
     async def viser_socket(ws: WebSocket) -> None:
@@ -130,9 +134,14 @@ def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
             await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
             return
         try:
-            upstream = await ws_connect(f"ws://127.0.0.1:{viser.port}", subprotocols=viser_protocols,  # type: ignore[arg-type]
-                                        additional_headers=viser.headers(), max_size=MAX_MESSAGE_BYTES,
-                                        compression=None, open_timeout=10.0)
+            upstream = await ws_connect(
+                f"ws://127.0.0.1:{viser.port}",
+                subprotocols=viser_protocols,  # type: ignore[arg-type]
+                additional_headers=viser.headers(),
+                max_size=MAX_MESSAGE_BYTES,
+                compression=None,
+                open_timeout=10.0,
+            )
         except (OSError, WebSocketException, TimeoutError):
             await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
             return
@@ -143,8 +152,10 @@ def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
             await upstream.close()
             # A browser that went away first: closing our side then raises WebSocketDisconnect
             # (Starlette's word for "the peer is gone"), which was logged as an unhandled traceback.
-            if (ws.application_state is not WebSocketState.DISCONNECTED
-                    and ws.client_state is not WebSocketState.DISCONNECTED):
+            if (
+                ws.application_state is not WebSocketState.DISCONNECTED
+                and ws.client_state is not WebSocketState.DISCONNECTED
+            ):
                 with contextlib.suppress(RuntimeError, WebSocketDisconnect):
                     await ws.close()
 

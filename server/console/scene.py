@@ -58,8 +58,7 @@ class StageNodes:
 class Scene:
     """Builds the stages in a viser scene once, then moves them with :meth:`update`."""
 
-    def __init__(self, viser_server: Any, soft_min_mm: FloatArray, soft_max_mm: FloatArray,
-                 spacing_mm: float) -> None:
+    def __init__(self, viser_server: Any, soft_min_mm: FloatArray, soft_max_mm: FloatArray, spacing_mm: float) -> None:
         self._server = viser_server
         self._y_mm = np.array([-spacing_mm, 0.0, spacing_mm])
         scene = viser_server.scene
@@ -68,28 +67,54 @@ class Scene:
         span_mm = hi - lo
         # No shadows anywhere: they cost a render pass per light, and a browser without a GPU
         # (software WebGL) then draws a handful of frames a second.
-        scene.add_grid("/floor", width=(span_mm + 80.0) * MM, height=(2 * spacing_mm + 80.0) * MM,
-                       cell_size=10.0 * MM, section_size=50.0 * MM, shadow_opacity=0.0,
-                       position=(centre_mm * MM, 0.0, -14.0 * MM))
+        scene.add_grid(
+            "/floor",
+            width=(span_mm + 80.0) * MM,
+            height=(2 * spacing_mm + 80.0) * MM,
+            cell_size=10.0 * MM,
+            section_size=50.0 * MM,
+            shadow_opacity=0.0,
+            position=(centre_mm * MM, 0.0, -14.0 * MM),
+        )
         self.stages: list[StageNodes] = []
         for axis in range(3):
             a_lo, a_hi = float(soft_min_mm[axis]), float(soft_max_mm[axis])
             y = float(self._y_mm[axis]) * MM
             length = a_hi - a_lo + CARRIAGE_MM[0]
-            scene.add_box(f"/axis{axis}/rail", color=(90, 96, 110), **NO_SHADOW,
-                          dimensions=(length * MM, RAIL_MM[0] * MM, RAIL_MM[1] * MM),
-                          position=(0.5 * (a_lo + a_hi) * MM, y, -8.0 * MM))
+            scene.add_box(
+                f"/axis{axis}/rail",
+                color=(90, 96, 110),
+                **NO_SHADOW,
+                dimensions=(length * MM, RAIL_MM[0] * MM, RAIL_MM[1] * MM),
+                position=(0.5 * (a_lo + a_hi) * MM, y, -8.0 * MM),
+            )
             for name, x in (("min", a_lo - 0.5 * CARRIAGE_MM[0] - 2.0), ("max", a_hi + 0.5 * CARRIAGE_MM[0] + 2.0)):
                 # End stops sit just beyond where the carriage's centre reaches its soft limit.
-                scene.add_box(f"/axis{axis}/stop_{name}", color=(200, 60, 60), dimensions=(3 * MM, 20 * MM, 16 * MM),
-                              **NO_SHADOW,
-                              position=(x * MM, y, -2.0 * MM))
-            ghost = scene.add_box(f"/axis{axis}/desired", color=(80, 140, 255), dimensions=_carriage_dims(1.04),
-                                  opacity=0.3, **NO_SHADOW, position=(0.0, y, 0.0))
-            carriage = scene.add_box(f"/axis{axis}/carriage", color=tuple(int(c) for c in GREY),
-                                     dimensions=_carriage_dims(1.0), **NO_SHADOW, position=(0.0, y, 0.0))
-            label = scene.add_label(f"/axis{axis}/readout", f"axis {axis}", position=(0.0, y, 14.0 * MM),
-                                    anchor="bottom-center")
+                scene.add_box(
+                    f"/axis{axis}/stop_{name}",
+                    color=(200, 60, 60),
+                    dimensions=(3 * MM, 20 * MM, 16 * MM),
+                    **NO_SHADOW,
+                    position=(x * MM, y, -2.0 * MM),
+                )
+            ghost = scene.add_box(
+                f"/axis{axis}/desired",
+                color=(80, 140, 255),
+                dimensions=_carriage_dims(1.04),
+                opacity=0.3,
+                **NO_SHADOW,
+                position=(0.0, y, 0.0),
+            )
+            carriage = scene.add_box(
+                f"/axis{axis}/carriage",
+                color=tuple(int(c) for c in GREY),
+                dimensions=_carriage_dims(1.0),
+                **NO_SHADOW,
+                position=(0.0, y, 0.0),
+            )
+            label = scene.add_label(
+                f"/axis{axis}/readout", f"axis {axis}", position=(0.0, y, 14.0 * MM), anchor="bottom-center"
+            )
             self.stages.append(StageNodes(carriage, ghost, label))
         # From the front, above: all three stages and their whole travel in view. Aimed right of
         # the machine's centre so that it sits between the plots (left) and the controls (right).
@@ -98,8 +123,16 @@ class Scene:
         viser_server.initial_camera.position = tuple(v * MM for v in eye_mm)
         viser_server.initial_camera.look_at = (aim_mm * MM, 0.0, 0.0)
 
-    def update(self, measured_mm: FloatArray, desired_mm: FloatArray, tracking_mm: FloatArray,
-               sync_mm: FloatArray, share_of_limit: FloatArray, armed: bool, readouts: bool = True) -> None:
+    def update(
+        self,
+        measured_mm: FloatArray,
+        desired_mm: FloatArray,
+        tracking_mm: FloatArray,
+        sync_mm: FloatArray,
+        share_of_limit: FloatArray,
+        armed: bool,
+        readouts: bool = True,
+    ) -> None:
         """Move carriages and ghosts, recolour, and (with ``readouts``) rewrite the readout labels;
         call inside ``server.atomic()``.  Readouts change text, which the browser lays out again
         glyph by glyph: the publisher rewrites them less often than it moves the carriages."""
@@ -118,9 +151,11 @@ class Scene:
                 nodes.colour = colour
             if not readouts:
                 continue
-            nodes.label.text = (f"axis {axis}  x {x:8.3f} mm\n"
-                                f"e {1e3 * float(tracking_mm[axis]):+7.1f} µm  "
-                                f"es {1e3 * float(sync_mm[axis]):+6.1f} µm")
+            nodes.label.text = (
+                f"axis {axis}  x {x:8.3f} mm\n"
+                f"e {1e3 * float(tracking_mm[axis]):+7.1f} µm  "
+                f"es {1e3 * float(sync_mm[axis]):+6.1f} µm"
+            )
 
 
 def _carriage_dims(scale: float) -> tuple[float, float, float]:

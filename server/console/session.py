@@ -50,8 +50,15 @@ def add_session_routes(app: FastAPI, token_of: Any) -> None:
     def create_session(body: SessionCreate, request: Request, response: Response) -> None:
         if not hmac.compare_digest(body.token.encode(), token_of(request).encode()):
             raise HTTPException(401, "token: that is not the write token of this server")
-        response.set_cookie(COOKIE, body.token, max_age=COOKIE_MAX_AGE_S, httponly=True, samesite="strict",
-                            secure=request.url.scheme == "https", path="/")
+        response.set_cookie(
+            COOKIE,
+            body.token,
+            max_age=COOKIE_MAX_AGE_S,
+            httponly=True,
+            samesite="strict",
+            secure=request.url.scheme == "https",
+            path="/",
+        )
 
     @app.get("/api/session", summary="whether this browser holds the write token")
     def get_session(request: Request) -> dict[str, bool]:

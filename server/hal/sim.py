@@ -49,8 +49,9 @@ from server.hal.base import HalFault, HalInfo, HalState
 
 # software_error: the next read raises a plain RuntimeError, once: a stand-in for a bug anywhere
 # in the period, so that the loop's last line of defence (trip loop_error) can be tested.
-FaultKind = Literal["feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input",
-                    "estop_release"]
+FaultKind = Literal[
+    "feedback_loss", "encoder_jump", "stuck_axis", "drive_fault", "software_error", "estop_input", "estop_release"
+]
 FAULT_KINDS: tuple[FaultKind, ...] = get_args(FaultKind)
 
 # Kinds that concern one axis and make no sense without it.
@@ -182,8 +183,15 @@ class SimHal:
         The measurement noise matches ``simulate``'s only for a one-trial run.
         """
         truth = trial_truth(plant, seed, trial, n_trials)
-        return cls(plant, truth, sample_period_s, faults=faults, seed=seed, start_mm=start_mm,
-                   command_lag_cycles=command_lag_cycles)
+        return cls(
+            plant,
+            truth,
+            sample_period_s,
+            faults=faults,
+            seed=seed,
+            start_mm=start_mm,
+            command_lag_cycles=command_lag_cycles,
+        )
 
     # --- Hal interface -------------------------------------------------------------------
 

@@ -1,0 +1,206 @@
+"""Request limits at the edge: uvicorn's httptools protocol with the bounds it lacks.
+
+Measured on uvicorn 0.54.0 (httptools 0.9.0, h11 0.16.0), a bare app, one 64 MB header:
+httptools read all of it in 3.5 s and answered 200 with the process at 98 MB (it concatenates
+header bytes as they arrive: no bound at all); h11 stopped at its 16 KB incomplete-event bound
+but answered 400, not 431.  Neither has a header-read timeout: uvicorn arms its keep-alive timer
+only after a response, so a connection that never finishes its headers is held forever; its
+``limit_concurrency`` answers 503 only after the headers (the socket is held meanwhile) and
+would refuse an e-stop like anything else.  Bodies are flow-controlled (64 KB high water) but
+nothing bounds their total: a chunked body is read as long as the app reads it.
+
+So this module subclasses the httptools protocol (the parser the service has always used) and
+adds, per connection:
+
+- headers: the bytes from a request's first byte to the end of its headers, and their number,
+  bounded: 431 and close.  The count of bytes is checked after each chunk is parsed, so memory is
+  bounded by the limit plus one read (256 KB);
+- body: a Content-Length above the limit is refused at the end of the headers, before a byte of
+  the body is read or the app is called; a chunked body is counted as it is parsed and refused
+  the moment it passes the limit: 413 and close (the app, if already called, sees a disconnect);
+- timeouts: ``header_timeout_s`` from a connection's opening, or from the first byte of a next
+  request, to the end of the headers; ``body_timeout_s`` from there to the end of the body: 408
+  and close (keep-alive idling stays uvicorn's ``timeout_keep_alive``);
+- connections: beyond ``max_connections`` open at once a new one is answered 503 and closed at
+  once, which frees its file descriptor (the e-stop keeps its own listener: server.estop.port).
+
+Every refusal closes the connection: after an unread body the stream cannot be trusted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+log = logging.getLogger("arcsync.edge")
+
+
+@dataclass(frozen=True)
+class EdgeLimits:
+    """The bounds one HTTP connection is held to (``server.limits`` in the config)."""
+
+    max_header_bytes: int
+    max_header_count: int
+    max_body_bytes: int
+    header_timeout_s: float
+    body_timeout_s: float
+    max_connections: int
+
+
+_REASONS = {
+    408: "Request Timeout",
+    413: "Content Too Large",
+    431: "Request Header Fields Too Large",
+    503: "Service Unavailable",
+}
+
+
+def refusal(status: int, detail: str) -> bytes:
+    """A complete HTTP/1.1 response that closes the connection, with the service's JSON error body."""
+    body = json.dumps({"detail": detail}).encode()
+    head = (
+        f"HTTP/1.1 {status} {_REASONS[status]}\r\ncontent-type: application/json\r\n"
+        f"content-length: {len(body)}\r\nconnection: close\r\n\r\n"
+    )
+    return head.encode("latin-1") + body
+
+
+class BoundedHttpToolsProtocol(HttpToolsProtocol):
+    """uvicorn's httptools protocol held to :attr:`limits` (set on a subclass by :func:`protocol_class`)."""
+
+    limits: EdgeLimits
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._refused = False
+        self._awaiting_headers = True
+        self._header_bytes = 0
+        self._body_bytes = 0
+        self._timer: asyncio.TimerHandle | None = None
+        self._app_called = False  # the current request has been handed to the app
+
+    # ---- the connection -----------------------------------------------------------------
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        over = len(self.connections) >= self.limits.max_connections
+        super().connection_made(transport)
+        if over:
+            self.connections.discard(self)
+            self._refuse(503, f"connections: {self.limits.max_connections} are open, the limit; try again later")
+            return
+        # Armed at once: a connection that opens and sends nothing is a half-sent request too.
+        self._arm(self.limits.header_timeout_s, "headers")
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        super().connection_lost(exc)
+
+    def data_received(self, data: bytes) -> None:
+        if self._refused:
+            return
+        if self._awaiting_headers:
+            if self._timer is None:  # the first byte of a next request on a kept-alive connection
+                self._arm(self.limits.header_timeout_s, "headers")
+            self._header_bytes += len(data)
+        super().data_received(data)
+        if not self._refused and self._awaiting_headers and self._header_bytes > self.limits.max_header_bytes:
+            self._refuse(
+                431, f"headers: more than {self.limits.max_header_bytes} bytes (request line and headers), the limit"
+            )
+
+    # ---- parser callbacks (ignored once refused: the rest of a parsed chunk is dropped) ---------
+    def on_message_begin(self) -> None:
+        if not self._refused:
+            self._app_called = False
+            super().on_message_begin()
+
+    def on_url(self, url: bytes) -> None:
+        if not self._refused:
+            super().on_url(url)
+
+    def on_header(self, name: bytes, value: bytes) -> None:
+        if not self._refused:
+            super().on_header(name, value)
+
+    def on_headers_complete(self) -> None:
+        if self._refused:
+            return
+        self._awaiting_headers = False
+        self._disarm()
+        limits = self.limits
+        if len(self.headers) > limits.max_header_count:
+            self._refuse(
+                431, f"headers: {len(self.headers)} header fields, above the limit of {limits.max_header_count}"
+            )
+            return
+        for name, value in self.headers:
+            if name == b"content-length":
+                # httptools has already refused a malformed or repeated Content-Length (400).
+                declared = int(value)
+                if declared > limits.max_body_bytes:
+                    self._refuse(413, f"body: {declared} bytes is above the limit of {limits.max_body_bytes} bytes")
+                    return
+        self._body_bytes = 0
+        if not self.parser.should_upgrade():
+            # (A WebSocket upgrade leaves this protocol: no timer may outlive it and close the socket.)
+            self._arm(limits.body_timeout_s, "body")
+        super().on_headers_complete()
+        self._app_called = True
+
+    def on_body(self, body: bytes) -> None:
+        if self._refused:
+            return
+        self._body_bytes += len(body)
+        if self._body_bytes > self.limits.max_body_bytes:
+            self._refuse(413, f"body: more than {self.limits.max_body_bytes} bytes (streamed), the limit")
+            return
+        super().on_body(body)
+
+    def on_message_complete(self) -> None:
+        if self._refused:
+            return
+        self._disarm()
+        self._awaiting_headers = True
+        self._header_bytes = 0
+        super().on_message_complete()
+
+    # ---- refusing ----------------------------------------------------------------------
+    def _arm(self, delay_s: float, what: str) -> None:
+        self._disarm()
+        self._timer = self.loop.call_later(delay_s, self._timed_out, what, delay_s)
+
+    def _disarm(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def _timed_out(self, what: str, delay_s: float) -> None:
+        self._timer = None
+        if not self._refused:
+            self._refuse(408, f"{what}: not complete within {delay_s:g} s, the limit")
+
+    def _refuse(self, status: int, detail: str) -> None:
+        """Answer ``status`` (unless the app has started its own answer), close, read nothing more."""
+        self._refused = True
+        self._disarm()
+        log.warning("edge: %s %s (%s)", status, detail, self.client)
+        cycle = self.cycle if self._app_called else None
+        # An app that has begun its answer (a 401 before the body, say) keeps it; only the close is ours.
+        started = cycle is not None and cycle.response_started
+        if cycle is not None and not cycle.response_complete:
+            # The app (if it was called) sees a disconnect on its next receive and its answer is dropped.
+            cycle.disconnected = True
+            cycle.message_event.set()
+        if self.transport is not None and not self.transport.is_closing():
+            if not started:
+                self.transport.write(refusal(status, detail))
+            self.transport.close()
+
+
+def protocol_class(limits: EdgeLimits) -> type[BoundedHttpToolsProtocol]:
+    """A protocol class for uvicorn's ``http=`` option held to ``limits``."""
+    return type("EdgeProtocol", (BoundedHttpToolsProtocol,), {"limits": limits})

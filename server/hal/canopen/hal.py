@@ -1,0 +1,851 @@
+"""The real HAL: three CiA 402 servo drives in cyclic synchronous torque mode over CANopen.
+
+Bring-up (:meth:`CanopenHal.start`, before the loop runs): the bus-load check, the master's own
+heartbeat (a thread sending 0x700 + master node id every ``master_heartbeat_s``), then per node NMT
+PRE-OPERATIONAL, an SDO check that the node answers and is a CiA 402 device, the SDO
+configuration (mode 10, PDO mappings, heartbeat producer, cycle period, the abort connection
+option 0x6007 = 3 quick stop, the quick stop deceleration 0x6085, and last the consumer heartbeat
+0x1016 that makes the drive watch this master), a read-back of all of it, NMT OPERATIONAL and the
+first heartbeat.  Any failure raises :class:`CanopenStartupError` and
+leaves every drive as it was (switch on disabled): nothing is ever enabled by a failed start.
+
+The cycle, with no SDO in it (a round trip is ~0.2 ms):
+
+- ``read``: send SYNC, wait until every drive's two TPDOs are in (position and velocity;
+  statusword) or the per-cycle deadline (``tpdo_deadline_fraction`` × period after SYNC) passes.
+  A late cycle is counted; its missing axes reuse their last position advanced by the drive's
+  last reported velocity over one period (a held position would read as a sudden stop to the
+  velocity observer).  ``late_tpdo_cycles_to_fault`` late cycles in a row is a HalFault.
+  Then the EMCY queue (decoded into the fault's message; a drive's heartbeat or SYNC EMCY is
+  ``drive_quick_stop``: it lost this master), the statuswords (a drive that faulted, quick-stops or
+  left operation enabled) and the heartbeat watchdog (2 producer periods without one, or a node
+  reporting an NMT state other than OPERATIONAL) are checked: each a HalFault.
+- ``write``: one RPDO per drive, controlword and target torque packed with ``struct``.  The
+  RPDOs are synchronous: a drive applies them at the next SYNC, so a command acts one period
+  later than on the sim HAL.  :attr:`CanopenHal.command_lag_cycles` says so, and the machine
+  compensates (it predicts the measurement and the reference one period ahead).
+
+``enable``/``disable``/``reset`` run a few SYNC exchanges of their own, one per period, stepping
+the CiA 402 state machine (switch on disabled → ready → switched on → operation enabled, back to
+switched on, fault reset).  ``disable`` never raises.
+
+Units: positions mm, velocities mm/s, commands V as on the sim HAL; :class:`DriveUnits` converts.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import canopen
+import numpy as np
+from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+from arcsync_core.errors import ArcsyncError, ParameterError
+from arcsync_core.plant import N_AXES, FloatArray
+from server.hal.base import HalFault, HalInfo, HalState
+from server.hal.canopen import cia402
+from server.hal.canopen.busload import MAX_BUS_LOAD, BusLoad, cyclic_load
+from server.hal.canopen.cia402 import DriveState
+from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits
+
+log = logging.getLogger("arcsync.canopen")
+
+SYNC_COB_ID = 0x080
+NMT_OPERATIONAL = 5
+
+# The PDO layout arcsync writes to every drive (COB-IDs are the CiA 301 pre-defined ones).
+RPDO1 = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 [‰]
+TPDO1 = struct.Struct("<ii")  # position actual 0x6064 [counts], velocity actual 0x606C [units]
+TPDO2 = struct.Struct("<H")  # statusword 0x6041
+# With an e-stop input configured, TPDO2 also carries the digital inputs 0x60FD (CiA 402): the
+# input then arrives with the statusword in every cycle, at no extra frame (4 more bytes each).
+TPDO2_INPUTS = struct.Struct("<HI")  # statusword 0x6041, digital inputs 0x60FD
+RPDO1_MAP = (0x60400010, 0x60710010)
+TPDO1_MAP = (0x60640020, 0x606C0020)
+TPDO2_MAP = (0x60410010,)
+TPDO2_INPUTS_MAP = (0x60410010, 0x60FD0020)
+SYNCHRONOUS = 1  # transmission type: every SYNC
+
+
+def cycle_frame_bytes(digital_inputs: bool = False) -> list[int]:
+    """Data bytes of every frame of one cycle: SYNC, 3 RPDOs, 3 + 3 TPDOs (TPDO2 with 0x60FD
+    when ``digital_inputs``)."""
+    tpdo2 = TPDO2_INPUTS if digital_inputs else TPDO2
+    return [0] + [RPDO1.size] * N_AXES + [TPDO1.size] * N_AXES + [tpdo2.size] * N_AXES
+
+
+ABORT_CONNECTION_OPTION = cia402.ABORT_QUICK_STOP
+"""What every drive is told to do when it loses this master (0x6007)."""
+LOST_MASTER_EMCY = (cia402.EMCY_HEARTBEAT, cia402.EMCY_SYNC_LOST)
+"""EMCY codes with which a drive says it lost this master's heartbeat or SYNC."""
+
+HEARTBEAT_TIMEOUT_PERIODS = 2.0
+"""A node is lost after this many heartbeat producer periods without one (so the fault comes
+between 1 and 2 periods after the last heartbeat a dead node would have sent, within 3)."""
+
+
+class CanopenStartupError(ArcsyncError):
+    """The bus or a drive is not as the config says: the HAL refuses to run (nothing was enabled)."""
+
+
+@dataclass(frozen=True)
+class CanopenSettings:
+    """What the HAL needs from ``hal.canopen`` in the config (see ``server.config.CanopenConfig``).
+
+    ``node_ids`` per axis (3,); ``eds_path`` the drives' EDS; ``heartbeat_period_s`` [s] the
+    producer time written to 0x1017; ``sample_period_s`` [s] the loop period (SYNC period);
+    ``tpdo_deadline_fraction`` of the period after SYNC by which the TPDOs must be in;
+    ``late_tpdo_cycles_to_fault`` late cycles in a row that make the fault; ``sdo_timeout_s`` [s]
+    per SDO request at bring-up; ``command_limit_v`` [V] the controller's command range.
+    ``master_node_id`` the node id of this master's heartbeat, sent every ``master_heartbeat_s`` [s];
+    ``consumer_heartbeat_s`` [s] how long each drive waits without it (or without SYNC, enabled)
+    before it quick-stops at ``quick_stop_deceleration_mm_s2`` [mm/s²].
+    ``silence_after_enable_s`` [s] / ``silence_s`` [s]: a test of that (emulated drives only): this long
+    after the first enable the master's read blocks for ``silence_s`` sending nothing (None: never).
+    """
+
+    interface: str
+    channel: str
+    bitrate_bit_s: int
+    node_ids: tuple[int, int, int]
+    eds_path: Path
+    units: DriveUnits
+    heartbeat_period_s: float
+    sample_period_s: float
+    tpdo_deadline_fraction: float = 0.9
+    late_tpdo_cycles_to_fault: int = 10
+    sdo_timeout_s: float = 0.3
+    state_change_timeout_s: float = 0.5
+    command_limit_v: float = 10.0
+    master_node_id: int = 127
+    master_heartbeat_s: float = 0.02
+    consumer_heartbeat_s: float = 0.1
+    quick_stop_deceleration_mm_s2: float = 1000.0
+    silence_after_enable_s: float | None = None
+    silence_s: float = 0.0
+    estop_input_bit: int | None = None
+    """The bit of 0x60FD (digital inputs) the e-stop circuit is wired to, None: no such input."""
+    estop_input_normally_closed: bool = True
+    """NC contact: the bit is 1 while the circuit is closed (healthy); 0 (pressed, or a broken wire)
+    is an e-stop.  False: a normally-open contact, 1 is an e-stop (a broken wire goes unseen)."""
+    estop_input_axes: tuple[int, ...] = (0, 1, 2)
+    """The axes whose drive has the circuit wired to its input; any one active is an e-stop."""
+
+    def bus_load(self) -> BusLoad:
+        return cyclic_load(
+            cycle_frame_bytes(self.estop_input_bit is not None),
+            1.0 / self.sample_period_s,
+            self.bitrate_bit_s,
+            N_AXES,
+            self.heartbeat_period_s,
+        )
+
+
+def check_bus_load(settings: CanopenSettings) -> BusLoad:
+    """The cyclic load of ``settings``; :class:`CanopenStartupError` with the figures above 70 %."""
+    load = settings.bus_load()
+    if load.load > MAX_BUS_LOAD:
+        raise CanopenStartupError(
+            f"hal.canopen: bus load {100 * load.load:.1f} % exceeds {100 * MAX_BUS_LOAD:.0f} %: {load.describe()}; "
+            f"this layout fits up to {load.highest_rate_hz:.0f} Hz at this bitrate (raise bitrate or lower the rate)"
+        )
+    return load
+
+
+class HeartbeatProducer:
+    """This master's heartbeat: a 1-byte frame (NMT state OPERATIONAL) at 0x700 + ``node_id`` every
+    ``period_s`` [s], from a thread of its own on absolute deadlines.  :meth:`pause` stops the
+    frames (a real stop: nothing is sent) until :meth:`resume`."""
+
+    def __init__(self, network: canopen.Network, node_id: int, period_s: float) -> None:
+        self._network = network
+        self._cob_id = 0x700 + node_id
+        self._period_s = period_s
+        self._paused = False
+        self._stop = threading.Event()
+        self.last_sent_at = 0.0
+        """``time.time()`` [s] of the last heartbeat sent (0: none yet)."""
+        self._thread = threading.Thread(target=self._run, name="arcsync-master-heartbeat", daemon=True)
+
+    def start(self) -> None:
+        self._send()
+        self._thread.start()
+
+    def _send(self) -> None:
+        self._network.send_message(self._cob_id, bytes([NMT_OPERATIONAL]))
+        self.last_sent_at = time.time()
+
+    def _run(self) -> None:
+        due = time.monotonic() + self._period_s
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
+            if not self._paused:
+                try:
+                    self._send()
+                except Exception:  # the bus went away under us: the drives will notice, as they should
+                    log.exception("canopen: master heartbeat not sent")
+            due += self._period_s
+            if due < time.monotonic():  # held off for a whole period: do not burst to catch up
+                due = time.monotonic() + self._period_s
+
+    def pause(self) -> None:
+        self._paused = True
+
+    def resume(self) -> None:
+        if self._paused:
+            self._paused = False
+            self._send()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+
+
+class CanopenHal:
+    """Three CiA 402 drives behind the :class:`server.hal.base.Hal` interface; see the module docstring.
+
+    Construct, then :meth:`start` (bring-up); the HAL starts DISABLED.  ``command_lag_cycles`` is 1.
+    """
+
+    command_lag_cycles = 1
+
+    def __init__(self, settings: CanopenSettings) -> None:
+        self.settings = settings
+        self._dt = settings.sample_period_s
+        self._deadline_s = settings.tpdo_deadline_fraction * self._dt
+        ids = settings.node_ids
+        self._ids = ids
+        self._axis_of_cob: dict[int, tuple[int, int]] = {}
+        for axis, node_id in enumerate(ids):
+            self._axis_of_cob[0x180 + node_id] = (axis, 0)
+            self._axis_of_cob[0x280 + node_id] = (axis, 1)
+        self._expected = 2 * N_AXES
+        # Written by the bus thread, read by the loop after the event: one slot per frame.
+        self._frames: list[bytes | None] = [None] * self._expected
+        self._got = 0
+        self._complete = threading.Event()
+        self._emcy: deque[tuple[int, int, int]] = deque()  # (axis, code, register)
+        self._heartbeat_at = np.zeros(N_AXES)
+        self._heartbeat_state = np.full(N_AXES, -1)
+        self._position_mm = np.zeros(N_AXES)
+        self._velocity_mm_s = np.zeros(N_AXES)
+        self._drive_states = [DriveState.UNKNOWN] * N_AXES
+        self._tpdo2 = TPDO2 if settings.estop_input_bit is None else TPDO2_INPUTS
+        self._digital_inputs = [0] * N_AXES  # 0x60FD per axis: read over SDO at bring-up, then from TPDO2
+        self._controlword = [cia402.CW_DISABLE_VOLTAGE] * N_AXES
+        self._enabled = False
+        self._fault: HalFault | None = None
+        self._consecutive_late = 0
+        self._sync_sent_at = 0.0  # wall clock [s] of the last SYNC, to tell late frames from current ones
+        self._missing: list[int] = []  # the axes whose TPDOs the last exchange missed
+        self._target: DriveState | None = None  # where enable/disable/reset are stepping the drives
+        self._resetting = False
+        self.last_emcy: str | None = None
+        self.counters = np.zeros(3 + N_AXES)
+        """[cycles, late cycles, longest run of late cycles, heartbeat age per axis [s]] (for the status block)."""
+        self.network: canopen.Network | None = None
+        self._heartbeat: HeartbeatProducer | None = None
+        self._silent = False  # silence(): no SYNC, RPDO or heartbeat until resume()
+        self.silenced_at: float | None = None
+        """``time.time()`` [s] when :meth:`silence` was last called."""
+        self._last_sync_s = 0.0  # perf_counter of the last SYNC sent, to report a stalled master
+        self._closed = False
+        self._torque_scale = settings.units.torque_per_mille_per_v
+        self._counts_per_mm = settings.units.counts_per_mm
+        self._velocity_scale = settings.units.velocity_units_per_mm_s
+
+    # ---- bring-up -----------------------------------------------------------------------
+    def start(self) -> None:
+        """Check the bus load, bring every drive up; :class:`CanopenStartupError` on any failure."""
+        s = self.settings
+        check_bus_load(s)
+        if not s.eds_path.is_file():
+            raise CanopenStartupError(f"hal.canopen.eds_file: {s.eds_path} does not exist (the drives' EDS is needed)")
+        network = canopen.Network()
+        try:
+            network.connect(
+                interface=s.interface, channel=s.channel, bitrate=s.bitrate_bit_s, receive_own_messages=False
+            )
+        except Exception as exc:  # python-can raises many kinds (CanError, OSError, ImportError)
+            raise CanopenStartupError(f"hal.canopen: cannot open {s.interface} channel {s.channel!r}: {exc}") from None
+        self.network = network
+        try:
+            # Beating before any drive is told to watch for it (0x1016), so that none misses it.
+            self._heartbeat = HeartbeatProducer(network, s.master_node_id, s.master_heartbeat_s)
+            self._heartbeat.start()
+            for axis, node_id in enumerate(self._ids):
+                self._bring_up(axis, node_id)
+            for cob_id in self._axis_of_cob:
+                network.subscribe(cob_id, self._on_tpdo)
+            for node_id in self._ids:
+                network.subscribe(0x700 + node_id, self._on_heartbeat)
+                network.subscribe(0x080 + node_id, self._on_emcy)
+            for node_id in self._ids:
+                network[node_id].nmt.send_command(0x01)  # OPERATIONAL, one node at a time
+            self._wait_first_heartbeats()
+            # A few exchanges, not one: on a busy host a single cycle can be late without a fault.
+            self._exchange_until(lambda: not self._missing, cycles=10)
+            missing = self._missing
+            if missing:
+                raise CanopenStartupError(
+                    f"axis {missing[0]} (node {self._ids[missing[0]]}): no TPDO after SYNC in "
+                    "OPERATIONAL: check the PDO configuration"
+                )
+        except (CanopenStartupError, HalFault) as exc:
+            self._abandon()
+            raise CanopenStartupError(str(exc)) from None
+        except Exception as exc:
+            self._abandon()
+            raise CanopenStartupError(f"hal.canopen: bring-up failed: {type(exc).__name__}: {exc}") from None
+
+    def _abandon(self) -> None:
+        if self.network is not None:
+            for node_id in self._ids:
+                if node_id in self.network:
+                    self.network[node_id].nmt.send_command(0x80)  # stop PDO traffic: back to PRE-OPERATIONAL
+            if self._heartbeat is not None:
+                self._heartbeat.stop()  # the drives will report this master lost: it is
+                self._heartbeat = None
+            self.network.disconnect()
+            self.network = None
+
+    def _bring_up(self, axis: int, node_id: int) -> None:
+        s = self.settings
+        assert self.network is not None
+        node = canopen.RemoteNode(node_id, str(s.eds_path))
+        node.sdo.RESPONSE_TIMEOUT = s.sdo_timeout_s
+        self.network.add_node(node)
+        where = f"axis {axis} (node {node_id})"
+        node.nmt.send_command(0x80)  # PRE-OPERATIONAL: SDO configuration, no PDO
+        try:
+            device_type = struct.unpack("<I", node.sdo.upload(0x1000, 0))[0]
+        except SdoCommunicationError:
+            raise CanopenStartupError(
+                f"{where}: does not answer (no SDO reply to 0x1000 within {s.sdo_timeout_s:g} s): check hal.canopen."
+                f"node_ids, the bitrate, the wiring and the drive's power"
+            ) from None
+        if device_type & 0xFFFF != cia402.DEVICE_PROFILE_402:
+            raise CanopenStartupError(
+                f"{where}: device type 0x{device_type:08X} is not a CiA 402 drive "
+                f"(profile {device_type & 0xFFFF}, expected 402)"
+            )
+        period_us = round(s.sample_period_s * 1e6)
+        heartbeat_ms = round(s.heartbeat_period_s * 1e3)
+        writes: list[tuple[int, int, str, int, str]] = [
+            (0x6060, 0, "<b", cia402.MODE_CYCLIC_SYNC_TORQUE, "modes of operation"),
+            (0x1006, 0, "<I", period_us, "communication cycle period [µs]"),
+        ]
+        for comm, mapping, cob_id, entries in (
+            (0x1400, 0x1600, 0x200 + node_id, RPDO1_MAP),
+            (0x1800, 0x1A00, 0x180 + node_id, TPDO1_MAP),
+            (0x1801, 0x1A01, 0x280 + node_id, TPDO2_MAP if s.estop_input_bit is None else TPDO2_INPUTS_MAP),
+        ):
+            label = f"{'RPDO' if comm < 0x1800 else 'TPDO'}{(comm & 0xFF) + 1}"
+            writes.append((comm, 1, "<I", 0x8000_0000 | cob_id, f"{label} COB-ID (disabled while mapping)"))
+            writes.append((comm, 2, "<B", SYNCHRONOUS, f"{label} transmission type"))
+            writes.append((mapping, 0, "<B", 0, f"{label} mapping count (cleared)"))
+            writes += [(mapping, k + 1, "<I", e, f"{label} mapped object {k + 1}") for k, e in enumerate(entries)]
+            writes.append((mapping, 0, "<B", len(entries), f"{label} mapping count"))
+            writes.append((comm, 1, "<I", cob_id, f"{label} COB-ID"))
+        writes.append((0x1401, 1, "<I", 0x8000_0000 | (0x300 + node_id), "RPDO2 COB-ID (unused: disabled)"))
+        writes.append((0x1017, 0, "<H", heartbeat_ms, "producer heartbeat time [ms]"))
+        decel = round(s.quick_stop_deceleration_mm_s2 * s.units.velocity_units_per_mm_s)
+        writes.append((0x6085, 0, "<I", decel, "quick stop deceleration [velocity units/s]"))
+        writes.append((0x6007, 0, "<h", ABORT_CONNECTION_OPTION, "abort connection option code (3: quick stop)"))
+        # Last: from here on the drive watches this master's heartbeat.
+        consumer = (s.master_node_id << 16) | round(s.consumer_heartbeat_s * 1e3)
+        writes.append((0x1016, 1, "<I", consumer, "consumer heartbeat time (master node id << 16 | ms)"))
+        for index, sub, fmt, value, what in writes:
+            try:
+                node.sdo.download(index, sub, struct.pack(fmt, value))
+            except (SdoAbortedError, SdoCommunicationError) as exc:
+                raise CanopenStartupError(
+                    f"{where}: writing 0x{index:04X}:{sub} ({what}) = {value} failed: {exc}"
+                ) from None
+        # Read back the final value of everything written, and the mode the drive now displays.
+        final: dict[tuple[int, int], tuple[str, int, str]] = {}
+        for index, sub, fmt, value, what in writes:
+            final[(index, sub)] = (fmt, value, what)
+        final[(0x6061, 0)] = ("<b", cia402.MODE_CYCLIC_SYNC_TORQUE, "modes of operation display")
+        for (index, sub), (fmt, value, what) in final.items():
+            try:
+                got = struct.unpack(fmt, node.sdo.upload(index, sub)[: struct.calcsize(fmt)])[0]
+            except (SdoAbortedError, SdoCommunicationError) as exc:
+                raise CanopenStartupError(f"{where}: reading back 0x{index:04X}:{sub} ({what}) failed: {exc}") from None
+            if got != value:
+                hint = " (cyclic synchronous torque: does the drive support mode 10?)" if index == 0x6061 else ""
+                raise CanopenStartupError(
+                    f"{where}: 0x{index:04X}:{sub} ({what}) reads back {got}, expected {value}{hint}; refusing to run"
+                )
+        status = struct.unpack("<H", node.sdo.upload(0x6041, 0))[0]
+        self._drive_states[axis] = cia402.decode_state(status)
+        if s.estop_input_bit is not None:
+            self._digital_inputs[axis] = struct.unpack("<I", node.sdo.upload(0x60FD, 0)[:4])[0]
+
+    def _wait_first_heartbeats(self) -> None:
+        deadline = time.monotonic() + 2.5 * self.settings.heartbeat_period_s + 0.1
+        while time.monotonic() < deadline:
+            if np.all(self._heartbeat_state == 5):
+                return
+            time.sleep(0.005)
+        for axis in range(N_AXES):
+            if self._heartbeat_state[axis] != 5:
+                state = int(self._heartbeat_state[axis])
+                seen = "no heartbeat" if state < 0 else f"heartbeat state {state}, not OPERATIONAL (5)"
+                raise CanopenStartupError(
+                    f"axis {axis} (node {self._ids[axis]}): {seen} within "
+                    f"{2.5 * self.settings.heartbeat_period_s:g} s of NMT start"
+                )
+
+    # ---- bus callbacks (python-can's notifier thread) -----------------------------------
+    def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        age_s = timestamp - self._sync_sent_at
+        if abs(age_s) < 1.0 and not 0.0 <= age_s <= self._deadline_s:
+            # Stamped before this cycle's SYNC (a late answer to an earlier one) or after this
+            # cycle's deadline (too late to use): not this cycle's data.  Only checked where the
+            # interface stamps frames on the wall clock, as virtual and socketcan do.
+            return
+        axis, which = self._axis_of_cob[can_id]
+        slot = 2 * axis + which
+        if self._frames[slot] is None:
+            self._frames[slot] = bytes(data)
+            self._got += 1
+            if self._got == self._expected:
+                self._complete.set()
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        axis = self._ids.index(can_id - 0x700)
+        self._heartbeat_at[axis] = time.monotonic()
+        self._heartbeat_state[axis] = data[0] & 0x7F if data else -1
+
+    def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 3:
+            return
+        code, register = struct.unpack_from("<HB", data)
+        if code & 0xFF00 == 0:
+            return  # error reset: the statusword tells when the fault has cleared
+        self._emcy.append((self._ids.index(can_id - 0x80), code, register))
+
+    # ---- the exchange -------------------------------------------------------------------
+    def _sync_and_wait(self) -> list[int]:
+        """SYNC, then wait for the TPDOs until the deadline; the axes whose frames are missing."""
+        assert self.network is not None
+        self._frames = [None] * self._expected
+        self._got = 0
+        self._complete.clear()
+        if self._silent:
+            self._missing = list(range(N_AXES))
+            return self._missing
+        t_sync = time.perf_counter()
+        self._last_sync_s = t_sync
+        self._sync_sent_at = time.time()
+        self.network.send_message(SYNC_COB_ID, b"")
+        self._complete.wait(max(0.0, t_sync + self._deadline_s - time.perf_counter()))
+        frames = self._frames
+        missing: list[int] = []
+        self._missing = missing
+        for axis in range(N_AXES):
+            f1, f2 = frames[2 * axis], frames[2 * axis + 1]
+            if f1 is not None:
+                counts, velocity = TPDO1.unpack(f1)
+                self._position_mm[axis] = counts / self._counts_per_mm
+                self._velocity_mm_s[axis] = velocity / self._velocity_scale
+            if f2 is not None:
+                fields = self._tpdo2.unpack(f2)
+                self._drive_states[axis] = cia402.decode_state(fields[0])
+                if len(fields) > 1:
+                    self._digital_inputs[axis] = fields[1]
+            if f1 is None or f2 is None:
+                missing.append(axis)
+                if f1 is None:
+                    self._position_mm[axis] += self._velocity_mm_s[axis] * self._dt
+        return missing
+
+    def _send_rpdos(self, torque_per_mille: list[int]) -> None:
+        assert self.network is not None
+        if self._silent:
+            return
+        for axis, node_id in enumerate(self._ids):
+            self.network.send_message(0x200 + node_id, RPDO1.pack(self._controlword[axis], torque_per_mille[axis]))
+
+    def _exchange_until(self, done: Any, cycles: int) -> bool:
+        """Run up to ``cycles`` SYNC exchanges one period apart with zero torque, stepping the
+        controlwords already set; True as soon as ``done()`` holds after an exchange."""
+        for _ in range(cycles):
+            t0 = time.perf_counter()
+            self._sync_and_wait()
+            if done():
+                return True
+            self._step_controlwords()
+            self._send_rpdos([0] * N_AXES)
+            rest = self._dt - (time.perf_counter() - t0)
+            if rest > 0:
+                time.sleep(rest)
+        return False
+
+    def _step_controlwords(self) -> None:
+        target = self._target
+        for axis, state in enumerate(self._drive_states):
+            if target is None:
+                continue
+            if state is DriveState.FAULT and not self._resetting:
+                self._controlword[axis] = cia402.CW_DISABLE_VOLTAGE
+            elif state is DriveState.FAULT:
+                # Fault reset acts on a rising edge of bit 7: send a word without it first.
+                previous = self._controlword[axis]
+                self._controlword[axis] = (
+                    cia402.CW_DISABLE_VOLTAGE if previous & cia402.CW_FAULT_RESET else cia402.CW_FAULT_RESET
+                )
+            elif state is not target:
+                self._controlword[axis] = cia402.controlword_toward(state, target)
+
+    def _drive_to(self, target: DriveState, *, resetting: bool = False, settle_faulted: bool = False) -> list[int]:
+        """Step every drive toward ``target``; the axes not there when the time is up.
+
+        ``settle_faulted``: stop waiting for drives in fault and for nodes that do not answer (disable
+        cannot bring them anywhere, and must not hold the loop for the whole timeout).
+        """
+        self._target, self._resetting = target, resetting
+        cycles = max(5, math.ceil(self.settings.state_change_timeout_s / self._dt))
+        faulted = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+        silent = [0] * N_AXES  # exchanges in a row each node missed: 3 and it is taken as gone
+
+        def arrived() -> bool:
+            for a in range(N_AXES):
+                silent[a] = silent[a] + 1 if a in self._missing else 0
+            return all(
+                s is target or (settle_faulted and (silent[a] >= 3 or s in faulted))
+                for a, s in enumerate(self._drive_states)
+            )
+
+        try:
+            self._exchange_until(arrived, cycles)
+        finally:
+            self._target, self._resetting = None, False
+        # Hold the words that keep each drive where it is now.
+        for axis, state in enumerate(self._drive_states):
+            if state is target:
+                self._controlword[axis] = {
+                    DriveState.OPERATION_ENABLED: cia402.CW_ENABLE_OPERATION,
+                    DriveState.SWITCHED_ON: cia402.CW_SWITCH_ON,
+                }.get(target, cia402.CW_DISABLE_VOLTAGE)
+        return [a for a, s in enumerate(self._drive_states) if s is not target]
+
+    # ---- Hal interface -------------------------------------------------------------------
+    @property
+    def info(self) -> HalInfo:
+        s = self.settings
+        load = s.bus_load()
+        return HalInfo(
+            "canopen",
+            f"{N_AXES} CiA 402 drives (nodes {', '.join(map(str, s.node_ids))}) on "
+            f"{s.interface} {s.channel} at {s.bitrate_bit_s / 1000:g} kbit/s, cyclic synchronous "
+            f"torque, SYNC every {self._dt * 1e3:g} ms, bus load {100 * load.load:.1f} %",
+        )
+
+    @property
+    def state(self) -> HalState:
+        if self._fault is not None:
+            return HalState.FAULT
+        return HalState.ENABLED if self._enabled else HalState.DISABLED
+
+    @property
+    def drive_states(self) -> tuple[DriveState, ...]:
+        """Each drive's CiA 402 state as its last statusword reported it."""
+        return tuple(self._drive_states)
+
+    @property
+    def last_sync_sent_at(self) -> float:
+        """``time.time()`` [s] just before the last SYNC went out (its bus time stamp is no earlier)."""
+        return self._sync_sent_at
+
+    @property
+    def velocity_mm_s(self) -> FloatArray:
+        """The drives' own velocity actual values [mm/s], shape (3,) (a copy)."""
+        out: FloatArray = self._velocity_mm_s.copy()
+        return out
+
+    def read(self, tick: int) -> FloatArray:
+        """SYNC, the TPDOs and every watchdog; positions [mm], shape (3,).  See the module docstring.
+
+        While :meth:`silence` holds, nothing is sent and the last positions are returned."""
+        self._check_open()
+        if self._silent:
+            out: FloatArray = self._position_mm.copy()
+            return out
+        gap_s = time.perf_counter() - self._last_sync_s
+        missing = self._sync_and_wait()
+        c = self.counters
+        c[0] += 1
+        now = time.monotonic()
+        c[3:] = now - self._heartbeat_at
+        if self._fault is not None:
+            out = self._position_mm.copy()
+            return out  # latched: the machine knows; keep the positions flowing for the display
+        if missing:
+            c[1] += 1
+            self._consecutive_late += 1
+            c[2] = max(c[2], self._consecutive_late)
+            if self._consecutive_late >= self.settings.late_tpdo_cycles_to_fault:
+                nodes = ", ".join(f"axis {a} (node {self._ids[a]})" for a in missing)
+                message = (
+                    f"{nodes}: no TPDO within {self._deadline_s * 1e3:.2f} ms of SYNC for "
+                    f"{self._consecutive_late} cycles in a row at tick {tick}"
+                )
+                self._latch(HalFault("tpdo_timeout", message, missing[0]))
+        else:
+            self._consecutive_late = 0
+        if self._emcy:
+            axis, code, register = self._emcy.popleft()
+            self.last_emcy = f"axis {axis} (node {self._ids[axis]}): {cia402.describe_emcy(code, register)}"
+            if code in LOST_MASTER_EMCY:
+                self._latch(HalFault("drive_quick_stop", self._lost_master_message(self.last_emcy, gap_s), axis))
+            self._latch(HalFault("drive_fault", f"{self.last_emcy}; the drive is in fault", axis))
+        for axis, state in enumerate(self._drive_states):
+            if axis in missing:
+                continue
+            if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+                self._latch(
+                    HalFault(
+                        "drive_fault",
+                        f"axis {axis} (node {self._ids[axis]}): the drive reports {state} (no EMCY received)",
+                        axis,
+                    )
+                )
+            if state is DriveState.QUICK_STOP_ACTIVE:
+                self._latch(
+                    HalFault(
+                        "drive_quick_stop",
+                        self._lost_master_message(
+                            f"axis {axis} (node {self._ids[axis]}): the drive is in quick stop (no EMCY received)",
+                            gap_s,
+                        ),
+                        axis,
+                    )
+                )
+            if self._enabled and state is not DriveState.OPERATION_ENABLED:
+                self._latch(
+                    HalFault(
+                        "drive_disabled",
+                        f"axis {axis} (node {self._ids[axis]}): the drive left operation enabled, it is {state}",
+                        axis,
+                    )
+                )
+        timeout_s = HEARTBEAT_TIMEOUT_PERIODS * self.settings.heartbeat_period_s
+        for axis in range(N_AXES):
+            if c[3 + axis] > timeout_s:
+                self._latch(
+                    HalFault(
+                        "node_lost",
+                        f"axis {axis} (node {self._ids[axis]}): no heartbeat for "
+                        f"{c[3 + axis] * 1e3:.0f} ms (producer time "
+                        f"{self.settings.heartbeat_period_s * 1e3:g} ms)",
+                        axis,
+                    )
+                )
+            elif self._heartbeat_state[axis] != 5:
+                self._latch(
+                    HalFault(
+                        "node_state",
+                        f"axis {axis} (node {self._ids[axis]}): NMT state "
+                        f"{int(self._heartbeat_state[axis])} in its heartbeat, not "
+                        "OPERATIONAL (5): the node reset or was stopped",
+                        axis,
+                    )
+                )
+        out = self._position_mm.copy()
+        return out
+
+    def _lost_master_message(self, what: str, gap_s: float) -> str:
+        s = self.settings
+        text = (
+            f"{what}: the drive lost this master (no heartbeat or SYNC for its consumer time "
+            f"{s.consumer_heartbeat_s * 1e3:g} ms) and quick-stopped (0x6007 = {ABORT_CONNECTION_OPTION})"
+        )
+        if gap_s > s.consumer_heartbeat_s:
+            text += f"; this master had sent no SYNC for {gap_s * 1e3:.0f} ms"
+        return text
+
+    def silence(self, *, heartbeat: bool = True) -> None:
+        """A test hook: stop every frame this master sends (SYNC, RPDOs and, with ``heartbeat``, its
+        heartbeat) until :meth:`resume`; frames are still received.  ``heartbeat=False`` is a hung
+        loop beside a live heartbeat thread.  Not for a running machine: the drives will stop."""
+        self._silent = True
+        if heartbeat and self._heartbeat is not None:
+            self._heartbeat.pause()
+        self.silenced_at = time.time()
+        log.warning("canopen: master silenced (test): no SYNC, RPDO or heartbeat until resumed")
+
+    def resume(self) -> None:
+        """End :meth:`silence`: the heartbeat at once, SYNC and RPDOs from the next read and write."""
+        self._silent = False
+        if self._heartbeat is not None:
+            self._heartbeat.resume()
+
+    def _latch(self, fault: HalFault) -> None:
+        if self._fault is None:
+            self._fault = fault
+            self._enabled = False
+            log.error("canopen: %s", fault.message)
+        raise fault
+
+    def write(self, tick: int, command_v: FloatArray) -> None:
+        """One RPDO per drive: the controlword and the command as target torque [‰]; 0 unless enabled."""
+        self._check_open()
+        if self._silent:
+            return
+        command = np.asarray(command_v, dtype=np.float64)
+        if command.shape != (N_AXES,) or not np.all(np.isfinite(command)):
+            raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
+        if self._enabled:
+            limit = self.settings.command_limit_v
+            torque = [round(max(-limit, min(limit, float(v))) * self._torque_scale) for v in command]
+        else:
+            torque = [0] * N_AXES
+        self._send_rpdos(torque)
+
+    def estop_input(self) -> bool:
+        """Whether the e-stop circuit is open at any drive that has it wired (0x60FD's configured bit
+        at its e-stop level in the last TPDO2 received; a missed frame keeps the previous value)."""
+        bit = self.settings.estop_input_bit
+        if bit is None:
+            return False
+        stop_level = 0 if self.settings.estop_input_normally_closed else 1
+        return any((self._digital_inputs[axis] >> bit) & 1 == stop_level for axis in self.settings.estop_input_axes)
+
+    def enable(self) -> None:
+        """Step every drive to OPERATION ENABLED (zero torque meanwhile); HalFault if one does not get there."""
+        self._check_open()
+        if self._fault is not None:
+            raise HalFault(self._fault.code, f"{self._fault.message}: reset before enabling", self._fault.axis)
+        stuck = self._drive_to(DriveState.OPERATION_ENABLED)
+        if stuck:
+            self.disable()
+            axis = stuck[0]
+            raise HalFault(
+                "enable_failed",
+                f"axis {axis} (node {self._ids[axis]}): still {self._drive_states[axis]} "
+                f"after {self.settings.state_change_timeout_s:g} s of enabling",
+                axis,
+            )
+        self._consecutive_late = 0
+        self._enabled = True
+
+    def disable(self) -> None:
+        """Zero torque and step the drives to SWITCHED ON (faulted ones stay in fault); never raises."""
+        self._enabled = False
+        if self.network is None:
+            return
+        try:
+            self._drive_to(DriveState.SWITCHED_ON, settle_faulted=True)
+        except Exception:  # disabling must not fail: the drives got zero torque in every exchange
+            log.exception("canopen: disable could not confirm every drive switched on")
+
+    def reset(self) -> None:
+        """Fault-reset the drives and clear the latched fault; HalFault if a drive or node stays failed."""
+        self._check_open()
+        self._emcy.clear()
+        self._drive_to(DriveState.SWITCHED_ON, resetting=True)
+        self._emcy.clear()
+        ages = time.monotonic() - self._heartbeat_at
+        timeout_s = HEARTBEAT_TIMEOUT_PERIODS * self.settings.heartbeat_period_s
+        for axis in range(N_AXES):
+            if ages[axis] > timeout_s:
+                raise HalFault(
+                    "node_lost", f"axis {axis} (node {self._ids[axis]}): still no heartbeat ({ages[axis]:.2f} s)", axis
+                )
+            if self._drive_states[axis] is not DriveState.SWITCHED_ON:
+                raise HalFault(
+                    "drive_fault",
+                    f"axis {axis} (node {self._ids[axis]}): still {self._drive_states[axis]} after fault reset",
+                    axis,
+                )
+        self._fault = None
+        self._consecutive_late = 0
+        self.last_emcy = None
+
+    def close(self) -> None:
+        """Disable, send the nodes back to PRE-OPERATIONAL and leave the bus; idempotent."""
+        if self._closed:
+            return
+        self.disable()
+        self._closed = True
+        self._abandon()
+
+    def _check_open(self) -> None:
+        if self._closed or self.network is None:
+            raise HalFault("closed", "the CANopen HAL is closed or was never started")
+
+
+class EmulatedCanopenHal(CanopenHal):
+    """A :class:`CanopenHal` whose drives are a :class:`DriveEmulator` in this process, with fault injection."""
+
+    def __init__(self, settings: CanopenSettings, emulator: DriveEmulator) -> None:
+        super().__init__(settings)
+        self.emulator = emulator
+        if settings.estop_input_bit is not None:
+            for axis in settings.estop_input_axes:  # the circuit is wired and closed: healthy
+                self.set_estop_circuit(False, axis)
+        self._silence_due: float | None = None  # monotonic [s] when the configured silence begins
+        self._silence_done = False
+
+    def enable(self) -> None:
+        super().enable()
+        after = self.settings.silence_after_enable_s
+        if after is not None and not self._silence_done and self._silence_due is None:
+            self._silence_due = time.monotonic() + after
+
+    def inject(
+        self,
+        kind: str,
+        axis: int | None = None,
+        jump_mm: float = 1.0,
+        *,
+        emcy_code: int | None = None,
+        cycles: int | None = None,
+    ) -> None:
+        """Start a fault in the emulated drives (see :meth:`DriveEmulator.inject`); ``jump_mm`` is unused.
+        ``estop_input`` / ``estop_release`` open / close the e-stop circuit at ``axis``'s drive input
+        (default: the first of ``estop_input_axes``)."""
+        if kind in ("estop_input", "estop_release"):
+            self.set_estop_circuit(kind == "estop_input", axis)
+            return
+        self.emulator.inject(kind, axis, emcy_code=emcy_code, cycles=1 if cycles is None else cycles)
+
+    def set_estop_circuit(self, pressed: bool, axis: int | None = None) -> None:
+        """Press (``pressed``) or release the e-stop button wired to ``axis``'s drive: its 0x60FD bit
+        goes to the e-stop level (NC: 0) or back to the healthy one; the drive reports it from the next SYNC."""
+        bit = self.settings.estop_input_bit
+        if bit is None:
+            raise ParameterError("fault.kind: no e-stop input configured (hal.canopen.estop_input)")
+        axis = self.settings.estop_input_axes[0] if axis is None else axis
+        if not 0 <= axis < N_AXES:
+            raise ParameterError(f"fault.axis: {axis} must be in [0, {N_AXES - 1}]")
+        high = pressed != self.settings.estop_input_normally_closed
+        inputs = self.emulator.digital_inputs(axis)
+        self.emulator.set_digital_inputs(axis, inputs | (1 << bit) if high else inputs & ~(1 << bit))
+
+    def read(self, tick: int) -> FloatArray:
+        """As :meth:`CanopenHal.read`; the configured silence blocks here (a hung master's loop)."""
+        if self._silence_due is not None and time.monotonic() >= self._silence_due:
+            self._silence_due, self._silence_done = None, True
+            self.silence()
+            try:
+                time.sleep(self.settings.silence_s)
+            finally:
+                self.resume()
+        return super().read(tick)
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self.emulator.close()

@@ -1,0 +1,64 @@
+"""The trace format: one row of floats per period, the columns named once here, and the machine states a row stores.
+
+Every layer that reads rows (the loop's ring, the recorder, storage, the console's plots) names
+columns through :data:`COL` and :func:`row_vector` rather than by position.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+# Telemetry/trace columns, in order; one row per period.
+TRACE_COLUMNS: tuple[str, ...] = (
+    "tick",
+    "t_s",
+    "state",
+    "move_id",
+    "desired_mm_0",
+    "desired_mm_1",
+    "desired_mm_2",
+    "measured_mm_0",
+    "measured_mm_1",
+    "measured_mm_2",
+    "velocity_mm_s_0",
+    "velocity_mm_s_1",
+    "velocity_mm_s_2",
+    "tracking_error_mm_0",
+    "tracking_error_mm_1",
+    "tracking_error_mm_2",
+    "sync_error_mm_0",
+    "sync_error_mm_1",
+    "sync_error_mm_2",
+    "command_v_0",
+    "command_v_1",
+    "command_v_2",
+    *(f"estimate_{axis}_{p}" for axis in range(3) for p in ("theta1", "theta2", "d")),
+)
+COL = {name: i for i, name in enumerate(TRACE_COLUMNS)}
+N_COLUMNS = len(TRACE_COLUMNS)
+
+
+def axis_columns(name: str) -> slice:
+    """The three per-axis columns of ``name`` (e.g. ``"measured_mm"``) in a trace row."""
+    start = COL[f"{name}_0"]
+    return slice(start, start + 3)
+
+
+def row_vector(row: NDArray[np.float64], name: str) -> NDArray[np.float64]:
+    """The per-axis values of ``name`` in one trace row, shape (3,) (a view)."""
+    return row[axis_columns(name)]
+
+
+class MachineState(StrEnum):
+    DISABLED = "disabled"
+    ENABLED = "enabled"
+    MOVING = "moving"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+STATE_CODES = {s: i for i, s in enumerate(MachineState)}
+STATES_BY_CODE = dict(enumerate(MachineState))

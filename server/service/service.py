@@ -1,0 +1,391 @@
+"""The service layer: every action on the machine, shared by REST and the operator console.
+
+Each write validates, goes through the loop (which applies it at a cycle boundary), and is
+written to the audit log with who asked (``api`` or ``console``), before and after.  Refusals
+raise :class:`ServiceError` carrying the HTTP status and a message naming field, value and bound.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arcsync_core.controllers import gain_ranges
+from arcsync_core.errors import ArcsyncError
+from server.api.schemas import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from server.auth import load_or_create_token
+from server.config import ArcsyncConfig, build, load_config
+from server.estop.port import EstopPort, EstopPortSettings
+from server.loop.process import (
+    BUSY_COL,
+    COMPUTE_COL,
+    HAL_COL,
+    HAL_SLOTS,
+    PERIOD_COL,
+    S_ALIVE,
+    S_CYCLES,
+    S_HAL,
+    S_LATE,
+    S_OVERRUNS,
+    S_REALTIME,
+    LoopClient,
+    LoopError,
+)
+from server.machine.machine import MoveRequest
+from server.service.audit import RefusalAudit
+from server.service.errors import LoopUnanswered, ServiceError
+from server.service.experiments import ExperimentRunner
+from server.service.identify import IdentifyRunner
+from server.service.recorder import Recorder, state_of
+from server.service.retention import RetentionPolicy, disk_check, enforce, free_disk_mb
+from server.service.storage import Storage
+
+LOOP_STATS_MAX_AGE_S = 0.2
+"""``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
+summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
+HOUSEKEEPING_TICK_S = 1.0
+"""The housekeeping thread wakes this often [s]: it flushes the refusal audit's counts each time and
+enforces retention every ``storage.enforce_interval_s``."""
+
+
+class Service:
+    """Everything the routes share, created by the lifespan."""
+
+    def __init__(self, config_path: Path, estop_port: int | None = None) -> None:
+        """``estop_port``: where the e-stop listener binds (0: any free port), None: ``server.estop.port``
+        (which is None for "the API's port + 1", resolved by the caller that knows the API's port)."""
+        self.config_path = config_path
+        self.cfg: ArcsyncConfig = load_config(config_path)
+        _, scenario, controllers = build(config_path)
+        self.controllers_at_start = controllers
+        self.dt_s = scenario.sample_period_s
+        data_dir = Path(self.cfg.server.data_dir)
+        if not data_dir.is_absolute():
+            data_dir = config_path.parent / data_dir
+        self.data_dir = data_dir
+        self.token = load_or_create_token(data_dir)
+        self.storage = Storage(data_dir / "arcsync.sqlite3")
+        interrupted = self.storage.mark_interrupted()
+        self.refusals = RefusalAudit(self.storage)
+        st = self.cfg.storage
+        self.retention = RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb)
+        # At start, before anything records: a restart after a long run frees its space first.
+        enforce(self.storage, self.retention)
+        self.move_ids = threading.Lock()
+        """Held from taking a move id to the loop's answer, so that only accepted moves use one
+        (the loop answers within a period or two; queueing is serialised anyway, in the loop)."""
+        self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
+        self.estop_port: EstopPort | None = None
+        try:
+            self.estop_port = self._start_estop_port(estop_port)
+        except BaseException:
+            self.loop.stop()
+            self.storage.close()
+            raise
+        self.recorder = Recorder(self.loop, self.storage, self.dt_s)
+        self.experiments = ExperimentRunner(config_path, self.storage)
+        self.identify = IdentifyRunner(self)
+        self.next_move_id = self._first_move_id()
+        self.storage.add_event(
+            "state",
+            "server started; machine disabled",
+            detail={"interrupted_runs": interrupted, "realtime": self.loop.realtime},
+        )
+        self.recorder.start()
+        self.started_at = time.time()
+        self.loop_stats_cache: tuple[float, dict[str, Any]] | None = None
+        self._housekeeping_stop = threading.Event()
+        self._housekeeping = threading.Thread(target=self._housekeep, name="arcsync-housekeeping", daemon=True)
+        self._housekeeping.start()
+
+    def _housekeep(self) -> None:
+        """Flush the refusal audit's counts every tick and enforce retention every
+        ``storage.enforce_interval_s`` (a failure is logged by the event, never fatal)."""
+        due = time.monotonic() + self.cfg.storage.enforce_interval_s
+        while not self._housekeeping_stop.wait(HOUSEKEEPING_TICK_S):
+            try:
+                self.refusals.flush()
+                if time.monotonic() >= due:
+                    due = time.monotonic() + self.cfg.storage.enforce_interval_s
+                    enforce(self.storage, self.retention)
+            except Exception as exc:  # keep housekeeping alive; say what failed where it is read
+                with contextlib.suppress(Exception):
+                    self.storage.add_event("error", f"housekeeping failed: {type(exc).__name__}: {exc}")
+
+    def storage_status(self) -> dict[str, Any]:
+        """Free disk on the data directory's filesystem against its floor (for /api/state and /healthz)."""
+        free_mb = free_disk_mb(self.data_dir)
+        return {
+            "free_disk_mb": round(free_mb, 1),
+            "min_free_disk_mb": self.retention.min_free_disk_mb,
+            "low_disk": not free_mb >= self.retention.min_free_disk_mb,
+            "max_trace_mb": self.retention.max_trace_mb,
+            "retention_days": self.retention.retention_days,
+        }
+
+    def _start_estop_port(self, port: int | None) -> EstopPort | None:
+        e = self.cfg.server.estop
+        if not e.enabled:
+            return None
+        bind = e.port if port is None else port
+        settings = EstopPortSettings(
+            self.loop.estop.name,
+            self.token,
+            e.host,
+            0 if bind is None else bind,
+            e.max_connections,
+            e.max_header_bytes,
+            e.header_timeout_s,
+            e.ack_timeout_s,
+            os.getpid(),
+            e.realtime_priority,
+        )
+        return EstopPort(settings)
+
+    def _first_move_id(self) -> int:
+        runs = self.storage.list_runs(limit=1, kind="move")
+        return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.loop.call("disable")
+        self._housekeeping_stop.set()
+        self._housekeeping.join(5.0)
+        with contextlib.suppress(Exception):
+            self.refusals.flush()
+        self.recorder.stop()
+        if self.estop_port is not None:
+            self.estop_port.stop()
+        self.loop.stop()
+        self.storage.close()
+
+    def loop_stalled(self) -> dict[str, Any] | None:
+        """A ``loop_stalled`` fault while the loop's heartbeat is older than ``loop.stall_timeout_s``
+        (the loop stopped, hung or died), else None.  Not latched here: the API cannot disable a
+        HAL that only the loop drives, so it reports what it sees and refuses writes meanwhile."""
+        age_s = time.time() - float(self.loop.status.values[S_ALIVE])
+        limit_s = self.cfg.loop.stall_timeout_s
+        if age_s <= limit_s and self.loop.process.is_alive():
+            return None
+        alive = "alive" if self.loop.process.is_alive() else "not running"
+        return {
+            "code": "loop_stalled",
+            "axis": None,
+            "heartbeat_age_s": round(age_s, 4),
+            "message": f"the loop's heartbeat is {age_s * 1e3:.0f} ms old (limit {limit_s * 1e3:.0f} ms); "
+            f"the loop process is {alive}",
+        }
+
+    def call(self, op: str, **args: Any) -> dict[str, Any]:
+        """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
+        stalled = self.loop_stalled()
+        if stalled is not None:
+            raise ServiceError(503, f"{op}: {stalled['message']}")
+        try:
+            answer = self.loop.call(op, **args)
+        except LoopError as exc:
+            raise LoopUnanswered(503, str(exc)) from None
+        if not answer["ok"]:
+            raise ServiceError(int(answer.get("status", 409)), answer["error"])
+        result: dict[str, Any] = answer["result"]
+        return result
+
+    def audit(self, what: str, before: Any = None, after: Any = None, actor: str = "api") -> None:
+        self.storage.add_event("write", what, actor=actor, before=before, after=after)
+
+    @contextlib.contextmanager
+    def audited(self, what: str, actor: str, body: Any = None) -> Iterator[None]:
+        """Write a refusal raised inside the block to the audit log (what, who, why, the body),
+        then let it go on to the caller.  REST and the console both come through here."""
+        try:
+            yield
+        except ArcsyncError as exc:
+            status = int(getattr(exc, "status", 422))
+            self.refusals.refused(what, actor, str(exc), status, body)
+            raise
+
+    def refuse_on_low_disk(self) -> None:
+        """Refuse (507 Insufficient Storage) while the data directory's filesystem is nearly full."""
+        why = disk_check(self.data_dir, self.retention)
+        if why is not None:
+            raise ServiceError(507, why)
+
+    # ---- the writes, shared by REST and the console ------------------------------------
+    def command(self, op: str, actor: str = "api") -> dict[str, Any]:
+        """enable, disable, estop, reset or stop."""
+        with self.audited(op, actor):
+            before = state_of(self.latest())
+            result = self.call(op)
+        self.audit(op, {"state": before}, result, actor)
+        if op == "reset":
+            self.recorder.clear_fault()
+        return result
+
+    def queue_move(self, body: MoveCreate, actor: str = "api") -> dict[str, Any]:
+        """Queue a move; its id is taken only if the loop accepts it (the next accepted move's id
+        follows the last accepted one, whatever was refused in between)."""
+        with self.audited("queue move", actor, body.model_dump()):
+            if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
+                raise ServiceError(422, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2")
+            self.refuse_on_low_disk()
+            with self.move_ids:
+                move_id = self.next_move_id
+                request = MoveRequest(
+                    move_id,
+                    (body.targets_mm[0], body.targets_mm[1], body.targets_mm[2]),
+                    body.profile,
+                    body.duration_s,
+                    _tuple(body.max_velocity_mm_s),
+                    _tuple(body.max_acceleration_mm_s2),
+                    _tuple(body.max_jerk_mm_s3),
+                )
+                # Registered before the loop can start it: the recorder may see it run before we return.
+                record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
+                self.recorder.register_move(record)
+                try:
+                    result = self.call("queue_move", request=request)
+                except LoopUnanswered:
+                    # The loop may have queued it: the id stays used (its events will tell).
+                    self.next_move_id = move_id + 1
+                    raise
+                except ServiceError:
+                    with self.recorder.lock:
+                        self.recorder.moves.pop(move_id, None)
+                    raise
+                self.next_move_id = move_id + 1
+        self.audit(f"queue move {move_id}", None, body.model_dump(), actor)
+        return {"id": move_id, "state": "queued", "position_in_queue": result["position_in_queue"]}
+
+    def cancel_move(self, move_id: int, actor: str = "api") -> dict[str, Any]:
+        with self.audited(f"cancel move {move_id}", actor):
+            result = self.call("cancel_move", move_id=move_id)
+        with self.recorder.lock:  # the loop has answered: no need to wait for its event
+            self.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
+        self.audit(f"cancel move {move_id}", None, result, actor)
+        return result
+
+    def jog(self, body: JogCommand, actor: str = "api") -> dict[str, Any]:
+        """Start, renew or release a jog.  Only a start and a release are audited: the renewals
+        of a held button arrive ten times a second and would bury the log."""
+        with self.audited("jog", actor, body.model_dump()):
+            jogging_before = bool(self.machine_status().get("jogging"))
+            result = self.call("jog", direction=body.direction, speed_mm_s=body.speed_mm_s, hold_s=body.hold_s)
+        if body.direction == 0 or not jogging_before:
+            self.audit("jog release" if body.direction == 0 else "jog start", None, body.model_dump(), actor)
+        return result
+
+    def reset_peak_following_error(self, actor: str = "api") -> dict[str, Any]:
+        with self.audited("reset peak following error", actor):
+            result = self.call("reset_peak_following_error")
+        self.audit("reset peak following error", None, result, actor)
+        return result
+
+    def inject_fault(self, body: FaultInject, actor: str = "api") -> dict[str, Any]:
+        """The sim HAL's (or emulated drives') fault injection, for tests."""
+        with self.audited(f"inject fault {body.kind}", actor, body.model_dump()):
+            extra = {k: v for k, v in (("emcy_code", body.emcy_code), ("cycles", body.cycles)) if v is not None}
+            result = self.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm, **extra)
+        self.audit(f"inject fault {body.kind}", None, body.model_dump(), actor)
+        return result
+
+    def start_experiment(self, body: ExperimentCreate, actor: str = "api") -> dict[str, Any]:
+        """Start a batch experiment; one at a time (409), checked and started atomically."""
+        with self.audited("start experiment", actor, body.model_dump()):
+            if len(set(body.controllers)) != len(body.controllers):
+                raise ServiceError(422, f"controllers: {body.controllers} lists a controller twice")
+            exp = self.experiments.start(list(body.controllers), body.trials, body.seed)
+        self.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
+        return exp.public()
+
+    def gains(self, controller: str | None = None) -> dict[str, Any]:
+        """The gains in force and their declared ranges (unit, min, max), which every write must meet."""
+        result = self.call("gains", kind=controller)
+        return {**result, "ranges": gain_ranges(result["controller"])}
+
+    def patch_gains(self, body: GainsPatch, actor: str = "api") -> dict[str, Any]:
+        with self.audited("gains", actor, body.model_dump()):
+            before = self.call("gains", kind=body.controller)
+            kind = body.controller or before["controller"]
+            result = self.call("set_gains", kind=kind, values=body.gains)
+        self.audit(
+            f"gains of {kind}",
+            {k: before["gains"].get(k) for k in body.gains},
+            {k: result["gains"].get(k) for k in body.gains},
+            actor,
+        )
+        return result
+
+    def set_controller(self, kind: str, actor: str = "api") -> dict[str, Any]:
+        with self.audited("controller", actor, {"controller": kind}):
+            result = self.call("set_controller", kind=kind)
+        self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
+        return result
+
+    def machine_status(self) -> dict[str, Any]:
+        """The machine's status from the loop's shared snapshot (no round trip through the loop)."""
+        try:
+            return self.loop.machine_status()
+        except LoopError as exc:
+            raise ServiceError(503, str(exc)) from None
+
+    def loop_stats(self) -> dict[str, Any]:
+        """Loop figures over the last 5 s of ring rows, cached for LOOP_STATS_MAX_AGE_S; counters always fresh."""
+        now = time.monotonic()
+        cached = self.loop_stats_cache
+        if cached is None or now - cached[0] > LOOP_STATS_MAX_AGE_S:
+            cached = (now, self._window_stats())
+            self.loop_stats_cache = cached
+        st = self.loop.status.values
+        return {
+            "rate_hz": 1.0 / self.dt_s,
+            "cycles": int(st[S_CYCLES]),
+            "late_periods": int(st[S_LATE]),
+            "overruns": int(st[S_OVERRUNS]),
+            **cached[1],
+            "realtime": bool(st[S_REALTIME]),
+        }
+
+    def bus_stats(self, status: dict[str, Any]) -> dict[str, Any]:
+        """The CANopen HAL's counters: SYNC cycles, cycles whose TPDOs missed their deadline, the
+        longest run of such cycles, each node's heartbeat age [s], and the last EMCY decoded."""
+        hal = self.loop.status.values[S_HAL : S_HAL + HAL_SLOTS]
+        return {
+            "cycles": int(hal[0]),
+            "late_tpdo_cycles": int(hal[1]),
+            "longest_late_run": int(hal[2]),
+            "heartbeat_age_s": [round(float(x), 4) for x in hal[3:6]],
+            "last_emcy": status.get("last_emcy"),
+        }
+
+    def _window_stats(self) -> dict[str, Any]:
+        window = self.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))
+        if not len(window):
+            window = np.array([[self.dt_s * 1e6, 0.0, 0.0, 0.0]])
+        periods = window[1:, 0] if len(window) > 1 else window[:, 0]
+        p99 = np.percentile(window[:, 1:], 99, axis=0)
+        return {
+            "p99_period_us": float(np.percentile(periods, 99)),
+            "p99_jitter_us": float(np.percentile(np.abs(periods - self.dt_s * 1e6), 99)),
+            "p99_compute_us": float(p99[0]),
+            "p99_busy_us": float(p99[1]),
+            "p99_hal_us": float(p99[2]),
+            "window_periods": len(periods),
+        }
+
+    def latest(self) -> np.ndarray:
+        rows = self.loop.ring.latest(1)
+        if not len(rows):
+            raise ServiceError(503, "loop: no telemetry yet")
+        row: np.ndarray = rows[-1]
+        return row
+
+
+def _tuple(values: list[float] | None) -> tuple[float, float, float] | None:
+    return None if values is None else (values[0], values[1], values[2])

@@ -1,0 +1,416 @@
+"""The operator console in real Chromium (Playwright driving Debian's /usr/bin/chromium) against the
+real server: landing page, token, viser through the relay, and the controls acting through REST's
+service layer.  Every effect is checked over REST, never through the console's own display alone.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from datetime import datetime
+from typing import Any
+
+import pytest
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import connect as ws_connect
+
+from tests.browser import console_frame, launch_or_fail, unlock
+from tests.paths import ROOT
+from tests.service_harness import TOKEN, Server, write_config
+
+ARTIFACTS = ROOT / "artifacts"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    srv = Server(write_config(tmp_path_factory.mktemp("console"), sim={"fault_endpoint": True}))
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    with launch_or_fail() as b:
+        yield b
+
+
+@pytest.fixture
+def open_console(browser: Any, server: Server) -> Iterator[Any]:
+    """``open_console()`` gives a page with the console unlocked; every page is closed after the test
+    (a page left open keeps rendering WebGL, in software here, and slows the next test's browser)."""
+    pages: list[Any] = []
+
+    def open_page() -> Any:
+        page = unlock(browser, server.url, TOKEN)
+        pages.append(page)
+        return page
+
+    yield open_page
+    for page in pages:
+        page.context.close()
+
+
+@pytest.fixture
+def machine(server: Server) -> Server:
+    """The server with its machine disabled and no latched state left by an earlier test."""
+    state = server.get("/api/state").json()["state"]
+    if state in ("fault", "estop"):
+        assert server.post("/api/reset").status_code == 200
+    server.post("/api/disable")
+    wait_for(lambda: server.get("/api/state").json()["state"] == "disabled", 5.0)
+    return server
+
+
+def wait_for(predicate: Any, timeout_s: float, every_s: float = 0.02) -> float:
+    """Poll until ``predicate()`` is true; the seconds it took.  Fails the test on timeout."""
+    t0 = time.monotonic()
+    while not predicate():
+        if time.monotonic() - t0 > timeout_s:
+            raise AssertionError(f"not within {timeout_s} s")
+        time.sleep(every_s)
+    return time.monotonic() - t0
+
+
+def test_a_move_from_the_form_reaches_its_targets_and_is_listed(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)
+    for axis in range(3):
+        field = frame.get_by_label(f"target axis {axis} [mm]")
+        field.fill("30")
+        field.press("Tab")
+    duration = frame.get_by_label("duration [s]")
+    duration.fill("2")
+    duration.press("Tab")
+    frame.get_by_role("button", name="Go").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 5.0)
+    time.sleep(0.9)  # mid-move: the screenshot an operator would see
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console-mid-move.png"))
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 10.0)
+    positions = machine.get("/api/state").json()["positions_mm"]
+    assert all(abs(x - 30.0) < 0.05 for x in positions), positions
+    moves = machine.get("/api/moves").json()
+    assert moves[0]["targets_mm"] == [30.0, 30.0, 30.0] and moves[0]["duration_s"] == 2.0
+    # The run appears in the console's run list, with its state.
+    wait_for(lambda: machine.get("/api/runs").json()[0]["state"] == "done", 5.0)
+    run_id = machine.get("/api/runs").json()[0]["id"]
+    frame.get_by_role("cell", name=str(run_id), exact=True).first.wait_for(timeout=10_000)
+    assert frame.get_by_role("link", name="CSV").first.get_attribute("href") == f"/api/runs/{run_id}/trace.csv"
+    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    assert any(e["actor"] == "console" and e["message"].startswith("queue move") for e in events)
+    # All of it came from this server: the console works with no network at all.
+    assert page.context.offsite_requests == []
+
+
+def _move_running(machine: Server) -> dict[str, Any]:
+    assert machine.post("/api/enable").status_code == 200
+    # Long enough that the click surely lands during it, however busy the browser is.
+    move = machine.post("/api/moves", {"targets_mm": [90, 90, 90], "duration_s": 12.0}).json()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 5.0)
+    return dict(move)
+
+
+def _press(page: Any, locator: Any) -> float:
+    """Move the mouse onto ``locator`` and press it; the monotonic time the press was sent."""
+    # A folder that was just opened is still animating: wait until the button stops moving, or
+    # the press lands where it was a frame ago.
+    locator.scroll_into_view_if_needed()
+    box = locator.bounding_box()
+    for _ in range(50):
+        time.sleep(0.05)
+        again = locator.bounding_box()
+        if again == box:
+            break
+        box = again
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    t0 = time.monotonic()
+    page.mouse.down()
+    return t0
+
+
+def test_estop_clicked_during_a_move_is_reported_by_rest_at_once(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    estop = page.locator("#estop")  # the header's, always visible; it acts on press
+    move = _move_running(machine)
+    t0 = _press(page, estop)
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 2.0, every_s=0.002)
+    seen_s = time.time()
+    total = time.monotonic() - t0
+    page.mouse.up()
+    # The browser renders WebGL in software here (SwiftShader on a shared 2-core machine), so its
+    # main thread takes one frame (~80-120 ms) to get to any input. The page records when it
+    # handled the press; from there to REST reporting estop is the console's own path (page →
+    # REST → service → loop). Typically 10-60 ms, but a test is no stopwatch on this shared host
+    # (a full CI run once took 114 ms): the bounds here say "at once, not after a timeout or a
+    # retry"; how fast belongs in a benchmark.
+    handled_ms = page.evaluate("window.arcsyncLastEstop.handled_ms")
+    after_handling = seen_s - handled_ms / 1e3
+    assert after_handling <= 0.5, f"REST reported estop {1e3 * after_handling:.0f} ms after the page handled it"
+    assert total <= 1.0, f"REST reported estop {1e3 * total:.0f} ms after the press was sent"
+    state = machine.get("/api/state").json()
+    assert state["command_v"] == [0.0, 0.0, 0.0]
+    wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "aborted", 2.0)
+    # Every connected console is told, and enabling is refused until a reset.
+    console_frame(page).get_by_text("All axes stopped", exact=False).first.wait_for(timeout=5_000)
+    assert machine.post("/api/enable").status_code == 409
+    last = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()[-1]
+    assert last["message"] == "estop" and last["actor"] == "console"  # the page's cookie, not a bearer token
+
+
+def test_the_panels_estop_acts_on_press(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    move = _move_running(machine)
+    since = machine.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
+    # Pressed and held: the machine is in estop before the button is released.
+    _press(page, console_frame(page).get_by_role("button", name="E-STOP"))
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 1.0, every_s=0.005)
+    page.mouse.up()
+    wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "aborted", 2.0)
+    time.sleep(0.5)  # the release's click, and any hold tick, find it stopped already
+    events = machine.get("/api/events", params={"kind": "write", "since_id": since, "limit": 10000}).json()
+    estops = [e for e in events if e["message"] == "estop" and e["actor"] == "console"]
+    assert events[-1]["message"] == "estop" and events[-1]["actor"] == "console"
+    assert len(estops) == 1  # one press, one audited e-stop
+
+
+def test_a_bad_gain_shows_the_servers_message_and_changes_nothing(machine: Server, open_console: Any) -> None:
+    before = machine.get("/api/gains").json()
+    page = open_console()
+    frame = console_frame(page)
+    field = frame.get_by_label("kp_1_s[0]")
+    field.wait_for()
+    field.fill("-5")
+    field.press("Tab")
+    frame.get_by_role("button", name="Apply gains").click()
+    message = frame.get_by_text("is below its bound", exact=False).first
+    message.wait_for(timeout=10_000)
+    assert "kp_1_s[0]" in message.inner_text() and "-5" in message.inner_text()
+    after = machine.get("/api/gains").json()
+    assert after["gains"] == before["gains"] and after["applied_tick"] == before["applied_tick"]
+    # The input shows the value in force again, not the refused one.
+    expect_value = f"{before['gains']['kp_1_s'][0]:g}"
+    wait_for(lambda: field.input_value() == expect_value, 5.0)
+
+
+def test_a_good_gain_applies_and_reports_its_tick(machine: Server, open_console: Any) -> None:
+    before = machine.get("/api/gains").json()
+    new = before["gains"]["kp_1_s"][1] + 1.0
+    page = open_console()
+    frame = console_frame(page)
+    field = frame.get_by_label("kp_1_s[1]")
+    field.wait_for()
+    field.fill(f"{new:g}")
+    field.press("Tab")
+    frame.get_by_role("button", name="Apply gains").click()
+    frame.get_by_text("at loop tick", exact=False).first.wait_for(timeout=10_000)
+    after = machine.get("/api/gains").json()
+    assert after["gains"]["kp_1_s"][1] == pytest.approx(new)
+    assert after["applied_tick"] > before["applied_tick"]
+    # Put it back for the other tests.
+    patch = {"gains": {"kp_1_s": before["gains"]["kp_1_s"]}}
+    assert machine.http.patch("/api/gains", json=patch, headers={"Authorization": f"Bearer {TOKEN}"}).is_success
+
+
+def test_without_the_token_no_control_acts(machine: Server, browser: Any) -> None:
+    assert machine.post("/api/enable").status_code == 200
+    context = browser.new_context()
+    page = context.new_page()
+    page.goto(machine.url + "/")
+    page.get_by_label("Write token").wait_for()
+    assert page.locator("#viser").is_hidden()
+    # A wrong token is refused with the server's message and unlocks nothing.
+    page.get_by_label("Write token").fill("not-the-token-at-all")
+    page.get_by_role("button", name="Unlock console").click()
+    page.get_by_text("not the write token", exact=False).wait_for()
+    assert page.locator("#viser").is_hidden()
+    # The header's E-STOP needs no token: whoever sees the machine may stop it (test below).
+    # The console page and its WebSocket are closed to a browser without the token.
+    response = page.request.get(machine.url + "/viser/", max_redirects=0)
+    assert response.status == 303
+    assert _viser_socket_refused(machine.url) == 403  # the handshake itself is refused
+    context.close()
+
+
+def _viser_socket_refused(url: str) -> int | None:
+    """How the relay answers a viser client without the cookie: a close code, or the HTTP status
+    of a refused handshake (sync client: Playwright's sync API runs an event loop in this thread)."""
+    try:
+        with ws_connect(url.replace("http://", "ws://") + "/viser", subprotocols=["viser-v1.1.1"]) as ws:  # type: ignore[list-item]
+            ws.recv(timeout=5.0)
+    except ConnectionClosed as exc:
+        return exc.rcvd.code if exc.rcvd is not None else None
+    except InvalidStatus as exc:
+        return int(exc.response.status_code)
+    return None
+
+
+def test_hold_to_jog_moves_all_axes_and_stops_when_released(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    assert machine.post("/api/enable").status_code == 200
+    start = machine.get("/api/state").json()["positions_mm"]
+    plus = frame.get_by_role("button", name="Jog +")
+    if not plus.is_visible():
+        frame.get_by_text("Jog (all axes together)").click()  # the folder starts collapsed
+    plus.wait_for()
+    _press(page, plus)
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 3.0)
+    time.sleep(1.0)
+    page.mouse.up()
+    # Released: the renewals stop and the dead-man interval (0.3 s) plus the ramp end the jog.
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 3.0)
+    end = machine.get("/api/state").json()["positions_mm"]
+    moved = [b - a for a, b in zip(start, end, strict=True)]
+    assert all(m > 3.0 for m in moved), moved  # ~1 s at 10 mm/s, all axes together
+    assert max(moved) - min(moved) < 0.05
+    time.sleep(0.5)
+    assert machine.get("/api/state").json()["positions_mm"] == pytest.approx(end, abs=0.02)  # and it stays
+
+
+def test_a_jog_tap_stops_on_release_not_on_the_dead_man(machine: Server, open_console: Any) -> None:
+    """A 0.3 s tap of Jog + at 50 mm/s: the release is sent when the button comes up, so the axes
+    move no more than the speed × (the time the server saw between start and release + the
+    braking time), where the 0.3 s dead-man alone would add another 0.3 s at full speed."""
+    page = open_console()
+    frame = console_frame(page)
+    assert machine.post("/api/enable").status_code == 200
+    since = machine.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
+    plus = frame.get_by_role("button", name="Jog +")
+    if not plus.is_visible():
+        frame.get_by_text("Jog (all axes together)").click()  # the folder starts collapsed
+    plus.wait_for()
+    speed = frame.get_by_label("jog speed [mm/s]")
+    speed.fill("50")
+    speed.press("Tab")
+    start = machine.get("/api/state").json()["positions_mm"]
+    _press(page, plus)
+    time.sleep(0.3)
+    page.mouse.up()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 3.0)
+    end = machine.get("/api/state").json()["positions_mm"]
+    events = machine.get("/api/events", params={"since_id": since, "limit": 1000}).json()
+    begun = next(e for e in events if e["message"] == "jog start")
+    released = next(e for e in events if e["message"] == "jog release")
+    assert begun["actor"] == released["actor"] == "console"
+    assert begun["after"]["speed_mm_s"] == 50.0
+    held_s = (datetime.fromisoformat(released["ts"]) - datetime.fromisoformat(begun["ts"])).total_seconds()
+    braking_s = 50.0 / 500.0  # safety.stop_deceleration_mm_s2 of the reference
+    moved = [b - a for a, b in zip(start, end, strict=True)]
+    assert all(m > 0.5 for m in moved), moved
+    assert max(moved) <= 50.0 * (held_s + braking_s) + 0.5, (moved, held_s)
+    assert max(moved) - min(moved) < 0.1  # together, within a tenth of the 1 mm sync trip
+
+
+def test_on_a_locked_page_the_estop_and_esc_stop_a_moving_machine(machine: Server, browser: Any) -> None:
+    """No cookie (a fresh page, or after Lock): the header's E-STOP is the first Tab stop, Esc
+    presses it, a click presses it, and the audit says an anonymous page of this origin did it."""
+    context = browser.new_context()
+    try:
+        page = context.new_page()
+        page.goto(machine.url + "/")
+        page.get_by_label("Write token").wait_for()
+        page.keyboard.press("Tab")  # the first Tab stop of a freshly loaded page
+        assert page.evaluate("document.activeElement.id") == "estop"
+        for press in ("Escape", "click"):
+            since = machine.get("/api/events", params={"limit": 10000}).json()[-1]["id"]
+            _move_running(machine)
+            page.evaluate("document.activeElement.blur()")
+            if press == "Escape":
+                page.keyboard.press("Escape")
+            else:
+                page.get_by_role("button", name="E-STOP").click()
+            wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 3.0)
+            events = machine.get("/api/events", params={"since_id": since, "limit": 1000}).json()
+            stop = next(e for e in events if e["message"] == "estop")
+            assert stop["actor"].startswith("anonymous") and machine.url in stop["actor"], (press, stop["actor"])
+            assert machine.post("/api/reset").status_code == 200
+    finally:
+        context.close()
+
+
+def test_esc_inside_the_console_frame_presses_estop(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").wait_for()
+    _move_running(machine)
+    frame.locator("body").click(position={"x": 5, "y": 5})  # focus inside the viser frame
+    page.keyboard.press("Escape")
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "estop", 3.0)
+    last = machine.get("/api/events", params={"limit": 10000}).json()
+    assert any(e["message"] == "estop" and e["actor"] == "console" for e in last[-20:])
+
+
+def test_the_api_docs_work_offline(machine: Server, browser: Any) -> None:
+    """/docs loads Swagger UI from this server alone, under its strict policy: with every other
+    host unreachable the operations render, and nothing breaks the policy."""
+    context = browser.new_context()
+    foreign: list[str] = []
+    violations: list[str] = []
+    own = machine.url
+
+    def only_ours(route: Any) -> None:
+        if route.request.url.startswith(own) or route.request.url.startswith("data:"):
+            route.continue_()
+        else:
+            foreign.append(route.request.url)
+            route.abort()
+
+    try:
+        context.route("**/*", only_ours)
+        page = context.new_page()
+        page.on("console", lambda msg: violations.append(msg.text) if "Content Security Policy" in msg.text else None)
+        page.goto(own + "/docs")
+        page.locator(".opblock-summary-path", has_text="/api/state").first.wait_for(timeout=20_000)
+        assert page.locator(".opblock").count() > 20
+        assert foreign == [] and violations == [], (foreign, violations)
+    finally:
+        context.close()
+
+
+def test_a_fault_is_announced_on_every_open_console(machine: Server, open_console: Any) -> None:
+    first, second = open_console(), open_console()
+    assert machine.post("/api/enable").status_code == 200
+    assert machine.post("/api/sim/faults", {"kind": "drive_fault", "axis": 1}).status_code == 200
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "fault", 2.0)
+    for page in (first, second):
+        console_frame(page).get_by_text("FAULT: drive_fault", exact=False).first.wait_for(timeout=10_000)
+        badge = console_frame(page).locator("[data-testid=state-badge]")
+        wait_for(lambda b=badge: b.get_attribute("data-state") == "fault", 5.0)
+
+
+def test_identify_from_the_console_shows_results_and_applies_them(machine: Server, open_console: Any) -> None:
+    """Last in this file: it leaves the adaptive controllers with the identified estimates."""
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)
+    identify = frame.get_by_role("button", name="Identify", exact=True)
+    if not identify.is_visible():
+        frame.get_by_text("Identification", exact=True).click()  # the folder starts collapsed
+    frame.get_by_label("strokes").click()
+    frame.get_by_role("option", name="2", exact=True).click()
+    identify.click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "moving", 10.0)
+    runs = machine.get("/api/runs", params={"kind": "identify"}).json()
+    session = runs[0]["id"]
+    frame.get_by_text(f"Session {session}: exciting", exact=False).first.wait_for(timeout=15_000)
+    wait_for(lambda: machine.get(f"/api/identify/{session}").json()["state"] == "done", 40.0, every_s=0.2)
+    result = machine.get(f"/api/identify/{session}").json()["result"]
+    # The table shows the fitted θ1 of axis 0 in mV·s²/mm, as the server computed it.
+    frame.get_by_text(f"{1e3 * result['axes'][0]['theta1_v_s2_mm']:.4g}±", exact=False).first.wait_for(timeout=10_000)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "console-identify.png"))
+    before = machine.get("/api/gains", params={"controller": "arc"}).json()["gains"]["theta0"]
+    frame.get_by_role("button", name="Apply identified values").click()
+    wait_for(lambda: machine.get("/api/gains", params={"controller": "arc"}).json()["gains"]["theta0"] != before, 10.0)
+    theta0 = machine.get("/api/gains", params={"controller": "arc"}).json()["gains"]["theta0"]
+    assert theta0[1][0] == pytest.approx(result["axes"][1]["theta1_v_s2_mm"])
+    frame.get_by_text("saved as", exact=False).first.wait_for(timeout=10_000)
+    assert list(machine.config.parent.glob("*.identified-*.yaml"))
+    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    assert any(e["actor"] == "console" and e["message"] == f"apply identification {session}" for e in events)

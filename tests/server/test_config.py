@@ -1,0 +1,92 @@
+"""Bad configs are refused with the YAML path, the value and the bound."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from arcsync_core.errors import ConfigError
+from server.config import build, load_config, parse_config
+from tests.paths import ROOT
+
+REFERENCE = yaml.safe_load((ROOT / "configs" / "reference.yaml").read_text())
+
+
+def mutated(path: str, value: Any) -> dict[str, Any]:
+    data = copy.deepcopy(REFERENCE)
+    node = data
+    keys = path.split(".")
+    for key in keys[:-1]:
+        node = node[int(key)] if key.isdigit() else node[key]
+    last = keys[-1]
+    node[int(last) if last.isdigit() else last] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"),
+    [
+        ("plant.theta1_nominal_v_s2_mm", -0.0025, r"plant\.theta1_nominal_v_s2_mm: -0\.0025: .*greater than 0"),
+        (
+            "controllers.estimates.theta2_v_s_mm.min",
+            [0.2, 0.025, 0.016],
+            r"controllers\.estimates\.theta2_v_s_mm: .*min\[0\]: 0\.2 is above max\[0\] 0\.125",
+        ),
+        (
+            "controllers.estimates.d_v.initial",
+            [0.0, 1.5, 0.0],
+            r"controllers\.estimates\.d_v: .*initial\[1\]: 1\.5 is outside its box \[-1\.0, 1\.0\]",
+        ),
+        ("sim.command_lag_cycles", 2, r"sim\.command_lag_cycles: 2: .*less than or equal to 1"),
+        ("sample_period_s", 0.0, r"sample_period_s: 0\.0: .*greater than 0"),
+        ("sample_period_s", -0.001, r"sample_period_s: -0\.001: .*greater than 0"),
+        ("controllers.arc.k_v_s_mm", [0.3, float("nan"), 0.3], r"controllers\.arc\.k_v_s_mm\[1\]: nan: .*finite"),
+        ("plant.command_limit_v", float("inf"), r"plant\.command_limit_v: inf: .*finite"),
+        ("controllers.sync.kp_1_s", [40.0, 35.0], r"controllers\.sync\.kp_1_s: \[40\.0, 35\.0\]: .*at least 3"),
+        ("plant.dac_bits", 40, r"plant\.dac_bits: 40: .*less than or equal to 32"),
+    ],
+)
+def test_bad_values_name_path_value_and_bound(path: str, value: Any, expected: str) -> None:
+    with pytest.raises(ConfigError, match=expected):
+        parse_config(mutated(path, value), "test.yaml")
+
+
+def test_unknown_key_is_refused_by_name() -> None:
+    data = copy.deepcopy(REFERENCE)
+    data["plant"]["theta1_nominal"] = 1.0
+    with pytest.raises(ConfigError, match=r"plant\.theta1_nominal: 1\.0: Extra inputs are not permitted"):
+        parse_config(data, "test.yaml")
+
+
+def test_missing_key_is_named() -> None:
+    data = copy.deepcopy(REFERENCE)
+    del data["controllers"]["arc"]["epsilon_d"]
+    with pytest.raises(ConfigError, match=r"controllers\.arc\.epsilon_d: Field required"):
+        parse_config(data, "test.yaml")
+
+
+def test_files_that_are_not_configs(tmp_path: Path) -> None:
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    (tmp_path / "broken.yaml").write_text("plant: [\n")
+    with pytest.raises(ConfigError, match="top level must be a mapping"):
+        load_config(tmp_path / "list.yaml")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(tmp_path / "broken.yaml")
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "absent.yaml")
+
+
+@pytest.mark.parametrize("name", ["reference.yaml", "drift.yaml", "load-change.yaml"])
+def test_shipped_configs_load(name: str) -> None:
+    cfg, scenario, ctrls = build(ROOT / "configs" / name)
+    assert set(ctrls) == {"pid", "ac", "arc"}
+    assert scenario.sample_period_s == cfg.sample_period_s
+
+
+def test_reference_keeps_the_papers_gains() -> None:
+    sync = REFERENCE["controllers"]["sync"]
+    assert sync["kp_1_s"] == [40.0, 35.0, 35.0] and sync["ks_1_s"] == [30.0, 25.0, 25.0]
