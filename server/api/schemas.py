@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.machine.machine import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
+from server.machine.moves import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
 
 MAX_BODY_BYTES = 64 * 1024
 """The body limit [bytes] the API was written for: the default of ``server.limits.max_body_bytes``."""

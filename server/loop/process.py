@@ -40,10 +40,11 @@ from numpy.typing import NDArray
 from arcsync_core.errors import ArcsyncError
 from server.estop.channel import EstopChannel
 from server.loop.build import build_machine
-from server.machine.refusal import CommandRefused
+from server.machine.refusal import CommandRefused, Reason
 from server.machine.trace import N_COLUMNS
 
 FloatArray = NDArray[np.float64]
+_INTERIM_STATUS = {Reason.CONFLICT: 409, Reason.INVALID: 422, Reason.NOT_FOUND: 404}
 log = logging.getLogger("arcsync.loop")
 
 # Ring rows: the trace columns, then of that cycle [µs]: the period; the controller's compute
@@ -336,7 +337,8 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 try:
                     commands.send((req_id, {"ok": True, "result": machine.handle(op, args)}))
                 except CommandRefused as exc:
-                    commands.send((req_id, {"ok": False, "status": exc.status, "error": str(exc)}))
+                    # Interim: the HTTP status beside the reason, until the service maps reasons itself.
+                    commands.send((req_id, {"ok": False, "status": _INTERIM_STATUS[exc.reason], "error": str(exc)}))
                 except ArcsyncError as exc:
                     commands.send((req_id, {"ok": False, "status": 422, "error": str(exc)}))
                 except Exception as exc:

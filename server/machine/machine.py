@@ -40,87 +40,20 @@ from arcsync_core.controllers import (
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
 from arcsync_core.feasibility import WorstPlant, worst_plant
-from arcsync_core.identification import Excitation, ExcitationMove
+from arcsync_core.identification import ExcitationMove
 from arcsync_core.metrics import MetricsAccumulator
-from arcsync_core.trajectory import Move, StopRamp, jog_step, plan_move
+from arcsync_core.trajectory import Move, StopRamp, jog_step
 from server.hal.base import Hal, HalFault
-from server.machine.refusal import CommandRefused
+from server.machine.moves import AnyRequest, ExcitationRequest, MoveRequest
+from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.trace import COL, N_COLUMNS, STATE_CODES, MachineState
 
 FloatArray = NDArray[np.float64]
 
-MIN_SPEED_LIMIT_MM_S = 0.01
-"""Lowest ``max_velocity_mm_s`` a move planned from limits may give [mm/s]: slower is not a move but a
-way to park the queue (1e-9 mm/s was accepted); such a move's duration is capped by
-``max_move_duration_s`` as well, since the cap applies to the planned duration."""
 STATUS_QUEUE_IDS = 1000
 """How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
 not fit the loop's 64 KB status snapshot."""
-
-
-@dataclass(frozen=True)
-class MoveRequest:
-    """A move as queued: targets [mm], profile, and a duration or limits."""
-
-    id: int
-    targets_mm: tuple[float, float, float]
-    profile: str = "cycloidal"
-    duration_s: float | None = None
-    max_velocity_mm_s: tuple[float, float, float] | None = None
-    max_acceleration_mm_s2: tuple[float, float, float] | None = None
-    max_jerk_mm_s3: tuple[float, float, float] | None = None
-
-    def plan(self, start_mm: FloatArray, t0_s: float) -> Move:
-        if self.duration_s is None and self.max_velocity_mm_s is not None:
-            for axis, v in enumerate(self.max_velocity_mm_s):
-                if not v >= MIN_SPEED_LIMIT_MM_S:
-                    raise CommandRefused(
-                        f"max_velocity_mm_s[{axis}]: {v:g} mm/s is below the floor "
-                        f"{MIN_SPEED_LIMIT_MM_S:g} mm/s for a move planned from limits",
-                        422,
-                    )
-        return plan_move(
-            start_mm,
-            self.targets_mm,
-            self.profile,  # type: ignore[arg-type]
-            duration_s=self.duration_s,
-            max_velocity_mm_s=self.max_velocity_mm_s,
-            max_acceleration_mm_s2=self.max_acceleration_mm_s2,
-            max_jerk_mm_s3=self.max_jerk_mm_s3,
-            t0_s=t0_s,
-        )
-
-
-@dataclass(frozen=True)
-class ExcitationRequest:
-    """An identification excitation as queued: it starts where the move before it ends.
-
-    ``peak_velocity_mm_s``/``peak_acceleration_mm_s2`` come from :meth:`Excitation.peaks`,
-    computed by the service so that the loop never samples the whole profile.
-    """
-
-    id: int
-    excitation: Excitation
-    peak_velocity_mm_s: float
-    peak_acceleration_mm_s2: float
-
-    @property
-    def targets_mm(self) -> tuple[float, float, float]:
-        end = ExcitationMove(self.excitation, 0.0, self.peak_velocity_mm_s, self.peak_acceleration_mm_s2).target_mm
-        return (float(end[0]), float(end[1]), float(end[2]))
-
-    def plan(self, start_mm: FloatArray, t0_s: float) -> ExcitationMove:
-        """The excitation from ``t0_s``; refused unless the axes stand where it starts."""
-        gap = float(np.max(np.abs(np.asarray(start_mm) - self.excitation.start_mm)))
-        if gap > 1e-6:
-            raise ParameterError(
-                f"excitation: the axes are {gap:.4g} mm from its start {self.excitation.start_mm.tolist()} mm"
-            )
-        return ExcitationMove(self.excitation, t0_s, self.peak_velocity_mm_s, self.peak_acceleration_mm_s2)
-
-
-AnyRequest = MoveRequest | ExcitationRequest
 
 
 @dataclass
@@ -280,7 +213,7 @@ class Machine:
         """Apply one command at this cycle boundary; returns the result or raises CommandRefused."""
         handler = getattr(self, f"_op_{op}", None)
         if handler is None:
-            raise CommandRefused(f"op: unknown command {op!r}", 422)
+            raise CommandRefused(f"op: unknown command {op!r}", Reason.INVALID)
         result: dict[str, Any] = handler(**args)
         result.setdefault("tick", self.tick)
         return result
@@ -437,7 +370,7 @@ class Machine:
             raise CommandRefused(
                 f"moves: the queue holds {len(self.queue)} moves, its bound "
                 f"loop.max_queued_moves = {bound}; wait for some to run or stop",
-                409,
+                Reason.CONFLICT,
             )
         # Planned now from where the queue ends, to refuse a bad move before it is queued.
         move = request.plan(self.queue_end_mm(), 0.0)
@@ -462,7 +395,9 @@ class Machine:
         if not isinstance(ctrl, AdaptiveController):
             adaptive = [c for c in self.controllers.values() if isinstance(c, AdaptiveController)]
             if not adaptive:
-                raise CommandRefused("moves: no adaptive controller is configured to give the plant's box", 409)
+                raise CommandRefused(
+                    "moves: no adaptive controller is configured to give the plant's box", Reason.CONFLICT
+                )
             ctrl = adaptive[-1]
         return worst_plant(ctrl.theta_max, ctrl.theta_min, ctrl.theta0, self.limits.nominal_margin)
 
@@ -491,7 +426,7 @@ class Machine:
         try:
             self.limits.check_move(excitation.plan(start, 0.0))
         except ParameterError as exc:
-            raise CommandRefused(str(exc), 422) from None
+            raise CommandRefused(str(exc), Reason.INVALID) from None
         for request in (position, excitation):
             if request is not None:
                 self.queue.append(request)
@@ -509,7 +444,7 @@ class Machine:
             raise CommandRefused("apply: identification results apply at standstill (no move running or queued)")
         names = ("theta0", "theta_min", "theta_max")
         if set(values) != set(names):
-            raise CommandRefused(f"apply: expected {', '.join(names)}, got {', '.join(sorted(values))}", 422)
+            raise CommandRefused(f"apply: expected {', '.join(names)}, got {', '.join(sorted(values))}", Reason.INVALID)
         changes: dict[str, Any] = {k: np.asarray(v, dtype=np.float64) for k, v in values.items()}
         updated: dict[ControllerKind, AnyController] = {}
         for kind, ctrl in self.controllers.items():
@@ -517,9 +452,9 @@ class Machine:
                 try:
                     updated[kind] = dataclasses.replace(ctrl, **changes)
                 except ParameterError as exc:
-                    raise CommandRefused(f"apply: {kind}: {exc}", 422) from None
+                    raise CommandRefused(f"apply: {kind}: {exc}", Reason.INVALID) from None
         if not updated:
-            raise CommandRefused("apply: no adaptive controller is configured", 409)
+            raise CommandRefused("apply: no adaptive controller is configured", Reason.CONFLICT)
         self.controllers.update(updated)
         if self.kind in updated:
             self._ctrl_state = self.controller.init(self._measured)
@@ -543,19 +478,21 @@ class Machine:
     def _op_jog(self, direction: int, speed_mm_s: float, hold_s: float) -> dict[str, Any]:
         """Start, renew or release (``direction`` 0) a jog of all axes; see :class:`Jog`."""
         if direction not in (-1, 0, 1):
-            raise CommandRefused(f"direction: {direction} must be -1, 0 or 1", 422)
+            raise CommandRefused(f"direction: {direction} must be -1, 0 or 1", Reason.INVALID)
         if not (math.isfinite(speed_mm_s) and 0.0 < speed_mm_s <= MAX_JOG_SPEED_MM_S):
-            raise CommandRefused(f"speed_mm_s: {speed_mm_s} must be in (0, {MAX_JOG_SPEED_MM_S:g}] mm/s", 422)
+            raise CommandRefused(
+                f"speed_mm_s: {speed_mm_s} must be in (0, {MAX_JOG_SPEED_MM_S:g}] mm/s", Reason.INVALID
+            )
         if direction != 0:
             fastest = self.max_jog_speed_mm_s()
             if not speed_mm_s <= fastest:
                 raise CommandRefused(
                     f"speed_mm_s: {speed_mm_s} mm/s is above {fastest:.4g} mm/s, the fastest jog "
                     "the worst plant of the box follows within the command budget",
-                    422,
+                    Reason.INVALID,
                 )
         if not (math.isfinite(hold_s) and 0.0 < hold_s <= MAX_JOG_HOLD_S):
-            raise CommandRefused(f"hold_s: {hold_s} must be in (0, {MAX_JOG_HOLD_S:g}] s", 422)
+            raise CommandRefused(f"hold_s: {hold_s} must be in (0, {MAX_JOG_HOLD_S:g}] s", Reason.INVALID)
         jog = self.jog
         if direction == 0:
             if jog is not None:
@@ -608,7 +545,7 @@ class Machine:
 
     def _op_set_controller(self, kind: ControllerKind) -> dict[str, Any]:
         if kind not in self.controllers:
-            raise CommandRefused(f"controller: {kind!r} must be one of {', '.join(self.controllers)}", 422)
+            raise CommandRefused(f"controller: {kind!r} must be one of {', '.join(self.controllers)}", Reason.INVALID)
         if not self.standstill or self.queue:
             raise CommandRefused("controller: switching needs standstill (no move running or queued)")
         before = self.kind
@@ -623,18 +560,20 @@ class Machine:
         allowed = gain_names(current)
         for name in values:
             if name not in allowed:
-                raise CommandRefused(f"gains.{name}: not a gain of {kind} (one of {', '.join(allowed)})", 422)
+                raise CommandRefused(
+                    f"gains.{name}: not a gain of {kind} (one of {', '.join(allowed)})", Reason.INVALID
+                )
         changes: dict[str, Any] = {k: np.asarray(v, dtype=np.float64) for k, v in values.items()}
         try:
             updated = dataclasses.replace(current, **changes)
         except ParameterError as exc:
-            raise CommandRefused(f"gains.{exc}", 422) from None
+            raise CommandRefused(f"gains.{exc}", Reason.INVALID) from None
         state = self._ctrl_state
         if isinstance(updated, AdaptiveController) and isinstance(state, AdaptiveState) and kind == self.kind:
             est = state.estimates
             if np.any(est < updated.theta_min) or np.any(est > updated.theta_max):
                 raise CommandRefused(
-                    "gains.theta_min/theta_max: the current estimates would lie outside the new box", 422
+                    "gains.theta_min/theta_max: the current estimates would lie outside the new box", Reason.INVALID
                 )
         self.controllers[kind] = updated
         self.gains_tick = self.tick
@@ -647,7 +586,7 @@ class Machine:
         """The gains of ``kind`` (default: the active controller) with the tick they took effect."""
         name = kind or self.kind
         if name not in self.controllers:
-            raise CommandRefused(f"controller: {name!r} must be one of {', '.join(self.controllers)}", 422)
+            raise CommandRefused(f"controller: {name!r} must be one of {', '.join(self.controllers)}", Reason.INVALID)
         return {
             "controller": name,
             "active": self.kind,
@@ -665,15 +604,15 @@ class Machine:
         """``extra``: what only some HALs take (the emulated CANopen drives' ``emcy_code``, ``cycles``)."""
         inject = getattr(self.hal, "inject", None)
         if inject is None:
-            raise CommandRefused("faults: this HAL cannot inject faults", 404)
+            raise CommandRefused("faults: this HAL cannot inject faults", Reason.NOT_FOUND)
         accepted = inspect.signature(inject).parameters
         unknown = [name for name in extra if name not in accepted]
         if unknown:
-            raise CommandRefused(f"faults: {', '.join(unknown)}: this HAL's faults take no such option", 422)
+            raise CommandRefused(f"faults: {', '.join(unknown)}: this HAL's faults take no such option", Reason.INVALID)
         try:
             inject(kind, axis, jump_mm, **extra)
         except ParameterError as exc:
-            raise CommandRefused(str(exc), 422) from None
+            raise CommandRefused(str(exc), Reason.INVALID) from None
         return {"injected": kind, "axis": axis}
 
     # ---- the period -------------------------------------------------------------------

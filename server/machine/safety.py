@@ -15,7 +15,7 @@ from arcsync_core.feasibility import WorstPlant, feedforward_peak_v, shortest_du
 from arcsync_core.identification import ExcitationMove
 from arcsync_core.trajectory import Move, StopRamp, plan_stop
 from server.config import ArcsyncConfig
-from server.machine.refusal import CommandRefused
+from server.machine.refusal import CommandRefused, Reason
 
 FloatArray = NDArray[np.float64]
 
@@ -65,7 +65,7 @@ class SafetyLimits:
             raise CommandRefused(
                 f"duration_s: {move.duration_s:.6g} s must be in [{floor_s:g}, "
                 f"{self.max_move_duration_s:g}] s ({MIN_MOVE_PERIODS} periods at least)",
-                422,
+                Reason.INVALID,
             )
         for axis in range(3):
             lo, hi = float(self.soft_min_mm[axis]), float(self.soft_max_mm[axis])
@@ -73,12 +73,14 @@ class SafetyLimits:
                 raise CommandRefused(
                     f"excitation[{axis}]: its path [{low[axis]:.4g}, {high[axis]:.4g}] mm leaves "
                     f"the soft limits [{lo}, {hi}] mm",
-                    422,
+                    Reason.INVALID,
                 )
             for name, point in (("start", move.start_mm), ("targets_mm", move.target_mm)):
                 x = float(point[axis])
                 if not lo <= x <= hi:
-                    raise CommandRefused(f"{name}[{axis}]: {x} mm is outside the soft limits [{lo}, {hi}] mm", 422)
+                    raise CommandRefused(
+                        f"{name}[{axis}]: {x} mm is outside the soft limits [{lo}, {hi}] mm", Reason.INVALID
+                    )
         v_peak, a_peak, _ = move.peaks()
         what = "the excitation" if excitation else f"duration_s: {move.duration_s:.6g} s"
         for axis in range(3):
@@ -86,13 +88,13 @@ class SafetyLimits:
                 raise CommandRefused(
                     f"{what} makes axis {axis} reach {v_peak[axis]:.4g} mm/s, "
                     f"above its limit {self.max_velocity_mm_s[axis]:g} mm/s",
-                    422,
+                    Reason.INVALID,
                 )
             if not a_peak[axis] <= self.max_acceleration_mm_s2[axis] * (1 + 1e-9):
                 raise CommandRefused(
                     f"{what} makes axis {axis} reach {a_peak[axis]:.4g} mm/s², "
                     f"above its limit {self.max_acceleration_mm_s2[axis]:g} mm/s²",
-                    422,
+                    Reason.INVALID,
                 )
 
     def check_feasible(self, move: Move, plant: WorstPlant, command_limit_v: float) -> None:
@@ -115,7 +117,7 @@ class SafetyLimits:
                 f"{axis} for the worst plant of the box (θ1 {plant.theta1_v_s2_mm[axis]:.4g}, "
                 f"θ2 {plant.theta2_v_s_mm[axis]:.4g}, |d| {plant.friction_v[axis]:.3g} V), above "
                 f"{self.feedforward_share:g} × {command_limit_v:g} V = {budget_v:.3g} V{hint}",
-                422,
+                Reason.INVALID,
             )
 
     def stop_deceleration(self, move: Move | ExcitationMove | StopRamp | None) -> FloatArray:

@@ -31,7 +31,7 @@ from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.identification import Excitation, design_excitation, fit_trace
 from server.api.schemas import IdentifyRequest
 from server.config import parse_config
-from server.machine.machine import ExcitationRequest, MoveRequest
+from server.machine.moves import ExcitationRequest, MoveRequest
 from server.machine.trace import COL, axis_columns
 from server.service.errors import LoopUnanswered, ServiceError
 

@@ -38,7 +38,7 @@ from server.loop.process import (
     LoopClient,
     LoopError,
 )
-from server.machine.machine import MoveRequest
+from server.machine.moves import MoveRequest
 from server.service.audit import RefusalAudit
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner

@@ -17,8 +17,9 @@ from arcsync_core.errors import ParameterError
 from server.config import LoopConfig, build
 from server.hal.sim import SimHal
 from server.loop.process import SharedSnapshot, _status_document
-from server.machine.machine import Machine, MoveRequest
-from server.machine.refusal import CommandRefused
+from server.machine.machine import Machine
+from server.machine.moves import MoveRequest
+from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import safety_limits
 from server.service.audit import REFUSALS_BURST, UNAUTHORIZED_WINDOW_S, RefusalAudit
 from server.service.retention import MB, RetentionPolicy, enforce
@@ -102,7 +103,7 @@ def test_the_default_bound_queues_10000_moves_refuses_the_next_and_the_status_st
     assert len(machine.queue) == 10_000
     with pytest.raises(CommandRefused, match=r"loop\.max_queued_moves = 10000") as info:
         machine.handle("queue_move", {"request": dataclasses.replace(stand, id=10_002)})
-    assert info.value.status == 409 and len(machine.queue) == 10_000 and machine.queue[-1].id == 10_001
+    assert info.value.reason is Reason.CONFLICT and len(machine.queue) == 10_000 and machine.queue[-1].id == 10_001
     status = machine.status()
     assert status["queue_length"] == 10_000 and len(status["queue"]) == 1000
     assert len(_status_document(machine)) < SharedSnapshot.SIZE - 16

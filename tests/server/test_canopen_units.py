@@ -17,7 +17,8 @@ from server.hal.canopen.busload import cyclic_load, frame_bits
 from server.hal.canopen.cia402 import DriveState
 from server.hal.canopen.settings import canopen_settings
 from server.hal.sim import SimHal
-from server.machine.machine import Machine, MoveRequest
+from server.machine.machine import Machine
+from server.machine.moves import MoveRequest
 from server.machine.safety import safety_limits
 from tests.paths import ROOT
 

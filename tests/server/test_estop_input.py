@@ -20,7 +20,8 @@ from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits
 from server.hal.canopen.hal import CanopenSettings, EmulatedCanopenHal, cycle_frame_bytes
 from server.hal.canopen.settings import DEFAULT_EDS
 from server.hal.sim import FaultSpec, SimHal
-from server.machine.machine import Machine, MoveRequest
+from server.machine.machine import Machine
+from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, STATE_CODES, MachineState

@@ -25,8 +25,9 @@ from arcsync_core.trajectory import plan_move
 from server.config import build
 from server.hal.base import HalState
 from server.hal.sim import SimHal
-from server.machine.machine import Machine, MoveRequest
-from server.machine.refusal import CommandRefused
+from server.machine.machine import Machine
+from server.machine.moves import MoveRequest
+from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, MachineState, row_vector
 from tests.paths import ROOT
@@ -243,7 +244,7 @@ def test_a_move_the_plant_cannot_follow_is_refused_naming_axis_volts_limit_and_s
     with pytest.raises(CommandRefused) as refused:
         move(machine, 104.0, 1.0, "trapezoidal")
     message = str(refused.value)
-    assert refused.value.status == 422
+    assert refused.value.reason is Reason.INVALID
     assert "axis 1" in message and "V" in message and "0.9 × 10 V = 9 V" in message
     shortest = float(message.split("the shortest duration_s that passes is ")[1].split(" s")[0])
     assert 1.5 < shortest < 2.5

@@ -11,7 +11,8 @@ import pytest
 
 from arcsync_core.trajectory import jog_step
 from server.loop.build import build_machine
-from server.machine.machine import Machine, MoveRequest
+from server.machine.machine import Machine
+from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused
 from server.machine.trace import COL, MachineState
 from tests.paths import ROOT
