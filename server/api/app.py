@@ -32,6 +32,7 @@ from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from arcsync_core.errors import ArcsyncError
+from server.api.refusals import http_status, status_of
 from server.api.schemas import (
     ERRORS,
     MAX_ID,
@@ -70,7 +71,6 @@ from server.machine.trace import COL, TRACE_COLUMNS, row_vector
 from server.service.errors import ServiceError
 from server.service.recorder import state_of
 from server.service.service import Service
-from server.service.storage import NotFound
 
 
 async def get_service(request: Request) -> Service:
@@ -189,7 +189,7 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
         # threads mostly take turns at the GIL, and each turn delays the event loop's own
         # requests; a few threads serve the same rate with a shorter latency tail.
         anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
-        svc = Service(path, estop_port)
+        svc = Service(path, http_status, estop_port)
         app.state.svc = svc
         app.state.console = None
         try:
@@ -245,12 +245,11 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return JSONResponse({"detail": exc.detail}, exc.status)
+        return JSONResponse({"detail": exc.detail}, http_status(exc.reason))
 
     @app.exception_handler(ArcsyncError)
     async def arcsync_error(request: Request, exc: ArcsyncError) -> JSONResponse:
-        status = 404 if isinstance(exc, NotFound) else 422
-        return JSONResponse({"detail": str(exc)}, status)
+        return JSONResponse({"detail": str(exc)}, status_of(exc))
 
     # ---- the console: landing page, session, the viser relay -------------------------
     def token_of(conn: HTTPConnection) -> str:

@@ -22,6 +22,7 @@ from pydantic import ValidationError
 
 from server.api.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.config import ConsoleConfig
+from server.machine.refusal import Reason
 from server.service.errors import ServiceError
 from server.service.service import Service
 
@@ -259,7 +260,7 @@ class Panel:
     def _apply_identified(self) -> None:
         session = self.svc.identify.current
         if session is None or session.state != "done":
-            raise ServiceError(409, "apply: there is no finished identification to apply")
+            raise ServiceError(Reason.CONFLICT, "apply: there is no finished identification to apply")
         applied = self.svc.identify.apply(session.id, actor="console")
         self.load_gains()
         self.message.content = (

@@ -44,7 +44,6 @@ from server.machine.refusal import CommandRefused, Reason
 from server.machine.trace import N_COLUMNS
 
 FloatArray = NDArray[np.float64]
-_INTERIM_STATUS = {Reason.CONFLICT: 409, Reason.INVALID: 422, Reason.NOT_FOUND: 404}
 log = logging.getLogger("arcsync.loop")
 
 # Ring rows: the trace columns, then of that cycle [µs]: the period; the controller's compute
@@ -337,14 +336,15 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 try:
                     commands.send((req_id, {"ok": True, "result": machine.handle(op, args)}))
                 except CommandRefused as exc:
-                    # Interim: the HTTP status beside the reason, until the service maps reasons itself.
-                    commands.send((req_id, {"ok": False, "status": _INTERIM_STATUS[exc.reason], "error": str(exc)}))
+                    commands.send((req_id, {"ok": False, "reason": exc.reason.value, "error": str(exc)}))
                 except ArcsyncError as exc:
-                    commands.send((req_id, {"ok": False, "status": 422, "error": str(exc)}))
+                    commands.send((req_id, {"ok": False, "reason": Reason.INVALID.value, "error": str(exc)}))
                 except Exception as exc:
                     # A command that breaks the machine is a fault of the loop, not of the request.
                     _loop_error(machine, f"command {op}", exc)
-                    commands.send((req_id, {"ok": False, "status": 500, "error": f"{op}: loop_error: {exc!r}"}))
+                    commands.send(
+                        (req_id, {"ok": False, "reason": Reason.FAILED.value, "error": f"{op}: loop_error: {exc!r}"})
+                    )
             if not running:
                 break
             try:

@@ -25,8 +25,9 @@ class Reason(StrEnum):
     """The loop cannot answer now (stalled, not started, no telemetry yet)."""
     INSUFFICIENT_STORAGE = "insufficient_storage"
     """The data directory's filesystem is below its free-space floor."""
-    LOOP_ERROR = "loop_error"
-    """Carrying the command out raised inside the loop, which tripped ``loop_error``."""
+    FAILED = "failed"
+    """The request was sound but carrying it out failed on this side (the loop raised and tripped
+    ``loop_error``; a file could not be written)."""
 
 
 class CommandRefused(ArcsyncError):

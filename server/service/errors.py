@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from arcsync_core.errors import ArcsyncError
+from server.machine.refusal import Reason
 
 
 class ServiceError(ArcsyncError):
-    """A refused request: ``status`` is the HTTP status, the message says why."""
+    """A refused request: ``reason`` says why in kind (the API maps it to an HTTP status), the message
+    names the field, the value and the bound."""
 
-    def __init__(self, status: int, detail: str) -> None:
+    def __init__(self, reason: Reason, detail: str) -> None:
         super().__init__(detail)
-        self.status = status
+        self.reason = reason
         self.detail = detail
 
 

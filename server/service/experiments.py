@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from server.machine.refusal import Reason
 from server.service.errors import ServiceError
 from server.service.storage import Storage
 
@@ -115,7 +116,8 @@ class ExperimentRunner:
             running = self.running()
             if running is not None:
                 raise ServiceError(
-                    409, f"experiments: experiment {running} is already running (one at a time); wait for it to finish"
+                    Reason.CONFLICT,
+                    f"experiments: experiment {running} is already running (one at a time); wait for it to finish",
                 )
             run_id = self.storage.create_run("experiment", params, ["none"])
             exp = Experiment(run_id, controllers, trials, seed)

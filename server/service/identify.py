@@ -32,6 +32,7 @@ from arcsync_core.identification import Excitation, design_excitation, fit_trace
 from server.api.schemas import IdentifyRequest
 from server.config import parse_config
 from server.machine.moves import ExcitationRequest, MoveRequest
+from server.machine.refusal import Reason
 from server.machine.trace import COL, axis_columns
 from server.service.errors import LoopUnanswered, ServiceError
 
@@ -145,7 +146,7 @@ class IdentifyRunner:
                 min_speed_mm_s=MIN_SPEED_MM_S,
             )
         except ArcsyncError as exc:
-            raise ServiceError(422, f"identify: {exc}") from None
+            raise ServiceError(Reason.INVALID, f"identify: {exc}") from None
 
     def start(self, request: IdentifyRequest, actor: str = "api") -> IdentifySession:
         """Queue the excitation and follow it; refused (409) unless enabled, at standstill, idle,
@@ -158,12 +159,14 @@ class IdentifyRunner:
         # One at a time: the check of the current session and the start are under one lock.
         with self.lock:
             if self.current is not None and self.current.state not in FINAL:
-                raise ServiceError(409, f"identify: session {self.current.id} is still {self.current.state}")
+                raise ServiceError(
+                    Reason.CONFLICT, f"identify: session {self.current.id} is still {self.current.state}"
+                )
             status = svc.machine_status()
             if status.get("state") != "enabled" or status.get("queue") or status.get("running") is not None:
                 doing = "with moves queued" if status.get("queue") else status.get("state", "unknown")
                 raise ServiceError(
-                    409, f"identify: the machine is {doing}; identification needs enabled and at standstill"
+                    Reason.CONFLICT, f"identify: the machine is {doing}; identification needs enabled and at standstill"
                 )
             svc.refuse_on_low_disk()
             excitation = self.design(request)
@@ -246,7 +249,7 @@ class IdentifyRunner:
     def get(self, session_id: int) -> IdentifySession:
         session = self.sessions.get(session_id)
         if session is None:
-            raise ServiceError(404, f"identify/{session_id}: no such identification in this server's life")
+            raise ServiceError(Reason.NOT_FOUND, f"identify/{session_id}: no such identification in this server's life")
         return session
 
     # ---- follow -------------------------------------------------------------------------
@@ -356,7 +359,7 @@ class IdentifyRunner:
         run = svc.storage.get_run(run_id)
         if run["kind"] != "identify" or run["state"] != "done" or not run.get("metrics"):
             raise ServiceError(
-                409,
+                Reason.CONFLICT,
                 f"apply: run {run_id} is a {run['state']} {run['kind']} run; only a done "
                 "identify run has a result to apply",
             )
@@ -382,7 +385,9 @@ class IdentifyRunner:
         except OSError as exc:
             previous = {k: before[k] for k in ("theta0", "theta_min", "theta_max")}
             svc.call("apply_identification", values=previous)
-            raise ServiceError(500, f"apply: cannot write {path}: {exc.strerror}; the gains were restored") from None
+            raise ServiceError(
+                Reason.FAILED, f"apply: cannot write {path}: {exc.strerror}; the gains were restored"
+            ) from None
         svc.audit(f"apply identification {run_id}", {k: before[k] for k in values}, values, actor)
         applied = {
             "run_id": run_id,
@@ -408,7 +413,7 @@ class IdentifyRunner:
         try:
             parse_config(data, f"identified config of run {run_id}")
         except ConfigError as exc:
-            raise ServiceError(422, f"apply: {exc}") from None
+            raise ServiceError(Reason.INVALID, f"apply: {exc}") from None
         stamp = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         header = (
             f"# {source.name} with the estimates identified by arcsync (identify run {run_id}, {stamp}).\n"

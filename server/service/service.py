@@ -11,7 +11,7 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -39,13 +39,14 @@ from server.loop.process import (
     LoopError,
 )
 from server.machine.moves import MoveRequest
+from server.machine.refusal import Reason
 from server.service.audit import RefusalAudit
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.recorder import Recorder, state_of
 from server.service.retention import RetentionPolicy, disk_check, enforce, free_disk_mb
-from server.service.storage import Storage
+from server.service.storage import NotFound, Storage
 
 LOOP_STATS_MAX_AGE_S = 0.2
 """``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
@@ -58,10 +59,12 @@ enforces retention every ``storage.enforce_interval_s``."""
 class Service:
     """Everything the routes share, created by the lifespan."""
 
-    def __init__(self, config_path: Path, estop_port: int | None = None) -> None:
-        """``estop_port``: where the e-stop listener binds (0: any free port), None: ``server.estop.port``
+    def __init__(self, config_path: Path, http_status: Callable[[Reason], int], estop_port: int | None = None) -> None:
+        """``http_status``: how the API answers a refusal of each reason (recorded by the refusal audit).
+        ``estop_port``: where the e-stop listener binds (0: any free port), None: ``server.estop.port``
         (which is None for "the API's port + 1", resolved by the caller that knows the API's port)."""
         self.config_path = config_path
+        self.http_status = http_status
         self.cfg: ArcsyncConfig = load_config(config_path)
         _, scenario, controllers = build(config_path)
         self.controllers_at_start = controllers
@@ -187,13 +190,13 @@ class Service:
         """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
         stalled = self.loop_stalled()
         if stalled is not None:
-            raise ServiceError(503, f"{op}: {stalled['message']}")
+            raise ServiceError(Reason.UNAVAILABLE, f"{op}: {stalled['message']}")
         try:
             answer = self.loop.call(op, **args)
         except LoopError as exc:
-            raise LoopUnanswered(503, str(exc)) from None
+            raise LoopUnanswered(Reason.UNAVAILABLE, str(exc)) from None
         if not answer["ok"]:
-            raise ServiceError(int(answer.get("status", 409)), answer["error"])
+            raise ServiceError(Reason(answer["reason"]), answer["error"])
         result: dict[str, Any] = answer["result"]
         return result
 
@@ -207,15 +210,15 @@ class Service:
         try:
             yield
         except ArcsyncError as exc:
-            status = int(getattr(exc, "status", 422))
-            self.refusals.refused(what, actor, str(exc), status, body)
+            reason = getattr(exc, "reason", Reason.NOT_FOUND if isinstance(exc, NotFound) else Reason.INVALID)
+            self.refusals.refused(what, actor, str(exc), self.http_status(reason), body)
             raise
 
     def refuse_on_low_disk(self) -> None:
         """Refuse (507 Insufficient Storage) while the data directory's filesystem is nearly full."""
         why = disk_check(self.data_dir, self.retention)
         if why is not None:
-            raise ServiceError(507, why)
+            raise ServiceError(Reason.INSUFFICIENT_STORAGE, why)
 
     # ---- the writes, shared by REST and the console ------------------------------------
     def command(self, op: str, actor: str = "api") -> dict[str, Any]:
@@ -233,7 +236,9 @@ class Service:
         follows the last accepted one, whatever was refused in between)."""
         with self.audited("queue move", actor, body.model_dump()):
             if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
-                raise ServiceError(422, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2")
+                raise ServiceError(
+                    Reason.INVALID, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2"
+                )
             self.refuse_on_low_disk()
             with self.move_ids:
                 move_id = self.next_move_id
@@ -299,7 +304,7 @@ class Service:
         """Start a batch experiment; one at a time (409), checked and started atomically."""
         with self.audited("start experiment", actor, body.model_dump()):
             if len(set(body.controllers)) != len(body.controllers):
-                raise ServiceError(422, f"controllers: {body.controllers} lists a controller twice")
+                raise ServiceError(Reason.INVALID, f"controllers: {body.controllers} lists a controller twice")
             exp = self.experiments.start(list(body.controllers), body.trials, body.seed)
         self.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
         return exp.public()
@@ -333,7 +338,7 @@ class Service:
         try:
             return self.loop.machine_status()
         except LoopError as exc:
-            raise ServiceError(503, str(exc)) from None
+            raise ServiceError(Reason.UNAVAILABLE, str(exc)) from None
 
     def loop_stats(self) -> dict[str, Any]:
         """Loop figures over the last 5 s of ring rows, cached for LOOP_STATS_MAX_AGE_S; counters always fresh."""
@@ -382,7 +387,7 @@ class Service:
     def latest(self) -> np.ndarray:
         rows = self.loop.ring.latest(1)
         if not len(rows):
-            raise ServiceError(503, "loop: no telemetry yet")
+            raise ServiceError(Reason.UNAVAILABLE, "loop: no telemetry yet")
         row: np.ndarray = rows[-1]
         return row
 
