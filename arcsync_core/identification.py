@@ -48,6 +48,7 @@ file.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -329,6 +330,10 @@ class ExcitationMove:
     @property
     def end_s(self) -> float:
         return self.t0_s + self.excitation.duration_s
+
+    def retimed(self, t0_s: float) -> ExcitationMove:
+        """The same excitation starting at ``t0_s`` [s]."""
+        return dataclasses.replace(self, t0_s=t0_s)
 
     def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """As ``Move.sample``: scalar ``t_s`` gives (3,) each, an array (k,) gives (k, 3)."""

@@ -16,6 +16,7 @@ shortest duration that keeps every axis within its limits is found.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -194,6 +195,11 @@ class Move:
     @property
     def end_s(self) -> float:
         return self.t0_s + self.duration_s
+
+    def retimed(self, t0_s: float) -> Move:
+        """The same move starting at ``t0_s`` [s]: a plan depends on its start time only through
+        ``t0_s``, so this is exactly the move :func:`plan_move` gives with that ``t0_s``."""
+        return dataclasses.replace(self, t0_s=t0_s)
 
     def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Desired position [mm], velocity [mm/s], acceleration [mm/s²] at ``t_s``.

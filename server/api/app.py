@@ -56,17 +56,7 @@ from server.console.console import Console
 from server.console.door import ViserUpstream
 from server.console.proxy import add_proxy_routes
 from server.console.session import add_session_routes, console_write_allowed
-from server.loop.process import (
-    COMPUTE_BIN_US,
-    COMPUTE_BINS,
-    HIST_BIN_US,
-    HIST_BINS,
-    S_BHIST,
-    S_CHIST,
-    S_CYCLES,
-    S_HIST,
-    S_LATE,
-)
+from server.loop.shared import COMPUTE_BIN_US, HIST_BIN_US
 from server.machine.trace import COL, TRACE_COLUMNS, row_vector
 from server.service.errors import ServiceError
 from server.service.recorder import state_of
@@ -396,7 +386,7 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
     @app.get("/api/estimates")
     def get_estimates(svc: Svc) -> dict[str, Any]:
         row = svc.latest()
-        gains = svc.call("gains", kind=None)
+        gains = svc.gains()
         est = _estimates(row)
         out: dict[str, Any] = {
             "controller": gains["controller"],
@@ -530,40 +520,39 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
     # ---- Prometheus -------------------------------------------------------------------
     @app.get("/metrics", response_class=PlainTextResponse)
     async def metrics(svc: Svc) -> str:  # shared memory only, like /api/state
-        st = svc.loop.status.values
+        st = svc.loop.status
         stats = svc.loop_stats()
         lines = [
             "# HELP arcsync_loop_cycles_total Control periods run.",
             "# TYPE arcsync_loop_cycles_total counter",
-            f"arcsync_loop_cycles_total {int(st[S_CYCLES])}",
+            f"arcsync_loop_cycles_total {int(st.cycles)}",
             "# HELP arcsync_loop_late_periods_total Periods longer than 1.5 sample periods.",
             "# TYPE arcsync_loop_late_periods_total counter",
-            f"arcsync_loop_late_periods_total {int(st[S_LATE])}",
+            f"arcsync_loop_late_periods_total {int(st.late_periods)}",
             "# HELP arcsync_loop_p99_period_seconds p99 period over the last 5 s.",
             "# TYPE arcsync_loop_p99_period_seconds gauge",
             f"arcsync_loop_p99_period_seconds {stats['p99_period_us'] / 1e6:.9f}",
         ]
-        for name, help_text, base, bins, bin_us in (
-            ("arcsync_loop_period_seconds", "Loop period histogram.", S_HIST, HIST_BINS, HIST_BIN_US),
+        for name, help_text, histogram, bin_us in (
+            ("arcsync_loop_period_seconds", "Loop period histogram.", st.period_histogram, HIST_BIN_US),
             (
                 "arcsync_loop_compute_seconds",
                 "Controller compute per cycle: velocity estimate and controller step.",
-                S_CHIST,
-                COMPUTE_BINS,
+                st.compute_histogram,
                 COMPUTE_BIN_US,
             ),
             (
                 "arcsync_loop_busy_seconds",
                 "Loop work per cycle apart from the time inside the HAL.",
-                S_BHIST,
-                COMPUTE_BINS,
+                st.busy_histogram,
                 COMPUTE_BIN_US,
             ),
         ):
             lines += [f"# HELP {name} {help_text}", f"# TYPE {name} histogram"]
             total = 0
+            bins = len(histogram)
             for b in range(bins):
-                total += int(st[base + b])
+                total += int(histogram[b])
                 le = "+Inf" if b == bins - 1 else f"{(b + 1) * bin_us / 1e6:.6f}"
                 lines.append(f'{name}_bucket{{le="{le}"}} {total}')
             lines.append(f"{name}_count {total}")

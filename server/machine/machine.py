@@ -8,6 +8,10 @@ States: ``disabled`` → ``enabled`` (holding position) → ``moving`` → ``ena
 ``estop`` latch and need ``reset`` (→ ``disabled``).  While not enabled the reference tracks the
 measured position, so enabling is bumpless.  Every trip zeroes the command, disables the HAL,
 aborts the running move and clears the queue.
+
+The machine owns all of its state; the modules beside it hold the parts that need none of it:
+``jog`` (a jog's bounds and reference), ``interlocks`` (the per-period checks), ``moves`` (requests
+and their plans), ``stops`` (controlled stops), ``lag`` (the command-lag predictor).
 """
 
 from __future__ import annotations
@@ -20,8 +24,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, assert_never
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,73 +45,60 @@ from arcsync_core.estimators import EstimatorState, VelocityEstimator
 from arcsync_core.feasibility import WorstPlant, worst_plant
 from arcsync_core.identification import ExcitationMove
 from arcsync_core.metrics import MetricsAccumulator
-from arcsync_core.trajectory import Move, StopRamp, jog_step
+from arcsync_core.trajectory import Move, StopRamp
 from server.hal.base import Hal, HalFault
-from server.machine.moves import AnyRequest, ExcitationRequest, MoveRequest
+from server.machine import jog as jogging
+from server.machine.commands import (
+    ApplyIdentification,
+    CancelMove,
+    Command,
+    Disable,
+    Enable,
+    Estop,
+    GetGains,
+    GetStatus,
+    Identify,
+    InjectFault,
+    JogAxes,
+    QueueMove,
+    Reset,
+    ResetPeakFollowingError,
+    Result,
+    SetController,
+    SetGains,
+    Stop,
+)
+from server.machine.interlocks import Trip, check_reference, check_tracking
+from server.machine.jog import Jog
+from server.machine.lag import lag_compensated
+from server.machine.moves import ActiveMove, ExcitationRequest, MoveRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
-from server.machine.trace import COL, N_COLUMNS, STATE_CODES, MachineState
+from server.machine.stops import Braking
+from server.machine.trace import MachineState, trace_row
 
 FloatArray = NDArray[np.float64]
 
 STATUS_QUEUE_IDS = 1000
 """How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
 not fit the loop's 64 KB status snapshot."""
-
-
-@dataclass
-class ActiveMove:
-    """A move that has started: its plan, its metrics so far, and whether it is still recording."""
-
-    request: AnyRequest
-    move: Move | ExcitationMove | StopRamp
-    started_tick: int
-    metrics: MetricsAccumulator
-    box: tuple[FloatArray, FloatArray] | None
-    trajectory_done: bool = False
-    settle_until_s: float = math.inf
-    last_tracking: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))
-    last_sync: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))
-
-
-@dataclass
-class Jog:
-    """A hold-to-move jog of all three axes together (they must stay synchronised).
-
-    It runs while the operator keeps renewing it: each renewal sets ``until_tick`` one dead-man
-    interval ahead, and once that passes the jog ramps to rest by itself (a dropped connection
-    stops sending renewals).
-    """
-
-    direction: int
-    speed_mm_s: float
-    until_tick: int
-    position_mm: FloatArray
-    velocity_mm_s: float = 0.0
-
-
-@dataclass
-class Braking:
-    """A controlled stop that ends with the torque removed: disable while moving, and e-stop of
-    category 1 (IEC 60204-1: a controlled stop, then power removed).
-
-    The machine is already in ``then`` (disabled or estop: motion is refused from the first
-    instant); the loop keeps closing the loop on ``ramp`` until it ends, or until
-    ``deadline_tick`` whatever happens, and then disables the HAL.
-    """
-
-    ramp: StopRamp
-    then: MachineState
-    deadline_tick: int
-    reason: str
-
-
-MAX_JOG_SPEED_MM_S = 50.0
-"""Jog speed bound [mm/s]: jogging is for setting up, not for production moves."""
-MAX_JOG_HOLD_S = 2.0
-"""Longest dead-man interval one renewal may ask for [s]."""
+START_GAP_MM = 1e-6
+"""How far the axes may stand from a queued move's planned start when it starts [mm]: none by
+construction (the queue holds moves only while enabled, and every stop clears it), so more is a
+bug, and the move fails rather than jump."""
 
 Event = dict[str, Any]
+
+
+def command_lag_cycles(hal: Hal) -> int:
+    """How many periods later than written the HAL applies a command (0 unless it says)."""
+    return int(getattr(hal, "command_lag_cycles", 0))
+
+
+def fault_injector(hal: Hal) -> Callable[..., None] | None:
+    """The HAL's test-fault injection, None if it has none."""
+    inject: Callable[..., None] | None = getattr(hal, "inject", None)
+    return inject
 
 
 class Machine:
@@ -134,7 +124,7 @@ class Machine:
         self.tick = 0
         self.state = MachineState.DISABLED
         self.fault: dict[str, Any] | None = None
-        self.queue: deque[AnyRequest] = deque()
+        self.queue: deque[QueuedMove] = deque()
         self.current: ActiveMove | None = None
         self.settling: ActiveMove | None = None
         self.events: list[Event] = []
@@ -146,7 +136,6 @@ class Machine:
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
         self._last_command = np.zeros((1, 3))
-        self._stop_pending = False
         self.jog: Jog | None = None
         self.braking: Braking | None = None
         self._needs_position = True
@@ -156,7 +145,7 @@ class Machine:
         the controller's own compute."""
         self.step_time_s = 0.0
         """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
-        self.command_lag_s = int(getattr(hal, "command_lag_cycles", 0)) * sample_period_s
+        self.command_lag_s = command_lag_cycles(hal) * sample_period_s
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
         measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
@@ -165,6 +154,16 @@ class Machine:
     @property
     def controller(self) -> AnyController:
         return self.controllers[self.kind]
+
+    @property
+    def controller_state(self) -> ControllerState:
+        """The active controller's memory (integrators, adaptive estimates).  Settable, for tests
+        that break it on purpose: the machine must trip on what a broken state commands."""
+        return self._ctrl_state
+
+    @controller_state.setter
+    def controller_state(self, state: ControllerState) -> None:
+        self._ctrl_state = state
 
     @property
     def armed(self) -> bool:
@@ -192,9 +191,9 @@ class Machine:
         Only the first two queued requests are looked at: an excitation is queued (behind at most
         its positioning move) only on an empty queue, and nothing is queued behind it, so a
         10,000-move queue costs nothing here (this runs at every status publish)."""
-        for request in itertools.islice(self.queue, 2):
-            if isinstance(request, ExcitationRequest):
-                return request.id
+        for queued in itertools.islice(self.queue, 2):
+            if isinstance(queued.request, ExcitationRequest):
+                return queued.id
         for active in (self.current, self.settling):
             if active is not None and isinstance(active.request, ExcitationRequest):
                 return active.request.id
@@ -202,21 +201,65 @@ class Machine:
 
     def queue_end_mm(self) -> FloatArray:
         """Where the last queued (or the running) move ends: the start of a move queued now."""
-        if self.queue:
-            return np.asarray(self.queue[-1].targets_mm, dtype=np.float64)
+        return self._start_of(len(self.queue))
+
+    def _start_of(self, index: int) -> FloatArray:
+        """Where queued move ``index`` starts [mm], (3,): where the one before it ends."""
+        if index > 0:
+            return np.asarray(self.queue[index - 1].plan.target_mm, dtype=np.float64)
         if self.current is not None:
             return np.asarray(self.current.move.target_mm, dtype=np.float64)
         return self._hold_mm.copy()
 
     # ---- commands (between cycles) ----------------------------------------------------
-    def handle(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
+    def handle(self, command: Command) -> Result:
         """Apply one command at this cycle boundary; returns the result or raises CommandRefused."""
-        handler = getattr(self, f"_op_{op}", None)
-        if handler is None:
-            raise CommandRefused(f"op: unknown command {op!r}", Reason.INVALID)
-        result: dict[str, Any] = handler(**args)
+        result: Result
+        match command:
+            case Enable():
+                result = self._enable()
+            case Disable():
+                result = self._disable()
+            case Estop():
+                result = self._estop()
+            case Reset():
+                result = self._reset()
+            case Stop():
+                result = self._stop()
+            case QueueMove(request=request):
+                result = self._queue_move(request)
+            case CancelMove(move_id=move_id):
+                result = self._cancel_move(move_id)
+            case JogAxes(direction=direction, speed_mm_s=speed_mm_s, hold_s=hold_s):
+                result = self._jog(direction, speed_mm_s, hold_s)
+            case Identify(position=position, excitation=excitation):
+                result = self._identify(position, excitation)
+            case ApplyIdentification():
+                result = self._apply_identification(command)
+            case SetController(kind=kind):
+                result = self._set_controller(self._known_kind(kind))
+            case SetGains(kind=kind, values=gains):
+                result = self._set_gains(self._known_kind(kind), gains)
+            case GetGains(kind=kind):
+                result = self._gains(None if kind is None else self._known_kind(kind))
+            case GetStatus():
+                result = self.status()
+            case ResetPeakFollowingError():
+                self.peak_following_error_mm = np.zeros(3)
+                result = {"peak_following_error_mm": [0.0, 0.0, 0.0]}
+            case InjectFault():
+                result = self._inject_fault(command)
+            case _:
+                assert_never(command)
         result.setdefault("tick", self.tick)
         return result
+
+    def _known_kind(self, kind: str) -> ControllerKind:
+        """``kind`` as one of the configured controllers, or refused (INVALID)."""
+        for known in self.controllers:
+            if known == kind:
+                return known
+        raise CommandRefused(f"controller: {kind!r} must be one of {', '.join(self.controllers)}", Reason.INVALID)
 
     def _set_state(self, new: MachineState, reason: str) -> None:
         if new is not self.state:
@@ -225,7 +268,7 @@ class Machine:
             )
             self.state = new
 
-    def _op_enable(self) -> dict[str, Any]:
+    def _enable(self) -> Result:
         if self.state is not MachineState.DISABLED:
             raise CommandRefused(
                 f"enable: the machine is {self.state.value}; enable needs disabled"
@@ -243,28 +286,26 @@ class Machine:
         try:
             self.hal.enable()
         except HalFault as exc:
-            self._trip(exc.code, exc.message, exc.axis)
+            self._trip(Trip(exc.code, exc.message, exc.axis))
             raise CommandRefused(f"enable: the drive refused: {exc.message}") from None
-        self._rearm()
-        self._set_state(MachineState.ENABLED, "enable")
-        return {"state": self.state.value}
-
-    def _rearm(self) -> None:
         # Bumpless: start holding exactly where the axes are, with fresh controller memory.
         # The velocity estimator runs in every state (velocities are reported at rest too), so it
         # already knows how the axes move.  An axis that stands just past a soft limit (within
         # the margin: enable refuses more) is held at the limit, so the reference never leaves it.
         self._hold_mm = np.clip(self._measured[0], self.limits.soft_min_mm, self.limits.soft_max_mm)
         self._ctrl_state = self.controller.init(self._measured)
+        self._set_state(MachineState.ENABLED, "enable")
+        return {"state": self.state.value}
 
-    def _op_disable(self) -> dict[str, Any]:
+    def _disable(self) -> Result:
         """Disable; while the axes move, a controlled stop first (the move's own deceleration at
         least), then the torque goes: cutting it at speed lets the axes coast apart."""
         if self.state in (MachineState.ENABLED, MachineState.MOVING):
-            self._brake(MachineState.DISABLED, "disable", self.limits.stop_deceleration(self._moving_plan()))
+            plan = self.current.move if self.current is not None else None
+            self._brake(MachineState.DISABLED, "disable", self.limits.stop_deceleration(plan))
         return {"state": self.state.value, "braking": self.braking is not None}
 
-    def _op_estop(self) -> dict[str, Any]:
+    def _estop(self) -> Result:
         """E-stop: latched at once.  Category 0 removes torque now; category 1 first stops all
         axes together at the acceleration limit (bounded by ``brake_timeout_s``), then removes it."""
         moving = self.braking is not None or self.state in (MachineState.ENABLED, MachineState.MOVING)
@@ -274,9 +315,6 @@ class Machine:
         else:
             self._stop_now(MachineState.ESTOP, "e-stop")
         return {"state": self.state.value, "braking": self.braking is not None}
-
-    def _moving_plan(self) -> Move | ExcitationMove | StopRamp | None:
-        return self.current.move if self.current is not None else None
 
     def _reference_now(self) -> tuple[FloatArray, FloatArray]:
         """Where the reference is and how fast it moves now [mm], [mm/s], each (3,)."""
@@ -305,29 +343,30 @@ class Machine:
         )
         self._set_state(then, reason)
 
-    def _stop_now(self, then: MachineState, reason: str) -> None:
-        """Category 0: zero command, HAL disabled at once."""
-        self._abort_all(reason)
-        self.braking = None
+    def _zero_and_disable(self) -> None:
+        """Zero the command and disable the HAL (a failing HAL's write is ignored: disabling matters)."""
         self._last_command = np.zeros((1, 3))
         with contextlib.suppress(HalFault):
             self.hal.write(self.tick, np.zeros(3))
         self.hal.disable()
+
+    def _stop_now(self, then: MachineState, reason: str) -> None:
+        """Category 0: zero command, HAL disabled at once."""
+        self._abort_all(reason)
+        self.braking = None
+        self._zero_and_disable()
         self._set_state(then, reason)
 
     def _end_braking(self, why: str) -> None:
         braking = self.braking
         assert braking is not None
         self.braking = None
-        self._last_command = np.zeros((1, 3))
-        with contextlib.suppress(HalFault):
-            self.hal.write(self.tick, np.zeros(3))
-        self.hal.disable()
+        self._zero_and_disable()
         self.events.append(
             {"type": "braking", "tick": self.tick, "reason": braking.reason, "ended": why, "then": braking.then.value}
         )
 
-    def _op_reset(self) -> dict[str, Any]:
+    def _reset(self) -> Result:
         if self.state not in (MachineState.FAULT, MachineState.ESTOP):
             raise CommandRefused(f"reset: the machine is {self.state.value}; reset clears fault or estop")
         if self.braking is not None:
@@ -342,13 +381,9 @@ class Machine:
         self._set_state(MachineState.DISABLED, "reset")
         return {"state": self.state.value}
 
-    def _op_stop(self) -> dict[str, Any]:
+    def _stop(self) -> Result:
         """Decelerate the running move under control and clear the queue (not an e-stop)."""
-        for request in self.queue:
-            self.events.append(
-                {"type": "move", "id": request.id, "state": "aborted", "tick": self.tick, "reason": "stop"}
-            )
-        self.queue.clear()
+        self._clear_queue("stop")
         if self.jog is not None:
             self.jog.until_tick = self.tick
         if self.current is not None and not isinstance(self.current.move, StopRamp):
@@ -358,7 +393,8 @@ class Machine:
             self.current.move = ramp
         return {"state": self.state.value}
 
-    def _op_queue_move(self, request: MoveRequest) -> dict[str, Any]:
+    # ---- the queue ----------------------------------------------------------------------
+    def _queue_move(self, request: MoveRequest) -> Result:
         if self.state not in (MachineState.ENABLED, MachineState.MOVING):
             raise CommandRefused(f"moves: the machine is {self.state.value}; moves need enabled")
         if self.jog is not None:
@@ -372,18 +408,21 @@ class Machine:
                 f"loop.max_queued_moves = {bound}; wait for some to run or stop",
                 Reason.CONFLICT,
             )
-        # Planned now from where the queue ends, to refuse a bad move before it is queued.
-        move = request.plan(self.queue_end_mm(), 0.0)
-        self._check_move(move)
-        self.queue.append(request)
-        self.events.append({"type": "move", "id": request.id, "state": "queued", "tick": self.tick})
+        # Planned once, now, from where the queue ends: a bad move is refused before it is queued.
+        plan = request.plan(self.queue_end_mm(), 0.0)
+        self.check_move(plan)
+        self._enqueue(QueuedMove(request, plan, self.gains_tick))
         return {"id": request.id, "state": "queued", "position_in_queue": len(self.queue)}
 
-    def _check_move(self, move: Move | ExcitationMove) -> None:
-        """The soft limits, the kinematic limits, the duration bounds and (for moves) whether the
-        worst plant of the box in force can follow it.  An excitation is designed to that rule
-        already (identify.py, on the box itself), and sampling its whole length here would cost
-        the loop a period."""
+    def _enqueue(self, queued: QueuedMove) -> None:
+        self.queue.append(queued)
+        self.events.append({"type": "move", "id": queued.id, "state": "queued", "tick": self.tick})
+
+    def check_move(self, move: Move | ExcitationMove) -> None:
+        """Refuse a planned move: the soft limits, the kinematic limits, the duration bounds and (for
+        moves) whether the worst plant of the box in force can follow it.  An excitation is designed
+        to that rule already (identify.py, on the box itself), and sampling its whole length here
+        would cost the loop a period."""
         self.limits.check_move(move, self.dt_s)
         if isinstance(move, Move):
             self.limits.check_feasible(move, self.worst_plant(), self.controller.command_limit_v)
@@ -402,97 +441,106 @@ class Machine:
         return worst_plant(ctrl.theta_max, ctrl.theta_min, ctrl.theta0, self.limits.nominal_margin)
 
     def max_jog_speed_mm_s(self) -> float:
-        """The fastest jog [mm/s] the worst plant follows within the feed-forward budget (and
-        ``MAX_JOG_SPEED_MM_S``): θ2·v + θ1·a + |d| ≤ share × limit at the jog's acceleration."""
-        plant = self.worst_plant()
-        accel = float(np.min(self.limits.stop_deceleration_mm_s2))
-        budget = self.limits.feedforward_share * self.controller.command_limit_v
-        room = budget - plant.friction_v - plant.theta1_v_s2_mm * accel
-        speeds = np.where(room > 0, room / np.maximum(plant.theta2_v_s_mm, 1e-300), 0.0)
-        return float(min(MAX_JOG_SPEED_MM_S, float(np.min(speeds))))
+        """The fastest jog [mm/s] the worst plant follows (:func:`server.machine.jog.max_jog_speed_mm_s`)."""
+        return jogging.max_jog_speed_mm_s(self.worst_plant(), self.limits, self.controller.command_limit_v)
 
-    def _op_identify(self, position: MoveRequest | None, excitation: ExcitationRequest) -> dict[str, Any]:
+    def _identify(self, position: MoveRequest | None, excitation: ExcitationRequest) -> Result:
         """Queue an identification: a move to the excitation's start (None: already there), then
         the excitation.  Only from standstill with nothing queued, so that the trace is the
-        excitation alone; both are checked before either is queued."""
+        excitation alone; both are planned and checked before either is queued."""
         if self.state is not MachineState.ENABLED or not self.standstill or self.queue or self.jog is not None:
             doing = "jogging" if self.jog is not None else "with moves queued" if self.queue else self.state.value
             raise CommandRefused(f"identify: the machine is {doing}; identification needs enabled and at standstill")
         start = self._hold_mm.copy()
+        planned: list[QueuedMove] = []
         if position is not None:
             first = position.plan(start, 0.0)
-            self._check_move(first)
+            self.check_move(first)
+            planned.append(QueuedMove(position, first, self.gains_tick))
             start = first.target_mm
         try:
-            self.limits.check_move(excitation.plan(start, 0.0))
+            second = excitation.plan(start, 0.0)
+            self.check_move(second)
         except ParameterError as exc:
             raise CommandRefused(str(exc), Reason.INVALID) from None
-        for request in (position, excitation):
-            if request is not None:
-                self.queue.append(request)
-                self.events.append({"type": "move", "id": request.id, "state": "queued", "tick": self.tick})
+        planned.append(QueuedMove(excitation, second, self.gains_tick))
+        for queued in planned:
+            self._enqueue(queued)
         return {"id": excitation.id, "state": "queued", "position_move": position.id if position else None}
 
-    def _op_apply_identification(self, values: dict[str, list[list[float]]]) -> dict[str, Any]:
-        """Set θ0, θmin, θmax (each (3, 3): axis × (θ1, θ2, d)) of every adaptive controller at once.
-
-        At standstill only; each updated controller is built (and so validated) before any is
-        replaced, so a refusal changes nothing.  The active adaptive controller restarts from the
-        new θ0: those are its nominal values now.
-        """
-        if not self.standstill or self.queue or self.jog is not None:
-            raise CommandRefused("apply: identification results apply at standstill (no move running or queued)")
-        names = ("theta0", "theta_min", "theta_max")
-        if set(values) != set(names):
-            raise CommandRefused(f"apply: expected {', '.join(names)}, got {', '.join(sorted(values))}", Reason.INVALID)
-        changes: dict[str, Any] = {k: np.asarray(v, dtype=np.float64) for k, v in values.items()}
-        updated: dict[ControllerKind, AnyController] = {}
-        for kind, ctrl in self.controllers.items():
-            if isinstance(ctrl, AdaptiveController):
-                try:
-                    updated[kind] = dataclasses.replace(ctrl, **changes)
-                except ParameterError as exc:
-                    raise CommandRefused(f"apply: {kind}: {exc}", Reason.INVALID) from None
-        if not updated:
-            raise CommandRefused("apply: no adaptive controller is configured", Reason.CONFLICT)
-        self.controllers.update(updated)
-        if self.kind in updated:
-            self._ctrl_state = self.controller.init(self._measured)
-        self.gains_tick = self.tick
-        return {
-            "controllers": sorted(updated),
-            "applied_tick": self.tick,
-            **{name: changes[name].tolist() for name in names},
-        }
-
-    def _op_cancel_move(self, move_id: int) -> dict[str, Any]:
-        for request in list(self.queue):
-            if request.id == move_id:
-                self.queue.remove(request)
+    def _cancel_move(self, move_id: int) -> Result:
+        for index, queued in enumerate(self.queue):
+            if queued.id == move_id:
+                del self.queue[index]
                 self.events.append(
                     {"type": "move", "id": move_id, "state": "aborted", "tick": self.tick, "reason": "cancelled"}
                 )
+                self._replan(index)
                 return {"id": move_id, "state": "aborted"}
         raise CommandRefused(f"moves/{move_id}: not queued (only a queued move can be cancelled; use stop)")
 
-    def _op_jog(self, direction: int, speed_mm_s: float, hold_s: float) -> dict[str, Any]:
-        """Start, renew or release (``direction`` 0) a jog of all axes; see :class:`Jog`."""
-        if direction not in (-1, 0, 1):
-            raise CommandRefused(f"direction: {direction} must be -1, 0 or 1", Reason.INVALID)
-        if not (math.isfinite(speed_mm_s) and 0.0 < speed_mm_s <= MAX_JOG_SPEED_MM_S):
-            raise CommandRefused(
-                f"speed_mm_s: {speed_mm_s} must be in (0, {MAX_JOG_SPEED_MM_S:g}] mm/s", Reason.INVALID
-            )
-        if direction != 0:
-            fastest = self.max_jog_speed_mm_s()
-            if not speed_mm_s <= fastest:
-                raise CommandRefused(
-                    f"speed_mm_s: {speed_mm_s} mm/s is above {fastest:.4g} mm/s, the fastest jog "
-                    "the worst plant of the box follows within the command budget",
-                    Reason.INVALID,
+    def _replan(self, index: int) -> None:
+        """Plan queued move ``index`` again from where the move before it now ends (one was cancelled
+        between them).  One that no longer plans or passes fails now and leaves the queue, and the
+        next is replanned in its place; the moves after a replanned one keep their plans (the targets
+        are absolute, so their starts did not change)."""
+        while index < len(self.queue):
+            queued = self.queue[index]
+            start = self._start_of(index)
+            if np.array_equal(start, queued.plan.start_mm):
+                return
+            try:
+                plan = queued.request.plan(start, 0.0)
+                self.check_move(plan)
+            except (ParameterError, CommandRefused) as exc:
+                del self.queue[index]
+                self.events.append(
+                    {"type": "move", "id": queued.id, "state": "failed", "tick": self.tick, "reason": str(exc)}
                 )
-        if not (math.isfinite(hold_s) and 0.0 < hold_s <= MAX_JOG_HOLD_S):
-            raise CommandRefused(f"hold_s: {hold_s} must be in (0, {MAX_JOG_HOLD_S:g}] s", Reason.INVALID)
+                continue
+            self.queue[index] = QueuedMove(queued.request, plan, self.gains_tick)
+            return
+
+    def _clear_queue(self, reason: str) -> None:
+        for queued in self.queue:
+            self.events.append(
+                {"type": "move", "id": queued.id, "state": "aborted", "tick": self.tick, "reason": reason}
+            )
+        self.queue.clear()
+
+    def _start_next(self, t_s: float) -> None:
+        """Start the first queued move at ``t_s``: its plan shifted in time, nothing planned again.
+        Only a change of the box since it was checked (``PATCH /api/gains``) checks it again."""
+        queued = self.queue.popleft()
+        try:
+            gap_mm = float(np.max(np.abs(self._hold_mm - queued.plan.start_mm)))
+            if not gap_mm <= START_GAP_MM:
+                raise CommandRefused(f"move {queued.id}: the axes stand {gap_mm:.4g} mm from its planned start")
+            if queued.gains_tick != self.gains_tick:
+                self.check_move(queued.plan)
+        except (ParameterError, CommandRefused) as exc:
+            self.events.append(
+                {"type": "move", "id": queued.id, "state": "failed", "tick": self.tick, "reason": str(exc)}
+            )
+            return
+        if self.settling is not None:
+            self._finish(self.settling, "done")
+            self.settling = None
+        ctrl = self.controller
+        box = (ctrl.theta_min, ctrl.theta_max) if isinstance(ctrl, AdaptiveController) else None
+        move = queued.plan.retimed(t_s)
+        metrics = MetricsAccumulator(1, box, ctrl.command_limit_v)
+        self.current = ActiveMove(queued.request, move, self.tick, metrics, box)
+        self.events.append({"type": "move", "id": queued.id, "state": "running", "tick": self.tick})
+        self._set_state(MachineState.MOVING, f"move {queued.id}")
+
+    # ---- jog ----------------------------------------------------------------------------
+    def _jog(self, direction: int, speed_mm_s: float, hold_s: float) -> Result:
+        """Start, renew or release (``direction`` 0) a jog of all axes; see :class:`Jog`."""
+        jogging.check_direction_and_speed(direction, speed_mm_s)
+        if direction != 0:
+            jogging.check_followable(speed_mm_s, self.max_jog_speed_mm_s())
+        jogging.check_hold(hold_s)
         jog = self.jog
         if direction == 0:
             if jog is not None:
@@ -520,32 +568,47 @@ class Machine:
         jog.until_tick = self.tick + max(1, round(hold_s / self.dt_s))
         return {"jogging": True, "until_tick": jog.until_tick}
 
-    def _jog_reference(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
-        jog = self.jog
-        assert jog is not None
-        held = self.tick < jog.until_tick
-        target = jog.direction * jog.speed_mm_s if held else 0.0
-        accel = float(np.min(self.limits.stop_deceleration_mm_s2))
-        x, v, a = jog_step(
-            jog.position_mm,
-            jog.velocity_mm_s,
-            target,
-            accel,
-            self.dt_s,
-            self.limits.soft_min_mm,
-            self.limits.soft_max_mm,
-        )
-        jog.position_mm, jog.velocity_mm_s = x, v
-        if v == 0.0 and not held:
+        x, v, a, ended = jogging.advance(jog, self.tick, self.limits, self.dt_s)
+        if ended:
             self._hold_mm = x.copy()
             self.jog = None
             self._set_state(MachineState.ENABLED, "jog released")
-        return x.copy(), np.full(3, v), np.full(3, a)
+        return x, v, a
 
-    def _op_set_controller(self, kind: ControllerKind) -> dict[str, Any]:
-        if kind not in self.controllers:
-            raise CommandRefused(f"controller: {kind!r} must be one of {', '.join(self.controllers)}", Reason.INVALID)
+    # ---- controllers and gains ------------------------------------------------------------
+    def _apply_identification(self, command: ApplyIdentification) -> Result:
+        """Set θ0, θmin, θmax (each (3, 3): axis × (θ1, θ2, d)) of every adaptive controller at once.
+
+        At standstill only; each updated controller is built (and so validated) before any is
+        replaced, so a refusal changes nothing.  The active adaptive controller restarts from the
+        new θ0: those are its nominal values now.
+        """
+        if not self.standstill or self.queue or self.jog is not None:
+            raise CommandRefused("apply: identification results apply at standstill (no move running or queued)")
+        values = {"theta0": command.theta0, "theta_min": command.theta_min, "theta_max": command.theta_max}
+        changes: dict[str, Any] = {k: np.asarray(v, dtype=np.float64) for k, v in values.items()}
+        updated: dict[ControllerKind, AnyController] = {}
+        for kind, ctrl in self.controllers.items():
+            if isinstance(ctrl, AdaptiveController):
+                try:
+                    updated[kind] = dataclasses.replace(ctrl, **changes)
+                except ParameterError as exc:
+                    raise CommandRefused(f"apply: {kind}: {exc}", Reason.INVALID) from None
+        if not updated:
+            raise CommandRefused("apply: no adaptive controller is configured", Reason.CONFLICT)
+        self.controllers.update(updated)
+        if self.kind in updated:
+            self._ctrl_state = self.controller.init(self._measured)
+        self.gains_tick = self.tick
+        return {
+            "controllers": sorted(updated),
+            "applied_tick": self.tick,
+            **{k: v.tolist() for k, v in changes.items()},
+        }
+
+    def _set_controller(self, kind: ControllerKind) -> Result:
         if not self.standstill or self.queue:
             raise CommandRefused("controller: switching needs standstill (no move running or queued)")
         before = self.kind
@@ -554,7 +617,7 @@ class Machine:
         self.gains_tick = self.tick
         return {"controller": kind, "before": before}
 
-    def _op_set_gains(self, kind: ControllerKind, values: dict[str, list[float]]) -> dict[str, Any]:
+    def _set_gains(self, kind: ControllerKind, values: dict[str, list[float] | list[list[float]]]) -> Result:
         """Replace some gains of ``kind`` at once; the new controller validates them whole."""
         current = self.controllers[kind]
         allowed = gain_names(current)
@@ -579,14 +642,9 @@ class Machine:
         self.gains_tick = self.tick
         return {"controller": kind, "gains": gains_of(updated), "applied_tick": self.tick}
 
-    def _op_status(self) -> dict[str, Any]:
-        return self.status()
-
-    def _op_gains(self, kind: ControllerKind | None = None) -> dict[str, Any]:
+    def _gains(self, kind: ControllerKind | None) -> Result:
         """The gains of ``kind`` (default: the active controller) with the tick they took effect."""
         name = kind or self.kind
-        if name not in self.controllers:
-            raise CommandRefused(f"controller: {name!r} must be one of {', '.join(self.controllers)}", Reason.INVALID)
         return {
             "controller": name,
             "active": self.kind,
@@ -594,26 +652,22 @@ class Machine:
             "applied_tick": self.gains_tick,
         }
 
-    def _op_reset_peak_following_error(self) -> dict[str, Any]:
-        self.peak_following_error_mm = np.zeros(3)
-        return {"peak_following_error_mm": [0.0, 0.0, 0.0]}
-
-    def _op_inject_fault(
-        self, kind: str, axis: int | None = None, jump_mm: float = 1.0, **extra: Any
-    ) -> dict[str, Any]:
-        """``extra``: what only some HALs take (the emulated CANopen drives' ``emcy_code``, ``cycles``)."""
-        inject = getattr(self.hal, "inject", None)
+    def _inject_fault(self, command: InjectFault) -> Result:
+        """A test fault of the HAL; ``emcy_code`` and ``cycles`` only some HALs take (the emulated
+        CANopen drives), and only when given."""
+        inject = fault_injector(self.hal)
         if inject is None:
             raise CommandRefused("faults: this HAL cannot inject faults", Reason.NOT_FOUND)
+        extra = {k: v for k, v in (("emcy_code", command.emcy_code), ("cycles", command.cycles)) if v is not None}
         accepted = inspect.signature(inject).parameters
         unknown = [name for name in extra if name not in accepted]
         if unknown:
             raise CommandRefused(f"faults: {', '.join(unknown)}: this HAL's faults take no such option", Reason.INVALID)
         try:
-            inject(kind, axis, jump_mm, **extra)
+            inject(command.kind, command.axis, command.jump_mm, **extra)
         except ParameterError as exc:
             raise CommandRefused(str(exc), Reason.INVALID) from None
-        return {"injected": kind, "axis": axis}
+        return {"injected": command.kind, "axis": command.axis}
 
     # ---- the period -------------------------------------------------------------------
     def _abort_all(self, reason: str) -> None:
@@ -623,27 +677,20 @@ class Machine:
                 self._finish(active, "aborted", reason)
         self.current = None
         self.settling = None
-        for request in self.queue:
-            self.events.append(
-                {"type": "move", "id": request.id, "state": "aborted", "tick": self.tick, "reason": reason}
-            )
-        self.queue.clear()
+        self._clear_queue(reason)
 
-    def _trip(self, code: str, message: str, axis: int | None, detail: str | None = None) -> None:
+    def _trip(self, trip: Trip, detail: str | None = None) -> None:
         """Category 0: zero the command, disable the HAL, latch ``fault``, abort everything.
         ``detail`` (a traceback) goes into the event log with the trip."""
-        self._last_command = np.zeros((1, 3))
         self.braking = None
-        with contextlib.suppress(HalFault):  # the HAL is already failing; disabling is what matters
-            self.hal.write(self.tick, np.zeros(3))
-        self.hal.disable()
-        self.fault = {"code": code, "message": message, "axis": axis, "tick": self.tick}
+        self._zero_and_disable()  # the HAL may be what is failing; disabling is what matters
+        self.fault = {"code": trip.code, "message": trip.message, "axis": trip.axis, "tick": self.tick}
         event: Event = {"type": "trip", "tick": self.tick, **self.fault}
         if detail is not None:
             event["detail"] = detail
         self.events.append(event)
-        self._abort_all(f"trip: {code}")
-        self._set_state(MachineState.FAULT, f"trip: {code}")
+        self._abort_all(f"trip: {trip.code}")
+        self._set_state(MachineState.FAULT, f"trip: {trip.code}")
 
     def fail_safe(self, code: str, message: str, detail: str | None = None) -> None:
         """What the loop calls when a period or a command raised something unexpected: the same
@@ -654,7 +701,7 @@ class Machine:
                 self.hal.disable()
             return
         try:
-            self._trip(code, message, None, detail)
+            self._trip(Trip(code, message), detail)
         except Exception:  # the HAL must end disabled whatever else failed
             self._last_command = np.zeros((1, 3))
             self.braking = None
@@ -677,25 +724,6 @@ class Machine:
             event["reason"] = reason
         self.events.append(event)
 
-    def _start_next(self, t_s: float) -> None:
-        request = self.queue.popleft()
-        try:
-            move = request.plan(self._hold_mm.copy(), t_s)
-            self._check_move(move)
-        except (ParameterError, CommandRefused) as exc:
-            self.events.append(
-                {"type": "move", "id": request.id, "state": "failed", "tick": self.tick, "reason": str(exc)}
-            )
-            return
-        if self.settling is not None:
-            self._finish(self.settling, "done")
-            self.settling = None
-        ctrl = self.controller
-        box = (ctrl.theta_min, ctrl.theta_max) if isinstance(ctrl, AdaptiveController) else None
-        self.current = ActiveMove(request, move, self.tick, MetricsAccumulator(1, box, ctrl.command_limit_v), box)
-        self.events.append({"type": "move", "id": request.id, "state": "running", "tick": self.tick})
-        self._set_state(MachineState.MOVING, f"move {request.id}")
-
     def _timed(self, call: Callable[..., Any], *args: Any) -> Any:
         """Call a HAL method, adding its duration to :attr:`hal_time_s` (also when it raises)."""
         t0 = time.perf_counter()
@@ -704,88 +732,65 @@ class Machine:
         finally:
             self.hal_time_s += time.perf_counter() - t0
 
+    def _read(self) -> None:
+        """Read the axes (a failing or non-finite reading trips; the last reading stands)."""
+        try:
+            measured = self._timed(self.hal.read, self.tick)
+        except HalFault as exc:
+            if self.state is not MachineState.FAULT:
+                self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
+            return
+        if not np.all(np.isfinite(measured)):
+            self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
+            return
+        self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
+        if self._needs_position:
+            # The first reading: the estimator starts where the axes are, not at 0 mm (which
+            # would look like a jump of the whole distance in one period).
+            self._est_state = self.estimator.init(self._measured)
+            self._needs_position = False
+
+    def _reference(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
+        jog or the hold while armed; the axes themselves otherwise."""
+        if not self.armed:
+            return self._measured[0], np.zeros(3), np.zeros(3)
+        if self.braking is not None:
+            return self.braking.ramp.sample(t_s)
+        if self.current is not None:
+            return self.current.move.sample(t_s)
+        if self.jog is not None:
+            return self._jog_reference(self.jog)
+        return self._hold_mm, np.zeros(3), np.zeros(3)
+
     def cycle(self) -> FloatArray:
         """One period: read → estimate → step → write, with interlocks; returns the trace row."""
         t = self.t_s
         self.hal_time_s = 0.0
         self.step_time_s = 0.0
-        row = np.full(N_COLUMNS, np.nan)
-        row[COL["tick"]] = self.tick
-        row[COL["t_s"]] = t
-        try:
-            measured = self._timed(self.hal.read, self.tick)
-        except HalFault as exc:
-            if self.state is not MachineState.FAULT:
-                self._trip(exc.code, f"HAL read failed: {exc.message}", exc.axis)
-            measured = None
-        if measured is not None and not np.all(np.isfinite(measured)):
-            self._trip("nan", f"measured position is not finite: {measured.tolist()}", None)
-            measured = None
-        if measured is not None:
-            self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
-            if self._needs_position:
-                # The first reading: the estimator starts where the axes are, not at 0 mm (which
-                # would look like a jump of the whole distance in one period).
-                self._est_state = self.estimator.init(self._measured)
-                self._needs_position = False
+        self._read()
         if self.hal.estop_input() and self.state is not MachineState.ESTOP:
             # The HAL's e-stop input, acted on in the period it is read, with no API in between:
             # latched like POST /api/estop (same category); while it stays active a reset re-latches.
-            self._op_estop()
+            self._estop()
             self.events.append({"type": "estop", "source": "hal_input", "tick": self.tick})
         armed = self.armed
-
         if armed and self.braking is None and self.current is None and self.queue:
             self._start_next(t)
-        if armed:
-            if self.braking is not None:
-                xd, vd, ad = self.braking.ramp.sample(t)
-            elif self.current is not None:
-                xd, vd, ad = self.current.move.sample(t)
-            elif self.jog is not None:
-                xd, vd, ad = self._jog_reference()
-            else:
-                xd, vd, ad = self._hold_mm, np.zeros(3), np.zeros(3)
-        else:
-            xd, vd, ad = self._measured[0], np.zeros(3), np.zeros(3)
+        xd, vd, ad = self._reference(t)
         # The estimator runs in every state: the velocity reported at rest is the measured one.
         t_step = time.perf_counter()
         velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
         if not np.all(np.isfinite(velocity)):
             if armed:
-                self._trip("nan", f"velocity estimate is not finite: {velocity.tolist()}", None)
+                self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
                 armed = False
             self._est_state = self.estimator.init(self._measured)
             velocity = np.zeros((1, 3))
         self._velocity = velocity
         if armed:
-            measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
-            command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
-            self.step_time_s = time.perf_counter() - t_step
-            tracking = xd - self._measured
-            sync = sync_error(tracking)
-            if not np.all(np.isfinite(command)):
-                self._trip("nan", f"controller command is not finite: {command.tolist()}", None)
-            elif isinstance(self._ctrl_state, AdaptiveState) and not np.all(np.isfinite(self._ctrl_state.estimates)):
-                self._trip(
-                    "nan", f"adaptive estimates are not finite: {self._ctrl_state.estimates.reshape(-1).tolist()}", None
-                )
-            else:
-                self._check_interlocks(tracking[0], sync[0], vd, xd)
-            if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
-                self._last_command = command
-                try:
-                    self._timed(self.hal.write, self.tick, command[0])
-                except HalFault as exc:
-                    self._trip(exc.code, exc.message, exc.axis)
-            self._record(command, tracking, sync, t)
-            row[COL["desired_mm_0"] : COL["desired_mm_0"] + 3] = xd
-            braking = self.braking
-            if braking is not None:
-                if t + self.dt_s > braking.ramp.end_s - 1e-12:
-                    self._end_braking("at rest")
-                elif self.tick >= braking.deadline_tick:
-                    self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
+            tracking, sync = self._close_loop(xd, vd, ad, velocity, t, t_step)
+            desired = xd
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
             self._hold_mm = self._measured[0].copy()
@@ -794,43 +799,93 @@ class Machine:
                 self._timed(self.hal.write, self.tick, np.zeros(3))
             tracking = np.zeros((1, 3))
             sync = np.zeros((1, 3))
-            row[COL["desired_mm_0"] : COL["desired_mm_0"] + 3] = self._measured[0]
-
-        row[COL["state"]] = STATE_CODES[self.state]
+            desired = self._measured[0]
         active = self.current or self.settling
-        row[COL["move_id"]] = active.request.id if active is not None else -1
-        row[COL["measured_mm_0"] : COL["measured_mm_0"] + 3] = self._measured[0]
-        row[COL["velocity_mm_s_0"] : COL["velocity_mm_s_0"] + 3] = self._velocity[0]
-        row[COL["tracking_error_mm_0"] : COL["tracking_error_mm_0"] + 3] = tracking[0]
-        row[COL["sync_error_mm_0"] : COL["sync_error_mm_0"] + 3] = sync[0]
-        row[COL["command_v_0"] : COL["command_v_0"] + 3] = self._last_command[0]
-        if isinstance(self._ctrl_state, AdaptiveState):
-            row[COL["estimate_0_theta1"] :] = self._ctrl_state.estimates[0].reshape(-1)
+        move_id = active.request.id if active is not None else -1
+        row = self._row(move_id, desired, self._velocity, tracking, sync, self._last_command, estimates=True)
         self.tick += 1
         return row
+
+    def _close_loop(
+        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray, t_s: float, t_step: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Step the controller, check the interlocks, write the command and advance the move
+        lifecycle and the braking; returns the tracking and synchronisation errors (1, 3) [mm]."""
+        measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
+        command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
+        self.step_time_s = time.perf_counter() - t_step
+        tracking = xd - self._measured
+        sync = sync_error(tracking)
+        if not np.all(np.isfinite(command)):
+            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
+        elif isinstance(self._ctrl_state, AdaptiveState) and not np.all(np.isfinite(self._ctrl_state.estimates)):
+            estimates = self._ctrl_state.estimates.reshape(-1).tolist()
+            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
+        else:
+            trip = check_reference(self.limits, xd)
+            if trip is None:
+                np.maximum(self.peak_following_error_mm, np.abs(tracking[0]), out=self.peak_following_error_mm)
+                trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
+            if trip is not None:
+                self._trip(trip)
+        if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
+            self._last_command = command
+            try:
+                self._timed(self.hal.write, self.tick, command[0])
+            except HalFault as exc:
+                self._trip(Trip(exc.code, exc.message, exc.axis))
+        self._record(command, tracking, sync, t_s)
+        braking = self.braking
+        if braking is not None:
+            if t_s + self.dt_s > braking.ramp.end_s - 1e-12:
+                self._end_braking("at rest")
+            elif self.tick >= braking.deadline_tick:
+                self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
+        return tracking, sync
+
+    def _row(
+        self,
+        move_id: int,
+        desired_mm: FloatArray,
+        velocity: FloatArray,
+        tracking: FloatArray,
+        sync: FloatArray,
+        command: FloatArray,
+        estimates: bool,
+    ) -> FloatArray:
+        """This period's trace row from the machine's state and the given values ((3,) or (1, 3))."""
+        state = self._ctrl_state
+        theta = state.estimates[0] if estimates and isinstance(state, AdaptiveState) else None
+        return trace_row(
+            self.tick,
+            self.t_s,
+            self.state,
+            move_id,
+            desired_mm,
+            self._measured[0],
+            velocity[0],
+            tracking[0],
+            sync[0],
+            command[0],
+            theta,
+        )
+
+    def fault_row(self) -> FloatArray:
+        """A trace row for a period that raised (the loop's, after :meth:`fail_safe`): the state, the
+        last measurement as both desired and measured, zero velocity, errors and command."""
+        zeros = np.zeros((1, 3))
+        return self._row(-1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
 
     def _lag_compensated(
         self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
     ) -> tuple[Measurement, Reference]:
-        """The controller's inputs for a command that acts ``command_lag_s`` from now (a Smith predictor).
-
-        Until then the drives apply the previous command, so the axes are carried forward over the
-        lag τ with the acceleration that command produces on the model θ1 a + θ2 v + d = u (the
-        adaptive controller's current estimates, or the nominal θ of the config's adaptive
-        controller under PID): x + v·τ + a·τ²/2 and v + a·τ.  The reference is carried forward
-        with its own derivatives (over one period of a cycloidal move the neglected jerk term is
-        below 10⁻⁵ mm).  Without the previous command in the prediction the loop would not know
-        its own delayed action and rings.  With no lag (the sim HAL) the inputs are unchanged.
-        """
-        tau = self.command_lag_s
-        if tau == 0.0:
+        """The controller's inputs for a command that acts ``command_lag_s`` from now
+        (:func:`server.machine.lag.lag_compensated` on the model of :meth:`_model_estimates`);
+        with no lag (the sim HAL) the inputs are unchanged."""
+        if self.command_lag_s == 0.0:
             return Measurement(self._measured, velocity), Reference(xd, vd, ad)
-        theta = self._model_estimates()
-        accel = (self._last_command - theta[..., 1] * velocity - theta[..., 2]) / theta[..., 0]
-        measured_ahead = self._measured + velocity * tau + 0.5 * accel * tau * tau
-        return (
-            Measurement(measured_ahead, velocity + accel * tau),
-            Reference(xd + vd * tau + 0.5 * ad * tau * tau, vd + ad * tau, ad),
+        return lag_compensated(
+            self.command_lag_s, self._measured, velocity, self._last_command, self._model_estimates(), (xd, vd, ad)
         )
 
     def _model_estimates(self) -> FloatArray:
@@ -842,70 +897,6 @@ class Machine:
             if isinstance(ctrl, AdaptiveController):
                 return ctrl.theta0[None, ...]
         raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
-
-    def _check_interlocks(
-        self,
-        tracking_mm: FloatArray,
-        sync_mm: FloatArray,
-        desired_velocity_mm_s: FloatArray,
-        desired_mm: FloatArray,
-    ) -> None:
-        limits = self.limits
-        measured = self._measured[0]
-        axis = limits.inside_soft_limits(desired_mm, 1e-6)
-        if axis is not None:
-            self._trip(
-                "soft_limit",
-                f"axis {axis} desired position {desired_mm[axis]:.6g} mm left the soft limits "
-                f"[{limits.soft_min_mm[axis]:g}, {limits.soft_max_mm[axis]:g}] mm",
-                axis,
-            )
-            return
-        abs_e = np.abs(tracking_mm)
-        np.maximum(self.peak_following_error_mm, abs_e, out=self.peak_following_error_mm)
-        limit = self.limits.following_limit_mm(desired_velocity_mm_s)
-        over = np.nonzero(~(abs_e <= limit))[0]
-        if over.size:
-            axis = int(over[0])
-            self._trip(
-                "following_error",
-                f"axis {axis} following error {abs_e[axis]:.4g} mm exceeds its limit {limit[axis]:.4g} mm "
-                f"at {abs(desired_velocity_mm_s[axis]):.4g} mm/s",
-                axis,
-            )
-            return
-        abs_es = np.abs(sync_mm)
-        worst = int(np.argmax(abs_es))
-        if not abs_es[worst] <= self.limits.sync_error_trip_mm:
-            self._trip(
-                "sync_error",
-                f"axis {worst} synchronisation error {abs_es[worst]:.4g} mm exceeds "
-                f"{self.limits.sync_error_trip_mm:g} mm",
-                worst,
-            )
-            return
-        # After following error: it names a failing axis best (an encoder jump is a speed spike too).
-        axis = limits.inside_soft_limits(measured, limits.soft_limit_margin_mm)
-        if axis is not None:
-            self._trip(
-                "soft_limit",
-                f"axis {axis} measured position {measured[axis]:.6g} mm is beyond its soft "
-                f"limits [{limits.soft_min_mm[axis]:g}, {limits.soft_max_mm[axis]:g}] mm by more than "
-                f"{limits.soft_limit_margin_mm[axis]:g} mm",
-                axis,
-            )
-            return
-        speed = np.abs(self._velocity[0])
-        fast = np.nonzero(~(speed <= limits.max_velocity_mm_s + limits.overspeed_margin_mm_s))[0]
-        if fast.size:
-            axis = int(fast[0])
-            self._trip(
-                "overspeed",
-                f"axis {axis} measured speed {speed[axis]:.4g} mm/s exceeds its limit "
-                f"{limits.max_velocity_mm_s[axis]:g} mm/s by more than {limits.overspeed_margin_mm_s[axis]:g} "
-                "mm/s",
-                axis,
-            )
 
     def _record(self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float) -> None:
         """Accumulate move metrics and advance the move lifecycle after this period."""
@@ -933,13 +924,13 @@ class Machine:
             self.settling = None
 
     # ---- views ------------------------------------------------------------------------
-    def status(self) -> dict[str, Any]:
+    def status(self) -> Result:
         return {
             "state": self.state.value,
             "tick": self.tick,
             "controller": self.kind,
             "fault": self.fault,
-            "queue": [r.id for r in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
+            "queue": [queued.id for queued in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
             "queue_length": len(self.queue),
             "running": self.current.request.id if self.current else None,
             "jogging": self.jog is not None,

@@ -1,15 +1,22 @@
-"""Moves as the machine queues them: point-to-point moves, and identification excitations."""
+"""Moves as the machine queues them: point-to-point moves and identification excitations, each
+planned once when it is queued (:class:`QueuedMove`), and a started move (:class:`ActiveMove`).
+
+A request is planned at t0 = 0 from where the move before it ends, and checked then; when it
+starts it is only shifted in time (``retimed``), so a move accepted into the queue runs as planned.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
 from arcsync_core.identification import Excitation, ExcitationMove
-from arcsync_core.trajectory import Move, plan_move
+from arcsync_core.metrics import MetricsAccumulator
+from arcsync_core.trajectory import Move, StopRamp, plan_move
 from server.machine.refusal import CommandRefused, Reason
 
 FloatArray = NDArray[np.float64]
@@ -82,3 +89,35 @@ class ExcitationRequest:
 
 
 AnyRequest = MoveRequest | ExcitationRequest
+
+
+@dataclass(frozen=True)
+class QueuedMove:
+    """A request in the queue with its plan: from where the move before it ends, at t0 = 0 [s].
+
+    ``gains_tick`` is the machine's gains tick when the plan was checked: a move whose box changed
+    since (``PATCH /api/gains``) is checked again, against the box in force, when it starts.
+    """
+
+    request: AnyRequest
+    plan: Move | ExcitationMove
+    gains_tick: int
+
+    @property
+    def id(self) -> int:
+        return self.request.id
+
+
+@dataclass
+class ActiveMove:
+    """A move that has started: its plan, its metrics so far, and whether it is still recording."""
+
+    request: AnyRequest
+    move: Move | ExcitationMove | StopRamp
+    started_tick: int
+    metrics: MetricsAccumulator
+    box: tuple[FloatArray, FloatArray] | None
+    trajectory_done: bool = False
+    settle_until_s: float = math.inf
+    last_tracking: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))
+    last_sync: FloatArray = field(default_factory=lambda: np.zeros((1, 3)))

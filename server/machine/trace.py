@@ -62,3 +62,42 @@ class MachineState(StrEnum):
 
 STATE_CODES = {s: i for i, s in enumerate(MachineState)}
 STATES_BY_CODE = dict(enumerate(MachineState))
+
+
+def trace_row(
+    tick: int,
+    t_s: float,
+    state: MachineState,
+    move_id: int,
+    desired_mm: NDArray[np.float64],
+    measured_mm: NDArray[np.float64],
+    velocity_mm_s: NDArray[np.float64],
+    tracking_error_mm: NDArray[np.float64],
+    sync_error_mm: NDArray[np.float64],
+    command_v: NDArray[np.float64],
+    estimates: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """One trace row (N_COLUMNS,): the per-axis values (3,) each [mm], [mm/s], [V]; ``estimates``
+    the adaptive estimates (3, 3) axis × (θ1, θ2, d), None (no adaptive controller): NaN there."""
+    row = np.full(N_COLUMNS, np.nan)
+    row[COL["tick"]] = tick
+    row[COL["t_s"]] = t_s
+    row[COL["state"]] = STATE_CODES[state]
+    row[COL["move_id"]] = move_id
+    row[_DESIRED] = desired_mm
+    row[_MEASURED] = measured_mm
+    row[_VELOCITY] = velocity_mm_s
+    row[_TRACKING] = tracking_error_mm
+    row[_SYNC] = sync_error_mm
+    row[_COMMAND] = command_v
+    if estimates is not None:
+        row[COL["estimate_0_theta1"] :] = estimates.reshape(-1)
+    return row
+
+
+_DESIRED = axis_columns("desired_mm")
+_MEASURED = axis_columns("measured_mm")
+_VELOCITY = axis_columns("velocity_mm_s")
+_TRACKING = axis_columns("tracking_error_mm")
+_SYNC = axis_columns("sync_error_mm")
+_COMMAND = axis_columns("command_v")

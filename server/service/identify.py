@@ -31,6 +31,7 @@ from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.identification import Excitation, design_excitation, fit_trace
 from server.api.schemas import IdentifyRequest
 from server.config import parse_config
+from server.machine.commands import ApplyIdentification, Identify
 from server.machine.moves import ExcitationRequest, MoveRequest
 from server.machine.refusal import Reason
 from server.machine.trace import COL, axis_columns
@@ -235,7 +236,7 @@ class IdentifyRunner:
             if move_id is not None:
                 svc.recorder.register_move({"id": move_id, "state": "queued", "kind": kind, "created_at": time.time()})
         try:
-            svc.call("identify", position=position, excitation=exc_request)
+            svc.call(Identify(position, exc_request))
         except LoopUnanswered:
             svc.next_move_id = excitation_id + 1
             raise
@@ -378,13 +379,13 @@ class IdentifyRunner:
                 theta0[axis][j] = min(max(theta0[axis][j], lo), hi)
         text, path = self._new_config(run_id, values)
         before = svc.gains("arc")["gains"]
-        result = svc.call("apply_identification", values=values)
+        result = svc.call(ApplyIdentification.of(values))
         try:
             with path.open("x", encoding="utf-8") as f:
                 f.write(text)
         except OSError as exc:
             previous = {k: before[k] for k in ("theta0", "theta_min", "theta_max")}
-            svc.call("apply_identification", values=previous)
+            svc.call(ApplyIdentification.of(previous))
             raise ServiceError(
                 Reason.FAILED, f"apply: cannot write {path}: {exc.strerror}; the gains were restored"
             ) from None

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from server.loop.process import LoopClient
+from server.loop.client import LoopClient
 from server.machine.trace import COL, N_COLUMNS, STATES_BY_CODE, TRACE_COLUMNS
 from server.service.storage import RunState, Storage, StorageError
 

@@ -11,35 +11,40 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from arcsync_core.controllers import gain_ranges
+from arcsync_core.controllers import CONTROLLERS, gain_ranges
 from arcsync_core.errors import ArcsyncError
 from server.api.schemas import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
-from server.loop.process import (
-    BUSY_COL,
-    COMPUTE_COL,
-    HAL_COL,
-    HAL_SLOTS,
-    PERIOD_COL,
-    S_ALIVE,
-    S_CYCLES,
-    S_HAL,
-    S_LATE,
-    S_OVERRUNS,
-    S_REALTIME,
-    LoopClient,
-    LoopError,
+from server.loop.client import LoopClient, LoopError
+from server.loop.shared import BUSY_COL, COMPUTE_COL, HAL_COL, PERIOD_COL
+from server.machine.commands import (
+    CancelMove,
+    Command,
+    Disable,
+    Enable,
+    Estop,
+    GetGains,
+    InjectFault,
+    JogAxes,
+    JsonValue,
+    QueueMove,
+    Reset,
+    ResetPeakFollowingError,
+    Result,
+    SetController,
+    SetGains,
+    Stop,
 )
 from server.machine.moves import MoveRequest
-from server.machine.refusal import Reason
+from server.machine.refusal import CommandRefused, Reason
 from server.service.audit import RefusalAudit
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
@@ -51,6 +56,14 @@ from server.service.storage import NotFound, Storage
 LOOP_STATS_MAX_AGE_S = 0.2
 """``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
 summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
+STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
+    "enable": Enable,
+    "disable": Disable,
+    "estop": Estop,
+    "reset": Reset,
+    "stop": Stop,
+}
+"""The commands :meth:`Service.command` takes by name (the REST paths and the console's buttons)."""
 HOUSEKEEPING_TICK_S = 1.0
 """The housekeeping thread wakes this often [s]: it flushes the refusal audit's counts each time and
 enforces retention every ``storage.enforce_interval_s``."""
@@ -158,7 +171,7 @@ class Service:
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
-            self.loop.call("disable")
+            self.loop.call(Disable())
         self._housekeeping_stop.set()
         self._housekeeping.join(5.0)
         with contextlib.suppress(Exception):
@@ -173,7 +186,7 @@ class Service:
         """A ``loop_stalled`` fault while the loop's heartbeat is older than ``loop.stall_timeout_s``
         (the loop stopped, hung or died), else None.  Not latched here: the API cannot disable a
         HAL that only the loop drives, so it reports what it sees and refuses writes meanwhile."""
-        age_s = time.time() - float(self.loop.status.values[S_ALIVE])
+        age_s = time.time() - self.loop.status.alive
         limit_s = self.cfg.loop.stall_timeout_s
         if age_s <= limit_s and self.loop.process.is_alive():
             return None
@@ -186,19 +199,17 @@ class Service:
             f"the loop process is {alive}",
         }
 
-    def call(self, op: str, **args: Any) -> dict[str, Any]:
-        """Run a command in the loop; map a refusal to its HTTP status with the loop's message."""
+    def call(self, command: Command) -> Result:
+        """Run a command in the loop; a refusal becomes a ServiceError of its reason with the loop's message."""
         stalled = self.loop_stalled()
         if stalled is not None:
-            raise ServiceError(Reason.UNAVAILABLE, f"{op}: {stalled['message']}")
+            raise ServiceError(Reason.UNAVAILABLE, f"{command.op}: {stalled['message']}")
         try:
-            answer = self.loop.call(op, **args)
+            return self.loop.call(command)
         except LoopError as exc:
             raise LoopUnanswered(Reason.UNAVAILABLE, str(exc)) from None
-        if not answer["ok"]:
-            raise ServiceError(Reason(answer["reason"]), answer["error"])
-        result: dict[str, Any] = answer["result"]
-        return result
+        except CommandRefused as exc:
+            raise ServiceError(exc.reason, str(exc)) from None
 
     def audit(self, what: str, before: Any = None, after: Any = None, actor: str = "api") -> None:
         self.storage.add_event("write", what, actor=actor, before=before, after=after)
@@ -225,7 +236,7 @@ class Service:
         """enable, disable, estop, reset or stop."""
         with self.audited(op, actor):
             before = state_of(self.latest())
-            result = self.call(op)
+            result = self.call(STATE_COMMANDS[op]())
         self.audit(op, {"state": before}, result, actor)
         if op == "reset":
             self.recorder.clear_fault()
@@ -255,7 +266,7 @@ class Service:
                 record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
                 self.recorder.register_move(record)
                 try:
-                    result = self.call("queue_move", request=request)
+                    result = self.call(QueueMove(request))
                 except LoopUnanswered:
                     # The loop may have queued it: the id stays used (its events will tell).
                     self.next_move_id = move_id + 1
@@ -270,7 +281,7 @@ class Service:
 
     def cancel_move(self, move_id: int, actor: str = "api") -> dict[str, Any]:
         with self.audited(f"cancel move {move_id}", actor):
-            result = self.call("cancel_move", move_id=move_id)
+            result = self.call(CancelMove(move_id))
         with self.recorder.lock:  # the loop has answered: no need to wait for its event
             self.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
         self.audit(f"cancel move {move_id}", None, result, actor)
@@ -281,22 +292,21 @@ class Service:
         of a held button arrive ten times a second and would bury the log."""
         with self.audited("jog", actor, body.model_dump()):
             jogging_before = bool(self.machine_status().get("jogging"))
-            result = self.call("jog", direction=body.direction, speed_mm_s=body.speed_mm_s, hold_s=body.hold_s)
+            result = self.call(JogAxes(body.direction, body.speed_mm_s, body.hold_s))
         if body.direction == 0 or not jogging_before:
             self.audit("jog release" if body.direction == 0 else "jog start", None, body.model_dump(), actor)
         return result
 
     def reset_peak_following_error(self, actor: str = "api") -> dict[str, Any]:
         with self.audited("reset peak following error", actor):
-            result = self.call("reset_peak_following_error")
+            result = self.call(ResetPeakFollowingError())
         self.audit("reset peak following error", None, result, actor)
         return result
 
     def inject_fault(self, body: FaultInject, actor: str = "api") -> dict[str, Any]:
         """The sim HAL's (or emulated drives') fault injection, for tests."""
         with self.audited(f"inject fault {body.kind}", actor, body.model_dump()):
-            extra = {k: v for k, v in (("emcy_code", body.emcy_code), ("cycles", body.cycles)) if v is not None}
-            result = self.call("inject_fault", kind=body.kind, axis=body.axis, jump_mm=body.jump_mm, **extra)
+            result = self.call(InjectFault(body.kind, body.axis, body.jump_mm, body.emcy_code, body.cycles))
         self.audit(f"inject fault {body.kind}", None, body.model_dump(), actor)
         return result
 
@@ -311,25 +321,27 @@ class Service:
 
     def gains(self, controller: str | None = None) -> dict[str, Any]:
         """The gains in force and their declared ranges (unit, min, max), which every write must meet."""
-        result = self.call("gains", kind=controller)
-        return {**result, "ranges": gain_ranges(result["controller"])}
+        result = self.call(GetGains(controller))
+        kind = next(k for k in CONTROLLERS if k == result["controller"])
+        return {**result, "ranges": gain_ranges(kind)}
 
     def patch_gains(self, body: GainsPatch, actor: str = "api") -> dict[str, Any]:
         with self.audited("gains", actor, body.model_dump()):
-            before = self.call("gains", kind=body.controller)
-            kind = body.controller or before["controller"]
-            result = self.call("set_gains", kind=kind, values=body.gains)
+            before = self.call(GetGains(body.controller))
+            kind = body.controller or str(before["controller"])
+            result = self.call(SetGains(kind, dict(body.gains)))
+        before_gains, after_gains = _gains(before), _gains(result)
         self.audit(
             f"gains of {kind}",
-            {k: before["gains"].get(k) for k in body.gains},
-            {k: result["gains"].get(k) for k in body.gains},
+            {k: before_gains.get(k) for k in body.gains},
+            {k: after_gains.get(k) for k in body.gains},
             actor,
         )
         return result
 
     def set_controller(self, kind: str, actor: str = "api") -> dict[str, Any]:
         with self.audited("controller", actor, {"controller": kind}):
-            result = self.call("set_controller", kind=kind)
+            result = self.call(SetController(kind))
         self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
         return result
 
@@ -347,20 +359,20 @@ class Service:
         if cached is None or now - cached[0] > LOOP_STATS_MAX_AGE_S:
             cached = (now, self._window_stats())
             self.loop_stats_cache = cached
-        st = self.loop.status.values
+        st = self.loop.status
         return {
             "rate_hz": 1.0 / self.dt_s,
-            "cycles": int(st[S_CYCLES]),
-            "late_periods": int(st[S_LATE]),
-            "overruns": int(st[S_OVERRUNS]),
+            "cycles": int(st.cycles),
+            "late_periods": int(st.late_periods),
+            "overruns": int(st.overruns),
             **cached[1],
-            "realtime": bool(st[S_REALTIME]),
+            "realtime": bool(st.realtime),
         }
 
     def bus_stats(self, status: dict[str, Any]) -> dict[str, Any]:
         """The CANopen HAL's counters: SYNC cycles, cycles whose TPDOs missed their deadline, the
         longest run of such cycles, each node's heartbeat age [s], and the last EMCY decoded."""
-        hal = self.loop.status.values[S_HAL : S_HAL + HAL_SLOTS]
+        hal = self.loop.status.hal_counters
         return {
             "cycles": int(hal[0]),
             "late_tpdo_cycles": int(hal[1]),
@@ -390,6 +402,13 @@ class Service:
             raise ServiceError(Reason.UNAVAILABLE, "loop: no telemetry yet")
         row: np.ndarray = rows[-1]
         return row
+
+
+def _gains(result: Result) -> Mapping[str, JsonValue]:
+    """The ``gains`` of a gains answer (name → values)."""
+    gains = result["gains"]
+    assert isinstance(gains, Mapping)
+    return gains
 
 
 def _tuple(values: list[float] | None) -> tuple[float, float, float] | None:

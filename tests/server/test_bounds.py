@@ -16,7 +16,9 @@ from arcsync_core.controllers import GAIN_RANGES, GainRange, PidController, gain
 from arcsync_core.errors import ParameterError
 from server.config import LoopConfig, build
 from server.hal.sim import SimHal
-from server.loop.process import SharedSnapshot, _status_document
+from server.loop.process import status_document
+from server.loop.shared import SharedSnapshot
+from server.machine.commands import Enable, QueueMove
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
@@ -92,21 +94,21 @@ def test_the_default_bound_queues_10000_moves_refuses_the_next_and_the_status_st
     machine = Machine(hal, controllers, "arc", scenario.estimator, limits, scenario.sample_period_s)
     for _ in range(3):
         machine.cycle()
-    machine.handle("enable", {})
+    machine.handle(Enable())
     machine.cycle()
     here = tuple(float(x) for x in machine.measured_mm)
     stand = MoveRequest(1, here, "cycloidal", 3600.0)  # an hour standing still: cheap to check
-    machine.handle("queue_move", {"request": stand})
+    machine.handle(QueueMove(stand))
     machine.cycle()  # it starts running: the queue is empty again
     for i in range(10_000):
-        machine.handle("queue_move", {"request": dataclasses.replace(stand, id=2 + i)})
+        machine.handle(QueueMove(dataclasses.replace(stand, id=2 + i)))
     assert len(machine.queue) == 10_000
     with pytest.raises(CommandRefused, match=r"loop\.max_queued_moves = 10000") as info:
-        machine.handle("queue_move", {"request": dataclasses.replace(stand, id=10_002)})
+        machine.handle(QueueMove(dataclasses.replace(stand, id=10_002)))
     assert info.value.reason is Reason.CONFLICT and len(machine.queue) == 10_000 and machine.queue[-1].id == 10_001
     status = machine.status()
     assert status["queue_length"] == 10_000 and len(status["queue"]) == 1000
-    assert len(_status_document(machine)) < SharedSnapshot.SIZE - 16
+    assert len(status_document(machine)) < SharedSnapshot.SIZE - 16
     t0 = time.perf_counter()
     assert machine.identifying is None
     assert time.perf_counter() - t0 < 1e-3  # a period's budget is 1 ms; the queue is not walked

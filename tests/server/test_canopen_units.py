@@ -17,6 +17,7 @@ from server.hal.canopen.busload import cyclic_load, frame_bits
 from server.hal.canopen.cia402 import DriveState
 from server.hal.canopen.settings import canopen_settings
 from server.hal.sim import SimHal
+from server.machine.commands import Enable, QueueMove
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.safety import safety_limits
@@ -217,8 +218,8 @@ def reference_move(hal: Any, compensate: bool) -> dict[str, float]:
     if not compensate:
         machine.command_lag_s = 0.0
     machine.cycle()
-    machine.handle("enable", {})
-    machine.handle("queue_move", {"request": MoveRequest(1, (30.0, 30.0, 30.0), duration_s=1.0)})
+    machine.handle(Enable())
+    machine.handle(QueueMove(MoveRequest(1, (30.0, 30.0, 30.0), duration_s=1.0)))
     for _ in range(int(1.8 / scenario.sample_period_s)):
         machine.cycle()
     done = [e for e in machine.events if e.get("type") == "move" and e.get("metrics")]

@@ -20,6 +20,7 @@ from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits
 from server.hal.canopen.hal import CanopenSettings, EmulatedCanopenHal, cycle_frame_bytes
 from server.hal.canopen.settings import DEFAULT_EDS
 from server.hal.sim import FaultSpec, SimHal
+from server.machine.commands import Enable, QueueMove, Reset
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused
@@ -50,8 +51,8 @@ def estop_events(machine: Machine) -> list[dict[str, object]]:
 def test_a_timed_sim_input_latches_estop_in_the_tick_it_goes_active() -> None:
     at_s = 0.5
     machine = sim_machine((FaultSpec("estop_input", at_s=at_s),))
-    machine.handle("enable", {})
-    machine.handle("queue_move", {"request": MoveRequest(1, (30.0, 30.0, 30.0), "cycloidal", 1.0)})
+    machine.handle(Enable())
+    machine.handle(QueueMove(MoveRequest(1, (30.0, 30.0, 30.0), "cycloidal", 1.0)))
     rows = np.array([machine.cycle() for _ in range(1000)])
     first = round(at_s / machine.dt_s)
     states = rows[:, COL["state"]]
@@ -72,11 +73,11 @@ def test_a_held_input_refuses_the_reset_and_release_lets_it_rest() -> None:
     machine.cycle()
     assert machine.state is MachineState.ESTOP
     with pytest.raises(CommandRefused, match="e-stop input is still active"):
-        machine.handle("reset", {})
+        machine.handle(Reset())
     machine.cycle()
     assert machine.state is MachineState.ESTOP  # still pressed: nothing lets it run
     hal.release_estop()
-    machine.handle("reset", {})
+    machine.handle(Reset())
     for _ in range(3):
         machine.cycle()
     assert machine.state is MachineState.DISABLED
@@ -139,7 +140,7 @@ def test_the_drive_input_bit_latches_estop_within_two_cycles(can_machine: Machin
     # The master mapped 0x60FD (32 bits) into TPDO2 after the statusword, and read it healthy (NC: 1).
     assert not hal.estop_input()
     assert hal.emulator.digital_inputs(1) >> ESTOP_BIT & 1 == 1
-    can_machine.handle("enable", {})
+    can_machine.handle(Enable())
     for _ in range(50):
         paced_cycle(can_machine)
     assert can_machine.state is MachineState.ENABLED

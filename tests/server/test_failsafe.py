@@ -25,6 +25,7 @@ from arcsync_core.trajectory import plan_move
 from server.config import build
 from server.hal.base import HalState
 from server.hal.sim import SimHal
+from server.machine.commands import CancelMove, Disable, Enable, Estop, JogAxes, QueueMove, Reset, SetController, Stop
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
@@ -54,7 +55,7 @@ def machine_on(seed: int = 0, trial: int = 0, start_mm: float = 0.0, **limits: o
     )
     for _ in range(3):
         machine.cycle()
-    machine.handle("enable", {})
+    machine.handle(Enable())
     return machine
 
 
@@ -68,7 +69,7 @@ def move(
         profile,  # type: ignore[arg-type]
         duration_s,
     )
-    machine.handle("queue_move", {"request": request})
+    machine.handle(QueueMove(request))
     return request.id
 
 
@@ -127,20 +128,20 @@ def _apply(machine: Machine, action: tuple[object, ...]) -> list[np.ndarray]:
             _, targets, duration, profile = action
             move(machine, targets, float(duration), str(profile))  # type: ignore[arg-type]
         elif kind == "stop":
-            machine.handle("stop", {})
+            machine.handle(Stop())
         elif kind == "jog":
             _, direction, speed, renewals = action
             for _ in range(int(renewals) + 1):  # type: ignore[call-overload]
-                machine.handle("jog", {"direction": direction, "speed_mm_s": speed, "hold_s": 0.3})
+                machine.handle(JogAxes(direction, speed, 0.3))
                 rows.extend(machine.cycle() for _ in range(100))
         elif kind == "release":
-            machine.handle("jog", {"direction": 0, "speed_mm_s": 1.0, "hold_s": 0.3})
+            machine.handle(JogAxes(0, 1.0, 0.3))
         elif kind in ("estop", "disable"):
-            machine.handle(str(kind), {})
+            machine.handle(Estop() if kind == "estop" else Disable())
         elif kind == "recover":
             if machine.state in (MachineState.FAULT, MachineState.ESTOP):
-                machine.handle("reset", {})
-            machine.handle("enable", {})
+                machine.handle(Reset())
+            machine.handle(Enable())
     except CommandRefused:
         pass
     return rows
@@ -201,7 +202,7 @@ def test_a_stop_at_every_tick_of_a_fast_moves_last_100_ms_stays_inside_the_limit
     for k in range(100):
         machine = copy.deepcopy(base)
         run(machine, k * machine.dt_s)
-        machine.handle("stop", {})
+        machine.handle(Stop())
         rows = run(machine, 0.8)
         assert_inside(rows)
         assert np.all(cols(rows, "desired_mm") <= HI[None, :])
@@ -219,7 +220,7 @@ def test_a_stop_is_never_gentler_than_the_move_it_interrupts() -> None:
     _, v, _ = machine.current.move.sample(machine.t_s)  # type: ignore[union-attr]
     _, a_peak, _ = machine.current.move.peaks()  # type: ignore[union-attr]
     assert np.all(a_peak > LIMITS.stop_deceleration_mm_s2)
-    machine.handle("stop", {})
+    machine.handle(Stop())
     ramp = machine.current.move  # type: ignore[union-attr]
     assert np.all(np.abs(v) / ramp.duration_s >= a_peak * (1 - 1e-9))
     assert ramp.duration_s <= float(np.max(np.abs(v) / a_peak)) + 1e-12
@@ -229,7 +230,7 @@ def test_a_jog_into_a_limit_stops_inside_it() -> None:
     machine = machine_on(start_mm=100.0)
     rows = []
     for _ in range(20):
-        machine.handle("jog", {"direction": 1, "speed_mm_s": 40.0, "hold_s": 0.3})
+        machine.handle(JogAxes(1, 40.0, 0.3))
         rows.extend(machine.cycle() for _ in range(100))
     rows.extend(run(machine, 1.0))
     assert_inside(np.array(rows))
@@ -251,7 +252,7 @@ def test_a_move_the_plant_cannot_follow_is_refused_naming_axis_volts_limit_and_s
     assert not machine.queue and machine.state is MachineState.ENABLED
     # The duration it names passes, and the one just under it does not.
     move(machine, 104.0, shortest, "trapezoidal")
-    machine.handle("cancel_move", {"move_id": machine.queue[-1].id})
+    machine.handle(CancelMove(machine.queue[-1].id))
     with pytest.raises(CommandRefused):
         move(machine, 104.0, shortest * 0.99, "trapezoidal")
 
@@ -279,7 +280,7 @@ def test_durations_outside_the_bounds_are_refused_and_the_machine_runs_on(durati
     here = tuple(machine.measured_mm)
     # The loop answers either refusal as 422 (CommandRefused carries it, ParameterError is mapped).
     with pytest.raises((CommandRefused, ParameterError)) as refused:
-        machine.handle("queue_move", {"request": MoveRequest(1, here, "cycloidal", duration_s)})  # type: ignore[arg-type]
+        machine.handle(QueueMove(MoveRequest(1, here, "cycloidal", duration_s)))  # type: ignore[arg-type]
     assert getattr(refused.value, "status", 422) == 422 and "duration_s" in str(refused.value)
     assert not machine.queue
     rows = run(machine, 0.05)
@@ -319,7 +320,7 @@ def test_the_planner_and_its_checks_refuse_or_give_finite_peaks(
             max_acceleration_mm_s2=a_max,
             max_jerk_mm_s3=j_max,
         )
-        machine._check_move(planned)
+        machine.check_move(planned)
     except (ArcsyncError, CommandRefused):
         return
     peaks = np.concatenate([np.asarray(p, dtype=np.float64) for p in planned.peaks()[:2]])
@@ -356,11 +357,11 @@ def test_disable_mid_move_brakes_to_rest_with_the_axes_together() -> None:
     machine = machine_on()
     move(machine, 80.0, 2.0)
     run(machine, 0.8)  # cruising near 40 mm/s
-    answer = machine.handle("disable", {})
+    answer = machine.handle(Disable())
     assert answer["state"] == "disabled" and answer["braking"] is True
     assert machine.state is MachineState.DISABLED
     with pytest.raises(CommandRefused):
-        machine.handle("enable", {})
+        machine.handle(Enable())
     rows = run(machine, 1.0)
     hal = machine.hal
     assert isinstance(hal, SimHal)
@@ -377,7 +378,7 @@ def test_estop_category(category: int) -> None:
     move(machine, 80.0, 2.0)
     run(machine, 0.8)
     speed = float(np.max(np.abs(machine.current.move.sample(machine.t_s)[1])))  # type: ignore[union-attr]
-    machine.handle("estop", {})
+    machine.handle(Estop())
     assert machine.state is MachineState.ESTOP
     hal = machine.hal
     assert isinstance(hal, SimHal)
@@ -392,16 +393,16 @@ def test_estop_category(category: int) -> None:
     else:
         assert np.all(cols(rows, "command_v") == 0.0)
     with pytest.raises(CommandRefused):
-        machine.handle("enable", {})
+        machine.handle(Enable())
 
 
 def test_a_jog_tap_moves_no_more_than_speed_times_tap_plus_braking() -> None:
     machine = machine_on(start_mm=20.0)
     start = machine.measured_mm
     speed = 50.0
-    machine.handle("jog", {"direction": 1, "speed_mm_s": speed, "hold_s": 0.3})
+    machine.handle(JogAxes(1, speed, 0.3))
     run(machine, 0.3)
-    machine.handle("jog", {"direction": 0, "speed_mm_s": speed, "hold_s": 0.3})
+    machine.handle(JogAxes(0, speed, 0.3))
     released_at = machine.measured_mm
     run(machine, 0.5)
     assert machine.jog is None and machine.state is MachineState.ENABLED
@@ -416,7 +417,7 @@ def test_the_velocity_reported_at_rest_is_the_measured_one() -> None:
     machine = machine_on()
     move(machine, 30.0, 0.8)
     run(machine, 0.5)
-    machine.handle("estop", {})
+    machine.handle(Estop())
     rows = run(machine, 1.5)
     assert np.all(np.abs(cols(rows, "velocity_mm_s")[-200:]) < 1.0)
 
@@ -432,10 +433,10 @@ def _assert_tripped(machine: Machine, code: str) -> None:
     assert np.all(cols(rows, "command_v") == 0.0)
     assert any(e["type"] == "trip" and e["code"] == code for e in machine.events)
     with pytest.raises(CommandRefused):
-        machine.handle("enable", {})
+        machine.handle(Enable())
     with pytest.raises(CommandRefused):
         move(machine, 10.0, 1.0)
-    machine.handle("reset", {})
+    machine.handle(Reset())
     assert machine.state is MachineState.DISABLED
 
 
@@ -465,11 +466,11 @@ def test_nan_in_the_estimates_trips() -> None:
     machine = machine_on()
     move(machine, 30.0, 1.0)
     run(machine, 0.2)
-    state = machine._ctrl_state
+    state = machine.controller_state
     assert isinstance(state, AdaptiveState)
     broken = state.estimates.copy()
     broken[0, 1, 2] = math.nan
-    machine._ctrl_state = AdaptiveState(broken)
+    machine.controller_state = AdaptiveState(broken)
     machine.cycle()
     assert machine.fault is not None and "not finite" in machine.fault["message"]
     _assert_tripped(machine, "nan")
@@ -477,13 +478,13 @@ def test_nan_in_the_estimates_trips() -> None:
 
 def test_nan_in_the_command_trips() -> None:
     machine = machine_on()
-    machine.handle("disable", {})
-    machine.handle("set_controller", {"kind": "pid"})
-    machine.handle("enable", {})
+    machine.handle(Disable())
+    machine.handle(SetController("pid"))
+    machine.handle(Enable())
     run(machine, 0.02)
-    state = machine._ctrl_state
+    state = machine.controller_state
     assert isinstance(state, PidState)
-    machine._ctrl_state = dataclasses.replace(state, integral_mm_s=np.full_like(state.integral_mm_s, math.nan))
+    machine.controller_state = dataclasses.replace(state, integral_mm_s=np.full_like(state.integral_mm_s, math.nan))
     machine.cycle()
     assert machine.fault is not None and "command is not finite" in machine.fault["message"]
     _assert_tripped(machine, "nan")

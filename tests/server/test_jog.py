@@ -11,6 +11,7 @@ import pytest
 
 from arcsync_core.trajectory import jog_step
 from server.loop.build import build_machine
+from server.machine.commands import Enable, Estop, JogAxes, QueueMove
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused
@@ -24,7 +25,7 @@ def enabled_machine() -> Machine:
     machine, _cfg = build_machine(str(REF))
     for _ in range(5):
         machine.cycle()
-    machine.handle("enable", {})
+    machine.handle(Enable())
     return machine
 
 
@@ -46,7 +47,7 @@ def hold(
     every = round(renew_every_s / machine.dt_s)
     for k in range(round(seconds / machine.dt_s)):
         if k % every == 0:
-            machine.handle("jog", {"direction": direction, "speed_mm_s": speed, "hold_s": hold_s})
+            machine.handle(JogAxes(direction, speed, hold_s))
         rows.append(machine.cycle())
     return rows
 
@@ -81,7 +82,7 @@ def test_the_jog_stops_by_itself_when_the_renewals_stop() -> None:
 def test_release_stops_at_once_under_control() -> None:
     machine = enabled_machine()
     hold(machine, -1, 0.3)
-    machine.handle("jog", {"direction": 0, "speed_mm_s": 10.0, "hold_s": 0.3})
+    machine.handle(JogAxes(0, 10.0, 0.3))
     run(machine, 0.05)  # 10 mm/s at 500 mm/s² is a 20 ms ramp
     assert machine.jog is None and machine.state is MachineState.ENABLED
 
@@ -100,12 +101,12 @@ def test_jog_is_refused_unless_enabled_at_standstill_and_moves_are_refused_while
     machine, _cfg = build_machine(str(REF))
     machine.cycle()
     with pytest.raises(CommandRefused, match="jog: the machine is disabled"):
-        machine.handle("jog", {"direction": 1, "speed_mm_s": 5.0, "hold_s": 0.3})
+        machine.handle(JogAxes(1, 5.0, 0.3))
     assert machine.jog is None
-    machine.handle("enable", {})
-    machine.handle("jog", {"direction": 1, "speed_mm_s": 5.0, "hold_s": 0.3})
+    machine.handle(Enable())
+    machine.handle(JogAxes(1, 5.0, 0.3))
     with pytest.raises(CommandRefused, match="jogging"):
-        machine.handle("queue_move", {"request": MoveRequest(1, (10.0, 10.0, 10.0), "cycloidal", 1.0)})
+        machine.handle(QueueMove(MoveRequest(1, (10.0, 10.0, 10.0), "cycloidal", 1.0)))
     assert not machine.queue
 
 
@@ -121,14 +122,14 @@ def test_jog_is_refused_unless_enabled_at_standstill_and_moves_are_refused_while
 def test_bad_jog_arguments_are_refused_and_start_nothing(args: dict[str, float], pattern: str) -> None:
     machine = enabled_machine()
     with pytest.raises(CommandRefused, match=pattern):
-        machine.handle("jog", args)
+        machine.handle(JogAxes(int(args["direction"]), args["speed_mm_s"], args["hold_s"]))
     assert machine.jog is None and machine.state is MachineState.ENABLED
 
 
 def test_estop_during_a_jog_ends_it_and_latches() -> None:
     machine = enabled_machine()
     hold(machine, +1, 0.2)
-    machine.handle("estop", {})
+    machine.handle(Estop())
     assert machine.jog is None and machine.state is MachineState.ESTOP
     # Category 1 (the reference config's): a controlled stop, bounded in time, then no torque.
     assert machine.braking is not None
@@ -136,7 +137,7 @@ def test_estop_during_a_jog_ends_it_and_latches() -> None:
     assert machine.braking is None
     assert np.all(rows[-1][COL["command_v_0"] : COL["command_v_0"] + 3] == 0.0)
     with pytest.raises(CommandRefused):
-        machine.handle("jog", {"direction": 1, "speed_mm_s": 5.0, "hold_s": 0.3})
+        machine.handle(JogAxes(1, 5.0, 0.3))
 
 
 def test_jog_step_reverses_through_rest_and_respects_the_acceleration() -> None:
