@@ -9,20 +9,17 @@ States: ``disabled`` → ``enabled`` (holding position) → ``moving`` → ``ena
 measured position, so enabling is bumpless.  Every trip zeroes the command, disables the HAL,
 aborts the running move and clears the queue.
 
-The machine owns all of its state; the modules beside it hold the parts that need none of it:
-``jog`` (a jog's bounds and reference), ``interlocks`` (the per-period checks), ``moves`` (requests
-and their plans), ``stops`` (controlled stops), ``lag`` (the command-lag predictor).
+This module is the commands: :meth:`Machine.handle` matches a command (``commands``) to its
+handler.  The state and the period are :class:`server.machine.core.MachineCore`'s; the modules
+beside them hold what needs no state: ``jog`` (a jog's bounds and reference), ``interlocks`` (the
+per-period checks), ``moves`` (requests and their plans), ``stops`` (controlled stops), ``lag``
+(the command-lag predictor).
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import inspect
-import itertools
-import math
-import time
-from collections import deque
 from collections.abc import Callable
 from typing import Any, assert_never
 
@@ -34,18 +31,10 @@ from arcsync_core.controllers import (
     AdaptiveState,
     AnyController,
     ControllerKind,
-    ControllerState,
-    Measurement,
     PidController,
-    Reference,
-    sync_error,
 )
 from arcsync_core.errors import ParameterError
-from arcsync_core.estimators import EstimatorState, VelocityEstimator
-from arcsync_core.feasibility import WorstPlant, worst_plant
-from arcsync_core.identification import ExcitationMove
-from arcsync_core.metrics import MetricsAccumulator
-from arcsync_core.trajectory import Move, StopRamp
+from arcsync_core.trajectory import StopRamp
 from server.hal.base import Hal, HalFault
 from server.machine import jog as jogging
 from server.machine.commands import (
@@ -68,31 +57,14 @@ from server.machine.commands import (
     SetGains,
     Stop,
 )
-from server.machine.interlocks import Trip, check_reference, check_tracking
+from server.machine.core import MachineCore
+from server.machine.interlocks import Trip
 from server.machine.jog import Jog
-from server.machine.lag import lag_compensated
-from server.machine.moves import ActiveMove, ExcitationRequest, MoveRequest, QueuedMove
+from server.machine.moves import ExcitationRequest, MoveRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
-from server.machine.safety import SafetyLimits
-from server.machine.stops import Braking
-from server.machine.trace import MachineState, trace_row
+from server.machine.trace import MachineState
 
 FloatArray = NDArray[np.float64]
-
-STATUS_QUEUE_IDS = 1000
-"""How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
-not fit the loop's 64 KB status snapshot."""
-START_GAP_MM = 1e-6
-"""How far the axes may stand from a queued move's planned start when it starts [mm]: none by
-construction (the queue holds moves only while enabled, and every stop clears it), so more is a
-bug, and the move fails rather than jump."""
-
-Event = dict[str, Any]
-
-
-def command_lag_cycles(hal: Hal) -> int:
-    """How many periods later than written the HAL applies a command (0 unless it says)."""
-    return int(getattr(hal, "command_lag_cycles", 0))
 
 
 def fault_injector(hal: Hal) -> Callable[..., None] | None:
@@ -101,117 +73,9 @@ def fault_injector(hal: Hal) -> Callable[..., None] | None:
     return inject
 
 
-class Machine:
-    """One set of three axes under closed-loop control; see the module docstring."""
+class Machine(MachineCore):
+    """One set of three axes under closed-loop control, and the commands it takes; see the module docstring."""
 
-    def __init__(
-        self,
-        hal: Hal,
-        controllers: dict[ControllerKind, AnyController],
-        active: ControllerKind,
-        estimator: VelocityEstimator,
-        limits: SafetyLimits,
-        sample_period_s: float,
-        settle_s: float = 0.6,
-    ) -> None:
-        self.hal = hal
-        self.controllers = dict(controllers)
-        self.kind: ControllerKind = active
-        self.estimator = estimator
-        self.limits = limits
-        self.dt_s = sample_period_s
-        self.settle_s = settle_s
-        self.tick = 0
-        self.state = MachineState.DISABLED
-        self.fault: dict[str, Any] | None = None
-        self.queue: deque[QueuedMove] = deque()
-        self.current: ActiveMove | None = None
-        self.settling: ActiveMove | None = None
-        self.events: list[Event] = []
-        self.peak_following_error_mm = np.zeros(3)
-        self.gains_tick = 0
-        self._hold_mm = np.zeros(3)
-        self._measured = np.zeros((1, 3))
-        self._velocity = np.zeros((1, 3))
-        self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
-        self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
-        self._last_command = np.zeros((1, 3))
-        self.jog: Jog | None = None
-        self.braking: Braking | None = None
-        self._needs_position = True
-        self.hal_time_s = 0.0
-        """Time spent inside the HAL's read and write in the last cycle [s]: with the sim HAL that is
-        the simulated plant, which a real drive computes itself, so the loop reports it apart from
-        the controller's own compute."""
-        self.step_time_s = 0.0
-        """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
-        self.command_lag_s = command_lag_cycles(hal) * sample_period_s
-        """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
-        synchronous RPDO at the next SYNC, one period on.  The controller is then given the
-        measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
-
-    # ---- properties -------------------------------------------------------------------
-    @property
-    def controller(self) -> AnyController:
-        return self.controllers[self.kind]
-
-    @property
-    def controller_state(self) -> ControllerState:
-        """The active controller's memory (integrators, adaptive estimates).  Settable, for tests
-        that break it on purpose: the machine must trip on what a broken state commands."""
-        return self._ctrl_state
-
-    @controller_state.setter
-    def controller_state(self, state: ControllerState) -> None:
-        self._ctrl_state = state
-
-    @property
-    def armed(self) -> bool:
-        """Whether the loop closes on a reference now (enabled, moving, or braking to rest)."""
-        return self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None
-
-    @property
-    def measured_mm(self) -> FloatArray:
-        """The last measured position per axis [mm], shape (3,) (a copy)."""
-        measured: FloatArray = self._measured[0].copy()
-        return measured
-
-    @property
-    def t_s(self) -> float:
-        return self.tick * self.dt_s
-
-    @property
-    def standstill(self) -> bool:
-        return self.state is not MachineState.MOVING and self.current is None and self.braking is None
-
-    @property
-    def identifying(self) -> int | None:
-        """Id of the identification excitation queued, running or settling (None: none).
-
-        Only the first two queued requests are looked at: an excitation is queued (behind at most
-        its positioning move) only on an empty queue, and nothing is queued behind it, so a
-        10,000-move queue costs nothing here (this runs at every status publish)."""
-        for queued in itertools.islice(self.queue, 2):
-            if isinstance(queued.request, ExcitationRequest):
-                return queued.id
-        for active in (self.current, self.settling):
-            if active is not None and isinstance(active.request, ExcitationRequest):
-                return active.request.id
-        return None
-
-    def queue_end_mm(self) -> FloatArray:
-        """Where the last queued (or the running) move ends: the start of a move queued now."""
-        return self._start_of(len(self.queue))
-
-    def _start_of(self, index: int) -> FloatArray:
-        """Where queued move ``index`` starts [mm], (3,): where the one before it ends."""
-        if index > 0:
-            return np.asarray(self.queue[index - 1].plan.target_mm, dtype=np.float64)
-        if self.current is not None:
-            return np.asarray(self.current.move.target_mm, dtype=np.float64)
-        return self._hold_mm.copy()
-
-    # ---- commands (between cycles) ----------------------------------------------------
     def handle(self, command: Command) -> Result:
         """Apply one command at this cycle boundary; returns the result or raises CommandRefused."""
         result: Result
@@ -261,13 +125,6 @@ class Machine:
                 return known
         raise CommandRefused(f"controller: {kind!r} must be one of {', '.join(self.controllers)}", Reason.INVALID)
 
-    def _set_state(self, new: MachineState, reason: str) -> None:
-        if new is not self.state:
-            self.events.append(
-                {"type": "state", "from": self.state.value, "to": new.value, "tick": self.tick, "reason": reason}
-            )
-            self.state = new
-
     def _enable(self) -> Result:
         if self.state is not MachineState.DISABLED:
             raise CommandRefused(
@@ -305,67 +162,6 @@ class Machine:
             self._brake(MachineState.DISABLED, "disable", self.limits.stop_deceleration(plan))
         return {"state": self.state.value, "braking": self.braking is not None}
 
-    def _estop(self) -> Result:
-        """E-stop: latched at once.  Category 0 removes torque now; category 1 first stops all
-        axes together at the acceleration limit (bounded by ``brake_timeout_s``), then removes it."""
-        moving = self.braking is not None or self.state in (MachineState.ENABLED, MachineState.MOVING)
-        if self.limits.estop_category == 1 and moving:
-            # A disable already braking hardens to the maximum deceleration and latches as an e-stop.
-            self._brake(MachineState.ESTOP, "e-stop", self.limits.max_acceleration_mm_s2)
-        else:
-            self._stop_now(MachineState.ESTOP, "e-stop")
-        return {"state": self.state.value, "braking": self.braking is not None}
-
-    def _reference_now(self) -> tuple[FloatArray, FloatArray]:
-        """Where the reference is and how fast it moves now [mm], [mm/s], each (3,)."""
-        if self.braking is not None:
-            x, v, _ = self.braking.ramp.sample(self.t_s)
-            return x, v
-        if self.current is not None:
-            x, v, _ = self.current.move.sample(self.t_s)
-            return x, v
-        if self.jog is not None:
-            return self.jog.position_mm.copy(), np.full(3, self.jog.velocity_mm_s)
-        return self._hold_mm.copy(), np.zeros(3)
-
-    def _brake(self, then: MachineState, reason: str, deceleration_mm_s2: FloatArray) -> None:
-        """Stop under control and then remove torque; the state is ``then`` from now on."""
-        x, v = self._reference_now()
-        self._abort_all(reason)
-        if not np.any(v != 0.0):
-            self._stop_now(then, reason)
-            return
-        ramp = self.limits.plan_stop(x, v, deceleration_mm_s2, self.t_s)
-        deadline = self.tick + max(1, math.ceil(self.limits.brake_timeout_s / self.dt_s))
-        self.braking = Braking(ramp, then, deadline, reason)
-        self.events.append(
-            {"type": "braking", "tick": self.tick, "reason": reason, "duration_s": ramp.duration_s, "then": then.value}
-        )
-        self._set_state(then, reason)
-
-    def _zero_and_disable(self) -> None:
-        """Zero the command and disable the HAL (a failing HAL's write is ignored: disabling matters)."""
-        self._last_command = np.zeros((1, 3))
-        with contextlib.suppress(HalFault):
-            self.hal.write(self.tick, np.zeros(3))
-        self.hal.disable()
-
-    def _stop_now(self, then: MachineState, reason: str) -> None:
-        """Category 0: zero command, HAL disabled at once."""
-        self._abort_all(reason)
-        self.braking = None
-        self._zero_and_disable()
-        self._set_state(then, reason)
-
-    def _end_braking(self, why: str) -> None:
-        braking = self.braking
-        assert braking is not None
-        self.braking = None
-        self._zero_and_disable()
-        self.events.append(
-            {"type": "braking", "tick": self.tick, "reason": braking.reason, "ended": why, "then": braking.then.value}
-        )
-
     def _reset(self) -> Result:
         if self.state not in (MachineState.FAULT, MachineState.ESTOP):
             raise CommandRefused(f"reset: the machine is {self.state.value}; reset clears fault or estop")
@@ -393,7 +189,6 @@ class Machine:
             self.current.move = ramp
         return {"state": self.state.value}
 
-    # ---- the queue ----------------------------------------------------------------------
     def _queue_move(self, request: MoveRequest) -> Result:
         if self.state not in (MachineState.ENABLED, MachineState.MOVING):
             raise CommandRefused(f"moves: the machine is {self.state.value}; moves need enabled")
@@ -417,28 +212,6 @@ class Machine:
     def _enqueue(self, queued: QueuedMove) -> None:
         self.queue.append(queued)
         self.events.append({"type": "move", "id": queued.id, "state": "queued", "tick": self.tick})
-
-    def check_move(self, move: Move | ExcitationMove) -> None:
-        """Refuse a planned move: the soft limits, the kinematic limits, the duration bounds and (for
-        moves) whether the worst plant of the box in force can follow it.  An excitation is designed
-        to that rule already (identify.py, on the box itself), and sampling its whole length here
-        would cost the loop a period."""
-        self.limits.check_move(move, self.dt_s)
-        if isinstance(move, Move):
-            self.limits.check_feasible(move, self.worst_plant(), self.controller.command_limit_v)
-
-    def worst_plant(self) -> WorstPlant:
-        """The worst plant believed possible (:func:`worst_plant`): the active adaptive
-        controller's box and nominal estimates, or under PID those of the config's adaptive one."""
-        ctrl = self.controller
-        if not isinstance(ctrl, AdaptiveController):
-            adaptive = [c for c in self.controllers.values() if isinstance(c, AdaptiveController)]
-            if not adaptive:
-                raise CommandRefused(
-                    "moves: no adaptive controller is configured to give the plant's box", Reason.CONFLICT
-                )
-            ctrl = adaptive[-1]
-        return worst_plant(ctrl.theta_max, ctrl.theta_min, ctrl.theta0, self.limits.nominal_margin)
 
     def max_jog_speed_mm_s(self) -> float:
         """The fastest jog [mm/s] the worst plant follows (:func:`server.machine.jog.max_jog_speed_mm_s`)."""
@@ -501,40 +274,6 @@ class Machine:
             self.queue[index] = QueuedMove(queued.request, plan, self.gains_tick)
             return
 
-    def _clear_queue(self, reason: str) -> None:
-        for queued in self.queue:
-            self.events.append(
-                {"type": "move", "id": queued.id, "state": "aborted", "tick": self.tick, "reason": reason}
-            )
-        self.queue.clear()
-
-    def _start_next(self, t_s: float) -> None:
-        """Start the first queued move at ``t_s``: its plan shifted in time, nothing planned again.
-        Only a change of the box since it was checked (``PATCH /api/gains``) checks it again."""
-        queued = self.queue.popleft()
-        try:
-            gap_mm = float(np.max(np.abs(self._hold_mm - queued.plan.start_mm)))
-            if not gap_mm <= START_GAP_MM:
-                raise CommandRefused(f"move {queued.id}: the axes stand {gap_mm:.4g} mm from its planned start")
-            if queued.gains_tick != self.gains_tick:
-                self.check_move(queued.plan)
-        except (ParameterError, CommandRefused) as exc:
-            self.events.append(
-                {"type": "move", "id": queued.id, "state": "failed", "tick": self.tick, "reason": str(exc)}
-            )
-            return
-        if self.settling is not None:
-            self._finish(self.settling, "done")
-            self.settling = None
-        ctrl = self.controller
-        box = (ctrl.theta_min, ctrl.theta_max) if isinstance(ctrl, AdaptiveController) else None
-        move = queued.plan.retimed(t_s)
-        metrics = MetricsAccumulator(1, box, ctrl.command_limit_v)
-        self.current = ActiveMove(queued.request, move, self.tick, metrics, box)
-        self.events.append({"type": "move", "id": queued.id, "state": "running", "tick": self.tick})
-        self._set_state(MachineState.MOVING, f"move {queued.id}")
-
-    # ---- jog ----------------------------------------------------------------------------
     def _jog(self, direction: int, speed_mm_s: float, hold_s: float) -> Result:
         """Start, renew or release (``direction`` 0) a jog of all axes; see :class:`Jog`."""
         jogging.check_direction_and_speed(direction, speed_mm_s)
@@ -568,16 +307,6 @@ class Machine:
         jog.until_tick = self.tick + max(1, round(hold_s / self.dt_s))
         return {"jogging": True, "until_tick": jog.until_tick}
 
-    def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
-        x, v, a, ended = jogging.advance(jog, self.tick, self.limits, self.dt_s)
-        if ended:
-            self._hold_mm = x.copy()
-            self.jog = None
-            self._set_state(MachineState.ENABLED, "jog released")
-        return x, v, a
-
-    # ---- controllers and gains ------------------------------------------------------------
     def _apply_identification(self, command: ApplyIdentification) -> Result:
         """Set θ0, θmin, θmax (each (3, 3): axis × (θ1, θ2, d)) of every adaptive controller at once.
 
@@ -668,280 +397,6 @@ class Machine:
         except ParameterError as exc:
             raise CommandRefused(str(exc), Reason.INVALID) from None
         return {"injected": command.kind, "axis": command.axis}
-
-    # ---- the period -------------------------------------------------------------------
-    def _abort_all(self, reason: str) -> None:
-        self.jog = None
-        for active in (self.current, self.settling):
-            if active is not None:
-                self._finish(active, "aborted", reason)
-        self.current = None
-        self.settling = None
-        self._clear_queue(reason)
-
-    def _trip(self, trip: Trip, detail: str | None = None) -> None:
-        """Category 0: zero the command, disable the HAL, latch ``fault``, abort everything.
-        ``detail`` (a traceback) goes into the event log with the trip."""
-        self.braking = None
-        self._zero_and_disable()  # the HAL may be what is failing; disabling is what matters
-        self.fault = {"code": trip.code, "message": trip.message, "axis": trip.axis, "tick": self.tick}
-        event: Event = {"type": "trip", "tick": self.tick, **self.fault}
-        if detail is not None:
-            event["detail"] = detail
-        self.events.append(event)
-        self._abort_all(f"trip: {trip.code}")
-        self._set_state(MachineState.FAULT, f"trip: {trip.code}")
-
-    def fail_safe(self, code: str, message: str, detail: str | None = None) -> None:
-        """What the loop calls when a period or a command raised something unexpected: the same
-        trip, but every step guarded, since the machine's own state may be what is broken.  Once
-        faulted it records nothing more (a persistent error would raise every period)."""
-        if self.state is MachineState.FAULT and self.fault is not None and self.fault.get("code") == code:
-            with contextlib.suppress(Exception):
-                self.hal.disable()
-            return
-        try:
-            self._trip(Trip(code, message), detail)
-        except Exception:  # the HAL must end disabled whatever else failed
-            self._last_command = np.zeros((1, 3))
-            self.braking = None
-            self.jog = None
-            self.current = None
-            self.settling = None
-            self.queue.clear()
-            with contextlib.suppress(Exception):
-                self.hal.disable()
-            self.fault = {"code": code, "message": message, "axis": None, "tick": self.tick}
-            self.events.append({"type": "trip", "tick": self.tick, **self.fault, "detail": detail})
-            self.state = MachineState.FAULT
-
-    def _finish(self, active: ActiveMove, state: str, reason: str | None = None) -> None:
-        metrics = None
-        if active.metrics.n_samples:
-            metrics = active.metrics.finish(active.last_tracking, active.last_sync).summary()
-        event: Event = {"type": "move", "id": active.request.id, "state": state, "tick": self.tick, "metrics": metrics}
-        if reason:
-            event["reason"] = reason
-        self.events.append(event)
-
-    def _timed(self, call: Callable[..., Any], *args: Any) -> Any:
-        """Call a HAL method, adding its duration to :attr:`hal_time_s` (also when it raises)."""
-        t0 = time.perf_counter()
-        try:
-            return call(*args)
-        finally:
-            self.hal_time_s += time.perf_counter() - t0
-
-    def _read(self) -> None:
-        """Read the axes (a failing or non-finite reading trips; the last reading stands)."""
-        try:
-            measured = self._timed(self.hal.read, self.tick)
-        except HalFault as exc:
-            if self.state is not MachineState.FAULT:
-                self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
-            return
-        if not np.all(np.isfinite(measured)):
-            self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
-            return
-        self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
-        if self._needs_position:
-            # The first reading: the estimator starts where the axes are, not at 0 mm (which
-            # would look like a jump of the whole distance in one period).
-            self._est_state = self.estimator.init(self._measured)
-            self._needs_position = False
-
-    def _reference(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
-        jog or the hold while armed; the axes themselves otherwise."""
-        if not self.armed:
-            return self._measured[0], np.zeros(3), np.zeros(3)
-        if self.braking is not None:
-            return self.braking.ramp.sample(t_s)
-        if self.current is not None:
-            return self.current.move.sample(t_s)
-        if self.jog is not None:
-            return self._jog_reference(self.jog)
-        return self._hold_mm, np.zeros(3), np.zeros(3)
-
-    def cycle(self) -> FloatArray:
-        """One period: read → estimate → step → write, with interlocks; returns the trace row."""
-        t = self.t_s
-        self.hal_time_s = 0.0
-        self.step_time_s = 0.0
-        self._read()
-        if self.hal.estop_input() and self.state is not MachineState.ESTOP:
-            # The HAL's e-stop input, acted on in the period it is read, with no API in between:
-            # latched like POST /api/estop (same category); while it stays active a reset re-latches.
-            self._estop()
-            self.events.append({"type": "estop", "source": "hal_input", "tick": self.tick})
-        armed = self.armed
-        if armed and self.braking is None and self.current is None and self.queue:
-            self._start_next(t)
-        xd, vd, ad = self._reference(t)
-        # The estimator runs in every state: the velocity reported at rest is the measured one.
-        t_step = time.perf_counter()
-        velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        if not np.all(np.isfinite(velocity)):
-            if armed:
-                self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
-                armed = False
-            self._est_state = self.estimator.init(self._measured)
-            velocity = np.zeros((1, 3))
-        self._velocity = velocity
-        if armed:
-            tracking, sync = self._close_loop(xd, vd, ad, velocity, t, t_step)
-            desired = xd
-        else:
-            # Not armed: the reference follows the axes, so enabling later is bumpless.
-            self._hold_mm = self._measured[0].copy()
-            self._last_command = np.zeros((1, 3))
-            with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
-                self._timed(self.hal.write, self.tick, np.zeros(3))
-            tracking = np.zeros((1, 3))
-            sync = np.zeros((1, 3))
-            desired = self._measured[0]
-        active = self.current or self.settling
-        move_id = active.request.id if active is not None else -1
-        row = self._row(move_id, desired, self._velocity, tracking, sync, self._last_command, estimates=True)
-        self.tick += 1
-        return row
-
-    def _close_loop(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray, t_s: float, t_step: float
-    ) -> tuple[FloatArray, FloatArray]:
-        """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; returns the tracking and synchronisation errors (1, 3) [mm]."""
-        measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
-        command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
-        self.step_time_s = time.perf_counter() - t_step
-        tracking = xd - self._measured
-        sync = sync_error(tracking)
-        if not np.all(np.isfinite(command)):
-            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-        elif isinstance(self._ctrl_state, AdaptiveState) and not np.all(np.isfinite(self._ctrl_state.estimates)):
-            estimates = self._ctrl_state.estimates.reshape(-1).tolist()
-            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
-        else:
-            trip = check_reference(self.limits, xd)
-            if trip is None:
-                np.maximum(self.peak_following_error_mm, np.abs(tracking[0]), out=self.peak_following_error_mm)
-                trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
-            if trip is not None:
-                self._trip(trip)
-        if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
-            self._last_command = command
-            try:
-                self._timed(self.hal.write, self.tick, command[0])
-            except HalFault as exc:
-                self._trip(Trip(exc.code, exc.message, exc.axis))
-        self._record(command, tracking, sync, t_s)
-        braking = self.braking
-        if braking is not None:
-            if t_s + self.dt_s > braking.ramp.end_s - 1e-12:
-                self._end_braking("at rest")
-            elif self.tick >= braking.deadline_tick:
-                self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
-        return tracking, sync
-
-    def _row(
-        self,
-        move_id: int,
-        desired_mm: FloatArray,
-        velocity: FloatArray,
-        tracking: FloatArray,
-        sync: FloatArray,
-        command: FloatArray,
-        estimates: bool,
-    ) -> FloatArray:
-        """This period's trace row from the machine's state and the given values ((3,) or (1, 3))."""
-        state = self._ctrl_state
-        theta = state.estimates[0] if estimates and isinstance(state, AdaptiveState) else None
-        return trace_row(
-            self.tick,
-            self.t_s,
-            self.state,
-            move_id,
-            desired_mm,
-            self._measured[0],
-            velocity[0],
-            tracking[0],
-            sync[0],
-            command[0],
-            theta,
-        )
-
-    def fault_row(self) -> FloatArray:
-        """A trace row for a period that raised (the loop's, after :meth:`fail_safe`): the state, the
-        last measurement as both desired and measured, zero velocity, errors and command."""
-        zeros = np.zeros((1, 3))
-        return self._row(-1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
-
-    def _lag_compensated(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
-    ) -> tuple[Measurement, Reference]:
-        """The controller's inputs for a command that acts ``command_lag_s`` from now
-        (:func:`server.machine.lag.lag_compensated` on the model of :meth:`_model_estimates`);
-        with no lag (the sim HAL) the inputs are unchanged."""
-        if self.command_lag_s == 0.0:
-            return Measurement(self._measured, velocity), Reference(xd, vd, ad)
-        return lag_compensated(
-            self.command_lag_s, self._measured, velocity, self._last_command, self._model_estimates(), (xd, vd, ad)
-        )
-
-    def _model_estimates(self) -> FloatArray:
-        """(1, 3, 3) per axis (θ1, θ2, d) for the lag predictor: the adaptive estimates in force,
-        else the initial estimates of an adaptive controller of the config."""
-        if isinstance(self._ctrl_state, AdaptiveState):
-            return self._ctrl_state.estimates
-        for ctrl in self.controllers.values():
-            if isinstance(ctrl, AdaptiveController):
-                return ctrl.theta0[None, ...]
-        raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
-
-    def _record(self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float) -> None:
-        """Accumulate move metrics and advance the move lifecycle after this period."""
-        estimates = self._ctrl_state.estimates if isinstance(self._ctrl_state, AdaptiveState) else None
-        for active in (self.current, self.settling):
-            if active is not None:
-                active.metrics.add(tracking, sync, command, command, estimates)
-                active.last_tracking, active.last_sync = tracking, sync
-        if self.current is not None and t_s + self.dt_s > self.current.move.end_s - 1e-12:
-            # The trajectory ends at the next sample: hold its end, start the next move then.
-            done = self.current
-            self._hold_mm = np.asarray(done.move.target_mm, dtype=np.float64).copy()
-            self.current = None
-            if isinstance(done.move, StopRamp):
-                self._finish(done, "aborted", "stopped")
-            else:
-                done.settle_until_s = t_s + self.settle_s
-                if self.settling is not None:
-                    self._finish(self.settling, "done")
-                self.settling = done
-            if not self.queue:
-                self._set_state(MachineState.ENABLED, "move complete")
-        if self.settling is not None and t_s >= self.settling.settle_until_s:
-            self._finish(self.settling, "done")
-            self.settling = None
-
-    # ---- views ------------------------------------------------------------------------
-    def status(self) -> Result:
-        return {
-            "state": self.state.value,
-            "tick": self.tick,
-            "controller": self.kind,
-            "fault": self.fault,
-            "queue": [queued.id for queued in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
-            "queue_length": len(self.queue),
-            "running": self.current.request.id if self.current else None,
-            "jogging": self.jog is not None,
-            "braking": self.braking is not None,
-            "identifying": self.identifying,
-            # How much later than written a command acts (the HAL's lag): what an identification
-            # fit must shift the commands by.
-            "command_lag_s": self.command_lag_s,
-            "peak_following_error_mm": self.peak_following_error_mm.tolist(),
-            "gains_tick": self.gains_tick,
-        }
 
 
 def gain_names(controller: AnyController) -> tuple[str, ...]:

@@ -509,3 +509,71 @@ def test_row_vector_matches_the_columns() -> None:
     machine = machine_on()
     row = machine.cycle()
     assert np.array_equal(row_vector(row, "measured_mm"), cols(row[None, :], "measured_mm")[0])
+
+
+# ---- a move planned once -----------------------------------------------------------------
+
+
+def _queue(
+    machine: Machine,
+    move_id: int,
+    target: float | tuple[float, float, float],
+    duration_s: float,
+    profile: str = "cycloidal",
+) -> int:
+    targets = (float(target),) * 3 if isinstance(target, float) else target
+    machine.handle(QueueMove(MoveRequest(move_id, targets, profile, duration_s)))  # type: ignore[arg-type]
+    return move_id
+
+
+def _events_of(machine: Machine, move_id: int) -> list[str]:
+    return [e["state"] for e in machine.events if e.get("type") == "move" and e.get("id") == move_id]
+
+
+def test_a_queued_move_runs_exactly_as_planned_from_where_the_queue_ended() -> None:
+    """Planned once at queueing (at t0 = 0) and shifted in time at its start: the reference is
+    the move planned from the previous move's end at the instant it starts, sample for sample."""
+    machine = machine_on()
+    start = machine.queue_end_mm()
+    first = _queue(machine, 1, 20.0, 1.0)
+    second = _queue(machine, 2, (40.0, 10.0, 30.0), 1.2, "scurve")
+    rows = run(machine, 3.5)
+    ids = rows[:, COL["move_id"]]
+    for move_id, frm, to, duration, profile in (
+        (first, start, (20.0,) * 3, 1.0, "cycloidal"),
+        (second, np.full(3, 20.0), (40.0, 10.0, 30.0), 1.2, "scurve"),
+    ):
+        running = rows[ids == move_id]
+        t0 = running[0, COL["t_s"]]
+        planned = plan_move(frm, to, profile, duration_s=duration, t0_s=t0)  # type: ignore[arg-type]
+        t = running[:, COL["t_s"]]
+        during = t < planned.end_s
+        x, _, _ = planned.sample(t[during])
+        np.testing.assert_array_equal(cols(running[during], "desired_mm"), x)
+    assert _events_of(machine, second)[-1] == "done"
+
+
+def test_cancelling_a_move_between_two_replans_the_one_behind_it_from_its_new_start() -> None:
+    machine = machine_on()
+    first = _queue(machine, 1, 20.0, 1.0)
+    middle = _queue(machine, 2, 60.0, 1.5)
+    last = _queue(machine, 3, 30.0, 1.0)
+    machine.handle(CancelMove(middle))
+    assert [q.id for q in machine.queue] == [first, last]
+    np.testing.assert_array_equal(machine.queue[1].plan.start_mm, np.full(3, 20.0))
+    rows = run(machine, 3.5)
+    assert _events_of(machine, last) == ["queued", "running", "done"]
+    running = rows[rows[:, COL["move_id"]] == last]
+    assert np.all(cols(running, "desired_mm") <= 30.0 + 1e-9)  # from 20 mm up to 30 mm, never via 60 mm
+
+
+def test_a_move_that_no_longer_passes_once_its_predecessor_is_cancelled_fails_at_the_cancel() -> None:
+    """A duration that is fine for 5 mm is too short from 100 mm back: it fails when the cancel
+    makes it so, with the limit check's message, not later when it would have started."""
+    machine = machine_on()
+    first = _queue(machine, 1, 100.0, 3.0, "trapezoidal")
+    short = _queue(machine, 2, 95.0, 0.3, "trapezoidal")
+    machine.handle(CancelMove(first))
+    assert not machine.queue
+    failed = [e for e in machine.events if e.get("id") == short and e["state"] == "failed"]
+    assert failed and "duration_s: 0.3 s" in failed[0]["reason"]
