@@ -364,17 +364,14 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
 
     @app.get("/api/moves")
     def list_moves(svc: Svc, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict[str, Any]]:
-        with svc.recorder.lock:
-            moves = sorted(svc.recorder.moves.values(), key=lambda m: -int(m["id"]))[:limit]
-            return [dict(m) for m in moves]
+        return svc.moves.recent(limit)
 
     @app.get("/api/moves/{move_id}")
     def get_move(move_id: Id, svc: Svc) -> dict[str, Any]:
-        with svc.recorder.lock:
-            move = svc.recorder.moves.get(move_id)
-            if move is None:
-                raise HTTPException(404, f"moves/{move_id}: no such move")
-            return dict(move)
+        move = svc.moves.get(move_id)
+        if move is None:
+            raise HTTPException(404, f"moves/{move_id}: no such move")
+        return move
 
     @app.delete("/api/moves/{move_id}")
     def cancel_move(move_id: Id, svc: Svc, actor: Actor) -> dict[str, Any]:

@@ -15,6 +15,7 @@ and writes a new config file beside the one in use; it never overwrites a file.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import logging
 import math
@@ -22,7 +23,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import yaml
@@ -30,14 +31,13 @@ import yaml
 from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.identification import Excitation, design_excitation, fit_trace
 from server.api.schemas import IdentifyRequest
-from server.config import parse_config
+from server.config import ArcsyncConfig, parse_config
 from server.machine.moves import ExcitationRequest, MoveRequest
 from server.machine.refusal import Reason
 from server.machine.trace import COL, axis_columns
-from server.service.errors import LoopUnanswered, ServiceError
-
-if TYPE_CHECKING:
-    from server.service.service import Service
+from server.service.errors import ServiceError
+from server.service.move_book import MoveBook
+from server.service.storage import Storage
 
 log = logging.getLogger("arcsync.identify")
 
@@ -116,10 +116,30 @@ def _positioning_duration_s(distance_mm: float, max_velocity_mm_s: float, max_ac
     return max(0.5, 2.0 * distance_mm / v, math.sqrt(2.0 * math.pi * distance_mm / a))
 
 
+class MachineAccess(Protocol):
+    """What identification needs of the service: the config, the machine (through the loop),
+    the move book, storage and the audit.  :class:`server.service.service.Service` is one; the
+    service passes itself, so this module never imports it."""
+
+    cfg: ArcsyncConfig
+    config_path: Path
+    dt_s: float
+    storage: Storage
+    moves: MoveBook
+
+    def call(self, op: str, **args: Any) -> dict[str, Any]: ...
+    def gains(self, controller: str | None = None) -> dict[str, Any]: ...
+    def machine_status(self) -> dict[str, Any]: ...
+    def latest(self) -> np.ndarray: ...
+    def refuse_on_low_disk(self) -> None: ...
+    def audit(self, what: str, before: Any = None, after: Any = None, actor: str = "api") -> None: ...
+    def audited(self, what: str, actor: str, body: Any = None) -> contextlib.AbstractContextManager[None]: ...
+
+
 class IdentifyRunner:
     """Starts sessions, follows them on a thread each, and applies their results."""
 
-    def __init__(self, service: Service) -> None:
+    def __init__(self, service: MachineAccess) -> None:
         self.svc = service
         self.lock = threading.Lock()
         self.sessions: dict[int, IdentifySession] = {}
@@ -173,12 +193,12 @@ class IdentifyRunner:
             peak_v, peak_a = excitation.peaks()
             here = np.asarray(svc.latest()[axis_columns("desired_mm")], dtype=np.float64)
             distance = float(np.max(np.abs(excitation.start_mm - here)))
-            # Move ids are taken under the service's id lock and kept only if the loop accepts.
-            with svc.move_ids:
-                position_id = svc.next_move_id if distance > 1e-6 else None
-                excitation_id = svc.next_move_id + (1 if position_id is not None else 0)
+            # Ids are taken in the move book and kept only if the loop accepts (or gives no answer).
+            kinds = (["identify_position"] if distance > 1e-6 else []) + ["identify_excitation"]
+            with svc.moves.opening([{"kind": kind} for kind in kinds]) as ids:
+                position_id = ids[0] if len(ids) == 2 else None
+                excitation_id = ids[-1]
                 position_s = self._queue(excitation, distance, position_id, excitation_id, peak_v, peak_a)
-                svc.next_move_id = excitation_id + 1
             params = {
                 "request": request.model_dump(),
                 "position_move": position_id,
@@ -215,9 +235,8 @@ class IdentifyRunner:
         peak_a: float,
     ) -> float:
         """Send the positioning move (if any) and the excitation to the loop as one command, and
-        return the positioning move's duration [s].  On a refusal both leave the registry again
-        (their ids stay unused); with no answer at all the loop may have queued them, so the ids
-        are taken."""
+        return the positioning move's duration [s].  Both are in the move book already (see
+        :meth:`MoveBook.opening`: a refusal takes them out again)."""
         svc = self.svc
         limits = svc.cfg.safety
         position = None
@@ -231,19 +250,7 @@ class IdentifyRunner:
                 position_id, (float(start[0]), float(start[1]), float(start[2])), "cycloidal", position_s
             )
         exc_request = ExcitationRequest(excitation_id, excitation, peak_v, peak_a)
-        for move_id, kind in ((position_id, "identify_position"), (excitation_id, "identify_excitation")):
-            if move_id is not None:
-                svc.recorder.register_move({"id": move_id, "state": "queued", "kind": kind, "created_at": time.time()})
-        try:
-            svc.call("identify", position=position, excitation=exc_request)
-        except LoopUnanswered:
-            svc.next_move_id = excitation_id + 1
-            raise
-        except ArcsyncError:
-            with svc.recorder.lock:
-                for move_id in (position_id, excitation_id):
-                    svc.recorder.moves.pop(move_id or -1, None)
-            raise
+        svc.call("identify", position=position, excitation=exc_request)
         return position_s
 
     def get(self, session_id: int) -> IdentifySession:
@@ -254,8 +261,7 @@ class IdentifyRunner:
 
     # ---- follow -------------------------------------------------------------------------
     def _move_state(self, move_id: int) -> dict[str, Any]:
-        with self.svc.recorder.lock:
-            return dict(self.svc.recorder.moves.get(move_id, {}))
+        return self.svc.moves.get(move_id) or {}
 
     def _follow(self, session: IdentifySession, actor: str) -> None:
         try:

@@ -1,4 +1,4 @@
-"""The API process's recorder: loop events and telemetry rows into SQLite, and the move registry.
+"""The API process's recorder: loop events and telemetry rows into SQLite, and moves advanced in the move book.
 
 One thread, every ~100 ms: read the loop's events *first*, then the telemetry ring (the loop
 writes a period's row before it sends that period's events, so every row an event refers to
@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from server.loop.process import LoopClient
 from server.machine.trace import COL, N_COLUMNS, STATES_BY_CODE, TRACE_COLUMNS
+from server.service.move_book import MoveBook
 from server.service.storage import RunState, Storage, StorageError
 
 FloatArray = NDArray[np.float64]
@@ -32,14 +33,14 @@ FINISHED_STATES: dict[str, RunState] = {"done": "done", "aborted": "aborted", "f
 
 
 class Recorder:
-    """Drains the loop into storage; holds the move registry the REST API answers from."""
+    """Drains the loop into storage, and advances the moves in the move book from the loop's events."""
 
-    def __init__(self, loop: LoopClient, storage: Storage, sample_period_s: float) -> None:
+    def __init__(self, loop: LoopClient, storage: Storage, moves: MoveBook, sample_period_s: float) -> None:
         self.loop = loop
         self.storage = storage
+        self.moves = moves
         self.dt_s = sample_period_s
         self.lock = threading.Lock()
-        self.moves: dict[int, dict[str, Any]] = {}
         self.fault: dict[str, Any] | None = None
         self.lost_rows = 0
         self._run_of_move: dict[int, int] = {}
@@ -62,10 +63,6 @@ class Recorder:
     def add_listener(self, callback: Any) -> None:
         """``callback(event)`` for every loop event (notifications to consoles)."""
         self._listeners.append(callback)
-
-    def register_move(self, move: dict[str, Any]) -> None:
-        with self.lock:
-            self.moves[int(move["id"])] = move
 
     def _run(self) -> None:
         while not self._stop.wait(INTERVAL_S):
@@ -97,10 +94,7 @@ class Recorder:
 
     def _start_run(self, event: dict[str, Any]) -> None:
         move_id = int(event["id"])
-        with self.lock:
-            move = self.moves.get(move_id, {"id": move_id})
-            move["state"] = "running"
-            move["started_tick"] = event["tick"]
+        move = self.moves.advance(move_id, "running", started_tick=event["tick"])
         params = {
             k: v
             for k, v in move.items()
@@ -117,8 +111,7 @@ class Recorder:
             )
         }
         run_id = self.storage.create_run("move", {"move_id": move_id, **params}, TRACE_COLUMNS)
-        with self.lock:
-            move["run_id"] = run_id
+        self.moves.advance(move_id, "running", run_id=run_id)
         self._run_of_move[move_id] = run_id
         pending = self._pending.pop(move_id, [])
         for chunk in pending:
@@ -144,17 +137,7 @@ class Recorder:
         if kind == "move":
             move_id = int(event["id"])
             state = event["state"]
-            with self.lock:
-                move = self.moves.setdefault(move_id, {"id": move_id})
-                # A move's state only moves forward: the loop's "queued" event can reach this
-                # thread after a cancel has already marked the move aborted (the service does so
-                # as soon as the loop answers), and must not bring it back.
-                if not (move.get("state") in FINISHED_STATES and state not in FINISHED_STATES):
-                    move["state"] = state
-                if event.get("metrics") is not None:
-                    move["metrics"] = event["metrics"]
-                if event.get("reason"):
-                    move["reason"] = event["reason"]
+            self.moves.advance(move_id, state, metrics=event.get("metrics"), reason=event.get("reason") or None)
             run_id = self._run_of_move.get(move_id)
             if state in FINISHED_STATES and run_id is not None:
                 self.storage.finish_run(

@@ -44,6 +44,7 @@ from server.service.audit import RefusalAudit
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
+from server.service.move_book import MoveBook
 from server.service.recorder import Recorder, state_of
 from server.service.retention import RetentionPolicy, disk_check, enforce, free_disk_mb
 from server.service.storage import NotFound, Storage
@@ -81,9 +82,7 @@ class Service:
         self.retention = RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb)
         # At start, before anything records: a restart after a long run frees its space first.
         enforce(self.storage, self.retention)
-        self.move_ids = threading.Lock()
-        """Held from taking a move id to the loop's answer, so that only accepted moves use one
-        (the loop answers within a period or two; queueing is serialised anyway, in the loop)."""
+        self.moves = MoveBook(self._first_move_id())
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         self.estop_port: EstopPort | None = None
         try:
@@ -92,10 +91,9 @@ class Service:
             self.loop.stop()
             self.storage.close()
             raise
-        self.recorder = Recorder(self.loop, self.storage, self.dt_s)
+        self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
-        self.next_move_id = self._first_move_id()
         self.storage.add_event(
             "state",
             "server started; machine disabled",
@@ -240,8 +238,8 @@ class Service:
                     Reason.INVALID, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2"
                 )
             self.refuse_on_low_disk()
-            with self.move_ids:
-                move_id = self.next_move_id
+            # Entered in the book before the loop can start it: the recorder may see it run first.
+            with self.moves.opening([body.model_dump()]) as (move_id,):
                 request = MoveRequest(
                     move_id,
                     (body.targets_mm[0], body.targets_mm[1], body.targets_mm[2]),
@@ -251,28 +249,16 @@ class Service:
                     _tuple(body.max_acceleration_mm_s2),
                     _tuple(body.max_jerk_mm_s3),
                 )
-                # Registered before the loop can start it: the recorder may see it run before we return.
-                record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
-                self.recorder.register_move(record)
-                try:
-                    result = self.call("queue_move", request=request)
-                except LoopUnanswered:
-                    # The loop may have queued it: the id stays used (its events will tell).
-                    self.next_move_id = move_id + 1
-                    raise
-                except ServiceError:
-                    with self.recorder.lock:
-                        self.recorder.moves.pop(move_id, None)
-                    raise
-                self.next_move_id = move_id + 1
+                result = self.call("queue_move", request=request)
         self.audit(f"queue move {move_id}", None, body.model_dump(), actor)
         return {"id": move_id, "state": "queued", "position_in_queue": result["position_in_queue"]}
 
     def cancel_move(self, move_id: int, actor: str = "api") -> dict[str, Any]:
         with self.audited(f"cancel move {move_id}", actor):
             result = self.call("cancel_move", move_id=move_id)
-        with self.recorder.lock:  # the loop has answered: no need to wait for its event
-            self.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
+        self.moves.advance(
+            move_id, "aborted", reason="cancelled"
+        )  # the loop has answered: no need to wait for its event
         self.audit(f"cancel move {move_id}", None, result, actor)
         return result
 
