@@ -24,9 +24,8 @@ loop's single trial.  Estimates are shaped ``(n, 3, 3)``: trial, axis, parameter
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,8 +33,9 @@ from numpy.typing import NDArray
 from arcsync_core.errors import ParameterError
 
 FloatArray = NDArray[np.float64]
-ControllerKind = Literal["pid", "ac", "arc"]
-CONTROLLERS: tuple[ControllerKind, ...] = ("pid", "ac", "arc")
+ControllerKind = str
+"""A registered controller's name (``pid``, ``ac``, ``arc``, ...): see :mod:`arcsync_core.registry`,
+which lists them; the REST and config layers turn that list into their enumerations."""
 PARAMETER_NAMES = ("theta1", "theta2", "d")
 
 
@@ -167,25 +167,6 @@ ARC_RANGES: dict[str, GainRange | PerParameter] = {
     # over 25 V·s/mm and velocity noise alone saturates the command (the paper's 0.005 did).
     "epsilon": (GainRange("V·mm/s", 0.01, 1e6), GainRange("V·mm/s", 0.01, 1e6), GainRange("V·mm/s", 0.01, 1e6)),
 }
-GAIN_RANGES: dict[ControllerKind, Mapping[str, GainRange | PerParameter]] = {
-    "pid": PID_RANGES,
-    "ac": ADAPTIVE_RANGES,
-    "arc": ARC_RANGES,
-}
-"""Every gain's declared range per controller kind: name → range (per-axis gains) or one range per
-parameter column (θ1, θ2, d) for the (3, 3) ones.  The controllers enforce them when built, so the
-config loader, ``PATCH /api/gains`` and an identification's apply all refuse what lies outside."""
-
-
-def gain_ranges(kind: ControllerKind) -> dict[str, Any]:
-    """The ranges of ``kind``'s gains as plain data (for ``GET /api/gains`` and the console)."""
-    out: dict[str, Any] = {}
-    for name, rng in GAIN_RANGES[kind].items():
-        if isinstance(rng, GainRange):
-            out[name] = rng.public()
-        else:
-            out[name] = {pname: r.public() for pname, r in zip(PARAMETER_NAMES, rng, strict=True)}
-    return out
 
 
 def _frozen(arr: FloatArray) -> FloatArray:

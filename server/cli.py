@@ -13,8 +13,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from arcsync_core.controllers import CONTROLLERS, AdaptiveController, ControllerKind
+from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
+from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.simulate import SimResult, simulate
 
 MAX_TRIALS = 100_000
@@ -76,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="run the closed loop over many randomised trials")
     sim.add_argument("--config", required=True, type=Path, help="YAML scenario, e.g. configs/reference.yaml")
-    sim.add_argument("--controller", choices=CONTROLLERS, default="arc", help="controller to run (default arc)")
+    sim.add_argument("--controller", choices=CONTROLLER_NAMES, default="arc", help="controller to run (default arc)")
     sim.add_argument("--compare", action="store_true", help="run pid, ac and arc on the same trials side by side")
     sim.add_argument("--trials", type=_bounded_int("--trials", 1, MAX_TRIALS), default=10, help="number of trials")
     sim.add_argument(
@@ -195,7 +196,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     cfg, scenario, controllers = build(args.config)
     seed = cfg.seed if args.seed is None else args.seed
-    kinds: list[ControllerKind] = list(CONTROLLERS) if args.compare else [args.controller]
+    kinds: list[ControllerKind] = list(CONTROLLER_NAMES) if args.compare else [args.controller]
     results: dict[str, SimResult] = {}
     for kind in kinds:
         bar = None

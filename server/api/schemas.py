@@ -11,6 +11,8 @@ from typing import Annotated, Any, Literal
 from fastapi import Path as PathParam
 from pydantic import BaseModel, ConfigDict, Field
 
+from arcsync_core.registry import CONTROLLER_NAMES
+from arcsync_core.registry import ControllerName as ControllerName  # re-exported: the registered names
 from server.machine.moves import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
 
 MAX_BODY_BYTES = 64 * 1024
@@ -27,7 +29,6 @@ SpeedLimitPerAxis = Annotated[
     list[Annotated[float, Field(ge=MIN_SPEED_LIMIT_MM_S, allow_inf_nan=False)]], Field(min_length=3, max_length=3)
 ]
 PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
-ControllerName = Literal["pid", "ac", "arc"]
 TELEMETRY_FIELDS = (
     "desired_mm",
     "measured_mm",
@@ -101,7 +102,9 @@ class TelemetrySubscribe(Strict):
 
 
 class ExperimentCreate(Strict):
-    controllers: Annotated[list[ControllerName], Field(min_length=1, max_length=3)] = ["pid", "ac", "arc"]
+    controllers: Annotated[list[ControllerName], Field(min_length=1, max_length=len(CONTROLLER_NAMES))] = list(
+        CONTROLLER_NAMES
+    )
     trials: Annotated[int, Field(ge=1, le=1000)] = 10
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 

@@ -20,6 +20,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from arcsync_core.registry import CONTROLLER_NAMES, REGISTRY, controller_spec
+from arcsync_core.registry.spec import Gain
 from server.api.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.config import ConsoleConfig
 from server.machine.refusal import Reason
@@ -35,19 +37,22 @@ STATE_COLOURS = {
     "fault": "#b45309",
     "estop": "#b91c1c",
 }
-VECTOR_GAINS = {
-    "pid": (
-        ("kp_v_mm", "kp [V/mm]"),
-        ("ki_v_mm_s", "ki [V/(mm·s)]"),
-        ("kd_v_s_mm", "kd [V·s/mm]"),
-        ("ks_v_mm", "ks [V/mm]"),
-    ),
-    "adaptive": (("kp_1_s", "kp [1/s]"), ("ks_1_s", "ks [1/s]"), ("k_v_s_mm", "k [V·s/mm]")),
-}
-"""The per-axis gains the console edits, per controller family: (API name, label with unit).
 
-The (axis × parameter) matrices (adaptation rates, boxes, ε) stay with PATCH /api/gains: nine
-numbers each are more than an operator should retype on a running machine."""
+
+def console_gain_groups() -> dict[str, tuple[Gain, ...]]:
+    """The gain panel's folders, from the registry: folder title → the per-axis gains its
+    controllers declare for the console, in registry order (a gain shared by several, once).
+
+    The (axis × parameter) matrices (adaptation rates, boxes, ε) stay with PATCH /api/gains: nine
+    numbers each are more than an operator should retype on a running machine."""
+    groups: dict[str, dict[str, Gain]] = {}
+    for spec in REGISTRY:
+        group = groups.setdefault(spec.console_group, {})
+        for gain in spec.console_gains():
+            group.setdefault(gain.name, gain)
+    return {title: tuple(gains.values()) for title, gains in groups.items()}
+
+
 JOG_RENEW_HZ = 10.0
 """A held jog button renews the jog this often; the dead-man interval must be longer than 1/this."""
 JOG_RELEASE_GUARD_S = 0.15
@@ -55,7 +60,13 @@ JOG_RELEASE_GUARD_S = 0.15
 
 
 def _family(controller: str) -> str:
-    return "pid" if controller == "pid" else "adaptive"
+    """The gain panel's folder of ``controller``."""
+    return controller_spec(controller).console_group
+
+
+def _console_gain_names(controller: str) -> frozenset[str]:
+    """The gains of ``controller`` that its folder shows (a folder may hold more, of its other kinds)."""
+    return frozenset(g.name for g in controller_spec(controller).console_gains())
 
 
 def _step_for(value: float) -> float:
@@ -144,22 +155,23 @@ class Panel:
             )
 
         with gui.add_folder("Gains"):
-            self.controller = gui.add_dropdown(
-                "controller", ("pid", "ac", "arc"), initial_value=svc.cfg.loop.controller
-            )
+            self.controller = gui.add_dropdown("controller", CONTROLLER_NAMES, initial_value=svc.cfg.loop.controller)
             self.switch = gui.add_button("Switch controller")
             self.switch.on_click(lambda event: self._act(event, "Switch controller", self._switch_controller))
             self.gain_inputs: dict[str, dict[str, list[Any]]] = {}
             self.gain_groups: dict[str, Any] = {}
-            for family, names in VECTOR_GAINS.items():
-                group = gui.add_folder("PID gains" if family == "pid" else "AC/ARC gains")
+            for family, gains in console_gain_groups().items():
+                group = gui.add_folder(family)
                 self.gain_groups[family] = group
                 self.gain_inputs[family] = {}
                 with group:
-                    for name, label in names:
-                        self.gain_inputs[family][name] = [
+                    for gain in gains:
+                        self.gain_inputs[family][gain.name] = [
                             gui.add_number(
-                                f"{name}[{axis}]", initial_value=0.0, step=0.001, hint=f"{label}, axis {axis}"
+                                f"{gain.name}[{axis}]",
+                                initial_value=0.0,
+                                step=0.001,
+                                hint=f"{gain.label}, axis {axis}",
                             )
                             for axis in range(3)
                         ]
@@ -302,8 +314,11 @@ class Panel:
         current = self.svc.gains()
         kind = str(current["controller"])
         family = _family(kind)
+        shown = _console_gain_names(kind)
         changed: dict[str, list[float]] = {}
         for name, inputs in self.gain_inputs[family].items():
+            if name not in shown:
+                continue
             values = [float(i.value) for i in inputs]
             if values != [float(v) for v in current["gains"][name]]:
                 changed[name] = values
@@ -328,9 +343,15 @@ class Panel:
         except ServiceError:
             return
         family = _family(str(current["controller"]))
+        shown = _console_gain_names(str(current["controller"]))
         for fam, group in self.gain_groups.items():
             group.visible = fam == family
         for name, inputs in self.gain_inputs[family].items():
+            for handle in inputs:
+                if handle.visible != (name in shown):  # a kind of the folder without this gain
+                    handle.visible = name in shown
+            if name not in shown:
+                continue
             for axis, handle in enumerate(inputs):
                 value = float(current["gains"][name][axis])
                 handle.step = _step_for(value)

@@ -5,6 +5,12 @@ controller step) → ``write(command_v)``.  ``enable()``/``disable()`` power the
 commands and outputs 0 V.  Any failure is a :class:`HalFault`: the loop then zeroes the
 command, disables every axis and latches its own fault state.  Implementations never sleep or
 read a clock for control purposes: the loop owns time and tells the HAL the tick it is on.
+
+Besides the calls every HAL answers, the protocol declares the optional capabilities (command
+lag, counters, EMCY, fault injection) with the value that means "not offered"; :class:`HalBase`
+provides those defaults, so a HAL that offers none simply inherits it and callers read the
+attributes instead of probing for them.  A new HAL is one module plus one line in
+:mod:`server.hal.registry`.
 """
 
 from __future__ import annotations
@@ -89,3 +95,57 @@ class Hal(Protocol):
     def close(self) -> None:
         """Release resources; the HAL is unusable afterwards."""
         ...
+
+    # ---- optional capabilities (HalBase: none offered) ----------------------------------
+    @property
+    def command_lag_cycles(self) -> int:
+        """Periods between a ``write`` and the drives applying it: 0 (at once) or 1 (a CiA 402
+        drive takes a synchronous RPDO at the next SYNC); the machine predicts that far ahead."""
+        ...
+
+    @property
+    def counters(self) -> FloatArray | None:
+        """The HAL's own counters for the loop's status block (at most ``HAL_SLOTS`` values;
+        CANopen: cycles, late cycles, longest late run, heartbeat age per axis [s]), or None."""
+        ...
+
+    @property
+    def reports_emcy(self) -> bool:
+        """Whether the drives send emergency messages: then the status carries ``last_emcy``."""
+        ...
+
+    @property
+    def last_emcy(self) -> str | None:
+        """The last emergency message decoded (None: none since the last reset, or none reported)."""
+        ...
+
+    @property
+    def can_inject(self) -> bool:
+        """Whether :meth:`inject` works (the sim, emulated drives); real drives cannot."""
+        ...
+
+    @property
+    def inject_options(self) -> frozenset[str]:
+        """The keyword options :meth:`inject` takes besides kind, axis and jump (``emcy_code``, ...)."""
+        ...
+
+    def inject(self, kind: str, axis: int | None = None, jump_mm: float = 1.0, **options: int | None) -> None:
+        """Start fault ``kind`` now (at ``axis``; ``jump_mm`` for an encoder jump); ParameterError
+        on a bad kind, axis or option.  Only when :attr:`can_inject`."""
+        ...
+
+
+class HalBase:
+    """The optional capabilities of :class:`Hal` at their "not offered" values: a HAL inherits
+    this and overrides what it has (the required calls it writes itself)."""
+
+    command_lag_cycles: int = 0
+    counters: FloatArray | None = None
+    reports_emcy: bool = False
+    last_emcy: str | None = None
+    can_inject: bool = False
+    inject_options: frozenset[str] = frozenset()
+
+    def inject(self, kind: str, axis: int | None = None, jump_mm: float = 1.0, **options: int | None) -> None:
+        """Refuse: this HAL cannot inject faults (callers check :attr:`can_inject` first)."""
+        raise NotImplementedError(f"{type(self).__name__}: this HAL cannot inject faults")

@@ -45,7 +45,8 @@ from arcsync_core.plant import (
     plant_step,
     trial_truth,
 )
-from server.hal.base import HalFault, HalInfo, HalState
+from server.config import ArcsyncConfig
+from server.hal.base import HalBase, HalFault, HalInfo, HalState
 
 # software_error: the next read raises a plain RuntimeError, once: a stand-in for a bug anywhere
 # in the period, so that the loop's last line of defence (trip loop_error) can be tested.
@@ -111,7 +112,7 @@ def _check_tick(tick: int) -> None:
         raise ParameterError(f"tick: {tick} must be >= 0")
 
 
-class SimHal:
+class SimHal(HalBase):
     """One simulated trial of three axes behind the :class:`server.hal.base.Hal` interface.
 
     ``truth`` must hold exactly one trial (shape ``(1, 3)`` per parameter).  ``sample_period_s``
@@ -119,6 +120,8 @@ class SimHal:
     measurement noise as ``default_rng([seed, 1])``, the stream ``simulate()`` uses.  ``start_mm``
     [mm], shape (3,), is the initial position at rest (default 0).  The HAL starts DISABLED.
     """
+
+    can_inject = True  # every FAULT_KINDS kind, on demand (no options)
 
     def __init__(
         self,
@@ -302,9 +305,13 @@ class SimHal:
 
     # --- fault injection and inspection --------------------------------------------------
 
-    def inject(self, kind: FaultKind, axis: int | None = None, jump_mm: float = 1.0) -> None:
-        """Make a fault active now; arguments are validated as in :class:`FaultSpec`."""
+    def inject(self, kind: str, axis: int | None = None, jump_mm: float = 1.0, **options: int | None) -> None:
+        """Make a fault active now; arguments are validated as in :class:`FaultSpec` (no options)."""
         self._check_open()
+        if options:
+            raise ParameterError(f"faults: {', '.join(options)}: this HAL's faults take no such option")
+        if kind not in FAULT_KINDS:
+            raise ParameterError(f"fault.kind: {kind!r} must be one of {', '.join(FAULT_KINDS)}")
         self._activate(FaultSpec(kind, axis, None, jump_mm))
 
     def estop_input(self) -> bool:
@@ -395,3 +402,18 @@ class SimHal:
 
     def _stuck_axes(self) -> list[int]:
         return [f.axis for f in self._active if f.kind == "stuck_axis" and f.axis is not None]
+
+
+def open_sim_hal(cfg: ArcsyncConfig, config_path: str, plant: PlantParams, start_mm: FloatArray) -> SimHal:
+    """The sim HAL's registry entry: trial ``sim.trial`` of seed ``sim.seed``, at rest at
+    ``start_mm`` [mm], (3,), with the config's timed faults and command lag."""
+    faults = tuple(FaultSpec(f.kind, f.axis, f.at_s, f.jump_mm) for f in cfg.sim.faults)
+    return SimHal.from_seed(
+        plant,
+        cfg.sample_period_s,
+        cfg.sim.seed,
+        trial=cfg.sim.trial,
+        faults=faults,
+        start_mm=start_mm,
+        command_lag_cycles=cfg.sim.command_lag_cycles,
+    )

@@ -302,7 +302,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     next_deadline = clock()
     last_start = next_deadline
     row = np.zeros(RING_COLUMNS)
-    hal_counters = getattr(machine.hal, "counters", None)
+    hal_counters = machine.hal.counters
     running = True
     snapshot.publish(_status_document(machine))
     st[S_ALIVE] = time.time()
@@ -458,7 +458,7 @@ def _status_document(machine: Any) -> bytes:
     status = machine.status()
     for key in ("tick", "peak_following_error_mm"):
         status.pop(key, None)
-    if hasattr(machine.hal, "last_emcy"):
+    if machine.hal.reports_emcy:
         status["last_emcy"] = machine.hal.last_emcy
     return json.dumps(status).encode("utf-8")
 

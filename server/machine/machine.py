@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
 import itertools
 import math
 import time
@@ -33,7 +32,6 @@ from arcsync_core.controllers import (
     ControllerKind,
     ControllerState,
     Measurement,
-    PidController,
     Reference,
     sync_error,
 )
@@ -44,6 +42,7 @@ from arcsync_core.identification import ExcitationMove
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.trajectory import Move, StopRamp, jog_step
 from server.hal.base import Hal, HalFault
+from server.machine.gains import gain_names, gains_of
 from server.machine.moves import AnyRequest, ExcitationRequest, MoveRequest
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
@@ -156,7 +155,7 @@ class Machine:
         the controller's own compute."""
         self.step_time_s = 0.0
         """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
-        self.command_lag_s = int(getattr(hal, "command_lag_cycles", 0)) * sample_period_s
+        self.command_lag_s = hal.command_lag_cycles * sample_period_s
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
         measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
@@ -602,10 +601,10 @@ class Machine:
         self, kind: str, axis: int | None = None, jump_mm: float = 1.0, **extra: Any
     ) -> dict[str, Any]:
         """``extra``: what only some HALs take (the emulated CANopen drives' ``emcy_code``, ``cycles``)."""
-        inject = getattr(self.hal, "inject", None)
+        inject = self.hal.inject if self.hal.can_inject else None
         if inject is None:
             raise CommandRefused("faults: this HAL cannot inject faults", Reason.NOT_FOUND)
-        accepted = inspect.signature(inject).parameters
+        accepted = self.hal.inject_options
         unknown = [name for name in extra if name not in accepted]
         if unknown:
             raise CommandRefused(f"faults: {', '.join(unknown)}: this HAL's faults take no such option", Reason.INVALID)
@@ -951,16 +950,3 @@ class Machine:
             "peak_following_error_mm": self.peak_following_error_mm.tolist(),
             "gains_tick": self.gains_tick,
         }
-
-
-def gain_names(controller: AnyController) -> tuple[str, ...]:
-    """The fields of a controller that ``PATCH /api/gains`` may change."""
-    if isinstance(controller, PidController):
-        return ("kp_v_mm", "ki_v_mm_s", "kd_v_s_mm", "ks_v_mm")
-    names = ("kp_1_s", "ks_1_s", "k_v_s_mm", "gamma", "theta_min", "theta_max", "theta0")
-    return (*names, "epsilon") if controller.robust else names
-
-
-def gains_of(controller: AnyController) -> dict[str, Any]:
-    """The gains in force, as lists (per axis, or per axis × parameter)."""
-    return {name: np.asarray(getattr(controller, name)).tolist() for name in gain_names(controller)}

@@ -38,7 +38,7 @@ def _worker(config_path: str, controllers: list[str], trials: int, seed: int, ou
             def tick(fraction: float, i: int = i) -> None:
                 out.put(("progress", (i + fraction) / n))
 
-            result = simulate(scenario, ctrls[kind], trials, seed, record_trials=0, progress=tick)  # type: ignore[index]
+            result = simulate(scenario, ctrls[kind], trials, seed, record_trials=0, progress=tick)
             summary = result.metrics.summary()
             summary["success"] = result.success
             results[kind] = summary

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from arcsync_core.controllers import gain_ranges
 from arcsync_core.errors import ArcsyncError
+from arcsync_core.registry import gain_ranges
 from server.api.schemas import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arcsync_core.controllers import GAIN_RANGES, GainRange, PidController, gain_ranges
+from arcsync_core.controllers import GainRange, PidController
 from arcsync_core.errors import ParameterError
+from arcsync_core.registry import GAIN_RANGES, gain_ranges
 from server.config import LoopConfig, build
 from server.hal.sim import SimHal
 from server.loop.process import SharedSnapshot, _status_document

@@ -50,7 +50,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from arcsync_core.errors import ArcsyncError, ParameterError
 from arcsync_core.plant import N_AXES, FloatArray
-from server.hal.base import HalFault, HalInfo, HalState
+from server.hal.base import HalBase, HalFault, HalInfo, HalState
 from server.hal.canopen import cia402
 from server.hal.canopen.busload import MAX_BUS_LOAD, BusLoad, cyclic_load
 from server.hal.canopen.cia402 import DriveState
@@ -209,13 +209,14 @@ class HeartbeatProducer:
             self._thread.join(timeout=1.0)
 
 
-class CanopenHal:
+class CanopenHal(HalBase):
     """Three CiA 402 drives behind the :class:`server.hal.base.Hal` interface; see the module docstring.
 
     Construct, then :meth:`start` (bring-up); the HAL starts DISABLED.  ``command_lag_cycles`` is 1.
     """
 
     command_lag_cycles = 1
+    reports_emcy = True
 
     def __init__(self, settings: CanopenSettings) -> None:
         self.settings = settings
@@ -249,7 +250,7 @@ class CanopenHal:
         self._target: DriveState | None = None  # where enable/disable/reset are stepping the drives
         self._resetting = False
         self.last_emcy: str | None = None
-        self.counters = np.zeros(3 + N_AXES)
+        self.counters: FloatArray = np.zeros(3 + N_AXES)
         """[cycles, late cycles, longest run of late cycles, heartbeat age per axis [s]] (for the status block)."""
         self.network: canopen.Network | None = None
         self._heartbeat: HeartbeatProducer | None = None
@@ -788,6 +789,9 @@ class CanopenHal:
 class EmulatedCanopenHal(CanopenHal):
     """A :class:`CanopenHal` whose drives are a :class:`DriveEmulator` in this process, with fault injection."""
 
+    can_inject = True
+    inject_options = frozenset({"emcy_code", "cycles"})
+
     def __init__(self, settings: CanopenSettings, emulator: DriveEmulator) -> None:
         super().__init__(settings)
         self.emulator = emulator
@@ -811,10 +815,13 @@ class EmulatedCanopenHal(CanopenHal):
         *,
         emcy_code: int | None = None,
         cycles: int | None = None,
+        **options: int | None,
     ) -> None:
         """Start a fault in the emulated drives (see :meth:`DriveEmulator.inject`); ``jump_mm`` is unused.
         ``estop_input`` / ``estop_release`` open / close the e-stop circuit at ``axis``'s drive input
-        (default: the first of ``estop_input_axes``)."""
+        (default: the first of ``estop_input_axes``).  ``options``: none other (ParameterError)."""
+        if options:
+            raise ParameterError(f"faults: {', '.join(options)}: this HAL's faults take no such option")
         if kind in ("estop_input", "estop_release"):
             self.set_estop_circuit(kind == "estop_input", axis)
             return
