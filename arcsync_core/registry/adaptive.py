@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from arcsync_core.controllers import ADAPTIVE_RANGES, ARC_RANGES, AdaptiveController, AnyController
+from arcsync_core.controllers import ADAPTIVE_RANGES, ARC_RANGES, AdaptiveController
 from arcsync_core.registry.spec import ControllerInputs, ControllerSpec, Gain, Setting
 
 # The console's labels of the per-axis gains (the matrices have none: REST only).
@@ -51,12 +51,12 @@ def _adaptive(inputs: ControllerInputs, kind: str, robust: bool) -> AdaptiveCont
     )
 
 
-def build_ac(inputs: ControllerInputs) -> AnyController:
+def build_ac(inputs: ControllerInputs) -> AdaptiveController:
     """AC (paper eq. 8/12): no robust term, no projection."""
     return _adaptive(inputs, "ac", robust=False)
 
 
-def build_arc(inputs: ControllerInputs) -> AnyController:
+def build_arc(inputs: ControllerInputs) -> AdaptiveController:
     """ARC (eq. 13-20): the robust term and the projected update."""
     return _adaptive(inputs, "arc", robust=True)
 
