@@ -14,7 +14,7 @@ import pytest
 
 from arcsync_core.controllers import GainRange, PidController
 from arcsync_core.errors import ParameterError
-from arcsync_core.registry import GAIN_RANGES, gain_ranges
+from arcsync_core.registry import CONTROLLER_NAMES, GAIN_RANGES, gain_ranges
 from server.config import LoopConfig, build
 from server.hal.sim import SimHal
 from server.loop.process import SharedSnapshot, _status_document
@@ -34,7 +34,7 @@ CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_every_shipped_config_lies_inside_the_ranges(path: Path) -> None:
     _, _, controllers = build(path)  # raises naming the gain if one is outside
-    assert set(controllers) == {"pid", "ac", "arc"}
+    assert set(controllers) == set(CONTROLLER_NAMES)  # every registered controller
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from arcsync_core.registry import CONTROLLER_NAMES
 from tests.paths import ROOT
 
 REF = str(ROOT / "configs" / "reference.yaml")
@@ -46,7 +47,7 @@ def test_compare_runs_all_three_on_the_same_trials(tmp_path: Path) -> None:
     out = arcsync("simulate", "--config", REF, "--compare", "--trials", "2", "--json", "--plots", str(tmp_path))
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
-    assert set(data) == {"pid", "ac", "arc"}
+    assert set(data) == set(CONTROLLER_NAMES)  # every registered controller
     for name, figures in data.items():
         assert set(figures) >= KEYS and figures["controller"] == name
     assert data["pid"]["estimates_in_bounds"] is None

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from arcsync_core.errors import ConfigError
+from arcsync_core.registry import CONTROLLER_NAMES
 from server.config import build, load_config, parse_config
 from tests.paths import ROOT
 
@@ -83,7 +84,7 @@ def test_files_that_are_not_configs(tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["reference.yaml", "drift.yaml", "load-change.yaml"])
 def test_shipped_configs_load(name: str) -> None:
     cfg, scenario, ctrls = build(ROOT / "configs" / name)
-    assert set(ctrls) == {"pid", "ac", "arc"}
+    assert set(ctrls) == set(CONTROLLER_NAMES)  # every registered controller (pid, ac, arc and any added)
     assert scenario.sample_period_s == cfg.sample_period_s
 
 
