@@ -1,0 +1,37 @@
+"""The HAL registry and the optional capabilities the Hal protocol declares."""
+
+from __future__ import annotations
+
+import typing
+
+import numpy as np
+import pytest
+
+from server.config import HalConfig, build
+from server.hal.base import HalBase
+from server.hal.registry import HALS, open_hal
+from server.hal.sim import SimHal
+from tests.paths import REFERENCE
+
+
+def test_every_hal_kind_the_config_accepts_has_a_registry_entry() -> None:
+    kinds = typing.get_args(HalConfig.model_fields["kind"].annotation)
+    assert tuple(HALS) == kinds == ("sim", "canopen")
+
+
+def test_the_sim_entry_opens_the_configs_sim_hal_with_its_capabilities() -> None:
+    cfg, scenario, _ = build(REFERENCE)
+    hal = open_hal(cfg, str(REFERENCE), scenario.plant, np.asarray(cfg.trajectory.start_mm))
+    assert isinstance(hal, SimHal)
+    assert hal.command_lag_cycles == cfg.sim.command_lag_cycles == 0
+    assert hal.counters is None and not hal.reports_emcy and hal.last_emcy is None
+    assert hal.can_inject and hal.inject_options == frozenset()
+    hal.close()
+
+
+def test_a_hal_without_the_optional_capabilities_says_so() -> None:
+    bare = HalBase()
+    assert (bare.command_lag_cycles, bare.counters, bare.reports_emcy, bare.last_emcy) == (0, None, False, None)
+    assert not bare.can_inject and bare.inject_options == frozenset()
+    with pytest.raises(NotImplementedError, match="cannot inject faults"):
+        bare.inject("drive_fault", 0)
