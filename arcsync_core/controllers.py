@@ -16,7 +16,9 @@ pulling them toward each other's positions.
 - The same class with ``robust=True, projection=True`` is ARC (eq. 13-20): the robust term
   vs = h Z / 4 with h = Σ_j θM_j² φ_j² / ε_j, and the update projected into the box.
 
-Every controller is a frozen parameter object with ``init(position_mm)`` and a pure
+Which controllers exist, their gains (units, bounds), config sections and builders are declared
+once in :mod:`arcsync_core.registry` (one module and one line each); the classes here hold the
+numerics.  Every controller is a frozen parameter object with ``init(position_mm)`` and a pure
 ``step(state, measurement, reference, dt_s) -> (command_v, state)``; arrays have trials first
 and axes last, shape ``(n, 3)``, so one implementation runs a batch of trials and the live
 loop's single trial.  Estimates are shaped ``(n, 3, 3)``: trial, axis, parameter (θ1, θ2, d).
