@@ -1,16 +1,15 @@
 """Start the real service (uvicorn on 127.0.0.1, its loop process, SQLite) for a test.
 
 Each server gets its own copy of a config in a temporary folder, so its database and token
-live there; it is terminated (then killed) when the test is done, whatever happened.
+live there; it is terminated (then killed) when the test is done, whatever happened.  The
+process is started and stopped by :mod:`server.bench.launcher`, the one launcher the benchmarks
+use too.
 """
 
 from __future__ import annotations
 
 import os
 import signal
-import socket
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,22 +18,16 @@ from typing import Any
 import httpx
 import yaml
 
-from tests.paths import ROOT
+from server.bench.launcher import ServiceBenchError, start_server, stop_server, wait_healthy
+from tests.paths import REFERENCE
 
 TOKEN = "test-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 def write_config(folder: Path, **overrides: Any) -> Path:
     """A copy of the reference config in ``folder`` with top-level sections updated."""
-    data = yaml.safe_load((ROOT / "configs" / "reference.yaml").read_text())
+    data = yaml.safe_load(REFERENCE.read_text())
     for section, values in overrides.items():
         data.setdefault(section, {}).update(values)
     path = folder / "config.yaml"
@@ -51,50 +44,24 @@ class Server:
 
     def __init__(self, config: Path) -> None:
         self.config = config
-        self.port = free_port()
-        env = {**os.environ, "ARCSYNC_TOKEN": TOKEN}
-        self.log = open(config.parent / f"server-{self.port}.log", "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(
-            # The e-stop listener on any free port (the default, the API's port + 1, could be taken).
-            [
-                sys.executable,
-                "-m",
-                "server.cli",
-                "serve",
-                "--config",
-                str(config),
-                "--port",
-                str(self.port),
-                "--estop-port",
-                "0",
-            ],
-            cwd=ROOT,
-            env=env,
-            stdout=self.log,
-            stderr=subprocess.STDOUT,
-        )
-        self.url = f"http://127.0.0.1:{self.port}"
+        # The server's output goes to ``server-<port>.log`` beside the config (read_log reads it).
+        self.server = start_server(config, TOKEN)
+        self.proc = self.server.proc
+        self.port = self.server.port
+        self.url = self.server.url
         self.http = httpx.Client(base_url=self.url, timeout=10.0)
-        deadline = time.monotonic() + 60
         self.estop_port: int | None = None
         """The e-stop listener's port (None: ``server.estop.enabled`` is false)."""
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited at start-up: {self.read_log()}")
-            try:
-                health = self.http.get("/healthz")
-                if health.status_code == 200:
-                    self.estop_port = health.json().get("estop_port")
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"server did not start: {self.read_log()}")
-            time.sleep(0.2)
+        try:
+            health = wait_healthy(self.server)
+        except ServiceBenchError as exc:
+            self.stop()
+            first_line = str(exc).splitlines()[0]
+            raise RuntimeError(f"server did not start ({first_line}): {self.read_log()}") from exc
+        self.estop_port = health.get("estop_port")
 
     def read_log(self) -> str:
-        self.log.flush()
-        return (self.config.parent / f"server-{self.port}.log").read_text()
+        return self.server.log_path.read_text()
 
     def get(self, path: str, **kw: Any) -> httpx.Response:
         return self.http.get(path, **kw)
@@ -141,11 +108,4 @@ class Server:
 
     def stop(self) -> None:
         self.http.close()
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.log.close()
+        stop_server(self.server)

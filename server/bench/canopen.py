@@ -48,7 +48,7 @@ import numpy as np
 import yaml
 
 from arcsync_core.errors import ArcsyncError
-from server.bench.service import _start_server, _stop_server, _wait_healthy
+from server.bench.launcher import copy_config, running_server
 
 RATES_HZ = (500.0, 250.0)
 """The loop rates compared [Hz]."""
@@ -186,14 +186,13 @@ def run_condition(config: Path, seconds: float) -> dict[str, Any]:
     token = secrets.token_hex(16)
     headers = {"Authorization": f"Bearer {token}"}
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-canopen-") as tmp:
-        proc, base, log_path = _start_server(config, Path(tmp), token)
-        try:
-            _wait_healthy(proc, base, log_path)
-            with httpx.Client(base_url=base, timeout=10.0) as client:
-                moves = _run_moves(client, headers, seconds)
-                state = client.get("/api/state").json()
-        finally:
-            _stop_server(proc)
+        workdir = Path(tmp)
+        with (
+            running_server(copy_config(config, workdir), token, log_path=workdir / "server.log") as server,
+            httpx.Client(base_url=server.url, timeout=10.0) as client,
+        ):
+            moves = _run_moves(client, headers, seconds)
+            state = client.get("/api/state").json()
     done = [m for m in moves if m["state"] == "done" and m.get("metrics")]
     out: dict[str, Any] = {
         "moves": len(moves),

@@ -20,7 +20,7 @@ import yaml
 
 from arcsync_core.plant import PlantState, PlantTruth
 from arcsync_core.simulate import SimResult, simulate
-from server.bench.service import ServiceBenchError, _start_server, _stop_server, _wait_healthy
+from server.bench.launcher import ServiceBenchError, copy_config, running_server
 from server.config import build
 from server.hal.sim import SimHal
 
@@ -64,23 +64,21 @@ def identify_seed(config: Path, seed: int, n_trials: int, workdir: Path) -> dict
     src.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     run_dir = workdir / "run"
     run_dir.mkdir()
-    proc, base, log_path = _start_server(src, run_dir, TOKEN)
     headers = {"Authorization": f"Bearer {TOKEN}"}
-    try:
-        _wait_healthy(proc, base, log_path)
-        with httpx.Client(base_url=base, timeout=IDENTIFY_TIMEOUT_S, headers=headers) as client:
-            client.post("/api/enable").raise_for_status()
-            t0 = time.monotonic()
-            response = client.post("/api/identify", json={})
-            wall_s = time.monotonic() - t0
-            if response.status_code != 200:
-                raise ServiceBenchError(f"seed {seed}: identify answered {response.status_code}: {response.text}")
-            session = response.json()
-            applied = client.post(f"/api/identify/{session['id']}/apply")
-            applied.raise_for_status()
-            identified_config = Path(applied.json()["config_path"])
-    finally:
-        _stop_server(proc)
+    with (
+        running_server(copy_config(src, run_dir), TOKEN, log_path=run_dir / "server.log") as server,
+        httpx.Client(base_url=server.url, timeout=IDENTIFY_TIMEOUT_S, headers=headers) as client,
+    ):
+        client.post("/api/enable").raise_for_status()
+        t0 = time.monotonic()
+        response = client.post("/api/identify", json={})
+        wall_s = time.monotonic() - t0
+        if response.status_code != 200:
+            raise ServiceBenchError(f"seed {seed}: identify answered {response.status_code}: {response.text}")
+        session = response.json()
+        applied = client.post(f"/api/identify/{session['id']}/apply")
+        applied.raise_for_status()
+        identified_config = Path(applied.json()["config_path"])
     _, scenario, _ = build(src)
     truth = SimHal.from_seed(scenario.plant, scenario.sample_period_s, seed).truth
     errors = []
