@@ -35,229 +35,54 @@ JSON and the browser's ``JSON.parse`` would choke on what Python's ``json`` happ
 from __future__ import annotations
 
 import json
-import math
 import sqlite3
 import threading
-import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
-from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Final, Literal, get_args
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from arcsync_core.errors import ArcsyncError
-
-RunState = Literal["running", "done", "aborted", "failed", "interrupted"]
-RUN_STATES: Final[tuple[str, ...]] = get_args(RunState)
-FINAL_STATES: Final[tuple[str, ...]] = tuple(s for s in RUN_STATES if s != "running")
-
-SCHEMA_VERSION: Final = 1
-MAX_LIMIT: Final = 10_000
-INTERRUPTED_MESSAGE: Final = "server stopped during the run"
-
-# Little-endian float64 regardless of the host, so a database file copied between machines reads
-# back the same numbers.
-_BLOB_DTYPE: Final = np.dtype("<f8")
-
-FloatArray = NDArray[np.float64]
-
-_STATE_LIST: Final = ", ".join(f"'{s}'" for s in RUN_STATES)
-
-# One statement per item: executescript() would COMMIT first, and the schema must be created inside
-# the same transaction that checked it was missing (two processes may start at once).
-_SCHEMA: Final[tuple[str, ...]] = (
-    "CREATE TABLE schema_version (version INTEGER NOT NULL)",
-    # AUTOINCREMENT so that an id is never reused after a delete: clients poll and link by id.
-    f"""CREATE TABLE runs (
-        id         INTEGER PRIMARY KEY AUTOINCREMENT,
-        kind       TEXT NOT NULL,
-        state      TEXT NOT NULL CHECK (state IN ({_STATE_LIST})),
-        params     TEXT NOT NULL,
-        columns    TEXT NOT NULL,
-        metrics    TEXT,
-        message    TEXT,
-        created_at TEXT NOT NULL,
-        ended_at   TEXT
-    )""",
-    "CREATE INDEX runs_by_kind ON runs (kind, id)",
-    "CREATE INDEX runs_by_state ON runs (state, id)",
-    # A rowid table (not WITHOUT ROWID): chunks are tens of kB and SQLite advises rowid tables for
-    # large rows.  The UNIQUE constraint doubles as the index that trace reads and n_samples use.
-    """CREATE TABLE trace_chunks (
-        id     INTEGER PRIMARY KEY,
-        run_id INTEGER NOT NULL REFERENCES runs (id) ON DELETE CASCADE,
-        seq    INTEGER NOT NULL,
-        n_rows INTEGER NOT NULL CHECK (n_rows > 0),
-        data   BLOB NOT NULL,
-        UNIQUE (run_id, seq)
-    )""",
-    """CREATE TABLE events (
-        id      INTEGER PRIMARY KEY AUTOINCREMENT,
-        ts      TEXT NOT NULL,
-        kind    TEXT NOT NULL,
-        message TEXT NOT NULL,
-        actor   TEXT,
-        before  TEXT,
-        after   TEXT,
-        detail  TEXT,
-        run_id  INTEGER REFERENCES runs (id) ON DELETE SET NULL
-    )""",
-    "CREATE INDEX events_by_kind ON events (kind, id)",
-    "CREATE INDEX events_by_run ON events (run_id)",
-    f"INSERT INTO schema_version (version) VALUES ({SCHEMA_VERSION})",
+from server.service.storage_schema import (
+    BLOB_DTYPE,
+    FINAL_STATES,
+    INTERRUPTED_MESSAGE,
+    MAX_LIMIT,
+    RUN_SELECT,
+    RUN_STATES,
+    SCHEMA,
+    SCHEMA_VERSION,
+    FloatArray,
+    NotFound,
+    RunState,
+    StorageError,
+    check_columns,
+    check_id,
+    check_int,
+    check_text,
+    decode_chunk,
+    dumps,
+    dumps_or_null,
+    event_dict,
+    format_row,
+    now_iso,
+    run_dict,
 )
 
-_RUN_SELECT: Final = """
-SELECT r.id, r.kind, r.state, r.params, r.columns, r.metrics, r.message, r.created_at, r.ended_at,
-       (SELECT COALESCE(SUM(c.n_rows), 0) FROM trace_chunks AS c WHERE c.run_id = r.id) AS n_samples
-FROM runs AS r
-"""
-
-
-class StorageError(ArcsyncError):
-    """The storage refused an operation: a bad argument, a run in the wrong state, a broken file."""
-
-
-class NotFound(StorageError):
-    """The run (or other record) asked for does not exist."""
-
-
-def _now_iso() -> str:
-    """The wall clock as UTC ISO-8601 with milliseconds, e.g. ``2025-01-31T12:00:00.123+00:00``."""
-    return datetime.fromtimestamp(time.time(), tz=UTC).isoformat(timespec="milliseconds")
-
-
-def _plain(value: Any, where: str) -> Any:
-    """``value`` as plain JSON-able Python, refusing NaN/inf and non-string keys, naming ``where``.
-
-    numpy scalars and arrays are accepted and turned into Python numbers and lists, since metrics
-    are often computed with numpy and ``json`` refuses ``np.float64`` keys and ``np.int64`` values.
-    """
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    elif isinstance(value, np.generic):
-        value = value.item()
-    if value is None or isinstance(value, (bool, int, str)):
-        return value
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise StorageError(f"{where}: {value!r} is not a finite number (JSON has no NaN or infinity)")
-        return value
-    if isinstance(value, Mapping):
-        out: dict[str, Any] = {}
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise StorageError(f"{where}: key {key!r} is not a string")
-            out[key] = _plain(item, f"{where}.{key}" if where else key)
-        return out
-    if isinstance(value, (list, tuple)):
-        return [_plain(item, f"{where}[{i}]") for i, item in enumerate(value)]
-    raise StorageError(f"{where}: {type(value).__name__} {value!r} cannot be stored as JSON")
-
-
-def _dumps(value: Any, where: str) -> str:
-    """Strict JSON text of ``value`` (see :func:`_plain`); ``allow_nan=False`` is a second guard."""
-    return json.dumps(_plain(value, where), allow_nan=False, separators=(",", ":"))
-
-
-def _dumps_or_null(value: Any, where: str) -> str | None:
-    """Like :func:`_dumps`, but ``None`` stays SQL NULL rather than the JSON text ``null``."""
-    return None if value is None else _dumps(value, where)
-
-
-def _loads_or_none(text: str | None) -> Any:
-    return None if text is None else json.loads(text)
-
-
-def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
-    # bool is an int subclass; ``limit=True`` is a caller bug, not a limit of 1.
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise StorageError(f"{name}: {value!r} is not an integer")
-    if value < low or (high is not None and value > high):
-        bound = f">= {low}" if high is None else f"in {low}..{high}"
-        raise StorageError(f"{name}: {value} is not {bound}")
-    return value
-
-
-def _check_id(name: str, value: Any) -> int:
-    """An integer id; its existence is the query's business (a missing one is NotFound)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise StorageError(f"{name}: {value!r} is not an integer id")
-    return value
-
-
-def _check_text(name: str, value: Any, *, empty_ok: bool = False) -> str:
-    if not isinstance(value, str):
-        raise StorageError(f"{name}: {value!r} is not a string")
-    if not empty_ok and not value:
-        raise StorageError(f"{name}: must not be empty")
-    return value
-
-
-def _check_columns(columns: Any) -> list[str]:
-    """The trace column names: a non-empty sequence of distinct, CSV-safe, non-empty strings."""
-    # A str is itself a Sequence[str]; "xyz" would silently become three columns.
-    if isinstance(columns, str) or not isinstance(columns, Sequence):
-        raise StorageError(f"columns: {columns!r} is not a sequence of names")
-    names = list(columns)
-    if not names:
-        raise StorageError("columns: at least one column is needed")
-    for i, name in enumerate(names):
-        _check_text(f"columns[{i}]", name)
-        # The CSV header is written without quoting, so refuse what would need it.
-        if any(c in name for c in ',"\r\n'):
-            raise StorageError(f"columns[{i}]: {name!r} contains a comma, quote or line break")
-    if len(set(names)) != len(names):
-        dupes = sorted({n for n in names if names.count(n) > 1})
-        raise StorageError(f"columns: duplicate names {dupes}")
-    return names
-
-
-def _run_dict(row: sqlite3.Row) -> dict[str, Any]:
-    return {
-        "id": row["id"],
-        "kind": row["kind"],
-        "state": row["state"],
-        "params": json.loads(row["params"]),
-        "columns": json.loads(row["columns"]),
-        "metrics": _loads_or_none(row["metrics"]),
-        "message": row["message"],
-        "created_at": row["created_at"],
-        "ended_at": row["ended_at"],
-        "n_samples": row["n_samples"],
-    }
-
-
-def _event_dict(row: sqlite3.Row) -> dict[str, Any]:
-    return {
-        "id": row["id"],
-        "ts": row["ts"],
-        "kind": row["kind"],
-        "message": row["message"],
-        "actor": row["actor"],
-        "before": _loads_or_none(row["before"]),
-        "after": _loads_or_none(row["after"]),
-        "detail": _loads_or_none(row["detail"]),
-        "run_id": row["run_id"],
-    }
-
-
-def _decode_chunk(run_id: int, seq: int, n_rows: int, data: bytes, n_cols: int) -> NDArray[Any]:
-    """One stored chunk as a read-only ``(n_rows, n_cols)`` little-endian view, checking the blob size."""
-    if len(data) != n_rows * n_cols * _BLOB_DTYPE.itemsize:
-        raise StorageError(
-            f"run {run_id} chunk {seq}: blob of {len(data)} bytes does not hold {n_rows} x {n_cols} float64"
-        )
-    return np.frombuffer(data, dtype=_BLOB_DTYPE).reshape(n_rows, n_cols)
-
-
-def _format_row(values: list[float]) -> str:
-    # repr() of a Python float is the shortest text that parses back to the same double
-    # (0.1 -> '0.1', -0.0 -> '-0.0', 1e-300 -> '1e-300'), so the CSV loses nothing.
-    return ",".join(map(repr, values)) + "\n"
+__all__ = [
+    "FINAL_STATES",
+    "INTERRUPTED_MESSAGE",
+    "MAX_LIMIT",
+    "RUN_STATES",
+    "SCHEMA_VERSION",
+    "FloatArray",
+    "NotFound",
+    "RunState",
+    "Storage",
+    "StorageError",
+]
 
 
 class Storage:
@@ -321,7 +146,7 @@ class Storage:
                     raise StorageError(
                         f"{self.path}: has tables {names} but no schema_version: not an arcsync database"
                     )
-                for statement in _SCHEMA:
+                for statement in SCHEMA:
                     conn.execute(statement)
             else:
                 versions = [r[0] for r in conn.execute("SELECT version FROM schema_version")]
@@ -385,15 +210,15 @@ class Storage:
 
         ``params`` is stored as JSON; ``columns`` are the trace column names, fixed for the run.
         """
-        _check_text("kind", kind)
+        check_text("kind", kind)
         if not isinstance(params, Mapping):
             raise StorageError(f"params: {params!r} is not a mapping")
-        params_json = _dumps(params, "params")
-        columns_json = json.dumps(_check_columns(columns))
+        params_json = dumps(params, "params")
+        columns_json = json.dumps(check_columns(columns))
         with self._transaction() as conn:
             cur = conn.execute(
                 "INSERT INTO runs (kind, state, params, columns, created_at) VALUES (?, 'running', ?, ?, ?)",
-                (kind, params_json, columns_json, _now_iso()),
+                (kind, params_json, columns_json, now_iso()),
             )
             run_id = cur.lastrowid
         assert run_id is not None  # an INSERT into a rowid table always sets it
@@ -406,7 +231,7 @@ class Storage:
         run is still checked.  Raises :class:`NotFound` for an unknown run and
         :class:`StorageError` for a wrong shape or a run that is no longer running.
         """
-        _check_id("run_id", run_id)
+        check_id("run_id", run_id)
         arr = np.asarray(rows)
         # Refuse complex, strings and objects rather than let astype() truncate or fail obscurely.
         if arr.dtype.kind not in "biuf":
@@ -420,7 +245,7 @@ class Storage:
                 raise StorageError(f"run {run_id}: rows must have shape (k, {n_cols}), got {arr.shape}")
             if arr.shape[0] == 0:
                 return
-            blob = arr.astype(_BLOB_DTYPE).tobytes()
+            blob = arr.astype(BLOB_DTYPE).tobytes()
             conn.execute(
                 "INSERT INTO trace_chunks (run_id, seq, n_rows, data) VALUES "
                 "(?, (SELECT COALESCE(MAX(seq) + 1, 0) FROM trace_chunks WHERE run_id = ?), ?, ?)",
@@ -435,21 +260,21 @@ class Storage:
         message: str | None = None,
     ) -> None:
         """Move a running run to a final ``state``, with its metrics and message, and set ``ended_at``."""
-        _check_id("run_id", run_id)
+        check_id("run_id", run_id)
         if state not in FINAL_STATES:
             raise StorageError(f"state: {state!r} is not one of {list(FINAL_STATES)}")
         if metrics is not None and not isinstance(metrics, Mapping):
             raise StorageError(f"metrics: {metrics!r} is not a mapping")
         if message is not None:
-            _check_text("message", message, empty_ok=True)
-        metrics_json = _dumps_or_null(metrics, "metrics")
+            check_text("message", message, empty_ok=True)
+        metrics_json = dumps_or_null(metrics, "metrics")
         with self._transaction() as conn:
             run = self._run_row(conn, run_id)
             if run["state"] != "running":
                 raise StorageError(f"run {run_id} is already {run['state']}: only a running run can be finished")
             conn.execute(
                 "UPDATE runs SET state = ?, metrics = ?, message = ?, ended_at = ? WHERE id = ?",
-                (state, metrics_json, message, _now_iso(), run_id),
+                (state, metrics_json, message, now_iso(), run_id),
             )
 
     def mark_interrupted(self) -> list[int]:
@@ -462,44 +287,44 @@ class Storage:
             ids = [r[0] for r in conn.execute("SELECT id FROM runs WHERE state = 'running' ORDER BY id")]
             conn.execute(
                 "UPDATE runs SET state = 'interrupted', message = ?, ended_at = ? WHERE state = 'running'",
-                (INTERRUPTED_MESSAGE, _now_iso()),
+                (INTERRUPTED_MESSAGE, now_iso()),
             )
         return ids
 
     def get_run(self, run_id: int) -> dict[str, Any]:
         """The run as a dict (id, kind, state, params, columns, metrics, message, created_at,
         ended_at, n_samples); :class:`NotFound` if there is none."""
-        _check_id("run_id", run_id)
+        check_id("run_id", run_id)
         with self._transaction(write=False) as conn:
-            row = conn.execute(_RUN_SELECT + " WHERE r.id = ?", (run_id,)).fetchone()
+            row = conn.execute(RUN_SELECT + " WHERE r.id = ?", (run_id,)).fetchone()
         if row is None:
             raise NotFound(f"run {run_id} does not exist")
-        return _run_dict(row)
+        return run_dict(row)
 
     def list_runs(
         self, *, limit: int = 50, offset: int = 0, kind: str | None = None, state: str | None = None
     ) -> list[dict[str, Any]]:
         """Runs newest first, optionally of one ``kind`` and/or ``state``, as :meth:`get_run` dicts."""
-        _check_int("limit", limit, 1, MAX_LIMIT)
-        _check_int("offset", offset, 0)
+        check_int("limit", limit, 1, MAX_LIMIT)
+        check_int("offset", offset, 0)
         where: list[str] = []
         args: list[Any] = []
         if kind is not None:
             where.append("r.kind = ?")
-            args.append(_check_text("kind", kind))
+            args.append(check_text("kind", kind))
         if state is not None:
             if state not in RUN_STATES:
                 raise StorageError(f"state: {state!r} is not one of {list(RUN_STATES)}")
             where.append("r.state = ?")
             args.append(state)
-        sql = _RUN_SELECT + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY r.id DESC LIMIT ? OFFSET ?"
+        sql = RUN_SELECT + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY r.id DESC LIMIT ? OFFSET ?"
         with self._transaction(write=False) as conn:
             rows = conn.execute(sql, (*args, limit, offset)).fetchall()
-        return [_run_dict(r) for r in rows]
+        return [run_dict(r) for r in rows]
 
     def trace(self, run_id: int) -> tuple[list[str], FloatArray]:
         """The run's column names and all its rows in append order, shape ``(n, n_columns)``."""
-        _check_id("run_id", run_id)
+        check_id("run_id", run_id)
         with self._transaction(write=False) as conn:
             run = self._run_row(conn, run_id)
             chunks = conn.execute(
@@ -509,7 +334,7 @@ class Storage:
         columns: list[str] = json.loads(run["columns"])
         if not chunks:
             return columns, np.empty((0, len(columns)), dtype=np.float64)
-        parts = [_decode_chunk(run_id, c["seq"], c["n_rows"], c["data"], len(columns)) for c in chunks]
+        parts = [decode_chunk(run_id, c["seq"], c["n_rows"], c["data"], len(columns)) for c in chunks]
         # concatenate copies, so the result is writable and owns its memory even for one chunk.
         return columns, np.concatenate(parts, axis=0).astype(np.float64, copy=False)
 
@@ -521,7 +346,7 @@ class Storage:
         taking the lock once per chunk, and cover the chunks that existed at the call: a run still
         recording yields a consistent prefix.
         """
-        _check_id("run_id", run_id)
+        check_id("run_id", run_id)
         with self._transaction(write=False) as conn:
             run = self._run_row(conn, run_id)
             last_seq: int | None = conn.execute(
@@ -544,8 +369,8 @@ class Storage:
             if chunk is None:
                 return
             seq = chunk["seq"]
-            for values in _decode_chunk(run_id, seq, chunk["n_rows"], chunk["data"], len(columns)).tolist():
-                yield _format_row(values)
+            for values in decode_chunk(run_id, seq, chunk["n_rows"], chunk["data"], len(columns)).tolist():
+                yield format_row(values)
 
     # ------------------------------------------------------------------ retention
 
@@ -561,7 +386,7 @@ class Storage:
         """Finished runs (any state but ``running``), oldest first: id, kind, state, created_at,
         ended_at and their trace's bytes; only those that ended before the ISO time ``ended_before``
         when given, only those with a trace if ``with_trace``."""
-        _check_int("limit", limit, 1, MAX_LIMIT)
+        check_int("limit", limit, 1, MAX_LIMIT)
         sql = (
             "SELECT r.id, r.kind, r.state, r.created_at, r.ended_at, "
             "(SELECT COALESCE(SUM(length(c.data)), 0) FROM trace_chunks AS c WHERE c.run_id = r.id) AS bytes "
@@ -570,7 +395,7 @@ class Storage:
         args: list[Any] = []
         if ended_before is not None:
             sql += " AND r.ended_at < ?"
-            args.append(_check_text("ended_before", ended_before))
+            args.append(check_text("ended_before", ended_before))
         if with_trace:
             sql += " AND EXISTS (SELECT 1 FROM trace_chunks AS c WHERE c.run_id = r.id)"
         with self._transaction(write=False) as conn:
@@ -581,8 +406,8 @@ class Storage:
         """Delete a finished run with its trace, and write the audit event saying which, why and how
         much, in one transaction (no deletion without its entry).  A run that is ``running`` (or
         gone) is left alone and None returned: the check and the delete are one statement."""
-        _check_id("run_id", run_id)
-        _check_text("reason", reason)
+        check_id("run_id", run_id)
+        check_text("reason", reason)
         with self._transaction() as conn:
             run = conn.execute(
                 "SELECT id, kind, state, created_at, ended_at FROM runs WHERE id = ? AND state != 'running'", (run_id,)
@@ -610,10 +435,10 @@ class Storage:
             conn.execute(
                 "INSERT INTO events (ts, kind, message, actor, detail) VALUES (?, 'retention', ?, ?, ?)",
                 (
-                    _now_iso(),
+                    now_iso(),
                     f"run {run_id} ({run['kind']}, {run['state']}) deleted: {reason}; {size} bytes, {rows} trace rows",
                     actor,
-                    _dumps(detail, "detail"),
+                    dumps(detail, "detail"),
                 ),
             )
         return detail
@@ -622,7 +447,7 @@ class Storage:
         """Give up to ``max_pages`` free pages back to the filesystem (incremental vacuum; 2560
         pages of 4 kB, ~10 MB, hold the write lock ~50 ms); returns how many went.  Nothing in a
         file without ``auto_vacuum=INCREMENTAL``."""
-        _check_int("max_pages", max_pages, 1)
+        check_int("max_pages", max_pages, 1)
         with self._lock:
             if self._closed:
                 raise StorageError(f"{self.path}: the storage is closed")
@@ -663,13 +488,13 @@ class Storage:
         run_id: int | None = None,
     ) -> int:
         """Append an audit event and return its id; ``before``/``after``/``detail`` are stored as JSON."""
-        _check_text("kind", kind)
-        _check_text("message", message, empty_ok=True)
+        check_text("kind", kind)
+        check_text("message", message, empty_ok=True)
         if actor is not None:
-            _check_text("actor", actor, empty_ok=True)
+            check_text("actor", actor, empty_ok=True)
         if run_id is not None:
-            _check_id("run_id", run_id)
-        values = (_dumps_or_null(before, "before"), _dumps_or_null(after, "after"), _dumps_or_null(detail, "detail"))
+            check_id("run_id", run_id)
+        values = (dumps_or_null(before, "before"), dumps_or_null(after, "after"), dumps_or_null(detail, "detail"))
         with self._transaction() as conn:
             if run_id is not None:
                 # Checked here rather than left to the foreign key, to raise NotFound, not IntegrityError.
@@ -677,7 +502,7 @@ class Storage:
             cur = conn.execute(
                 "INSERT INTO events (ts, kind, message, actor, before, after, detail, run_id) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (_now_iso(), kind, message, actor, *values, run_id),
+                (now_iso(), kind, message, actor, *values, run_id),
             )
             event_id = cur.lastrowid
         assert event_id is not None
@@ -685,13 +510,13 @@ class Storage:
 
     def list_events(self, *, since_id: int = 0, limit: int = 200, kind: str | None = None) -> list[dict[str, Any]]:
         """Events with ``id > since_id`` in ascending id order (the order they were written)."""
-        _check_int("since_id", since_id, 0)
-        _check_int("limit", limit, 1, MAX_LIMIT)
+        check_int("since_id", since_id, 0)
+        check_int("limit", limit, 1, MAX_LIMIT)
         sql = "SELECT * FROM events WHERE id > ?"
         args: list[Any] = [since_id]
         if kind is not None:
             sql += " AND kind = ?"
-            args.append(_check_text("kind", kind))
+            args.append(check_text("kind", kind))
         with self._transaction(write=False) as conn:
             rows = conn.execute(sql + " ORDER BY id LIMIT ?", (*args, limit)).fetchall()
-        return [_event_dict(r) for r in rows]
+        return [event_dict(r) for r in rows]
