@@ -40,173 +40,43 @@ import struct
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import canopen
 import numpy as np
-from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from arcsync_core.errors import ArcsyncError, ParameterError
+from arcsync_core.errors import ParameterError
 from arcsync_core.plant import N_AXES, FloatArray
 from server.hal.base import HalFault, HalInfo, HalState
 from server.hal.canopen import cia402
-from server.hal.canopen.busload import MAX_BUS_LOAD, BusLoad, cyclic_load
+from server.hal.canopen.bringup import configure_node
 from server.hal.canopen.cia402 import DriveState
-from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits
+from server.hal.canopen.drive_emulator import DriveEmulator
+from server.hal.canopen.faults import drive_state_fault, emcy_fault, heartbeat_fault, late_tpdo_fault
+from server.hal.canopen.heartbeat import HeartbeatProducer
+from server.hal.canopen.layout import (
+    HEARTBEAT_TIMEOUT_PERIODS,
+    RPDO1,
+    SYNC_COB_ID,
+    TPDO1,
+    TPDO2,
+    TPDO2_INPUTS,
+    CanopenSettings,
+    CanopenStartupError,
+    check_bus_load,
+    cycle_frame_bytes,
+)
+
+__all__ = [
+    "CanopenHal",
+    "CanopenSettings",
+    "CanopenStartupError",
+    "EmulatedCanopenHal",
+    "check_bus_load",
+    "cycle_frame_bytes",
+]
 
 log = logging.getLogger("arcsync.canopen")
-
-SYNC_COB_ID = 0x080
-NMT_OPERATIONAL = 5
-
-# The PDO layout arcsync writes to every drive (COB-IDs are the CiA 301 pre-defined ones).
-RPDO1 = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 [‰]
-TPDO1 = struct.Struct("<ii")  # position actual 0x6064 [counts], velocity actual 0x606C [units]
-TPDO2 = struct.Struct("<H")  # statusword 0x6041
-# With an e-stop input configured, TPDO2 also carries the digital inputs 0x60FD (CiA 402): the
-# input then arrives with the statusword in every cycle, at no extra frame (4 more bytes each).
-TPDO2_INPUTS = struct.Struct("<HI")  # statusword 0x6041, digital inputs 0x60FD
-RPDO1_MAP = (0x60400010, 0x60710010)
-TPDO1_MAP = (0x60640020, 0x606C0020)
-TPDO2_MAP = (0x60410010,)
-TPDO2_INPUTS_MAP = (0x60410010, 0x60FD0020)
-SYNCHRONOUS = 1  # transmission type: every SYNC
-
-
-def cycle_frame_bytes(digital_inputs: bool = False) -> list[int]:
-    """Data bytes of every frame of one cycle: SYNC, 3 RPDOs, 3 + 3 TPDOs (TPDO2 with 0x60FD
-    when ``digital_inputs``)."""
-    tpdo2 = TPDO2_INPUTS if digital_inputs else TPDO2
-    return [0] + [RPDO1.size] * N_AXES + [TPDO1.size] * N_AXES + [tpdo2.size] * N_AXES
-
-
-ABORT_CONNECTION_OPTION = cia402.ABORT_QUICK_STOP
-"""What every drive is told to do when it loses this master (0x6007)."""
-LOST_MASTER_EMCY = (cia402.EMCY_HEARTBEAT, cia402.EMCY_SYNC_LOST)
-"""EMCY codes with which a drive says it lost this master's heartbeat or SYNC."""
-
-HEARTBEAT_TIMEOUT_PERIODS = 2.0
-"""A node is lost after this many heartbeat producer periods without one (so the fault comes
-between 1 and 2 periods after the last heartbeat a dead node would have sent, within 3)."""
-
-
-class CanopenStartupError(ArcsyncError):
-    """The bus or a drive is not as the config says: the HAL refuses to run (nothing was enabled)."""
-
-
-@dataclass(frozen=True)
-class CanopenSettings:
-    """What the HAL needs from ``hal.canopen`` in the config (see ``server.config.CanopenConfig``).
-
-    ``node_ids`` per axis (3,); ``eds_path`` the drives' EDS; ``heartbeat_period_s`` [s] the
-    producer time written to 0x1017; ``sample_period_s`` [s] the loop period (SYNC period);
-    ``tpdo_deadline_fraction`` of the period after SYNC by which the TPDOs must be in;
-    ``late_tpdo_cycles_to_fault`` late cycles in a row that make the fault; ``sdo_timeout_s`` [s]
-    per SDO request at bring-up; ``command_limit_v`` [V] the controller's command range.
-    ``master_node_id`` the node id of this master's heartbeat, sent every ``master_heartbeat_s`` [s];
-    ``consumer_heartbeat_s`` [s] how long each drive waits without it (or without SYNC, enabled)
-    before it quick-stops at ``quick_stop_deceleration_mm_s2`` [mm/s²].
-    ``silence_after_enable_s`` [s] / ``silence_s`` [s]: a test of that (emulated drives only): this long
-    after the first enable the master's read blocks for ``silence_s`` sending nothing (None: never).
-    """
-
-    interface: str
-    channel: str
-    bitrate_bit_s: int
-    node_ids: tuple[int, int, int]
-    eds_path: Path
-    units: DriveUnits
-    heartbeat_period_s: float
-    sample_period_s: float
-    tpdo_deadline_fraction: float = 0.9
-    late_tpdo_cycles_to_fault: int = 10
-    sdo_timeout_s: float = 0.3
-    state_change_timeout_s: float = 0.5
-    command_limit_v: float = 10.0
-    master_node_id: int = 127
-    master_heartbeat_s: float = 0.02
-    consumer_heartbeat_s: float = 0.1
-    quick_stop_deceleration_mm_s2: float = 1000.0
-    silence_after_enable_s: float | None = None
-    silence_s: float = 0.0
-    estop_input_bit: int | None = None
-    """The bit of 0x60FD (digital inputs) the e-stop circuit is wired to, None: no such input."""
-    estop_input_normally_closed: bool = True
-    """NC contact: the bit is 1 while the circuit is closed (healthy); 0 (pressed, or a broken wire)
-    is an e-stop.  False: a normally-open contact, 1 is an e-stop (a broken wire goes unseen)."""
-    estop_input_axes: tuple[int, ...] = (0, 1, 2)
-    """The axes whose drive has the circuit wired to its input; any one active is an e-stop."""
-
-    def bus_load(self) -> BusLoad:
-        return cyclic_load(
-            cycle_frame_bytes(self.estop_input_bit is not None),
-            1.0 / self.sample_period_s,
-            self.bitrate_bit_s,
-            N_AXES,
-            self.heartbeat_period_s,
-        )
-
-
-def check_bus_load(settings: CanopenSettings) -> BusLoad:
-    """The cyclic load of ``settings``; :class:`CanopenStartupError` with the figures above 70 %."""
-    load = settings.bus_load()
-    if load.load > MAX_BUS_LOAD:
-        raise CanopenStartupError(
-            f"hal.canopen: bus load {100 * load.load:.1f} % exceeds {100 * MAX_BUS_LOAD:.0f} %: {load.describe()}; "
-            f"this layout fits up to {load.highest_rate_hz:.0f} Hz at this bitrate (raise bitrate or lower the rate)"
-        )
-    return load
-
-
-class HeartbeatProducer:
-    """This master's heartbeat: a 1-byte frame (NMT state OPERATIONAL) at 0x700 + ``node_id`` every
-    ``period_s`` [s], from a thread of its own on absolute deadlines.  :meth:`pause` stops the
-    frames (a real stop: nothing is sent) until :meth:`resume`."""
-
-    def __init__(self, network: canopen.Network, node_id: int, period_s: float) -> None:
-        self._network = network
-        self._cob_id = 0x700 + node_id
-        self._period_s = period_s
-        self._paused = False
-        self._stop = threading.Event()
-        self.last_sent_at = 0.0
-        """``time.time()`` [s] of the last heartbeat sent (0: none yet)."""
-        self._thread = threading.Thread(target=self._run, name="arcsync-master-heartbeat", daemon=True)
-
-    def start(self) -> None:
-        self._send()
-        self._thread.start()
-
-    def _send(self) -> None:
-        self._network.send_message(self._cob_id, bytes([NMT_OPERATIONAL]))
-        self.last_sent_at = time.time()
-
-    def _run(self) -> None:
-        due = time.monotonic() + self._period_s
-        while not self._stop.wait(max(0.0, due - time.monotonic())):
-            if not self._paused:
-                try:
-                    self._send()
-                except Exception:  # the bus went away under us: the drives will notice, as they should
-                    log.exception("canopen: master heartbeat not sent")
-            due += self._period_s
-            if due < time.monotonic():  # held off for a whole period: do not burst to catch up
-                due = time.monotonic() + self._period_s
-
-    def pause(self) -> None:
-        self._paused = True
-
-    def resume(self) -> None:
-        if self._paused:
-            self._paused = False
-            self._send()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=1.0)
 
 
 class CanopenHal:
@@ -318,77 +188,11 @@ class CanopenHal:
             self.network = None
 
     def _bring_up(self, axis: int, node_id: int) -> None:
-        s = self.settings
         assert self.network is not None
-        node = canopen.RemoteNode(node_id, str(s.eds_path))
-        node.sdo.RESPONSE_TIMEOUT = s.sdo_timeout_s
-        self.network.add_node(node)
-        where = f"axis {axis} (node {node_id})"
-        node.nmt.send_command(0x80)  # PRE-OPERATIONAL: SDO configuration, no PDO
-        try:
-            device_type = struct.unpack("<I", node.sdo.upload(0x1000, 0))[0]
-        except SdoCommunicationError:
-            raise CanopenStartupError(
-                f"{where}: does not answer (no SDO reply to 0x1000 within {s.sdo_timeout_s:g} s): check hal.canopen."
-                f"node_ids, the bitrate, the wiring and the drive's power"
-            ) from None
-        if device_type & 0xFFFF != cia402.DEVICE_PROFILE_402:
-            raise CanopenStartupError(
-                f"{where}: device type 0x{device_type:08X} is not a CiA 402 drive "
-                f"(profile {device_type & 0xFFFF}, expected 402)"
-            )
-        period_us = round(s.sample_period_s * 1e6)
-        heartbeat_ms = round(s.heartbeat_period_s * 1e3)
-        writes: list[tuple[int, int, str, int, str]] = [
-            (0x6060, 0, "<b", cia402.MODE_CYCLIC_SYNC_TORQUE, "modes of operation"),
-            (0x1006, 0, "<I", period_us, "communication cycle period [µs]"),
-        ]
-        for comm, mapping, cob_id, entries in (
-            (0x1400, 0x1600, 0x200 + node_id, RPDO1_MAP),
-            (0x1800, 0x1A00, 0x180 + node_id, TPDO1_MAP),
-            (0x1801, 0x1A01, 0x280 + node_id, TPDO2_MAP if s.estop_input_bit is None else TPDO2_INPUTS_MAP),
-        ):
-            label = f"{'RPDO' if comm < 0x1800 else 'TPDO'}{(comm & 0xFF) + 1}"
-            writes.append((comm, 1, "<I", 0x8000_0000 | cob_id, f"{label} COB-ID (disabled while mapping)"))
-            writes.append((comm, 2, "<B", SYNCHRONOUS, f"{label} transmission type"))
-            writes.append((mapping, 0, "<B", 0, f"{label} mapping count (cleared)"))
-            writes += [(mapping, k + 1, "<I", e, f"{label} mapped object {k + 1}") for k, e in enumerate(entries)]
-            writes.append((mapping, 0, "<B", len(entries), f"{label} mapping count"))
-            writes.append((comm, 1, "<I", cob_id, f"{label} COB-ID"))
-        writes.append((0x1401, 1, "<I", 0x8000_0000 | (0x300 + node_id), "RPDO2 COB-ID (unused: disabled)"))
-        writes.append((0x1017, 0, "<H", heartbeat_ms, "producer heartbeat time [ms]"))
-        decel = round(s.quick_stop_deceleration_mm_s2 * s.units.velocity_units_per_mm_s)
-        writes.append((0x6085, 0, "<I", decel, "quick stop deceleration [velocity units/s]"))
-        writes.append((0x6007, 0, "<h", ABORT_CONNECTION_OPTION, "abort connection option code (3: quick stop)"))
-        # Last: from here on the drive watches this master's heartbeat.
-        consumer = (s.master_node_id << 16) | round(s.consumer_heartbeat_s * 1e3)
-        writes.append((0x1016, 1, "<I", consumer, "consumer heartbeat time (master node id << 16 | ms)"))
-        for index, sub, fmt, value, what in writes:
-            try:
-                node.sdo.download(index, sub, struct.pack(fmt, value))
-            except (SdoAbortedError, SdoCommunicationError) as exc:
-                raise CanopenStartupError(
-                    f"{where}: writing 0x{index:04X}:{sub} ({what}) = {value} failed: {exc}"
-                ) from None
-        # Read back the final value of everything written, and the mode the drive now displays.
-        final: dict[tuple[int, int], tuple[str, int, str]] = {}
-        for index, sub, fmt, value, what in writes:
-            final[(index, sub)] = (fmt, value, what)
-        final[(0x6061, 0)] = ("<b", cia402.MODE_CYCLIC_SYNC_TORQUE, "modes of operation display")
-        for (index, sub), (fmt, value, what) in final.items():
-            try:
-                got = struct.unpack(fmt, node.sdo.upload(index, sub)[: struct.calcsize(fmt)])[0]
-            except (SdoAbortedError, SdoCommunicationError) as exc:
-                raise CanopenStartupError(f"{where}: reading back 0x{index:04X}:{sub} ({what}) failed: {exc}") from None
-            if got != value:
-                hint = " (cyclic synchronous torque: does the drive support mode 10?)" if index == 0x6061 else ""
-                raise CanopenStartupError(
-                    f"{where}: 0x{index:04X}:{sub} ({what}) reads back {got}, expected {value}{hint}; refusing to run"
-                )
-        status = struct.unpack("<H", node.sdo.upload(0x6041, 0))[0]
-        self._drive_states[axis] = cia402.decode_state(status)
-        if s.estop_input_bit is not None:
-            self._digital_inputs[axis] = struct.unpack("<I", node.sdo.upload(0x60FD, 0)[:4])[0]
+        state, inputs = configure_node(self.network, self.settings, axis, node_id)
+        self._drive_states[axis] = state
+        if inputs is not None:
+            self._digital_inputs[axis] = inputs
 
     def _wait_first_heartbeats(self) -> None:
         deadline = time.monotonic() + 2.5 * self.settings.heartbeat_period_s + 0.1
@@ -595,84 +399,27 @@ class CanopenHal:
             self._consecutive_late += 1
             c[2] = max(c[2], self._consecutive_late)
             if self._consecutive_late >= self.settings.late_tpdo_cycles_to_fault:
-                nodes = ", ".join(f"axis {a} (node {self._ids[a]})" for a in missing)
-                message = (
-                    f"{nodes}: no TPDO within {self._deadline_s * 1e3:.2f} ms of SYNC for "
-                    f"{self._consecutive_late} cycles in a row at tick {tick}"
-                )
-                self._latch(HalFault("tpdo_timeout", message, missing[0]))
+                self._latch(late_tpdo_fault(missing, self._ids, self._deadline_s, self._consecutive_late, tick))
         else:
             self._consecutive_late = 0
         if self._emcy:
             axis, code, register = self._emcy.popleft()
             self.last_emcy = f"axis {axis} (node {self._ids[axis]}): {cia402.describe_emcy(code, register)}"
-            if code in LOST_MASTER_EMCY:
-                self._latch(HalFault("drive_quick_stop", self._lost_master_message(self.last_emcy, gap_s), axis))
-            self._latch(HalFault("drive_fault", f"{self.last_emcy}; the drive is in fault", axis))
+            self._latch(emcy_fault(self.last_emcy, axis, code, gap_s, self.settings))
+        # _latch raises: the first fault found, in this order, is the one reported.
         for axis, state in enumerate(self._drive_states):
             if axis in missing:
                 continue
-            if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-                self._latch(
-                    HalFault(
-                        "drive_fault",
-                        f"axis {axis} (node {self._ids[axis]}): the drive reports {state} (no EMCY received)",
-                        axis,
-                    )
-                )
-            if state is DriveState.QUICK_STOP_ACTIVE:
-                self._latch(
-                    HalFault(
-                        "drive_quick_stop",
-                        self._lost_master_message(
-                            f"axis {axis} (node {self._ids[axis]}): the drive is in quick stop (no EMCY received)",
-                            gap_s,
-                        ),
-                        axis,
-                    )
-                )
-            if self._enabled and state is not DriveState.OPERATION_ENABLED:
-                self._latch(
-                    HalFault(
-                        "drive_disabled",
-                        f"axis {axis} (node {self._ids[axis]}): the drive left operation enabled, it is {state}",
-                        axis,
-                    )
-                )
-        timeout_s = HEARTBEAT_TIMEOUT_PERIODS * self.settings.heartbeat_period_s
+            fault = drive_state_fault(axis, self._ids[axis], state, enabled=self._enabled, gap_s=gap_s, s=self.settings)
+            if fault is not None:
+                self._latch(fault)
         for axis in range(N_AXES):
-            if c[3 + axis] > timeout_s:
-                self._latch(
-                    HalFault(
-                        "node_lost",
-                        f"axis {axis} (node {self._ids[axis]}): no heartbeat for "
-                        f"{c[3 + axis] * 1e3:.0f} ms (producer time "
-                        f"{self.settings.heartbeat_period_s * 1e3:g} ms)",
-                        axis,
-                    )
-                )
-            elif self._heartbeat_state[axis] != 5:
-                self._latch(
-                    HalFault(
-                        "node_state",
-                        f"axis {axis} (node {self._ids[axis]}): NMT state "
-                        f"{int(self._heartbeat_state[axis])} in its heartbeat, not "
-                        "OPERATIONAL (5): the node reset or was stopped",
-                        axis,
-                    )
-                )
+            age_s = float(c[3 + axis])
+            fault = heartbeat_fault(axis, self._ids[axis], age_s, int(self._heartbeat_state[axis]), self.settings)
+            if fault is not None:
+                self._latch(fault)
         out = self._position_mm.copy()
         return out
-
-    def _lost_master_message(self, what: str, gap_s: float) -> str:
-        s = self.settings
-        text = (
-            f"{what}: the drive lost this master (no heartbeat or SYNC for its consumer time "
-            f"{s.consumer_heartbeat_s * 1e3:g} ms) and quick-stopped (0x6007 = {ABORT_CONNECTION_OPTION})"
-        )
-        if gap_s > s.consumer_heartbeat_s:
-            text += f"; this master had sent no SYNC for {gap_s * 1e3:.0f} ms"
-        return text
 
     def silence(self, *, heartbeat: bool = True) -> None:
         """A test hook: stop every frame this master sends (SYNC, RPDOs and, with ``heartbeat``, its
