@@ -56,13 +56,12 @@ import struct
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal
 
 import canopen
 import numpy as np
-from canopen.objectdictionary import ODVariable
 
 from arcsync_core.errors import ParameterError
 from arcsync_core.plant import (
@@ -78,154 +77,46 @@ from arcsync_core.plant import (
 )
 from server.hal.canopen import cia402
 from server.hal.canopen.cia402 import DriveState
+from server.hal.canopen.emulated_drive import (
+    DEFAULT_EMCY_CODE,
+    EMULATOR_FAULT_KINDS,
+    FREE_RUN_AFTER_PERIODS,
+    NMT_STATE_INITIALISING,
+    NMT_STATE_OPERATIONAL,
+    NMT_STATE_PRE_OPERATIONAL,
+    QUICK_STOP_GAIN_V_S_MM,
+    QUICK_STOP_SETTLE_S,
+    STANDSTILL_MM_S,
+    SYNC_COB_ID,
+    SYNC_RECORDS,
+    WATCH_PERIOD_S,
+    Drive,
+    DriveUnits,
+    EmulatorFaultKind,
+    LostMasterEvent,
+    PdoMap,
+    Ramp,
+    SyncRecord,
+    check_units_match,
+    od_value,
+    od_variable,
+    read_mapping,
+    type_code,
+)
+
+__all__ = [
+    "DEFAULT_EMCY_CODE",
+    "EMULATOR_FAULT_KINDS",
+    "STANDSTILL_MM_S",
+    "DriveEmulator",
+    "DriveUnits",
+    "EmulatorFaultKind",
+    "LostMasterEvent",
+    "SyncRecord",
+    "check_units_match",
+]
 
 log = logging.getLogger("arcsync.emulator")
-
-EmulatorFaultKind = Literal["drive_fault", "node_loss", "heartbeat_loss", "late_tpdo"]
-EMULATOR_FAULT_KINDS: tuple[EmulatorFaultKind, ...] = get_args(EmulatorFaultKind)
-DEFAULT_EMCY_CODE = 0x2310
-"""Continuous over-current: the drive fault an injection raises when no code is given."""
-
-SYNC_COB_ID = 0x080
-NMT_STATE_OPERATIONAL = 5
-NMT_STATE_INITIALISING = 0
-NMT_STATE_PRE_OPERATIONAL = 127
-
-FREE_RUN_AFTER_PERIODS = 3
-"""A lost master with no SYNC for this many periods puts the plant on the wall clock."""
-WATCH_PERIOD_S = 0.002
-"""How often the watchdog thread checks the master's frames [s] (a few % of a consumer time)."""
-QUICK_STOP_GAIN_V_S_MM = 0.5
-"""The emulated drive's own velocity-loop gain during a quick stop [V per mm/s].  For the plant's
-θ1 ≥ 0.0014 V·s²/mm, θ2 ≤ 0.09 V·s/mm stepped at 2 ms the closed loop's pole per step stays in
-[0.2, 0.75]: well damped, no ringing against the ramp."""
-STANDSTILL_MM_S = 0.5
-"""A quick stop is complete when its ramp is at 0 and the axis is slower than this [mm/s]."""
-QUICK_STOP_SETTLE_S = 0.2
-"""Longest a quick stop waits at the end of its ramp for standstill before it disables anyway [s]."""
-
-# What each mappable object is in the emulator and how it packs ('<' little endian, CANopen's order).
-_PACK = {3: "h", 4: "i", 5: "B", 6: "H", 7: "I", 2: "b"}  # CANopen data type -> struct code
-
-
-@dataclass(frozen=True)
-class DriveUnits:
-    """How the drives' integers map to the sim HAL's units (shared with the master).
-
-    ``counts_per_mm`` [counts/mm] of 0x6064; ``velocity_units_per_mm_s`` [units per mm/s] of
-    0x606C; ``torque_per_mille_per_v`` [‰ of rated torque per V] of 0x6071 and 0x6077.
-    """
-
-    counts_per_mm: float
-    velocity_units_per_mm_s: float
-    torque_per_mille_per_v: float
-
-
-@dataclass
-class _PdoMap:
-    """One PDO as a drive has it mapped: COB-ID, transmission type, struct layout, objects."""
-
-    cob_id: int
-    transmission_type: int
-    layout: struct.Struct
-    objects: tuple[int, ...]  # object indices, in order
-
-
-@dataclass
-class _Drive:
-    """One emulated drive: its node, CiA 402 state, latched command and injected faults."""
-
-    axis: int
-    node_id: int
-    node: canopen.LocalNode
-    state: DriveState = DriveState.SWITCH_ON_DISABLED
-    controlword: int = 0
-    previous_controlword: int = 0
-    pending_controlword: int = 0
-    pending_torque: int = 0
-    pending_at: float = 0.0  # bus time stamp [s] of the RPDO that brought pending_torque
-    torque_per_mille: int = 0
-    error_code: int = 0
-    rpdos: list[_PdoMap] = field(default_factory=list)
-    tpdos: list[_PdoMap] = field(default_factory=list)
-    silent: bool = False
-    fault_pending: int | None = None
-    late_cycles: int = 0
-    refuse_mode: bool = False
-    mode_display: int = 0
-    consumer_node: int = 0  # 0x1016 sub 1: the heartbeat producer this drive watches (0: none)
-    consumer_s: float = 0.0  # and its consumer time [s] (0: not watching)
-    heartbeat_armed: bool = False  # a heartbeat of consumer_node has come since 0x1016 was written
-    abort_option: int = cia402.ABORT_FAULT  # 0x6007 (the EDS default)
-    refuse_abort_option: bool = False
-    quick_stop_mm_s2: float = 1000.0  # 0x6085 in mm/s² (set from the EDS default at start)
-    ramp: _Ramp | None = None  # the quick stop in progress
-    lost_master: list[LostMasterEvent] = field(default_factory=list)
-
-
-@dataclass
-class LostMasterEvent:
-    """What a drive did when it took its master as lost.  Times [s] are ``time.time()``, the clock
-    python-can's virtual bus stamps frames with.
-
-    ``last_frame_at``: the master's last heartbeat (``cause`` "heartbeat") or SYNC ("sync") the
-    drive received; ``acted_at``: when it sent the EMCY and began its 0x6007 action;
-    ``velocity_mm_s`` its axis's velocity then; ``stopped_at``: when that action left it disabled
-    (switch on disabled or fault), at rest for a quick stop; None while ramping or with no action.
-    """
-
-    cause: Literal["heartbeat", "sync"]
-    last_frame_at: float
-    acted_at: float
-    emcy_code: int
-    state_before: DriveState
-    abort_option: int
-    velocity_mm_s: float
-    stopped_at: float | None = None
-    state_after: DriveState | None = None
-
-
-@dataclass(frozen=True)
-class SyncRecord:
-    """What the drives did at one SYNC (their own record, for tests of timing on a busy host).
-
-    ``sync_no`` counts SYNCs from 1; ``sync_at`` [s] the SYNC's bus time stamp; ``position_mm``
-    (3,) the true position there, before the torques latched at it act; ``torque_per_mille`` (3,)
-    the torques latched at it, applied until the next; ``rpdo_at`` (3,) [s] the bus time stamp of
-    the RPDO each latched torque came in (0: none yet).
-    """
-
-    sync_no: int
-    sync_at: float
-    position_mm: tuple[float, float, float]
-    torque_per_mille: tuple[int, int, int]
-    rpdo_at: tuple[float, float, float]
-
-
-SYNC_RECORDS = 2000
-"""SYNCs the emulator keeps records of (4 s at 500 Hz)."""
-
-
-@dataclass
-class _Ramp:
-    """A quick stop in progress: the velocity reference [mm/s] falling to 0 at ``decel_mm_s2``."""
-
-    velocity_mm_s: float
-    decel_mm_s2: float
-    event: LostMasterEvent
-    at_zero_since: float | None = None
-
-
-def _od_variable(node: canopen.LocalNode, index: int, subindex: int) -> ODVariable:
-    obj = node.object_dictionary[index]
-    var: ODVariable = obj if isinstance(obj, ODVariable) else obj[subindex]
-    return var
-
-
-def _code(var: ODVariable) -> str:
-    """The struct code of a variable's CANopen data type (every mappable one the EDS has)."""
-    assert var.data_type is not None, f"0x{var.index:04X} has no data type in the EDS"
-    return _PACK[var.data_type]
 
 
 class DriveEmulator:
@@ -280,19 +171,19 @@ class DriveEmulator:
         self._packers: dict[tuple[int, int], struct.Struct] = {}
         self.network = canopen.Network()
         self.network.connect(interface=interface, channel=channel, receive_own_messages=False)
-        self.drives: list[_Drive] = []
+        self.drives: list[Drive] = []
         for axis, node_id in enumerate(node_ids):
             node = canopen.LocalNode(node_id, str(eds_path))
             self.network.add_node(node)
-            drive = _Drive(
+            drive = Drive(
                 axis,
                 node_id,
                 node,
                 refuse_mode=axis in refuse_mode_axes,
                 refuse_abort_option=axis in refuse_abort_option_axes,
             )
-            drive.abort_option = self._value(drive, 0x6007, 0)
-            drive.quick_stop_mm_s2 = self._value(drive, 0x6085, 0) / units.velocity_units_per_mm_s
+            drive.abort_option = od_value(drive, 0x6007, 0)
+            drive.quick_stop_mm_s2 = od_value(drive, 0x6085, 0) / units.velocity_units_per_mm_s
             node.add_write_callback(self._on_write_for(drive))
             node.add_read_callback(self._on_read_for(drive))
             self.drives.append(drive)
@@ -308,7 +199,7 @@ class DriveEmulator:
             self._boot(drive)
 
     # ---- NMT and object dictionary ----------------------------------------------------
-    def _boot(self, drive: _Drive) -> None:
+    def _boot(self, drive: Drive) -> None:
         """Boot-up message, then PRE-OPERATIONAL (a LocalNode starts in INITIALISING and stays there)."""
         node = drive.node
         self.network.send_message(0x700 + drive.node_id, bytes([0]))
@@ -326,7 +217,7 @@ class DriveEmulator:
             else:
                 drive.rpdos, drive.tpdos = [], []
 
-    def _on_write_for(self, drive: _Drive) -> Any:
+    def _on_write_for(self, drive: Drive) -> Any:
         def on_write(index: int, subindex: int, od: Any, data: bytes) -> None:
             # Called before the data store updates: act on the written value itself.
             if index == 0x1016 and subindex == 1:
@@ -345,14 +236,14 @@ class DriveEmulator:
 
         return on_write
 
-    def _on_read_for(self, drive: _Drive) -> Any:
+    def _on_read_for(self, drive: Drive) -> Any:
         def on_read(index: int, subindex: int, od: Any) -> int | None:
             # A drive that refuses the abort option reads back the one it keeps.
             return drive.abort_option if index == 0x6007 and drive.refuse_abort_option else None
 
         return on_read
 
-    def _consume(self, drive: _Drive, entry: int) -> None:
+    def _consume(self, drive: Drive, entry: int) -> None:
         """0x1016 sub 1 written: watch node ``entry`` bits 16-23 for ``entry`` bits 0-15 ms (0: stop)."""
         node, time_ms = (entry >> 16) & 0xFF, entry & 0xFFFF
         drive.consumer_node = node if time_ms and 1 <= node <= 127 else 0
@@ -369,51 +260,27 @@ class DriveEmulator:
             if drive.consumer_node == node:
                 drive.heartbeat_armed = True
 
-    def _store(self, drive: _Drive, index: int, subindex: int, value: int) -> None:
+    def _store(self, drive: Drive, index: int, subindex: int, value: int) -> None:
         """Write a value into the drive's object dictionary without running write callbacks."""
         packer = self._packers.get((index, subindex))
         if packer is None:  # once per object: this runs several times per drive every SYNC
             packer = self._packers[(index, subindex)] = struct.Struct(
-                "<" + _code(_od_variable(drive.node, index, subindex))
+                "<" + type_code(od_variable(drive.node, index, subindex))
             )
         drive.node.data_store.setdefault(index, {})[subindex] = packer.pack(value)
 
-    def _value(self, drive: _Drive, index: int, subindex: int) -> int:
-        var = _od_variable(drive.node, index, subindex)
-        raw = drive.node.get_data(index, subindex)
-        value: int = struct.unpack("<" + _code(var), raw)[0]
-        return value
-
-    def _read_mapping(self, drive: _Drive, comm_index: int, map_index: int) -> _PdoMap | None:
-        cob_id = self._value(drive, comm_index, 1)
-        if cob_id & 0x8000_0000:
-            return None  # PDO not valid
-        count = self._value(drive, map_index, 0)
-        objects = []
-        codes = "<"
-        for sub in range(1, count + 1):
-            entry = self._value(drive, map_index, sub)
-            index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-            var = _od_variable(drive.node, index, subindex)
-            if len(var) != bits:
-                log.warning("node %d: mapping 0x%08X has a wrong length; PDO ignored", drive.node_id, entry)
-                return None
-            objects.append(index)
-            codes += _code(var)
-        return _PdoMap(cob_id & 0x7FF, self._value(drive, comm_index, 2), struct.Struct(codes), tuple(objects))
-
-    def _read_mappings(self, drive: _Drive) -> None:
+    def _read_mappings(self, drive: Drive) -> None:
         for pdo in drive.rpdos:
             self.network.unsubscribe(pdo.cob_id)
-        rpdos = [self._read_mapping(drive, 0x1400 + n, 0x1600 + n) for n in range(2)]
-        tpdos = [self._read_mapping(drive, 0x1800 + n, 0x1A00 + n) for n in range(2)]
+        rpdos = [read_mapping(drive, 0x1400 + n, 0x1600 + n) for n in range(2)]
+        tpdos = [read_mapping(drive, 0x1800 + n, 0x1A00 + n) for n in range(2)]
         drive.rpdos = [p for p in rpdos if p is not None and p.objects]
         drive.tpdos = [p for p in tpdos if p is not None and p.objects]
         for pdo in drive.rpdos:
             self.network.subscribe(pdo.cob_id, self._on_rpdo_for(drive, pdo))
 
     # ---- the cycle ----------------------------------------------------------------------
-    def _on_rpdo_for(self, drive: _Drive, pdo: _PdoMap) -> Any:
+    def _on_rpdo_for(self, drive: Drive, pdo: PdoMap) -> Any:
         def on_rpdo(can_id: int, data: bytearray, timestamp: float) -> None:
             if drive.silent or drive.node.nmt._state != NMT_STATE_OPERATIONAL:
                 return
@@ -453,7 +320,7 @@ class DriveEmulator:
         velocity_mm_s = self._state.velocity_mm_s[0]
         units = self._units
         drive_v = np.zeros((1, N_AXES))
-        late: list[_Drive] = []
+        late: list[Drive] = []
         for drive in self.drives:
             if drive.silent:
                 continue
@@ -483,7 +350,7 @@ class DriveEmulator:
                 self._store(drive, 0x6071, 0, drive.pending_torque)
             torque = 0
             if drive.state is DriveState.OPERATION_ENABLED and drive.mode_display == cia402.MODE_CYCLIC_SYNC_TORQUE:
-                max_torque = self._value(drive, 0x6072, 0)
+                max_torque = od_value(drive, 0x6072, 0)
                 torque = max(-max_torque, min(max_torque, drive.pending_torque))
             elif drive.ramp is not None:
                 torque = self._ramp_torque(drive, float(velocity_mm_s[drive.axis]), sync_at)
@@ -550,9 +417,7 @@ class DriveEmulator:
             else:
                 self._lose_master(drive, "sync", self.last_sync_at, now)
 
-    def _lose_master(
-        self, drive: _Drive, cause: Literal["heartbeat", "sync"], last_frame_at: float, now: float
-    ) -> None:
+    def _lose_master(self, drive: Drive, cause: Literal["heartbeat", "sync"], last_frame_at: float, now: float) -> None:
         """EMCY, then the 0x6007 action if the drive was in operation enabled."""
         if self._free_running or now - self.last_sync_at > FREE_RUN_AFTER_PERIODS * self._dt:
             self._free_running = True
@@ -576,7 +441,7 @@ class DriveEmulator:
             return
         if drive.abort_option == cia402.ABORT_QUICK_STOP:
             drive.state = DriveState.QUICK_STOP_ACTIVE
-            drive.ramp = _Ramp(velocity, drive.quick_stop_mm_s2, event)
+            drive.ramp = Ramp(velocity, drive.quick_stop_mm_s2, event)
             self._store(drive, 0x6041, 0, cia402.STATUSWORD_OF[drive.state])
         else:  # fault, or disable voltage (and, as a drive would, any option it does not know)
             drive.state = (
@@ -586,7 +451,7 @@ class DriveEmulator:
                 drive.error_code = code
             self._finish(drive, event, now)
 
-    def _ramp_torque(self, drive: _Drive, velocity_mm_s: float, at: float) -> int:
+    def _ramp_torque(self, drive: Drive, velocity_mm_s: float, at: float) -> int:
         """One period of the quick stop: the ramp steps toward 0, the velocity loop follows it [‰]."""
         ramp = drive.ramp
         assert ramp is not None
@@ -597,18 +462,18 @@ class DriveEmulator:
             if abs(velocity_mm_s) < STANDSTILL_MM_S or at - ramp.at_zero_since > QUICK_STOP_SETTLE_S:
                 self._end_ramp(drive, at, DriveState.SWITCH_ON_DISABLED)
                 return 0
-        max_torque = self._value(drive, 0x6072, 0)
+        max_torque = od_value(drive, 0x6072, 0)
         command_v = QUICK_STOP_GAIN_V_S_MM * (ramp.velocity_mm_s - velocity_mm_s)
         return max(-max_torque, min(max_torque, round(command_v * self._units.torque_per_mille_per_v)))
 
-    def _end_ramp(self, drive: _Drive, at: float, state: DriveState) -> None:
+    def _end_ramp(self, drive: Drive, at: float, state: DriveState) -> None:
         assert drive.ramp is not None
         event = drive.ramp.event
         drive.ramp = None
         drive.state = state
         self._finish(drive, event, at)
 
-    def _finish(self, drive: _Drive, event: LostMasterEvent, at: float) -> None:
+    def _finish(self, drive: Drive, event: LostMasterEvent, at: float) -> None:
         event.stopped_at, event.state_after = at, drive.state
         drive.torque_per_mille = 0
         self._drive_v[0, drive.axis] = 0.0
@@ -637,11 +502,11 @@ class DriveEmulator:
         with self._lock:
             return [replace(e) for e in self.drives[axis].lost_master]
 
-    def _send_late(self, drives: list[_Drive]) -> None:
+    def _send_late(self, drives: list[Drive]) -> None:
         for drive in drives:
             self._send_tpdos(drive)
 
-    def _send_tpdos(self, drive: _Drive) -> None:
+    def _send_tpdos(self, drive: Drive) -> None:
         store = drive.node.data_store
         for pdo in drive.tpdos:
             if pdo.transmission_type > 240:
@@ -687,7 +552,7 @@ class DriveEmulator:
 
     def digital_inputs(self, axis: int) -> int:
         """``axis``'s drive's digital inputs 0x60FD as they are now."""
-        return self._value(self.drives[axis], 0x60FD, 0)
+        return od_value(self.drives[axis], 0x60FD, 0)
 
     def drive_state(self, axis: int) -> DriveState:
         """The CiA 402 state of ``axis``'s drive."""
@@ -724,13 +589,3 @@ class DriveEmulator:
         for drive in self.drives:
             drive.node.nmt.stop_heartbeat()
         self.network.disconnect()
-
-
-def check_units_match(plant: PlantParams, units: DriveUnits) -> None:
-    """Refuse units that would make the emulated encoder disagree with the plant's (ParameterError)."""
-    q = plant.encoder_mm_per_count
-    if q > 0 and not math.isclose(units.counts_per_mm * q, 1.0, rel_tol=1e-6):
-        raise ParameterError(
-            f"hal.canopen.units.counts_per_mm: {units.counts_per_mm} must be 1/{q:.6g} = "
-            f"{1 / q:.6g} counts/mm, the plant's encoder, for emulated drives"
-        )
