@@ -34,9 +34,9 @@ from arcsync_core.plant import PlantParams, PlantState, PlantTruth, dac_output, 
 from server.config import ArcsyncConfig, build
 from server.hal.sim import SimHal
 from server.machine.trace import TRACE_COLUMNS
-from tests.paths import ROOT
+from tests.paths import REFERENCE, ROOT
 
-REF = ROOT / "configs" / "reference.yaml"
+REF = REFERENCE
 SEEDS = (0, 1, 2, 3, 4, 5, 6, 7)
 THETA_TOLERANCE = 0.05  # relative
 COULOMB_TOLERANCE_V = 0.05

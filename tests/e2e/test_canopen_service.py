@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tests.paths import ROOT
+from tests.paths import CANOPEN_VIRTUAL
 from tests.service_harness import Server
 
 MOVE = {"targets_mm": [30.0, 30.0, 30.0], "profile": "cycloidal", "duration_s": 1.0}
@@ -20,7 +20,7 @@ HEARTBEAT_S = 0.05
 
 def canopen_config(folder: Path, **canopen: Any) -> Path:
     """configs/canopen-virtual.yaml in ``folder`` (its own database), ``hal.canopen`` keys updated."""
-    data = yaml.safe_load((ROOT / "configs" / "canopen-virtual.yaml").read_text())
+    data = yaml.safe_load(CANOPEN_VIRTUAL.read_text())
     data["server"]["data_dir"] = "data"
     data["server"]["console"]["enabled"] = False  # REST only: the console has tests of its own
     section = data["hal"]["canopen"]

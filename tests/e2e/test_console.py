@@ -15,10 +15,8 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect as ws_connect
 
 from tests.browser import console_frame, launch_or_fail, unlock
-from tests.paths import ROOT
+from tests.paths import ARTIFACTS
 from tests.service_harness import TOKEN, Server, write_config
-
-ARTIFACTS = ROOT / "artifacts"
 
 
 @pytest.fixture(scope="module")

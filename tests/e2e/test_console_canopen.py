@@ -14,7 +14,6 @@ from typing import Any
 import pytest
 
 from tests.browser import console_frame, launch_or_fail, unlock
-from tests.paths import ROOT
 from tests.service_harness import TOKEN, Server
 
 
@@ -24,12 +23,14 @@ def browser() -> Iterator[Any]:
         yield b
 
 
-def test_on_canopen_drives_the_console_enables_them_and_shows_the_bus(browser: Any, tmp_path: Path) -> None:
+def test_on_canopen_drives_the_console_enables_them_and_shows_the_bus(
+    browser: Any, tmp_path: Path, canopen_virtual_path: Path
+) -> None:
     """The console on configs/canopen-virtual.yaml (three emulated drives): Enable brings the
     drives to operation enabled, and the Loop folder shows the bus counters REST reports."""
     import yaml
 
-    data = yaml.safe_load((ROOT / "configs" / "canopen-virtual.yaml").read_text())
+    data = yaml.safe_load((canopen_virtual_path).read_text())
     data["server"]["data_dir"] = "data"
     config = tmp_path / "config.yaml"
     config.write_text(yaml.safe_dump(data, allow_unicode=True))

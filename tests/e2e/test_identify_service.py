@@ -21,7 +21,6 @@ from arcsync_core.plant import PlantTruth
 from server.bench.identify import arc_on_plant
 from server.config import build
 from server.hal.sim import SimHal
-from tests.paths import ROOT
 from tests.service_harness import AUTH, Server, write_config
 
 SEED = 11  # the sim HAL's plant draw
@@ -195,7 +194,7 @@ def test_identified_values_match_the_truth(server: Server, identified: dict[str,
 
 
 def test_the_identify_run_holds_the_fitted_trace_and_the_result(
-    server: Server, identified: dict[str, Any], tmp_path: Path
+    server: Server, identified: dict[str, Any], tmp_path: Path, root: Path
 ) -> None:
     run = server.get(f"/api/runs/{identified['run_id']}").json()
     assert run["kind"] == "identify" and run["state"] == "done"
@@ -214,7 +213,7 @@ def test_the_identify_run_holds_the_fitted_trace_and_the_result(
         text=True,
         timeout=120,
         check=False,
-        cwd=ROOT,
+        cwd=root,
     )
     assert out.returncode == 0, out.stderr
     offline = json.loads(out.stdout)["axes"]

@@ -14,7 +14,6 @@ import pytest
 
 from arcsync_core.simulate import simulate
 from server.config import build
-from tests.paths import ROOT
 from tests.service_harness import Server, write_config
 
 MOVE = {"targets_mm": [30.0, 30.0, 30.0], "profile": "cycloidal", "duration_s": 1.0}
@@ -411,7 +410,7 @@ def test_controller_switch_only_at_standstill_and_estimates_with_boxes(server: S
     assert server.http.put("/api/controller", json={"controller": "arc"}, headers=auth).status_code == 200
 
 
-def test_generated_token_is_owner_only_and_printed_once(tmp_path: Path) -> None:
+def test_generated_token_is_owner_only_and_printed_once(tmp_path: Path, root: Path) -> None:
     import os
     import subprocess
     import sys
@@ -426,7 +425,7 @@ def test_generated_token_is_owner_only_and_printed_once(tmp_path: Path) -> None:
         subprocess.run(
             [sys.executable, "-c", code, str(tmp_path / "data")],
             env=env,
-            cwd=ROOT,
+            cwd=root,
             capture_output=True,
             text=True,
             check=True,
@@ -441,7 +440,7 @@ def test_generated_token_is_owner_only_and_printed_once(tmp_path: Path) -> None:
     refused = subprocess.run(
         [sys.executable, "-m", "server.cli", "serve", "--config", str(config), "--host", "0.0.0.0", "--port", "0"],
         env=env,
-        cwd=ROOT,
+        cwd=root,
         capture_output=True,
         text=True,
         timeout=60,

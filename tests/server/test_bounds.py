@@ -24,9 +24,9 @@ from server.machine.safety import safety_limits
 from server.service.audit import REFUSALS_BURST, UNAUTHORIZED_WINDOW_S, RefusalAudit
 from server.service.retention import MB, RetentionPolicy, enforce
 from server.service.storage import Storage
-from tests.paths import ROOT
+from tests.paths import CONFIGS as CONFIG_DIR
 
-CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
+CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
 
 
 # ---- gain ranges ------------------------------------------------------------------------
@@ -54,8 +54,8 @@ def test_pid_kp_outside_its_range_names_gain_axis_value_bound_and_unit(value: fl
         assert word in message
 
 
-def test_arc_gamma_1e308_is_refused_and_a_value_at_the_bound_is_not() -> None:
-    _, _, controllers = build(ROOT / "configs" / "reference.yaml")
+def test_arc_gamma_1e308_is_refused_and_a_value_at_the_bound_is_not(reference_path: Path) -> None:
+    _, _, controllers = build(reference_path)
     arc = controllers["arc"]
     gamma = np.array(arc.gamma)  # type: ignore[union-attr]
     gamma[2, 0] = 1e308
@@ -83,9 +83,9 @@ def test_the_ranges_table_is_sane_and_published() -> None:
 
 
 # ---- the default queue bound on a real machine -------------------------------------------
-def test_the_default_bound_queues_10000_moves_refuses_the_next_and_the_status_still_fits() -> None:
+def test_the_default_bound_queues_10000_moves_refuses_the_next_and_the_status_still_fits(reference_path: Path) -> None:
     assert LoopConfig().max_queued_moves == 10_000
-    cfg, scenario, controllers = build(ROOT / "configs" / "reference.yaml")
+    cfg, scenario, controllers = build(reference_path)
     limits = safety_limits(cfg)
     assert limits.max_queued_moves == 10_000
     hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, 0, trial=0, start_mm=np.zeros(3))

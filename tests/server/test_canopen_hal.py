@@ -22,11 +22,11 @@ from server.hal.canopen.cia402 import DriveState
 from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits, SyncRecord
 from server.hal.canopen.hal import CanopenSettings, CanopenStartupError, EmulatedCanopenHal
 from server.hal.canopen.settings import DEFAULT_EDS
-from tests.paths import ROOT
+from tests.paths import CANOPEN_VIRTUAL
 
 PERIOD_S = 0.002
 HEARTBEAT_S = 0.05
-_, SCENARIO, _ = build(ROOT / "configs" / "canopen-virtual.yaml")
+_, SCENARIO, _ = build(CANOPEN_VIRTUAL)
 PLANT = SCENARIO.plant
 UNITS = DriveUnits(1.0 / PLANT.encoder_mm_per_count, 1000.0, 200.0)
 CONSUMER_S = 1.0

@@ -20,9 +20,9 @@ from server.hal.sim import SimHal
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.safety import safety_limits
-from tests.paths import ROOT
+from tests.paths import CANOPEN_VIRTUAL
 
-VIRTUAL = ROOT / "configs" / "canopen-virtual.yaml"
+VIRTUAL = CANOPEN_VIRTUAL
 
 
 # ---- bus load ---------------------------------------------------------------------------------
@@ -200,8 +200,8 @@ def test_start_up_checks_that_need_more_than_the_file() -> None:
     assert settings.eds_path.name == "arcsync-cia402.eds" and settings.bus_load().load == pytest.approx(0.489, abs=1e-3)
 
 
-def test_the_example_config_is_valid_apart_from_its_eds() -> None:
-    path = ROOT / "configs" / "canopen-example.yaml"
+def test_the_example_config_is_valid_apart_from_its_eds(configs_dir: Path) -> None:
+    path = configs_dir / "canopen-example.yaml"
     cfg = parse_config(yaml.safe_load(path.read_text()), str(path))
     assert cfg.hal.kind == "canopen" and cfg.hal.canopen is not None and not cfg.hal.canopen.emulate
     with pytest.raises(ConfigError, match=r"my-drive\.eds"):  # the template names a file you supply

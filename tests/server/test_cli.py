@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.paths import ROOT
+from tests.paths import REFERENCE, ROOT
 
-REF = str(ROOT / "configs" / "reference.yaml")
+REF = str(REFERENCE)
 KEYS = {
     "controller",
     "trials",

@@ -11,9 +11,9 @@ import yaml
 
 from arcsync_core.errors import ConfigError
 from server.config import build, load_config, parse_config
-from tests.paths import ROOT
+from tests.paths import REFERENCE as REFERENCE_PATH
 
-REFERENCE = yaml.safe_load((ROOT / "configs" / "reference.yaml").read_text())
+REFERENCE = yaml.safe_load(REFERENCE_PATH.read_text())
 
 
 def mutated(path: str, value: Any) -> dict[str, Any]:
@@ -81,8 +81,8 @@ def test_files_that_are_not_configs(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("name", ["reference.yaml", "drift.yaml", "load-change.yaml"])
-def test_shipped_configs_load(name: str) -> None:
-    cfg, scenario, ctrls = build(ROOT / "configs" / name)
+def test_shipped_configs_load(name: str, configs_dir: Path) -> None:
+    cfg, scenario, ctrls = build(configs_dir / name)
     assert set(ctrls) == {"pid", "ac", "arc"}
     assert scenario.sample_period_s == cfg.sample_period_s
 

@@ -25,9 +25,9 @@ from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, STATE_CODES, MachineState
-from tests.paths import ROOT
+from tests.paths import CANOPEN_VIRTUAL, REFERENCE
 
-CFG, SCENARIO, CONTROLLERS = build(ROOT / "configs" / "reference.yaml")
+CFG, SCENARIO, CONTROLLERS = build(REFERENCE)
 
 
 def sim_machine(faults: tuple[FaultSpec, ...] = ()) -> Machine:
@@ -85,8 +85,8 @@ def test_a_held_input_refuses_the_reset_and_release_lets_it_rest() -> None:
 
 # ---- CANopen: 0x60FD in TPDO2 ---------------------------------------------------------------
 PERIOD_S = 0.002
-_, CAN_SCENARIO, CAN_CONTROLLERS = build(ROOT / "configs" / "canopen-virtual.yaml")
-CAN_CFG = build(ROOT / "configs" / "canopen-virtual.yaml")[0]
+_, CAN_SCENARIO, CAN_CONTROLLERS = build(CANOPEN_VIRTUAL)
+CAN_CFG = build(CANOPEN_VIRTUAL)[0]
 UNITS = DriveUnits(1.0 / CAN_SCENARIO.plant.encoder_mm_per_count, 1000.0, 200.0)
 ESTOP_BIT = 16
 

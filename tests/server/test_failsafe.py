@@ -30,9 +30,9 @@ from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, MachineState, row_vector
-from tests.paths import ROOT
+from tests.paths import CONFIGS, REFERENCE
 
-REF = ROOT / "configs" / "reference.yaml"
+REF = REFERENCE
 CFG, SCENARIO, CONTROLLERS = build(REF)
 LIMITS = safety_limits(CFG)
 LO, HI = LIMITS.soft_min_mm, LIMITS.soft_max_mm
@@ -256,7 +256,7 @@ def test_a_move_the_plant_cannot_follow_is_refused_naming_axis_volts_limit_and_s
         move(machine, 104.0, shortest * 0.99, "trapezoidal")
 
 
-@pytest.mark.parametrize("config", sorted((ROOT / "configs").glob("*.yaml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize("config", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
 def test_every_shipped_configs_reference_move_passes_the_plant_check(config: Path) -> None:
     cfg, scenario, controllers = build(config)
     hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, 0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,9 +15,7 @@ from arcsync_core.simulate import Scenario, simulate
 from server.config import build
 from server.hal.base import Hal, HalFault, HalState
 from server.hal.sim import FAULT_KINDS, FaultSpec, SimHal
-from tests.paths import ROOT
 
-REFERENCE = ROOT / "configs" / "reference.yaml"
 DT = 1e-3
 # Friction-free, unquantised axes so that a small command visibly moves every axis.
 PLANT = PlantParams([0.0025] * 3, [0.05] * 3, coulomb_range_v=(0.0, 0.0), encoder_mm_per_count=0.0, dac_bits=0)
@@ -26,8 +25,8 @@ PUSH = np.array([1.0, -1.0, 2.0])  # V: steady state 20, -20, 40 mm/s
 
 
 @pytest.fixture(scope="module")
-def reference() -> tuple[Scenario, dict[str, object]]:
-    _, scenario, ctrls = build(REFERENCE)
+def reference(reference_path: Path) -> tuple[Scenario, dict[str, object]]:
+    _, scenario, ctrls = build(reference_path)
     return scenario, dict(ctrls)
 
 

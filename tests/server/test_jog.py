@@ -6,6 +6,8 @@ clock), as the loop would drive it.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,9 +17,9 @@ from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused
 from server.machine.trace import COL, MachineState
-from tests.paths import ROOT
+from tests.paths import REFERENCE
 
-REF = ROOT / "configs" / "reference.yaml"
+REF = REFERENCE
 
 
 def enabled_machine() -> Machine:
@@ -96,8 +98,8 @@ def test_a_jog_never_leaves_the_soft_limits() -> None:
     assert machine.jog is not None and machine.jog.velocity_mm_s == 0.0
 
 
-def test_jog_is_refused_unless_enabled_at_standstill_and_moves_are_refused_while_jogging() -> None:
-    machine, _cfg = build_machine(str(REF))
+def test_jog_is_refused_unless_enabled_at_standstill_and_moves_are_refused_while_jogging(reference_path: Path) -> None:
+    machine, _cfg = build_machine(str(reference_path))
     machine.cycle()
     with pytest.raises(CommandRefused, match="jog: the machine is disabled"):
         machine.handle("jog", {"direction": 1, "speed_mm_s": 5.0, "hold_s": 0.3})

@@ -28,7 +28,6 @@ import pytest
 
 from arcsync_core.errors import ArcsyncError
 from server.service.storage import INTERRUPTED_MESSAGE, NotFound, Storage, StorageError
-from tests.paths import ROOT
 
 COLUMNS = ["t_s", "x_mm", "y_mm"]
 ISO_MS = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}\+00:00$")
@@ -406,12 +405,12 @@ CHILD = textwrap.dedent(
 )
 
 
-def test_committed_chunks_survive_kill_9(tmp_path: Path) -> None:
+def test_committed_chunks_survive_kill_9(tmp_path: Path, root: Path) -> None:
     path = tmp_path / "killed.db"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(root)}
     proc = subprocess.Popen(
         [sys.executable, "-c", CHILD, str(path)],
-        cwd=ROOT,
+        cwd=root,
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
