@@ -53,12 +53,14 @@ class Server:
         self.estop_port: int | None = None
         """The e-stop listener's port (None: ``server.estop.enabled`` is false)."""
         try:
-            health = wait_healthy(self.server)
+            wait_healthy(self.server)
         except ServiceBenchError as exc:
             self.stop()
             first_line = str(exc).splitlines()[0]
             raise RuntimeError(f"server did not start ({first_line}): {self.read_log()}") from exc
-        self.estop_port = health.get("estop_port")
+        # Asked through this client, which then holds its keep-alive connection from the start
+        # (tests of the connection limit count it).
+        self.estop_port = self.http.get("/healthz").json().get("estop_port")
 
     def read_log(self) -> str:
         return self.server.log_path.read_text()
