@@ -1,13 +1,10 @@
 """The real HAL: three CiA 402 servo drives in cyclic synchronous torque mode over CANopen.
 
 Bring-up (:meth:`CanopenHal.start`, before the loop runs): the bus-load check, the master's own
-heartbeat (a thread sending 0x700 + master node id every ``master_heartbeat_s``), then per node NMT
-PRE-OPERATIONAL, an SDO check that the node answers and is a CiA 402 device, the SDO
-configuration (mode 10, PDO mappings, heartbeat producer, cycle period, the abort connection
-option 0x6007 = 3 quick stop, the quick stop deceleration 0x6085, and last the consumer heartbeat
-0x1016 that makes the drive watch this master), a read-back of all of it, NMT OPERATIONAL and the
-first heartbeat.  Any failure raises :class:`CanopenStartupError` and
-leaves every drive as it was (switch on disabled): nothing is ever enabled by a failed start.
+heartbeat (:mod:`~server.hal.canopen.heartbeat`), then per node the SDO configuration and its
+read-back (:mod:`~server.hal.canopen.bringup`), NMT OPERATIONAL and the first heartbeat.  Any
+failure raises :class:`CanopenStartupError` and leaves every drive as it was (switch on
+disabled): nothing is ever enabled by a failed start.
 
 The cycle, with no SDO in it (a round trip is ~0.2 ms):
 
