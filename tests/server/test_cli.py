@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from arcsync_core.registry import CONTROLLER_NAMES
-from tests.paths import ROOT
+from tests.paths import REFERENCE, ROOT
 
-REF = str(ROOT / "configs" / "reference.yaml")
+REF = str(REFERENCE)
 KEYS = {
     "controller",
     "trials",
