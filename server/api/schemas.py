@@ -1,17 +1,21 @@
-"""Request and response bodies of the REST API, validated at the edge (pydantic).
+"""The API's own request and response shapes (pydantic), beside the service's request bodies.
 
-Per-axis values are lists of exactly three finite numbers; unknown fields are refused.
+The bodies the service acts on (moves, gains, jog, identification, experiments, faults) live in
+:mod:`server.service.requests`, which the console builds too; here is only what the HTTP API
+alone needs: path ids, the error body and the documented error statuses, the controller switch
+and the telemetry WebSocket's subscription.  Unknown fields are refused.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, Literal
 
 from fastapi import Path as PathParam
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 
-from server.machine.moves import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
+from server.api.refusals import HTTP_STATUS
+from server.machine.refusal import Reason
+from server.service.requests import ControllerName, Strict
 
 MAX_BODY_BYTES = 64 * 1024
 """The body limit [bytes] the API was written for: the default of ``server.limits.max_body_bytes``."""
@@ -19,15 +23,6 @@ MAX_PROGRAM_STEPS = 10_000
 """Bound on the steps of one motion program (a later issue's endpoint): as many as the move queue holds."""
 MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
 Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-PerAxis = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-PositivePerAxis = Annotated[list[Positive], Field(min_length=3, max_length=3)]
-SpeedLimitPerAxis = Annotated[
-    list[Annotated[float, Field(ge=MIN_SPEED_LIMIT_MM_S, allow_inf_nan=False)]], Field(min_length=3, max_length=3)
-]
-PerAxisParam = Annotated[list[PerAxis], Field(min_length=3, max_length=3)]
-ControllerName = Literal["pid", "ac", "arc"]
 TELEMETRY_FIELDS = (
     "desired_mm",
     "measured_mm",
@@ -39,21 +34,6 @@ TELEMETRY_FIELDS = (
 )
 
 
-def describe_errors(errors: Sequence[Mapping[str, Any]], whole: str = "body") -> str:
-    """pydantic errors as one line: ``field: value: why`` each (the value left out when missing),
-    the request's own ``body``/``query`` prefix dropped, and ``whole`` naming a top-level error."""
-    messages = []
-    for err in errors:
-        loc = ".".join(str(p) for p in err["loc"] if p not in ("body", "query"))
-        shown = "" if err["type"] == "missing" else f" {err.get('input')!r}:"
-        messages.append(f"{loc or whole}:{shown} {err['msg']}")
-    return "; ".join(messages)
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
 class ErrorBody(BaseModel):
     """Every 4xx/5xx answer: ``detail`` names the field, the value and the bound."""
 
@@ -61,21 +41,19 @@ class ErrorBody(BaseModel):
     errors: list[dict[str, Any]] | None = None
 
 
-ERRORS: dict[int | str, dict[str, Any]] = {code: {"model": ErrorBody} for code in (401, 404, 409, 413, 422, 503, 507)}
+UNAUTHORIZED = 401
+"""A write without a valid token (an HTTP matter, not a refusal of the service)."""
+CONTENT_TOO_LARGE = 413
+"""A body above the limit, refused before it is read (an HTTP matter too)."""
 
+DOCUMENTED_STATUSES = sorted(
+    {UNAUTHORIZED, CONTENT_TOO_LARGE}
+    | {status for reason, status in HTTP_STATUS.items() if reason is not Reason.FAILED}
+)
+"""The error statuses every endpoint documents: the two at the door, and every refusal's but a
+failure's (a 500 is not an answer a client can act on)."""
 
-class MoveCreate(Strict):
-    targets_mm: PerAxis
-    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
-    duration_s: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None
-    max_velocity_mm_s: SpeedLimitPerAxis | None = None
-    max_acceleration_mm_s2: PositivePerAxis | None = None
-    max_jerk_mm_s3: PositivePerAxis | None = None
-
-
-class GainsPatch(Strict):
-    controller: ControllerName | None = None
-    gains: dict[str, PerAxis | PerAxisParam] = Field(min_length=1, max_length=16)
+ERRORS: dict[int | str, dict[str, Any]] = {code: {"model": ErrorBody} for code in DOCUMENTED_STATUSES}
 
 
 class ControllerPut(Strict):
@@ -98,58 +76,3 @@ class TelemetrySubscribe(Strict):
         ]
         | None
     ) = None
-
-
-class ExperimentCreate(Strict):
-    controllers: Annotated[list[ControllerName], Field(min_length=1, max_length=3)] = ["pid", "ac", "arc"]
-    trials: Annotated[int, Field(ge=1, le=1000)] = 10
-    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
-
-
-class FaultInject(Strict):
-    """``POST /api/sim/faults``: the sim HAL's kinds, and the emulated CANopen drives' (drive_fault
-    with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles); on both,
-    ``estop_input`` presses the e-stop input and ``estop_release`` releases it."""
-
-    kind: Literal[
-        "feedback_loss",
-        "encoder_jump",
-        "stuck_axis",
-        "drive_fault",
-        "software_error",
-        "node_loss",
-        "heartbeat_loss",
-        "late_tpdo",
-        "estop_input",
-        "estop_release",
-    ]
-    axis: Annotated[int, Field(ge=0, le=2)] | None = None
-    jump_mm: Finite = 1.0
-    emcy_code: Annotated[int, Field(ge=0x1000, le=0xFFFF)] | None = None
-    cycles: Annotated[int, Field(ge=1, le=100_000)] | None = None
-
-
-class JogCommand(Strict):
-    """``POST /api/jog``: move all axes together while renewed; ``direction`` 0 releases.
-
-    Each request keeps the jog going for ``hold_s`` (the dead-man interval): a client holding a
-    button renews it faster than that, and when the renewals stop the axes ramp to rest.
-    """
-
-    direction: Literal[-1, 0, 1]
-    speed_mm_s: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 10.0
-    hold_s: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.3
-
-
-class IdentifyRequest(Strict):
-    """``POST /api/identify``: run an excitation on the live machine and fit each axis.
-
-    ``n_strokes`` cruises in alternating directions (even: it ends where it began);
-    ``command_fraction`` of the command limit is what the feed-forward of the worst plant in the
-    controller's box may use (the rest is headroom for feedback); ``apply`` applies the result
-    as soon as it is fitted (as ``POST /api/identify/{id}/apply``).
-    """
-
-    n_strokes: Annotated[int, Field(ge=2, le=12, multiple_of=2)] = 4
-    command_fraction: Annotated[float, Field(ge=0.2, le=0.9, allow_inf_nan=False)] = 0.7
-    apply: bool = False

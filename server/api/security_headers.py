@@ -1,7 +1,7 @@
 """Security headers on every HTTP response: no other page may frame ours, and ours load nothing
 from anywhere but this server.
 
-A plain ASGI middleware (like ``BodyLimit`` in app.py: Starlette's ``@app.middleware`` costs about
+A plain ASGI middleware (like :mod:`server.api.body_limit`: Starlette's ``@app.middleware`` costs about
 a millisecond a request).  A response that sets its own ``content-security-policy`` or
 ``x-frame-options`` keeps them: the viser page at ``/viser/`` must be framed by our own landing
 page (``frame-ancestors 'self'``), and it runs viser's inline bundle, which the strict policy

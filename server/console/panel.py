@@ -20,10 +20,10 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from server.api.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.config import ConsoleConfig
 from server.machine.refusal import Reason
 from server.service.errors import ServiceError
+from server.service.requests import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.service.service import Service
 
 log = logging.getLogger("arcsync.console")

@@ -30,13 +30,13 @@ import yaml
 
 from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.identification import Excitation, design_excitation, fit_trace
-from server.api.schemas import IdentifyRequest
 from server.config import ArcsyncConfig, parse_config
 from server.machine.moves import ExcitationRequest, MoveRequest
 from server.machine.refusal import Reason
 from server.machine.trace import COL, axis_columns
 from server.service.errors import ServiceError
 from server.service.move_book import MoveBook
+from server.service.requests import IdentifyRequest
 from server.service.storage import Storage
 
 log = logging.getLogger("arcsync.identify")

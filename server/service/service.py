@@ -19,7 +19,6 @@ import numpy as np
 
 from arcsync_core.controllers import gain_ranges
 from arcsync_core.errors import ArcsyncError
-from server.api.schemas import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
@@ -46,6 +45,7 @@ from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.move_book import MoveBook
 from server.service.recorder import Recorder, state_of
+from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.service.retention import RetentionPolicy, disk_check, enforce, free_disk_mb
 from server.service.storage import NotFound, Storage
 
