@@ -41,10 +41,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import math
 import os
-import re
 import secrets
 import socket
 import subprocess
@@ -59,6 +59,8 @@ from typing import Any
 import httpx
 import numpy as np
 import yaml
+from prometheus_client.metrics_core import Metric
+from prometheus_client.parser import text_string_to_metric_families
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import WebSocketException
 
@@ -122,14 +124,27 @@ class ServiceBenchError(ArcsyncError):
 # ---- the histogram ----------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=1)
+def _metric_families(metrics_text: str) -> dict[str, Metric]:
+    """The metric families of one ``/metrics`` text by name (a counter's without its ``_total``).
+
+    Cached for the last text: each snapshot reads five figures from the same one.
+    """
+    try:
+        return {family.name: family for family in text_string_to_metric_families(metrics_text)}
+    except ValueError as exc:
+        raise ServiceBenchError(f"metrics: /metrics is not Prometheus text: {exc}") from exc
+
+
 def parse_histogram(metrics_text: str, name: str = "arcsync_loop_period_seconds") -> tuple[list[float], list[int]]:
     """One histogram in Prometheus text: (upper edges [s], cumulative counts), sorted by edge.
 
     The last edge is ``inf`` (the ``+Inf`` bucket).  Raises :class:`ServiceBenchError` if the text
     has no such histogram.
     """
-    bucket = re.compile(rf'^{re.escape(name)}_bucket\{{le="([^"]+)"\}}\s+(\S+)$', re.MULTILINE)
-    pairs = sorted((float(le.replace("+Inf", "inf")), int(float(n))) for le, n in bucket.findall(metrics_text))
+    family = _metric_families(metrics_text).get(name)
+    samples = family.samples if family is not None and family.type == "histogram" else []
+    pairs = sorted((float(s.labels["le"]), int(s.value)) for s in samples if s.name == f"{name}_bucket")
     if not pairs:
         raise ServiceBenchError(f"metrics: no {name} histogram in /metrics")
     return [le for le, _ in pairs], [n for _, n in pairs]
@@ -151,11 +166,12 @@ def histogram_quantile_bound(edges_s: list[float], counts: list[int], q: float) 
 
 
 def parse_counter(metrics_text: str, name: str) -> int:
-    """The value of one unlabelled counter in Prometheus text."""
-    match = re.search(rf"^{re.escape(name)}\s+(\S+)$", metrics_text, re.MULTILINE)
-    if match is None:
-        raise ServiceBenchError(f"metrics: no {name} in /metrics")
-    return int(float(match.group(1)))
+    """The value of one unlabelled counter in Prometheus text (``name`` with its ``_total``)."""
+    for family in _metric_families(metrics_text).values():
+        for sample in family.samples:
+            if sample.name == name and not sample.labels:
+                return int(sample.value)
+    raise ServiceBenchError(f"metrics: no {name} in /metrics")
 
 
 def histogram_figures(edges_s: list[float], counts: list[int], period_s: float) -> dict[str, float]:
