@@ -75,15 +75,11 @@ def histogram_family(spec: LoopHistogram, status: np.ndarray) -> Metric:
     """``spec``'s bins in ``status`` (the loop's status block) as a Prometheus histogram: cumulative
     counts by upper edge (``le`` in seconds, six decimals as the bins are whole microseconds; the
     last ``+Inf``), and ``_count``."""
-    buckets: list[tuple[str, float]] = []
-    total = 0
-    for b in range(spec.bins):
-        total += int(status[spec.base + b])
-        le = "+Inf" if b == spec.bins - 1 else f"{(b + 1) * spec.bin_us / 1e6:.6f}"
-        buckets.append((le, total))
+    edges = [f"{(b + 1) * spec.bin_us / 1e6:.6f}" for b in range(spec.bins - 1)] + ["+Inf"]
+    cumulative = [int(n) for n in np.cumsum(status[spec.base : spec.base + spec.bins])]
     family = HistogramMetricFamily(spec.name, spec.help_text)
-    family.add_metric([], buckets, sum_value=None)  # the loop keeps no sum: buckets only ...
-    family.samples.append(Sample(f"{spec.name}_count", {}, total))  # ... and the count, which is exact
+    family.add_metric([], list(zip(edges, cumulative, strict=True)), sum_value=None)  # the loop keeps no sum ...
+    family.samples.append(Sample(f"{spec.name}_count", {}, cumulative[-1]))  # ... only bins, so the count is exact
     return family
 
 
