@@ -37,6 +37,8 @@ def describe_errors(errors: Sequence[Mapping[str, Any]], whole: str = "body") ->
     return "; ".join(messages)
 
 
+# Every request refuses unknown fields.  (No docstring here or on the bodies without one:
+# pydantic puts a model's docstring in the OpenAPI document.)
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
