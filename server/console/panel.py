@@ -22,10 +22,10 @@ from pydantic import ValidationError
 
 from arcsync_core.registry import CONTROLLER_NAMES, REGISTRY, controller_spec
 from arcsync_core.registry.spec import Gain
-from server.api.schemas import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.config import ConsoleConfig
 from server.machine.refusal import Reason
 from server.service.errors import ServiceError
+from server.service.requests import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
 from server.service.service import Service
 
 log = logging.getLogger("arcsync.console")
