@@ -34,7 +34,6 @@ from numpy.typing import NDArray
 
 from arcsync_core.errors import ArcsyncError
 from server.estop.channel import EstopChannel
-from server.hal.base import Hal
 from server.loop.build import build_machine
 from server.loop.shared import (
     BUSY_COL,
@@ -50,7 +49,7 @@ from server.loop.shared import (
     StatusBlock,
     attach_ring,
 )
-from server.machine.commands import Answer, JsonValue, Refusal, Request, Result
+from server.machine.commands import Answer, Refusal, Request, Result
 from server.machine.commands import Estop as EstopCommand
 from server.machine.machine import Machine
 from server.machine.refusal import CommandRefused, Reason
@@ -154,7 +153,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     next_deadline = clock()
     last_start = next_deadline
     row = np.zeros(RING_COLUMNS)
-    hal_counters = _hal_counters(machine.hal)
+    hal_counters = machine.hal.counters
     running = True
     snapshot.publish(status_document(machine))
     status.alive = time.time()
@@ -291,25 +290,12 @@ def _loop_error(machine: Machine, where: str, exc: BaseException) -> None:
     machine.fail_safe("loop_error", f"the loop's {where} raised {type(exc).__name__}: {exc}", detail)
 
 
-def _hal_counters(hal: Hal) -> FloatArray | None:
-    """The HAL's own counters (HAL_SLOTS,), a live view it updates, None if it keeps none."""
-    counters: FloatArray | None = getattr(hal, "counters", None)
-    return counters
-
-
-def _hal_status(hal: Hal) -> dict[str, JsonValue]:
-    """What the HAL adds to the status document: its last EMCY, if it decodes any (CANopen)."""
-    if hasattr(hal, "last_emcy"):
-        last_emcy: JsonValue = hal.last_emcy
-        return {"last_emcy": last_emcy}
-    return {}
-
-
 def status_document(machine: Machine) -> bytes:
     """The machine's status as JSON, without the fields that change every cycle (tick, peak
     following error: those are in the status block)."""
     status = machine.status()
     for key in ("tick", "peak_following_error_mm"):
         status.pop(key, None)
-    status.update(_hal_status(machine.hal))
+    if machine.hal.reports_emcy:
+        status["last_emcy"] = machine.hal.last_emcy
     return json.dumps(status).encode("utf-8")

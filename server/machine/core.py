@@ -64,11 +64,6 @@ bug, and the move fails rather than jump."""
 Event = dict[str, Any]
 
 
-def command_lag_cycles(hal: Hal) -> int:
-    """How many periods later than written the HAL applies a command (0 unless it says)."""
-    return int(getattr(hal, "command_lag_cycles", 0))
-
-
 class MachineCore:
     """The state of one set of three axes under closed-loop control, and its period; see the module docstring."""
 
@@ -113,7 +108,7 @@ class MachineCore:
         the controller's own compute."""
         self.step_time_s = 0.0
         """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
-        self.command_lag_s = command_lag_cycles(hal) * sample_period_s
+        self.command_lag_s = hal.command_lag_cycles * sample_period_s
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
         measurement and the reference predicted that far ahead, so its command fits the instant it acts."""

@@ -19,8 +19,6 @@ per-period checks), ``moves`` (requests and their plans), ``stops`` (controlled 
 from __future__ import annotations
 
 import dataclasses
-import inspect
-from collections.abc import Callable
 from typing import Any, assert_never
 
 import numpy as np
@@ -31,11 +29,10 @@ from arcsync_core.controllers import (
     AdaptiveState,
     AnyController,
     ControllerKind,
-    PidController,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.trajectory import StopRamp
-from server.hal.base import Hal, HalFault
+from server.hal.base import HalFault
 from server.machine import jog as jogging
 from server.machine.commands import (
     ApplyIdentification,
@@ -58,6 +55,7 @@ from server.machine.commands import (
     Stop,
 )
 from server.machine.core import MachineCore
+from server.machine.gains import gain_names, gains_of
 from server.machine.interlocks import Trip
 from server.machine.jog import Jog
 from server.machine.moves import ExcitationRequest, MoveRequest, QueuedMove
@@ -65,12 +63,6 @@ from server.machine.refusal import CommandRefused, Reason
 from server.machine.trace import MachineState
 
 FloatArray = NDArray[np.float64]
-
-
-def fault_injector(hal: Hal) -> Callable[..., None] | None:
-    """The HAL's test-fault injection, None if it has none."""
-    inject: Callable[..., None] | None = getattr(hal, "inject", None)
-    return inject
 
 
 class Machine(MachineCore):
@@ -384,11 +376,11 @@ class Machine(MachineCore):
     def _inject_fault(self, command: InjectFault) -> Result:
         """A test fault of the HAL; ``emcy_code`` and ``cycles`` only some HALs take (the emulated
         CANopen drives), and only when given."""
-        inject = fault_injector(self.hal)
+        inject = self.hal.inject if self.hal.can_inject else None
         if inject is None:
             raise CommandRefused("faults: this HAL cannot inject faults", Reason.NOT_FOUND)
         extra = {k: v for k, v in (("emcy_code", command.emcy_code), ("cycles", command.cycles)) if v is not None}
-        accepted = inspect.signature(inject).parameters
+        accepted = self.hal.inject_options
         unknown = [name for name in extra if name not in accepted]
         if unknown:
             raise CommandRefused(f"faults: {', '.join(unknown)}: this HAL's faults take no such option", Reason.INVALID)
@@ -397,16 +389,3 @@ class Machine(MachineCore):
         except ParameterError as exc:
             raise CommandRefused(str(exc), Reason.INVALID) from None
         return {"injected": command.kind, "axis": command.axis}
-
-
-def gain_names(controller: AnyController) -> tuple[str, ...]:
-    """The fields of a controller that ``PATCH /api/gains`` may change."""
-    if isinstance(controller, PidController):
-        return ("kp_v_mm", "ki_v_mm_s", "kd_v_s_mm", "ks_v_mm")
-    names = ("kp_1_s", "ks_1_s", "k_v_s_mm", "gamma", "theta_min", "theta_max", "theta0")
-    return (*names, "epsilon") if controller.robust else names
-
-
-def gains_of(controller: AnyController) -> dict[str, Any]:
-    """The gains in force, as lists (per axis, or per axis × parameter)."""
-    return {name: np.asarray(getattr(controller, name)).tolist() for name in gain_names(controller)}

@@ -17,9 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from arcsync_core.controllers import CONTROLLERS, gain_ranges
 from arcsync_core.errors import ArcsyncError
-from server.api.schemas import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from arcsync_core.registry import gain_ranges
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
@@ -49,7 +48,9 @@ from server.service.audit import RefusalAudit
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
+from server.service.move_book import MoveBook
 from server.service.recorder import Recorder, state_of
+from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.service.retention import RetentionPolicy, disk_check, enforce, free_disk_mb
 from server.service.storage import NotFound, Storage
 
@@ -94,9 +95,7 @@ class Service:
         self.retention = RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb)
         # At start, before anything records: a restart after a long run frees its space first.
         enforce(self.storage, self.retention)
-        self.move_ids = threading.Lock()
-        """Held from taking a move id to the loop's answer, so that only accepted moves use one
-        (the loop answers within a period or two; queueing is serialised anyway, in the loop)."""
+        self.moves = MoveBook(self._first_move_id())
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         self.estop_port: EstopPort | None = None
         try:
@@ -105,10 +104,9 @@ class Service:
             self.loop.stop()
             self.storage.close()
             raise
-        self.recorder = Recorder(self.loop, self.storage, self.dt_s)
+        self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
-        self.next_move_id = self._first_move_id()
         self.storage.add_event(
             "state",
             "server started; machine disabled",
@@ -251,8 +249,8 @@ class Service:
                     Reason.INVALID, "duration_s: give duration_s, or max_velocity_mm_s and max_acceleration_mm_s2"
                 )
             self.refuse_on_low_disk()
-            with self.move_ids:
-                move_id = self.next_move_id
+            # Entered in the book before the loop can start it: the recorder may see it run first.
+            with self.moves.opening([body.model_dump()]) as (move_id,):
                 request = MoveRequest(
                     move_id,
                     (body.targets_mm[0], body.targets_mm[1], body.targets_mm[2]),
@@ -262,28 +260,16 @@ class Service:
                     _tuple(body.max_acceleration_mm_s2),
                     _tuple(body.max_jerk_mm_s3),
                 )
-                # Registered before the loop can start it: the recorder may see it run before we return.
-                record = {"id": move_id, "state": "queued", **body.model_dump(), "created_at": time.time()}
-                self.recorder.register_move(record)
-                try:
-                    result = self.call(QueueMove(request))
-                except LoopUnanswered:
-                    # The loop may have queued it: the id stays used (its events will tell).
-                    self.next_move_id = move_id + 1
-                    raise
-                except ServiceError:
-                    with self.recorder.lock:
-                        self.recorder.moves.pop(move_id, None)
-                    raise
-                self.next_move_id = move_id + 1
+                result = self.call(QueueMove(request))
         self.audit(f"queue move {move_id}", None, body.model_dump(), actor)
         return {"id": move_id, "state": "queued", "position_in_queue": result["position_in_queue"]}
 
     def cancel_move(self, move_id: int, actor: str = "api") -> dict[str, Any]:
         with self.audited(f"cancel move {move_id}", actor):
             result = self.call(CancelMove(move_id))
-        with self.recorder.lock:  # the loop has answered: no need to wait for its event
-            self.recorder.moves.setdefault(move_id, {"id": move_id}).update(state="aborted", reason="cancelled")
+        self.moves.advance(
+            move_id, "aborted", reason="cancelled"
+        )  # the loop has answered: no need to wait for its event
         self.audit(f"cancel move {move_id}", None, result, actor)
         return result
 
@@ -322,8 +308,7 @@ class Service:
     def gains(self, controller: str | None = None) -> dict[str, Any]:
         """The gains in force and their declared ranges (unit, min, max), which every write must meet."""
         result = self.call(GetGains(controller))
-        kind = next(k for k in CONTROLLERS if k == result["controller"])
-        return {**result, "ranges": gain_ranges(kind)}
+        return {**result, "ranges": gain_ranges(str(result["controller"]))}
 
     def patch_gains(self, body: GainsPatch, actor: str = "api") -> dict[str, Any]:
         with self.audited("gains", actor, body.model_dump()):

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arcsync_core.controllers import GAIN_RANGES, GainRange, PidController, gain_ranges
+from arcsync_core.controllers import GainRange, PidController
 from arcsync_core.errors import ParameterError
+from arcsync_core.registry import CONTROLLER_NAMES, GAIN_RANGES, gain_ranges
 from server.config import LoopConfig, build
 from server.hal.sim import SimHal
 from server.loop.process import status_document
@@ -26,16 +27,16 @@ from server.machine.safety import safety_limits
 from server.service.audit import REFUSALS_BURST, UNAUTHORIZED_WINDOW_S, RefusalAudit
 from server.service.retention import MB, RetentionPolicy, enforce
 from server.service.storage import Storage
-from tests.paths import ROOT
+from tests.paths import CONFIGS as CONFIG_DIR
 
-CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
+CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
 
 
 # ---- gain ranges ------------------------------------------------------------------------
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_every_shipped_config_lies_inside_the_ranges(path: Path) -> None:
     _, _, controllers = build(path)  # raises naming the gain if one is outside
-    assert set(controllers) == {"pid", "ac", "arc"}
+    assert set(controllers) == set(CONTROLLER_NAMES)  # every registered controller
 
 
 @pytest.mark.parametrize(
@@ -56,8 +57,8 @@ def test_pid_kp_outside_its_range_names_gain_axis_value_bound_and_unit(value: fl
         assert word in message
 
 
-def test_arc_gamma_1e308_is_refused_and_a_value_at_the_bound_is_not() -> None:
-    _, _, controllers = build(ROOT / "configs" / "reference.yaml")
+def test_arc_gamma_1e308_is_refused_and_a_value_at_the_bound_is_not(reference_path: Path) -> None:
+    _, _, controllers = build(reference_path)
     arc = controllers["arc"]
     gamma = np.array(arc.gamma)  # type: ignore[union-attr]
     gamma[2, 0] = 1e308
@@ -85,9 +86,9 @@ def test_the_ranges_table_is_sane_and_published() -> None:
 
 
 # ---- the default queue bound on a real machine -------------------------------------------
-def test_the_default_bound_queues_10000_moves_refuses_the_next_and_the_status_still_fits() -> None:
+def test_the_default_bound_queues_10000_moves_refuses_the_next_and_the_status_still_fits(reference_path: Path) -> None:
     assert LoopConfig().max_queued_moves == 10_000
-    cfg, scenario, controllers = build(ROOT / "configs" / "reference.yaml")
+    cfg, scenario, controllers = build(reference_path)
     limits = safety_limits(cfg)
     assert limits.max_queued_moves == 10_000
     hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, 0, trial=0, start_mm=np.zeros(3))
