@@ -471,21 +471,22 @@ def jog_step(
     acceleration used [mm/s²]).  Pure: the caller keeps the state, one call per sample.
     """
     v = velocity_mm_s
-    target = target_velocity_mm_s
-    if v != 0.0:
-        # Room left in the direction of travel on the tightest axis, against the braking distance.
-        room = float(np.min(upper_mm - position_mm)) if v > 0 else float(np.min(position_mm - lower_mm))
-        braking = v * v / (2.0 * acceleration_mm_s2) + abs(v) * dt_s
-        if room <= braking:
-            target = 0.0
-    if target * v < 0.0:
-        target = 0.0  # reversing passes through rest first
-    if target > 0 and float(np.min(upper_mm - position_mm)) <= 0.0:
-        target = 0.0
-    if target < 0 and float(np.min(position_mm - lower_mm)) <= 0.0:
-        target = 0.0
     step = acceleration_mm_s2 * dt_s
-    v_next = target if abs(target - v) <= step else v + math.copysign(step, target - v)
+
+    def toward(target: float) -> float:
+        return target if abs(target - v) <= step else v + math.copysign(step, target - v)
+
+    target = 0.0 if target_velocity_mm_s * v < 0.0 else target_velocity_mm_s  # reversing passes through rest
+    v_next = toward(target)
+    if v_next != 0.0:
+        # Decided on the state after this sample, not the one before it: from there the jog must
+        # still stop inside at ``acceleration_mm_s2``, with one sample to spare.  Judged on the
+        # state before, a jog still accelerating toward a limit passed its braking point by up to
+        # a sample's travel, reached the limit still moving, and a stop from there ran past it.
+        room = float(np.min(upper_mm - position_mm)) if v_next > 0 else float(np.min(position_mm - lower_mm))
+        travel = abs(0.5 * (v + v_next) * dt_s)
+        if room - travel <= v_next * v_next / (2.0 * acceleration_mm_s2) + abs(v_next) * dt_s:
+            v_next = toward(0.0)
     a = (v_next - v) / dt_s
     x_next = position_mm + 0.5 * (v + v_next) * dt_s
     return np.minimum(np.maximum(x_next, lower_mm), upper_mm), v_next, a

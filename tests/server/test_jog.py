@@ -152,3 +152,20 @@ def test_jog_step_reverses_through_rest_and_respects_the_acceleration() -> None:
         velocities.append(v)
     assert velocities[-1] == -10.0
     assert 0.0 in velocities  # it passed through rest on its way to the other direction
+
+
+@pytest.mark.parametrize("speed_mm_s", [1.9, 10.0, 43.6, 50.0])
+@pytest.mark.parametrize("room_mm", [0.3, 2.0, 9.8])
+def test_a_jog_toward_a_limit_can_stop_inside_it_at_every_sample(speed_mm_s: float, room_mm: float) -> None:
+    """At every sample the jog could still stop inside the limit at its own acceleration, so any stop
+    (which decelerates at least as hard) ends inside.  Before, a jog still accelerating toward the
+    limit passed its braking point, reached the limit moving, and a disable there ran past it."""
+    accel, dt = 500.0, 1e-3
+    lo, hi = np.full(3, -5.0), np.full(3, 105.0)
+    x, v = np.full(3, 105.0 - room_mm), 0.0
+    for _ in range(int((room_mm / speed_mm_s + 1.0) / dt)):
+        x, v, _ = jog_step(x, v, speed_mm_s, accel, dt, lo, hi)
+        room = float(np.min(hi - x))
+        assert room >= 0.0
+        assert v * v / (2.0 * accel) <= room + 1e-12, (x, v)
+    assert v == 0.0 and float(np.min(hi - x)) < 0.1  # it came to rest close to the limit
