@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
@@ -149,8 +149,25 @@ class CanopenConfig(Strict):
         return self
 
 
+HAL_FACTORIES: dict[str, str] = {
+    "sim": "server.hal.sim:open_sim_hal",
+    "canopen": "server.hal.canopen.factory:open_canopen_hal",
+}
+"""The HAL registry: every ``hal.kind`` there is, one line each, and where its factory lives
+(``module:function``, resolved by :mod:`server.hal.registry` when the loop brings the HAL up).
+
+It is kept here, as names, so that the config (a leaf) can refuse an unknown kind when the file
+is loaded without importing any HAL; a HAL is one module and one line here."""
+
+if TYPE_CHECKING:
+    HalKind = str
+else:
+    # A Literal of the registered kinds, so that pydantic's refusal lists them.
+    HalKind = Literal[tuple(HAL_FACTORIES)]
+
+
 class HalConfig(Strict):
-    kind: Literal["sim", "canopen"] = "sim"
+    kind: HalKind = "sim"
     canopen: CanopenConfig | None = None
 
     @model_validator(mode="after")

@@ -7,16 +7,28 @@ import typing
 import numpy as np
 import pytest
 
+from arcsync_core.errors import ConfigError
 from server.config import HalConfig, build
+from server.config.hal import HAL_FACTORIES
 from server.hal.base import HalBase
-from server.hal.registry import HALS, open_hal
-from server.hal.sim import SimHal
+from server.hal.canopen.factory import open_canopen_hal
+from server.hal.registry import hal_factory, open_hal
+from server.hal.sim import SimHal, open_sim_hal
 from tests.paths import REFERENCE
 
 
-def test_every_hal_kind_the_config_accepts_has_a_registry_entry() -> None:
+def test_every_registered_hal_kind_is_accepted_by_the_config_and_its_factory_loads() -> None:
     kinds = typing.get_args(HalConfig.model_fields["kind"].annotation)
-    assert tuple(HALS) == kinds == ("sim", "canopen")
+    assert tuple(HAL_FACTORIES) == kinds == ("sim", "canopen")
+    assert hal_factory("sim") is open_sim_hal and hal_factory("canopen") is open_canopen_hal
+
+
+def test_an_unregistered_or_broken_factory_is_refused_naming_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(ConfigError, match="'nope' is not registered"):
+        hal_factory("nope")
+    monkeypatch.setitem(HAL_FACTORIES, "broken", "server.hal.sim:no_such_factory")
+    with pytest.raises(ConfigError, match=r"server\.hal\.sim:no_such_factory cannot be loaded"):
+        hal_factory("broken")
 
 
 def test_the_sim_entry_opens_the_configs_sim_hal_with_its_capabilities() -> None:
