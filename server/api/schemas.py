@@ -8,7 +8,7 @@ and the telemetry WebSocket's subscription.  Unknown fields are refused.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from fastapi import Path as PathParam
 from pydantic import BaseModel, Field
@@ -23,7 +23,7 @@ MAX_PROGRAM_STEPS = 10_000
 """Bound on the steps of one motion program (a later issue's endpoint): as many as the move queue holds."""
 MAX_ID = 2**62  # SQLite integers are 64-bit; larger ids cannot exist
 Id = Annotated[int, PathParam(ge=1, le=MAX_ID)]
-TELEMETRY_FIELDS = (
+TelemetryField = Literal[
     "desired_mm",
     "measured_mm",
     "velocity_mm_s",
@@ -31,7 +31,9 @@ TELEMETRY_FIELDS = (
     "sync_error_mm",
     "command_v",
     "estimates",
-)
+]
+TELEMETRY_FIELDS: tuple[str, ...] = get_args(TelemetryField)
+"""What a telemetry message may carry, per axis (``estimates``: axis × (θ1, θ2, d))."""
 
 
 class ErrorBody(BaseModel):
@@ -62,17 +64,4 @@ class ControllerPut(Strict):
 
 class TelemetrySubscribe(Strict):
     rate_hz: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 10.0
-    fields: (
-        list[
-            Literal[
-                "desired_mm",
-                "measured_mm",
-                "velocity_mm_s",
-                "tracking_error_mm",
-                "sync_error_mm",
-                "command_v",
-                "estimates",
-            ]
-        ]
-        | None
-    ) = None
+    fields: list[TelemetryField] | None = None
