@@ -23,7 +23,6 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from arcsync_core.errors import ArcsyncError
 from server.api import handlers
 from server.api.body_limit import BodyLimit
-from server.api.deps import token_of, viser_upstream_of
 from server.api.prometheus import metrics_registry
 from server.api.refusals import http_status
 from server.api.routes import ROUTERS, faults
@@ -31,9 +30,8 @@ from server.api.routes.pages import DOCS_ASSETS, WEB_ASSETS
 from server.api.schemas import ERRORS
 from server.api.security_headers import SecurityHeaders
 from server.config import load_config
+from server.console import proxy, session
 from server.console.console import Console
-from server.console.proxy import add_proxy_routes
-from server.console.session import add_session_routes
 from server.service.errors import ServiceError
 from server.service.service import Service
 
@@ -96,8 +94,8 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
     app.exception_handler(ArcsyncError)(handlers.arcsync_error)
 
     # The console's own routes first (the session cookie, the viser relay), then ours.
-    add_session_routes(app, token_of)
-    add_proxy_routes(app, token_of, viser_upstream_of)
+    app.include_router(session.router)
+    app.include_router(proxy.router)
     for router in ROUTERS:
         app.include_router(router)
     if cfg.sim.fault_endpoint:

@@ -11,11 +11,8 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 from prometheus_client import CollectorRegistry
-from starlette.requests import HTTPConnection
 
 from server.auth import token_matches
-from server.console.console import Console
-from server.console.door import ViserUpstream
 from server.console.session import console_write_allowed
 from server.service.service import Service
 
@@ -85,13 +82,3 @@ MetricsRegistry = Annotated[CollectorRegistry, Depends(get_metrics_registry)]
 
 
 # ---- the console's hooks (its own routes take them as plain functions) ------------------------
-def token_of(conn: HTTPConnection) -> str:
-    """The service's write token, for the console's session routes and viser relay."""
-    svc: Service = conn.app.state.svc
-    return svc.token
-
-
-def viser_upstream_of(conn: HTTPConnection) -> ViserUpstream | None:
-    """The running console's viser upstream, None when the console is off."""
-    console: Console | None = conn.app.state.console
-    return None if console is None else console.upstream

@@ -19,7 +19,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
-from fastapi import FastAPI, Request, WebSocket
+from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect as ws_connect
@@ -27,6 +27,7 @@ from websockets.exceptions import ConnectionClosed, WebSocketException
 
 from server.console.door import ViserUpstream
 from server.console.session import cookie_matches
+from server.console.state import viser_upstream, write_token
 
 UNAUTHORISED_CLOSE = 4401
 """WebSocket close code for a browser without the session cookie (4000-4999 are the application's).
@@ -83,81 +84,80 @@ def origin_is_own(ws: WebSocket) -> bool:
     return given is not None and given == _origin_key(own_scheme, host)
 
 
-def add_proxy_routes(app: FastAPI, token_of: Any, upstream_of: Any) -> None:
-    """``/viser/`` (the page) and ``/viser`` (its WebSocket).
+router = APIRouter()
+"""``/viser/`` (the page) and ``/viser`` (its WebSocket), behind the token cookie."""
 
-    ``token_of(conn)`` is the write token; ``upstream_of(conn)`` is the running console's
-    :class:`ViserUpstream` (viser's port and the door's secret), or ``None`` when it is off.
-    """
 
-    @app.get("/viser", include_in_schema=False)
-    def viser_bare() -> RedirectResponse:
-        return RedirectResponse("/viser/", status_code=307)
+@router.get("/viser", include_in_schema=False)
+def viser_bare() -> RedirectResponse:
+    return RedirectResponse("/viser/", status_code=307)
 
-    @app.get("/viser/", include_in_schema=False)
-    async def viser_page(request: Request) -> Response:
-        if not cookie_matches(token_of(request), request):
-            # The landing page asks for the token and then shows the console.
-            return RedirectResponse("/?login=1", status_code=303)
-        viser: ViserUpstream | None = upstream_of(request)
-        if viser is None:
-            return Response("console: not running (server.console.enabled is false)", 503)
-        try:
-            async with httpx.AsyncClient(timeout=10.0) as client:
-                # Identity encoding: the page goes over loopback, and relaying it undecoded
-                # would need httpx's raw stream for no gain.  The page is one file (the bundle
-                # inlines its scripts and styles), so nothing else is fetched from viser's port.
-                upstream = await client.get(
-                    f"http://127.0.0.1:{viser.port}/", headers={"accept-encoding": "identity", **viser.headers()}
-                )
-        except httpx.HTTPError as exc:
-            return Response(f"console: viser did not answer: {exc!r}", 502)
-        content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
-        return Response(
-            upstream.content,
-            upstream.status_code,
-            headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES},
-        )
 
-    @app.websocket("/viser")
-    async def viser_socket(ws: WebSocket) -> None:
-        if not origin_is_own(ws):
-            await ws.close(code=FOREIGN_ORIGIN_CLOSE, reason="console: open it from this server's own page")
-            return
-        if not cookie_matches(token_of(ws), ws):
-            await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
-            return
-        viser: ViserUpstream | None = upstream_of(ws)
-        offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
-        viser_protocols = [p for p in offered if p.startswith("viser-v")]
-        if viser is None or not viser_protocols:
-            await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
-            return
-        try:
-            upstream = await ws_connect(
-                f"ws://127.0.0.1:{viser.port}",
-                subprotocols=viser_protocols,  # type: ignore[arg-type]
-                additional_headers=viser.headers(),
-                max_size=MAX_MESSAGE_BYTES,
-                compression=None,
-                open_timeout=10.0,
+@router.get("/viser/", include_in_schema=False)
+async def viser_page(request: Request) -> Response:
+    if not cookie_matches(write_token(request), request):
+        # The landing page asks for the token and then shows the console.
+        return RedirectResponse("/?login=1", status_code=303)
+    viser: ViserUpstream | None = viser_upstream(request)
+    if viser is None:
+        return Response("console: not running (server.console.enabled is false)", 503)
+    try:
+        async with httpx.AsyncClient(timeout=10.0) as client:
+            # Identity encoding: the page goes over loopback, and relaying it undecoded
+            # would need httpx's raw stream for no gain.  The page is one file (the bundle
+            # inlines its scripts and styles), so nothing else is fetched from viser's port.
+            upstream = await client.get(
+                f"http://127.0.0.1:{viser.port}/", headers={"accept-encoding": "identity", **viser.headers()}
             )
-        except (OSError, WebSocketException, TimeoutError):
-            await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
-            return
-        await ws.accept(subprotocol=upstream.subprotocol)
-        try:
-            await _relay(ws, upstream)
-        finally:
-            await upstream.close()
-            # A browser that went away first: closing our side then raises WebSocketDisconnect
-            # (Starlette's word for "the peer is gone"), which was logged as an unhandled traceback.
-            if (
-                ws.application_state is not WebSocketState.DISCONNECTED
-                and ws.client_state is not WebSocketState.DISCONNECTED
-            ):
-                with contextlib.suppress(RuntimeError, WebSocketDisconnect):
-                    await ws.close()
+    except httpx.HTTPError as exc:
+        return Response(f"console: viser did not answer: {exc!r}", 502)
+    content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
+    return Response(
+        upstream.content,
+        upstream.status_code,
+        headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES},
+    )
+
+
+@router.websocket("/viser")
+async def viser_socket(ws: WebSocket) -> None:
+    if not origin_is_own(ws):
+        await ws.close(code=FOREIGN_ORIGIN_CLOSE, reason="console: open it from this server's own page")
+        return
+    if not cookie_matches(write_token(ws), ws):
+        await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
+        return
+    viser: ViserUpstream | None = viser_upstream(ws)
+    offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
+    viser_protocols = [p for p in offered if p.startswith("viser-v")]
+    if viser is None or not viser_protocols:
+        await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
+        return
+    try:
+        upstream = await ws_connect(
+            f"ws://127.0.0.1:{viser.port}",
+            subprotocols=viser_protocols,  # type: ignore[arg-type]
+            additional_headers=viser.headers(),
+            max_size=MAX_MESSAGE_BYTES,
+            compression=None,
+            open_timeout=10.0,
+        )
+    except (OSError, WebSocketException, TimeoutError):
+        await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
+        return
+    await ws.accept(subprotocol=upstream.subprotocol)
+    try:
+        await _relay(ws, upstream)
+    finally:
+        await upstream.close()
+        # A browser that went away first: closing our side then raises WebSocketDisconnect
+        # (Starlette's word for "the peer is gone"), which was logged as an unhandled traceback.
+        if (
+            ws.application_state is not WebSocketState.DISCONNECTED
+            and ws.client_state is not WebSocketState.DISCONNECTED
+        ):
+            with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+                await ws.close()
 
 
 async def _relay(ws: WebSocket, upstream: Any) -> None:

@@ -10,11 +10,12 @@ so a cross-site request cannot borrow the cookie to move the machine.
 from __future__ import annotations
 
 import hmac
-from typing import Any
 
-from fastapi import FastAPI, HTTPException, Request, Response
+from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
+
+from server.console.state import write_token
 
 COOKIE = "arcsync_token"
 CONSOLE_HEADER = "x-arcsync-console"
@@ -40,30 +41,30 @@ def console_write_allowed(expected: str, request: Request) -> bool:
     return request.headers.get(CONSOLE_HEADER) == "1" and cookie_matches(expected, request)
 
 
-def add_session_routes(app: FastAPI, token_of: Any) -> None:
-    """``/api/session``: give the token (sets the cookie), ask whether it is set, forget it.
+router = APIRouter()
+"""``/api/session``: give the token (sets the cookie), ask whether it is set, forget it."""
 
-    ``token_of(request)`` returns the service's token.
-    """
 
-    @app.post("/api/session", status_code=204, summary="give the write token; the console keeps it in a cookie")
-    def create_session(body: SessionCreate, request: Request, response: Response) -> None:
-        if not hmac.compare_digest(body.token.encode(), token_of(request).encode()):
-            raise HTTPException(401, "token: that is not the write token of this server")
-        response.set_cookie(
-            COOKIE,
-            body.token,
-            max_age=COOKIE_MAX_AGE_S,
-            httponly=True,
-            samesite="strict",
-            secure=request.url.scheme == "https",
-            path="/",
-        )
+@router.post("/api/session", status_code=204, summary="give the write token; the console keeps it in a cookie")
+def create_session(body: SessionCreate, request: Request, response: Response) -> None:
+    if not hmac.compare_digest(body.token.encode(), write_token(request).encode()):
+        raise HTTPException(401, "token: that is not the write token of this server")
+    response.set_cookie(
+        COOKIE,
+        body.token,
+        max_age=COOKIE_MAX_AGE_S,
+        httponly=True,
+        samesite="strict",
+        secure=request.url.scheme == "https",
+        path="/",
+    )
 
-    @app.get("/api/session", summary="whether this browser holds the write token")
-    def get_session(request: Request) -> dict[str, bool]:
-        return {"authenticated": cookie_matches(token_of(request), request)}
 
-    @app.delete("/api/session", status_code=204, summary="forget the token in this browser")
-    def delete_session(response: Response) -> None:
-        response.delete_cookie(COOKIE, path="/", httponly=True, samesite="strict")
+@router.get("/api/session", summary="whether this browser holds the write token")
+def get_session(request: Request) -> dict[str, bool]:
+    return {"authenticated": cookie_matches(write_token(request), request)}
+
+
+@router.delete("/api/session", status_code=204, summary="forget the token in this browser")
+def delete_session(response: Response) -> None:
+    response.delete_cookie(COOKIE, path="/", httponly=True, samesite="strict")
