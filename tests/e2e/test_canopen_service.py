@@ -16,6 +16,8 @@ from tests.service_harness import Server
 
 MOVE = {"targets_mm": [30.0, 30.0, 30.0], "profile": "cycloidal", "duration_s": 1.0}
 HEARTBEAT_S = 0.05
+HOST_TIMING_TRIPS = ("node_lost", "loop_stalled", "tpdo_timeout")
+"""Trips a stall of this shared host alone can cause (the bus is virtual, the drives emulated)."""
 
 
 def canopen_config(folder: Path, **canopen: Any) -> Path:
@@ -73,6 +75,15 @@ def test_identification_through_the_drives_finds_their_plant(server: Server) -> 
 
     server.enable()
     r = server.post("/api/identify", {}, timeout=120)
+    if r.status_code == 409 and any(f"(trip: {code})" in r.text for code in HOST_TIMING_TRIPS):
+        # The 18 s excitation runs on a shared VM whose bare 1 ms loop stalls for tens of ms now and
+        # then; the master then rightly trips (a heartbeat 2 periods old, a period over 100 ms).
+        # That is the safety envelope working, not what this test is about: one more try, from reset.
+        first = r.json()["detail"]
+        server.post("/api/reset")
+        server.enable()
+        r = server.post("/api/identify", {}, timeout=120)
+        assert r.status_code == 200, f"second try: {r.text} (first: {first})"
     assert r.status_code == 200, r.text
     cfg = load_config(server.config)
     truth = SimHal.from_seed(plant_params(cfg), cfg.sample_period_s, cfg.sim.seed, trial=cfg.sim.trial).truth
