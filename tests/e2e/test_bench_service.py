@@ -18,6 +18,7 @@ import pytest
 from arcsync_core.errors import ParameterError
 from server.bench.service import (
     TARGET_ACHIEVED_SHARE,
+    TARGET_JITTER_US,
     format_service_bench,
     histogram_figures,
     missing_figures,
@@ -160,9 +161,12 @@ def test_the_verdicts_follow_the_measured_figures(result: dict[str, Any]) -> Non
 
 
 def _served_in_full(measured: dict[str, Any]) -> dict[str, Any]:
-    """The measured loaded phase with its load figures set to what was offered (the timings kept)."""
+    """The measured loaded phase with its load figures set to what was offered, and the period
+    deviation to half its target (this host's own stalls can push the measured one past it, and
+    then flipping it to infinity changes no verdict); the other timings kept."""
     phase = copy.deepcopy(measured)
     phase.update(
+        p99_abs_period_dev_us_bound=TARGET_JITTER_US / 2,
         requests_failed=0,
         requests_dropped=0,
         achieved_rps=phase["target_rps"],
