@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.controller_kernel import adaptive_batch, pid_batch
 
 FloatArray = NDArray[np.float64]
 ControllerKind = str
@@ -248,12 +249,19 @@ class PidController:
     ks_v_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
     command_limit_v: float = 10.0
     kind: ControllerKind = "pid"
+    # The kernel's packed gains (4, 3): kp, ki, kd, ks rows.
+    _gains: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name, rng in PID_RANGES.items():
             object.__setattr__(self, name, _vector(f"pid.{name}", getattr(self, name), rng))
         if not (np.isfinite(self.command_limit_v) and self.command_limit_v > 0):
             raise ParameterError(f"command_limit_v: {self.command_limit_v} must be finite and > 0")
+        object.__setattr__(self, "_gains", np.stack([self.kp_v_mm, self.ki_v_mm_s, self.kd_v_s_mm, self.ks_v_mm]))
+
+    def kernel_gains(self) -> FloatArray:
+        """The gains as the compiled kernel takes them, (4, 3): kp, ki, kd, ks per axis."""
+        return self._gains
 
     def init(self, position_mm: FloatArray) -> PidState:
         return PidState(np.zeros(np.shape(position_mm)))
@@ -262,17 +270,10 @@ class PidController:
         self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
     ) -> tuple[FloatArray, PidState]:
         assert isinstance(state, PidState)
-        err = error_terms(measurement, reference)
-        raw = (
-            self.kp_v_mm * err.tracking_mm
-            + self.ki_v_mm_s * state.integral_mm_s
-            + self.kd_v_s_mm * err.tracking_rate_mm_s
-            + self.ks_v_mm * err.sync_mm
-        )
-        command = np.clip(raw, -self.command_limit_v, self.command_limit_v)
-        # Conditional integration: hold the integral where saturation and error agree in sign.
-        winding = (raw != command) & (np.sign(err.tracking_mm) == np.sign(raw))
-        integral = np.where(winding, state.integral_mm_s, state.integral_mm_s + dt_s * err.tracking_mm)
+        x, v, ref = _kernel_inputs(measurement, reference)
+        command = np.empty(x.shape)
+        integral = np.empty(x.shape)
+        pid_batch(x, v, ref[0], ref[1], state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
         return command, PidState(integral)
 
 
@@ -305,6 +306,8 @@ class AdaptiveController:
     _kp_plus_ks: FloatArray = field(init=False, repr=False, compare=False)
     _coupling: FloatArray = field(init=False, repr=False, compare=False)
     _robust_quarter: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
+    # The kernel's packed gains (4, 3): K, then θM_j²/(4 ε_j) for α, ẋ, 1; writable copies of the box and γ.
+    _kernel: tuple[FloatArray, FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         name = self.kind
@@ -337,6 +340,14 @@ class AdaptiveController:
         coupling = np.full((3, 3), 1.0 / 3.0) * self.ks_1_s[None, :] - np.diag(self._kp_plus_ks)
         object.__setattr__(self, "_coupling", coupling)
         object.__setattr__(self, "_robust_quarter", tuple(0.25 * w for w in weight.T))
+        packed = np.stack([self.k_v_s_mm, *self._robust_quarter])
+        object.__setattr__(self, "_kernel", (packed, self.gamma.copy(), self.theta_min.copy(), self.theta_max.copy()))
+
+    def kernel_gains(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The gains as the compiled kernel takes them: packed (4, 3) (K, then the robust weights
+        θM_j²/(4 ε_j) of α, ẋ, 1), the coupling C (3, 3), γ, θ_min, θ_max (3, 3)."""
+        packed, gamma, lo, hi = self._kernel
+        return packed, self._coupling, gamma, lo, hi
 
     def init(self, position_mm: FloatArray) -> AdaptiveState:
         n = np.shape(position_mm)[0]
@@ -370,35 +381,45 @@ class AdaptiveController:
         self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
     ) -> tuple[FloatArray, AdaptiveState]:
         assert isinstance(state, AdaptiveState)
-        theta = state.estimates
-        velocity = measurement.velocity_mm_s
-        z, alpha = self.sliding(measurement, reference)
-        theta1, theta2, d = theta[..., 0], theta[..., 1], theta[..., 2]
-        # Written per regressor column rather than with einsum, and accumulated in place: this
-        # runs every period, and on one trial numpy's cost is per call, not per element.
-        raw = theta1 * alpha
-        raw += theta2 * velocity
-        raw += d
-        raw += self.k_v_s_mm * z
-        if self.robust:
-            # h/4 = Σ_j (θM_j² / 4ε_j) φ_j², the quarter folded into the weights.
-            q_alpha, q_velocity, q_one = self._robust_quarter
-            h_quarter = q_alpha * alpha * alpha
-            h_quarter += q_velocity * velocity * velocity
-            h_quarter += q_one
-            raw += h_quarter * z
-        command = np.minimum(np.maximum(raw, -self.command_limit_v), self.command_limit_v)
-        # The plant did not receive a saturated axis's command: adapting on it would wind up.
-        rate = (dt_s * z) * (raw == command)
-        g_theta1, g_theta2, g_d = self._gamma_columns
-        updated = np.empty_like(theta)
-        updated[..., 0] = theta1 + g_theta1 * rate * alpha
-        updated[..., 1] = theta2 + g_theta2 * rate * velocity
-        updated[..., 2] = d + g_d * rate
-        if self.projection:
-            # Discrete eq. (18): the projected Euler step then the clamp equals a clip into the box.
-            np.minimum(np.maximum(updated, self.theta_min, out=updated), self.theta_max, out=updated)
+        x, v, ref = _kernel_inputs(measurement, reference)
+        packed, gamma, lo, hi = self._kernel
+        command = np.empty(x.shape)
+        updated = np.empty(state.estimates.shape)
+        adaptive_batch(
+            x,
+            v,
+            ref[0],
+            ref[1],
+            ref[2],
+            state.estimates,
+            packed,
+            self._coupling,
+            gamma,
+            lo,
+            hi,
+            self.robust,
+            self.projection,
+            self.command_limit_v,
+            dt_s,
+            command,
+            updated,
+        )
         return command, AdaptiveState(updated)
+
+
+def _kernel_inputs(measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The measurement as (n, 3) float arrays and the reference packed as one fresh (3, rows, 3)
+    array (position, velocity, acceleration; rows 1 when every trial follows one reference), so
+    that the kernel always sees the same array types (no compilation for a new layout)."""
+    x = np.asarray(measurement.position_mm, dtype=np.float64)
+    v = np.asarray(measurement.velocity_mm_s, dtype=np.float64)
+    shared = np.ndim(reference.position_mm) == 1 and np.ndim(reference.velocity_mm_s) == 1
+    shared = shared and np.ndim(reference.acceleration_mm_s2) == 1
+    ref = np.empty((3, 1 if shared else x.shape[0], 3))
+    ref[0] = reference.position_mm
+    ref[1] = reference.velocity_mm_s
+    ref[2] = reference.acceleration_mm_s2
+    return x, v, ref
 
 
 def project_update(estimate: FloatArray, update: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:

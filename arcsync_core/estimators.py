@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.estimator_kernel import BACKWARD, FILTERED, OBSERVER, estimate_batch
 
 FloatArray = NDArray[np.float64]
 EstimatorKind = Literal["backward", "filtered", "observer"]
@@ -57,6 +58,12 @@ class VelocityEstimator:
         pos = np.array(position_mm, dtype=np.float64, copy=True)
         return EstimatorState(pos, np.zeros_like(pos))
 
+    def constants(self, dt_s: float) -> tuple[int, float, float, float]:
+        """The kernel's view of this estimator at period ``dt_s``: (kind code, blend, ω², 2ωTs)."""
+        w = 2.0 * math.pi * self.bandwidth_hz
+        blend = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
+        return _KIND_CODES[self.kind], blend, w * w, 2.0 * w * dt_s
+
     def step(
         self,
         state: EstimatorState,
@@ -64,20 +71,33 @@ class VelocityEstimator:
         dt_s: float,
         reference_acceleration_mm_s2: FloatArray | float = 0.0,
     ) -> tuple[FloatArray, EstimatorState]:
-        """The velocity estimate [mm/s] for this sample and the next state."""
-        if self.kind == "backward":
-            v = (measured_mm - state.position_mm) / dt_s
-            return v, EstimatorState(measured_mm, v)
-        if self.kind == "filtered":
-            raw = (measured_mm - state.position_mm) / dt_s
-            blend = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
-            v = state.velocity_mm_s + blend * (raw - state.velocity_mm_s)
-            return v, EstimatorState(measured_mm, v)
-        # Type-2 tracking loop, critically damped: both poles at ω.
-        w = 2.0 * math.pi * self.bandwidth_hz
-        feed = reference_acceleration_mm_s2 if self.use_reference_acceleration else 0.0
-        predicted_mm = state.position_mm + dt_s * state.velocity_mm_s
-        error_mm = measured_mm - predicted_mm
-        position_mm = predicted_mm + (2.0 * w * dt_s) * error_mm
-        v = state.velocity_mm_s + dt_s * (w * w * error_mm + feed)
-        return v, EstimatorState(position_mm, v)
+        """The velocity estimate [mm/s] for this sample and the next state; ``measured_mm`` (n, 3),
+        the reference acceleration [mm/s²] (3,), (n, 3) or a scalar.  Computed by the kernel
+        (:func:`arcsync_core.kernel.estimator_kernel.estimate_batch`)."""
+        kind, blend, w2, position_gain = self.constants(dt_s)
+        measured = np.asarray(measured_mm, dtype=np.float64)
+        feed = self.use_reference_acceleration and kind == OBSERVER
+        if isinstance(reference_acceleration_mm_s2, float | int):
+            accel = np.full((1, 3), float(reference_acceleration_mm_s2))
+        else:
+            accel = np.asarray(reference_acceleration_mm_s2, dtype=np.float64).reshape(-1, 3)
+        velocity = np.empty(measured.shape)
+        position = np.empty(measured.shape)
+        estimate_batch(
+            kind,
+            state.position_mm,
+            state.velocity_mm_s,
+            measured,
+            accel,
+            feed,
+            dt_s,
+            blend,
+            w2,
+            position_gain,
+            velocity,
+            position,
+        )
+        return velocity, EstimatorState(position, velocity)
+
+
+_KIND_CODES: dict[str, int] = {"backward": BACKWARD, "filtered": FILTERED, "observer": OBSERVER}

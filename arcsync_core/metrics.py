@@ -13,6 +13,19 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from arcsync_core.kernel.metrics_kernel import (
+    MAX_E,
+    MAX_ES,
+    N_ROWS,
+    PEAK_U,
+    SATURATED,
+    SUM_E2,
+    SUM_ES2,
+    SUM_U2,
+    add_batch,
+    add_estimates_batch,
+)
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -74,19 +87,17 @@ class RunMetrics:
 
 
 class MetricsAccumulator:
-    """Accumulates :class:`RunMetrics` one sample at a time for ``n_trials`` trials."""
+    """Accumulates :class:`RunMetrics` one sample at a time for ``n_trials`` trials.
+
+    The sums and extremes live in one (n, 7, 3) array laid out as the compiled kernel's
+    (:mod:`arcsync_core.kernel.metrics_kernel`), which does the adding; the compiled closed
+    loop fills the same layout and hands it over with :meth:`load`.
+    """
 
     def __init__(self, n_trials: int, box: tuple[FloatArray, FloatArray] | None, command_limit_v: float) -> None:
         # The controllers clip at exactly the limit, so equality marks a saturated sample.
         self._limit_v = command_limit_v
-        shape = (n_trials, 3)
-        self._max_e = np.zeros(shape)
-        self._max_es = np.zeros(shape)
-        self._sum_e2 = np.zeros(shape)
-        self._sum_es2 = np.zeros(shape)
-        self._peak_u = np.zeros(shape)
-        self._sum_u2 = np.zeros(shape)
-        self._saturated = np.zeros(shape)
+        self._acc = np.zeros((n_trials, N_ROWS, 3))
         self._box = box
         self._est_min: FloatArray | None = None
         self._est_max: FloatArray | None = None
@@ -100,22 +111,30 @@ class MetricsAccumulator:
         command_v: FloatArray,
         estimates: FloatArray | None,
     ) -> None:
-        """One sample: errors, the DAC output, the controller's command, and the estimates."""
-        np.maximum(self._max_e, np.abs(tracking_mm), out=self._max_e)
-        np.maximum(self._max_es, np.abs(sync_mm), out=self._max_es)
-        self._sum_e2 += tracking_mm * tracking_mm
-        self._sum_es2 += sync_mm * sync_mm
-        np.maximum(self._peak_u, np.abs(drive_v), out=self._peak_u)
-        self._sum_u2 += drive_v * drive_v
-        self._saturated += np.abs(command_v) >= self._limit_v
+        """One sample: errors, the DAC output, the controller's command, and the estimates, (n, 3)
+        each ((n, 3, 3) the estimates)."""
+        add_batch(
+            self._acc,
+            np.asarray(tracking_mm, dtype=np.float64),
+            np.asarray(sync_mm, dtype=np.float64),
+            np.asarray(drive_v, dtype=np.float64),
+            np.asarray(command_v, dtype=np.float64),
+            self._limit_v,
+        )
         if estimates is not None:
+            first = self._est_min is None or self._est_max is None
             if self._est_min is None or self._est_max is None:
-                self._est_min = estimates.copy()
-                self._est_max = estimates.copy()
-            else:
-                np.minimum(self._est_min, estimates, out=self._est_min)
-                np.maximum(self._est_max, estimates, out=self._est_max)
+                self._est_min = np.empty(estimates.shape)
+                self._est_max = np.empty(estimates.shape)
+            add_estimates_batch(self._est_min, self._est_max, np.asarray(estimates, dtype=np.float64), first)
         self._n += 1
+
+    def load(self, acc: FloatArray, est_min: FloatArray | None, est_max: FloatArray | None, n_samples: int) -> None:
+        """Take over sums and extremes the compiled closed loop accumulated: ``acc`` (n, 7, 3),
+        the estimate ranges (n, 3, 3) or None, over ``n_samples`` samples."""
+        self._acc = acc
+        self._est_min, self._est_max = est_min, est_max
+        self._n = n_samples
 
     @property
     def n_samples(self) -> int:
@@ -129,16 +148,17 @@ class MetricsAccumulator:
             lo, hi = self._box
             tol = 1e-12
             in_bounds = np.all((self._est_min >= lo - tol) & (self._est_max <= hi + tol), axis=(1, 2))
+        acc = self._acc
         return RunMetrics(
-            self._max_e,
-            self._max_es,
-            np.sqrt(self._sum_e2 / n),
-            np.sqrt(self._sum_es2 / n),
+            acc[:, MAX_E].copy(),
+            acc[:, MAX_ES].copy(),
+            np.sqrt(acc[:, SUM_E2] / n),
+            np.sqrt(acc[:, SUM_ES2] / n),
             np.abs(final_tracking_mm),
             np.abs(final_sync_mm),
-            self._peak_u,
-            np.sqrt(self._sum_u2 / n),
-            self._saturated / n,
+            acc[:, PEAK_U].copy(),
+            np.sqrt(acc[:, SUM_U2] / n),
+            acc[:, SATURATED] / n,
             self._est_min,
             self._est_max,
             in_bounds,

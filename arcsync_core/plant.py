@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.plant_kernel import STRIBECK_NEGLIGIBLE, dac_batch, plant_step_batch
 
 FloatArray = NDArray[np.float64]
 N_AXES = 3
@@ -207,7 +208,10 @@ class PlantState:
 
 
 def load_scales(params: PlantParams, t_s: float) -> tuple[FloatArray, FloatArray]:
-    """Per-axis multipliers of θ1 and θ2 at time ``t_s`` from the configured load changes."""
+    """Per-axis multipliers of θ1 and θ2 at time ``t_s`` from the configured load changes, (3,)
+    each (shared constants when there are none: do not write to them)."""
+    if not params.load_changes:
+        return _UNIT_SCALE, _UNIT_SCALE
     s1 = np.ones(N_AXES)
     s2 = np.ones(N_AXES)
     for change in params.load_changes:
@@ -219,11 +223,10 @@ def load_scales(params: PlantParams, t_s: float) -> tuple[FloatArray, FloatArray
 
 def dac_output(params: PlantParams, command_v: FloatArray) -> FloatArray:
     """What the DAC puts out for a command: saturated to ±limit and quantised to its steps."""
-    step = params.dac_step_v
-    limited = np.clip(command_v, -params.command_limit_v, params.command_limit_v)
-    if step == 0.0:
-        return limited
-    return np.clip(np.round(limited / step) * step, -params.command_limit_v, params.command_limit_v)
+    command = np.asarray(command_v, dtype=np.float64)
+    out = np.empty(command.shape)
+    dac_batch(command.reshape(-1, N_AXES), params.command_limit_v, params.dac_step_v, out.reshape(-1, N_AXES))
+    return out
 
 
 def encoder_read(params: PlantParams, position_mm: FloatArray, rng: np.random.Generator | None = None) -> FloatArray:
@@ -267,83 +270,34 @@ def plant_step(
     whole sample, and an axis moving fast enough that Stribeck friction is negligible and whose
     velocity keeps its sign (the exact solution is monotone in time) sees constant Coulomb
     friction: both are solved exactly in one step.  Only the remaining axes (slow, reversing or
-    breaking away) are integrated in ``substeps`` sub-steps.
+    breaking away) are integrated in ``substeps`` sub-steps.  The arithmetic is the compiled
+    kernel's (:func:`arcsync_core.kernel.plant_kernel.plant_step_batch`).
     """
     s1, s2 = load_scales(params, t_s)
-    theta1 = truth.theta1_v_s2_mm * s1
-    theta2 = truth.theta2_v_s_mm * s2
-    tau_s = theta1 / theta2
-    inv_theta2 = 1.0 / theta2
-    fs = truth.static_v
-    # The net drive on the motor: the command less the external disturbance.
-    u = drive_v - disturbance_v(params, t_s)
-    below_breakaway = np.abs(u) <= fs
-    x = state.position_mm
-    v = state.velocity_mm_s
-
-    decay = np.exp(-dt_s / tau_s)
-    w = (u - np.sign(v) * truth.coulomb_v) * inv_theta2
-    v_next = w + (v - w) * decay
-    x_next = x + w * dt_s + (v - w) * (tau_s * (1.0 - decay))
-    # Beyond four Stribeck velocities the Stribeck term is below exp(-16) of its peak.
-    fast_mm_s = _STRIBECK_NEGLIGIBLE * params.stribeck_velocity_mm_s
-    exact = (v * v_next > 0.0) & (np.abs(v) > fast_mm_s) & (np.abs(v_next) > fast_mm_s)
-    stuck = (v == 0.0) & below_breakaway
-    x_next = np.where(stuck, x, x_next)
-    v_next = np.where(stuck, 0.0, v_next)
-    slow = ~(exact | stuck)
-    if np.any(slow):
-        xs, vs = _substeps(
-            params,
-            x[slow],
-            v[slow],
-            u[slow],
-            tau_s[slow],
-            inv_theta2[slow],
-            truth.coulomb_v[slow],
-            fs[slow],
-            dt_s,
-        )
-        x_next[slow] = xs
-        v_next[slow] = vs
+    disturbance = disturbance_v(params, t_s)
+    x_next = np.empty_like(state.position_mm)
+    v_next = np.empty_like(state.velocity_mm_s)
+    plant_step_batch(
+        state.position_mm,
+        state.velocity_mm_s,
+        np.asarray(drive_v, dtype=np.float64),
+        _NO_DISTURBANCE if isinstance(disturbance, float) else disturbance,
+        truth.theta1_v_s2_mm,
+        truth.theta2_v_s_mm,
+        s1,
+        s2,
+        truth.coulomb_v,
+        truth.static_v,
+        dt_s,
+        params.substeps,
+        STRIBECK_NEGLIGIBLE * params.stribeck_velocity_mm_s,
+        -1.0 / params.stribeck_velocity_mm_s**2,
+        x_next,
+        v_next,
+    )
     return PlantState(x_next, v_next)
 
 
-_STRIBECK_NEGLIGIBLE = 4.0
-
-
-def _substeps(
-    params: PlantParams,
-    x: FloatArray,
-    v: FloatArray,
-    u: FloatArray,
-    tau_s: FloatArray,
-    inv_theta2: FloatArray,
-    fc: FloatArray,
-    fs: FloatArray,
-    dt_s: float,
-) -> tuple[FloatArray, FloatArray]:
-    """Integrate flat arrays of axes over one sample in ``params.substeps`` sub-steps.
-
-    In each sub-step friction is held and the linear lag is solved exactly.
-    """
-    h = dt_s / params.substeps
-    decay = np.exp(-h / tau_s)
-    lag = tau_s * (1.0 - decay)
-    dfs = fs - fc
-    inv_vs2 = -1.0 / params.stribeck_velocity_mm_s**2
-    below_breakaway = np.abs(u) <= fs
-    sign_u = np.sign(u)
-    for _ in range(params.substeps):
-        at_rest = v == 0.0
-        # Friction opposes motion; at rest it opposes the drive, up to breakaway.
-        direction = np.where(at_rest, sign_u, np.sign(v))
-        friction = direction * (fc + dfs * np.exp((v * v) * inv_vs2))
-        stuck = at_rest & below_breakaway
-        # Terminal velocity of the linear lag with friction held over the sub-step.
-        w = np.where(stuck, 0.0, (u - friction) * inv_theta2)
-        v_next = w + (v - w) * decay
-        x = x + w * h + (v - w) * lag
-        # Crossing zero velocity below breakaway: the axis sticks there.
-        v = np.where((v * v_next < 0.0) & below_breakaway, 0.0, v_next)
-    return x, v
+# Passed for "no disturbance" and "no load change" (the kernel reads, never writes them).
+_NO_DISTURBANCE = np.zeros(N_AXES)
+_UNIT_SCALE = np.ones(N_AXES)

@@ -8,9 +8,7 @@ a 1,000-trial batch needs no full trace; full traces are kept for the first ``re
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,8 +22,7 @@ from arcsync_core.controllers import (
     sync_error,
 )
 from arcsync_core.errors import ParameterError
-from arcsync_core.estimators import VelocityEstimator
-from arcsync_core.metrics import MetricsAccumulator, RunMetrics
+from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.plant import (
     PlantParams,
     PlantState,
@@ -35,62 +32,12 @@ from arcsync_core.plant import (
     encoder_read,
     plant_step,
 )
-from arcsync_core.trajectory import Move, MoveSequence
+from arcsync_core.sim_types import Scenario, SimResult, Traces
+from arcsync_core.simulate_compiled import kernel_controller, run_compiled
 
 FloatArray = NDArray[np.float64]
 
-
-@dataclass(frozen=True)
-class Scenario:
-    """A plant, a reference, a sample period and how long to watch."""
-
-    plant: PlantParams
-    trajectory: Move | MoveSequence
-    sample_period_s: float = 1e-3
-    observe_s: float = 1.6
-    estimator: VelocityEstimator = field(default_factory=VelocityEstimator)
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.sample_period_s) and 0 < self.sample_period_s <= 1.0):
-            raise ParameterError(f"sample_period_s: {self.sample_period_s} must be in (0, 1]")
-        if not (math.isfinite(self.observe_s) and self.observe_s > 0):
-            raise ParameterError(f"observe_s: {self.observe_s} must be finite and > 0")
-
-    @property
-    def n_samples(self) -> int:
-        return round(self.observe_s / self.sample_period_s)
-
-
-@dataclass(frozen=True)
-class Traces:
-    """Full-rate traces of the recorded trials: R trials, K samples.
-
-    ``time_s`` (K,); ``desired_mm`` (K, 3); the rest (R, K, 3), estimates (R, K, 3, 3).
-    """
-
-    time_s: FloatArray
-    desired_mm: FloatArray
-    measured_mm: FloatArray
-    true_position_mm: FloatArray
-    velocity_estimate_mm_s: FloatArray
-    tracking_error_mm: FloatArray
-    sync_error_mm: FloatArray
-    command_v: FloatArray
-    estimates: FloatArray | None
-
-
-@dataclass(frozen=True)
-class SimResult:
-    """What :func:`simulate` returns: metrics, traces of the recorded trials, and the draws."""
-
-    controller: str
-    n_trials: int
-    seed: int
-    metrics: RunMetrics
-    traces: Traces
-    truth: PlantTruth
-    success: bool
-    message: str
+__all__ = ["Scenario", "SimResult", "Traces", "simulate", "simulate_stepped"]
 
 
 def simulate(
@@ -105,13 +52,64 @@ def simulate(
     measure: Callable[[PlantParams, FloatArray, np.random.Generator], FloatArray] | None = None,
     true_velocity: bool = False,
     progress: Callable[[float], None] | None = None,
+    workers: int | None = None,
 ) -> SimResult:
     """Run the closed loop for ``n_trials`` plant draws from ``seed``; deterministic per seed.
 
     ``truth`` overrides the draws (e.g. one known plant); ``initial_state`` the start at rest
     on the trajectory's start; ``true_velocity`` feeds the controller the plant's velocity
     instead of an estimate (for continuous-time checks).  ``progress`` gets the fraction done.
+
+    The registered controllers run whole trials in the compiled kernel
+    (:mod:`arcsync_core.kernel.closed_loop`), over ``workers`` threads (default: every core
+    numba sees); the results do not depend on ``workers``.  A custom ``measure``, or a
+    controller the kernel does not know, runs the same loop a sample at a time through the
+    step APIs (:func:`simulate_stepped`).
     """
+    kernel = kernel_controller(controller)
+    if measure is not None or kernel is None:
+        return simulate_stepped(
+            scenario,
+            controller,
+            n_trials,
+            seed,
+            record_trials=record_trials,
+            truth=truth,
+            initial_state=initial_state,
+            measure=measure,
+            true_velocity=true_velocity,
+            progress=progress,
+        )
+    return run_compiled(
+        scenario,
+        controller,
+        n_trials,
+        seed,
+        record_trials=record_trials,
+        truth=truth,
+        initial_state=initial_state,
+        true_velocity=true_velocity,
+        progress=progress,
+        workers=workers,
+    )
+
+
+def simulate_stepped(
+    scenario: Scenario,
+    controller: AnyController,
+    n_trials: int,
+    seed: int,
+    *,
+    record_trials: int = 10,
+    truth: PlantTruth | None = None,
+    initial_state: PlantState | None = None,
+    measure: Callable[[PlantParams, FloatArray, np.random.Generator], FloatArray] | None = None,
+    true_velocity: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """:func:`simulate` a sample at a time through the step APIs (each step still compiled):
+    for a custom ``measure`` and for controllers without a kernel; the reference the compiled
+    loop is tested against."""
     if n_trials < 1:
         raise ParameterError(f"trials: {n_trials} must be >= 1")
     if seed < 0:
