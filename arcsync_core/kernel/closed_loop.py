@@ -21,7 +21,7 @@ from arcsync_core.kernel.controller_kernel import adaptive_trial, pid_trial
 from arcsync_core.kernel.estimator_kernel import estimate_axis
 from arcsync_core.kernel.jit import compiled_parallel
 from arcsync_core.kernel.metrics_kernel import add_estimates, add_sample
-from arcsync_core.kernel.plant_kernel import axis_step, dac, encoder, lag_decay
+from arcsync_core.kernel.plant_kernel import dac, encoder, lag_constants, trial_step
 from arcsync_core.kernel.types import FloatArray
 
 PID = 0
@@ -106,14 +106,13 @@ def run_trials(
         drive = np.empty(3)
         tracking = np.empty(3)
         sync = np.empty(3)
-        next_integral = np.empty(3)
-        next_theta = np.empty((3, 3))
         # The lag's constants depend on θ1, θ2 only: kept until a load change moves them.
         theta1_seen = np.full(3, np.nan)
         theta2_seen = np.full(3, np.nan)
-        tau = np.empty(3)
-        decay = np.empty(3)
+        lag = np.empty((3, 4))
         inv_theta2 = np.empty(3)
+        net_drive = np.empty(3)
+        slow = np.empty(3)
         for k in range(k_start, k_stop):
             if k > 0:
                 for a in range(3):
@@ -155,9 +154,8 @@ def run_trials(
                     limit,
                     dt,
                     command,
-                    next_theta,
+                    theta[i],
                 )
-                theta[i] = next_theta
             else:
                 pid_trial(
                     measured_mm[i],
@@ -169,9 +167,8 @@ def run_trials(
                     limit,
                     dt,
                     command,
-                    next_integral,
+                    integral_mm_s[i],
                 )
-                integral_mm_s[i] = next_integral
             for a in range(3):
                 drive[a] = dac(command[a], dac_limit, dac_step)
                 tracking[a] = xd_mm[k, a] - measured_mm[i, a]
@@ -190,32 +187,32 @@ def run_trials(
                     traces[T_SYNC, i, k, a] = sync[a]
                     traces[T_DRIVE, i, k, a] = drive[a]
                 if adaptive:
-                    estimate_traces[i, k] = theta[i]
+                    for a in range(3):
+                        for j in range(3):
+                            estimate_traces[i, k, a, j] = theta[i, a, j]
             for a in range(3):
                 t1 = truth[i, 0, a] * scale1[k, a]
                 t2 = truth[i, 1, a] * scale2[k, a]
                 if t1 != theta1_seen[a] or t2 != theta2_seen[a]:
                     theta1_seen[a] = t1
                     theta2_seen[a] = t2
-                    tau[a] = t1 / t2
-                    decay[a] = lag_decay(dt, tau[a])
+                    lag_constants(dt, substeps, t1 / t2, lag[a])
                     inv_theta2[a] = 1.0 / t2
-                x, v = axis_step(
-                    x_mm[i, a],
-                    v_mm_s[i, a],
-                    drive[a] - disturbance_v[k, a],
-                    tau[a],
-                    decay[a],
-                    inv_theta2[a],
-                    truth[i, 2, a],
-                    truth[i, 3, a],
-                    dt,
-                    substeps,
-                    fast,
-                    inv_vs2,
-                )
-                x_mm[i, a] = x
-                v_mm_s[i, a] = v
+                net_drive[a] = drive[a] - disturbance_v[k, a]
+            trial_step(
+                x_mm[i],
+                v_mm_s[i],
+                net_drive,
+                lag,
+                inv_theta2,
+                truth[i, 2],
+                truth[i, 3],
+                dt,
+                substeps,
+                fast,
+                inv_vs2,
+                slow,
+            )
         if k_stop > k_start:
             for a in range(3):
                 last_tracking_mm[i, a] = tracking[a]

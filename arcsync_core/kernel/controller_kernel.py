@@ -43,7 +43,8 @@ def pid_trial(
     out_integral_mm_s: FloatArray,
 ) -> None:
     """PID on one trial's (3,) vectors: v = kp e + ki ∫e + kd ė + ks es, saturated; the integral
-    holds where saturation and the error agree in sign (conditional integration)."""
+    holds where saturation and the error agree in sign (conditional integration).
+    ``out_integral_mm_s`` may be ``integral_mm_s``."""
     e0 = xd_mm[0] - x_mm[0]
     e1 = xd_mm[1] - x_mm[1]
     e2 = xd_mm[2] - x_mm[2]
@@ -82,7 +83,8 @@ def adaptive_trial(
 
     v = θ̂1 α + θ̂2 ẋ + d̂ + K Z (+ h/4 · Z), saturated; θ̂ += γ ⊙ Ts Z φ with φ = (α, ẋ, 1), not
     on an axis whose command saturated (the plant did not get it), clipped into the box with
-    ``projection`` (the discrete eq. 18).  ``out_theta`` may not be ``theta``.
+    ``projection`` (the discrete eq. 18).  ``out_theta`` may be ``theta`` (each axis reads its
+    own row before writing it).
     """
     ex0 = x_mm[0] - xd_mm[0]
     ex1 = x_mm[1] - xd_mm[1]

@@ -1,9 +1,16 @@
 """The one way the kernel's functions are compiled: ``@compiled`` and ``@compiled_parallel``.
 
-numba compiles on first call and caches the machine code under ``__pycache__`` (keyed on the
-source and the CPU), so a second process loads it in milliseconds.  ``fastmath`` stays off: the
-kernel must give the numpy implementation's numbers (IEEE order of operations, no contraction
-into fused multiply-adds), since the recorded fixtures hold it to 1e-9.
+numba compiles on first call and caches the machine code on disk, so a second process loads
+it in milliseconds.  Its cache is keyed on each function's own source file only: a cached
+caller keeps the old code of a callee edited in another file.  So the cache lives in a folder
+named after a hash of every kernel source (and numba's version): any edit starts a fresh one.
+The folder is ``$ARCSYNC_KERNEL_CACHE`` or ``~/.cache/arcsync/kernel``, under ``<hash>/``.
+
+``error_model="numpy"``: a division by zero gives inf or NaN as numpy does (which the machine's
+interlocks catch) instead of raising inside the kernel.  ``fastmath`` stays off: the kernel
+must give the numpy implementation's numbers (IEEE order of operations, no fused multiply-add
+contraction), as the recorded fixtures check to 1e-9.  Every function is inlined into its
+callers at numba's level (``inline="always"``), so that passing a row of an array costs nothing.
 
 The decorators are typed pass-throughs so that mypy checks the functions' Python signatures
 (numba ships no type information).
@@ -11,19 +18,53 @@ The decorators are typed pass-throughs so that mypy checks the functions' Python
 
 from __future__ import annotations
 
+import hashlib
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+KERNEL_DIR = Path(__file__).resolve().parent
+
+
+def source_hash() -> str:
+    """A short hash of every kernel source file and numba's version: the cache's folder name."""
+    digest = hashlib.sha256(numba.__version__.encode())
+    for path in sorted(KERNEL_DIR.glob("*.py")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Where this version of the kernel's compiled code is kept."""
+    root = os.environ.get("ARCSYNC_KERNEL_CACHE") or str(Path.home() / ".cache" / "arcsync" / "kernel")
+    return Path(root) / source_hash()
+
+
+_CACHE_DIR = str(cache_dir())
+
+
+def _jit(fn: F, **options: Any) -> F:
+    # numba reads CACHE_DIR when a dispatcher is made: point it at this version's folder for
+    # our functions only, and put back whatever another user of numba in the process set.
+    previous = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = _CACHE_DIR  # type: ignore[attr-defined]
+    try:
+        return cast(F, numba.njit(cache=True, nogil=True, error_model="numpy", **options)(fn))
+    finally:
+        numba.config.CACHE_DIR = previous  # type: ignore[attr-defined]
+
 
 def compiled(fn: F) -> F:
-    """Compile ``fn`` for one thread (``njit``, cached, no fastmath); the signature is kept."""
-    return cast(F, numba.njit(cache=True, nogil=True)(fn))
+    """Compile ``fn`` for one thread (cached, inlined into compiled callers); signature kept."""
+    return _jit(fn, inline="always")
 
 
 def compiled_parallel(fn: F) -> F:
-    """Compile ``fn`` with ``prange`` loops spread over numba's threads (cached, no fastmath)."""
-    return cast(F, numba.njit(cache=True, nogil=True, parallel=True)(fn))
+    """Compile ``fn`` with ``prange`` loops spread over numba's threads (cached)."""
+    return _jit(fn, parallel=True)

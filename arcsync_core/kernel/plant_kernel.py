@@ -29,76 +29,81 @@ def sign(x: float) -> float:
 
 
 @compiled
-def lag_decay(dt_s: float, tau_s: float) -> float:
-    """exp(-dt/τ): how much of the velocity's distance to its terminal value is left after dt."""
-    return math.exp(-dt_s / tau_s)
+def lag_constants(dt_s: float, substeps: int, tau_s: float, out: FloatArray) -> None:
+    """What one axis's step needs of τ [s], into ``out`` (4,): the decay exp(−dt/τ) and the lag
+    τ(1 − decay) [s] over a whole sample, the same over one sub-step of dt/substeps.  Callers
+    keep them while τ does not change (it moves only with a load change)."""
+    decay = math.exp(-dt_s / tau_s)
+    out[0] = decay
+    out[1] = tau_s * (1.0 - decay)
+    sub_decay = math.exp(-(dt_s / substeps) / tau_s)
+    out[2] = sub_decay
+    out[3] = tau_s * (1.0 - sub_decay)
 
 
 @compiled
-def axis_step(
-    x_mm: float,
-    v_mm_s: float,
-    u_v: float,
-    tau_s: float,
-    decay: float,
-    inv_theta2: float,
-    coulomb_v: float,
-    static_v: float,
+def trial_step(
+    x_mm: FloatArray,
+    v_mm_s: FloatArray,
+    u_v: FloatArray,
+    lag: FloatArray,
+    inv_theta2: FloatArray,
+    coulomb_v: FloatArray,
+    static_v: FloatArray,
     dt_s: float,
     substeps: int,
     fast_mm_s: float,
     inv_vs2: float,
-) -> tuple[float, float]:
-    """One axis over one sample holding the net drive ``u_v``: (x [mm], ẋ [mm/s]) after it.
+    slow: FloatArray,
+) -> None:
+    """One trial's three axes over one sample holding the net drives ``u_v`` [V], in place on
+    ``x_mm`` [mm] and ``v_mm_s`` [mm/s] (all (3,)); ``lag`` (3, 4) per axis from
+    :func:`lag_constants`; ``slow`` (3,) is scratch space.
 
-    ``decay`` is :func:`lag_decay` of (dt, τ) (the caller may keep it while τ does not change);
-    ``fast_mm_s`` the speed above which Stribeck friction is negligible; ``inv_vs2`` is
-    -1/v_s² [s²/mm²].  An axis stuck below breakaway stays stuck for the sample; one fast enough
-    whose velocity keeps its sign sees constant Coulomb friction and is solved exactly; the rest
-    are integrated in ``substeps`` sub-steps with friction held over each.
+    An axis stuck below breakaway stays stuck for the sample; one fast enough whose velocity
+    keeps its sign sees constant Coulomb friction and is solved exactly (the lag's closed form);
+    the rest (slow, reversing, breaking away) are integrated in ``substeps`` sub-steps with
+    friction held over each.  The slow axes' sub-steps run side by side in one loop: each is a
+    chain of dependent operations, and three independent chains keep the CPU busy where one
+    would leave it waiting on the last result.
     """
-    below_breakaway = abs(u_v) <= static_v
-    if v_mm_s == 0.0 and below_breakaway:
-        return x_mm, 0.0
-    w = (u_v - sign(v_mm_s) * coulomb_v) * inv_theta2
-    v_next = w + (v_mm_s - w) * decay
-    if v_mm_s * v_next > 0.0 and abs(v_mm_s) > fast_mm_s and abs(v_next) > fast_mm_s:
-        return x_mm + w * dt_s + (v_mm_s - w) * (tau_s * (1.0 - decay)), v_next
-    return _substeps(x_mm, v_mm_s, u_v, tau_s, inv_theta2, coulomb_v, static_v, dt_s, substeps, inv_vs2)
-
-
-@compiled
-def _substeps(
-    x: float,
-    v: float,
-    u: float,
-    tau_s: float,
-    inv_theta2: float,
-    fc: float,
-    fs: float,
-    dt_s: float,
-    substeps: int,
-    inv_vs2: float,
-) -> tuple[float, float]:
-    """Integrate one axis over a sample in ``substeps`` sub-steps, friction held in each."""
+    any_slow = False
+    for a in range(3):
+        x = x_mm[a]
+        v = v_mm_s[a]
+        slow[a] = 0.0
+        if v == 0.0 and abs(u_v[a]) <= static_v[a]:
+            continue  # stuck: stays where it is, at rest
+        w = (u_v[a] - sign(v) * coulomb_v[a]) * inv_theta2[a]
+        v_next = w + (v - w) * lag[a, 0]
+        if v * v_next > 0.0 and abs(v) > fast_mm_s and abs(v_next) > fast_mm_s:
+            x_mm[a] = x + w * dt_s + (v - w) * lag[a, 1]
+            v_mm_s[a] = v_next
+        else:
+            slow[a] = 1.0
+            any_slow = True
+    if not any_slow:
+        return
     h = dt_s / substeps
-    decay = math.exp(-h / tau_s)
-    lag = tau_s * (1.0 - decay)
-    dfs = fs - fc
-    below_breakaway = abs(u) <= fs
-    sign_u = sign(u)
     for _ in range(substeps):
-        at_rest = v == 0.0
-        # Friction opposes motion; at rest it opposes the drive, up to breakaway.
-        direction = sign_u if at_rest else sign(v)
-        friction = direction * (fc + dfs * math.exp((v * v) * inv_vs2))
-        # Terminal velocity of the linear lag with friction held over the sub-step.
-        w = 0.0 if (at_rest and below_breakaway) else (u - friction) * inv_theta2
-        v_next = w + (v - w) * decay
-        x = x + w * h + (v - w) * lag
-        # Crossing zero velocity below breakaway: the axis sticks there.
-        v = 0.0 if (v * v_next < 0.0 and below_breakaway) else v_next
-    return x, v
+        for a in range(3):
+            if slow[a] == 0.0:
+                continue
+            u = u_v[a]
+            fs = static_v[a]
+            fc = coulomb_v[a]
+            v = v_mm_s[a]
+            below_breakaway = abs(u) <= fs
+            at_rest = v == 0.0
+            # Friction opposes motion; at rest it opposes the drive, up to breakaway.
+            direction = sign(u) if at_rest else sign(v)
+            friction = direction * (fc + (fs - fc) * math.exp((v * v) * inv_vs2))
+            # Terminal velocity of the linear lag with friction held over the sub-step.
+            w = 0.0 if (at_rest and below_breakaway) else (u - friction) * inv_theta2[a]
+            v_next = w + (v - w) * lag[a, 2]
+            x_mm[a] = x_mm[a] + w * h + (v - w) * lag[a, 3]
+            # Crossing zero velocity below breakaway: the axis sticks there.
+            v_mm_s[a] = 0.0 if (v * v_next < 0.0 and below_breakaway) else v_next
 
 
 @compiled
@@ -123,27 +128,32 @@ def plant_step_batch(
     """Every trial and axis over one sample: (n, 3) states, drives and truths; ``disturbance_v``,
     ``scale1`` and ``scale2`` (the load changes' multipliers of θ1, θ2) are (3,).  Writes the
     new state into ``out_*`` (which may be the inputs)."""
+    lag = np.empty((3, 4))
+    inv_theta2 = np.empty(3)
+    u = np.empty(3)
+    slow = np.empty(3)
     for i in range(x_mm.shape[0]):
         for a in range(3):
-            t1 = theta1[i, a] * scale1[a]
             t2 = theta2[i, a] * scale2[a]
-            tau = t1 / t2
-            x, v = axis_step(
-                x_mm[i, a],
-                v_mm_s[i, a],
-                drive_v[i, a] - disturbance_v[a],
-                tau,
-                lag_decay(dt_s, tau),
-                1.0 / t2,
-                coulomb_v[i, a],
-                static_v[i, a],
-                dt_s,
-                substeps,
-                fast_mm_s,
-                inv_vs2,
-            )
-            out_x_mm[i, a] = x
-            out_v_mm_s[i, a] = v
+            lag_constants(dt_s, substeps, (theta1[i, a] * scale1[a]) / t2, lag[a])
+            inv_theta2[a] = 1.0 / t2
+            u[a] = drive_v[i, a] - disturbance_v[a]
+            out_x_mm[i, a] = x_mm[i, a]
+            out_v_mm_s[i, a] = v_mm_s[i, a]
+        trial_step(
+            out_x_mm[i],
+            out_v_mm_s[i],
+            u,
+            lag,
+            inv_theta2,
+            coulomb_v[i],
+            static_v[i],
+            dt_s,
+            substeps,
+            fast_mm_s,
+            inv_vs2,
+            slow,
+        )
 
 
 @compiled
@@ -179,4 +189,5 @@ def encoder(position_mm: float, count_mm: float) -> float:
     ``count_mm`` (0: not quantised)."""
     if count_mm == 0.0:
         return position_mm
-    return math.floor(position_mm / count_mm) * count_mm
+    reading: float = np.floor(position_mm / count_mm) * count_mm
+    return reading

@@ -1,32 +1,39 @@
-"""The core benchmark: how fast the batch simulator and the controller step are, side by side.
+"""The core benchmark: how fast the batch simulator, the period's maths and the sim HAL are, side by side.
 
-Four figures, all taken in the same call so that they share the machine's state at that
-moment (the machine is shared and noisy, so the ratios are what count, not the absolute times):
+All figures are taken in the same call so that they share the machine's state at that moment
+(the machine is shared and noisy, so the ratios are what count, not the absolute times):
 
 1. **Batch** — wall time of one :func:`arcsync_core.simulate.simulate` of ``n_trials`` trials
-   with the given ARC controller, and from it the wall time per trial [ms] and the per-trial
-   real-time factor (simulated seconds per wall second).
+   with the given ARC controller over every core numba sees, and the same batch on one core:
+   the wall time per trial [ms], the per-trial real-time factor, and the parallel speed-up.
 2. **python-control reference** — the same closed loop, one trial, written as a continuous
    nonlinear system for ``control.nlsys`` and solved by ``control.input_output_response``
-   over the scenario's time grid (true velocity, no quantisation, smooth Coulomb friction and
-   no stiction; see :func:`python_control_reference`).  Its per-trial wall time [ms] divided
-   by the batch's is the speed-up the batch formulation buys over the obvious way of simulating the loop.
-3. **Controller step** — the wall time of one 3-axis ``controller.step`` for a single trial
-   [µs], p50 and p99 over many calls, each as a share of the sample period.  The target is
-   judged on the p50 (the step's cost); on this shared machine the p99 is mostly scheduler
-   jitter, which the service benchmark's loop-period statistics measure as such.
-4. **Single trial** — the real-time factor of ``simulate(..., n_trials=1)``: the batch code's
-   fixed per-sample overhead, which a batch of one cannot spread over other trials.
+   over the scenario's time grid.  What it models and what it does not: the plant's θ1, θ2,
+   load changes and disturbance, the controller's law on the *true* position and velocity with
+   its continuous adaptation and projection, and smooth Coulomb friction fc·tanh(v / 0.5 mm/s);
+   not the encoder or DAC quantisation, the velocity estimator, stiction and Stribeck friction,
+   or the zero-order hold of the 1 kHz loop (see :func:`python_control_reference`).  Its
+   per-trial wall time [ms] divided by the batch's, and by one unbatched trial's, are the
+   speed-ups.
+3. **Same loop check** — with quantisation, stiction, friction and the estimator switched off
+   in both, python-control's trajectory is compared with batch trial 0's: the largest position
+   difference [mm] must be below :data:`AGREEMENT_TOLERANCE_MM` (what is left is the sampled
+   loop's zero-order hold and Euler adaptation against the continuous ones), else the speed-up
+   compares different problems.
+4. **Period step** — the wall time of one 3-axis velocity estimate + ARC step for a single
+   trial [µs] (what the live loop computes each period), p50 and p99 over many calls.
+5. **Sim HAL plant step** — one ``SimHal.write`` (DAC and plant over a period) [µs], p50/p99.
+6. **Single trial** — ``simulate(..., n_trials=1)``: its real-time factor and its speed-up over
+   python-control.
 
-The targets: speed-up ≥ 100×, step p50 ≤ 5 % of the period, batch real-time factor per trial
-≥ 200×.  :func:`format_core_bench` prints each figure against its target.
+:func:`format_core_bench` prints each figure against its target (the ``TARGET_*`` constants).
 """
 
 from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import control
@@ -43,15 +50,33 @@ from arcsync_core.controllers import (
 from arcsync_core.errors import ParameterError
 from arcsync_core.plant import N_AXES, PlantTruth, disturbance_v, load_scales
 from arcsync_core.simulate import Scenario, simulate
+from arcsync_core.simulate_compiled import available_workers
+from arcsync_core.warmup import warm_up
+from server.hal.sim import SimHal
 
 FloatArray = NDArray[np.float64]
 
-TARGET_SPEEDUP = 100.0
+TARGET_SPEEDUP = 1000.0
 """The batch must beat the python-control reference by this factor per trial."""
+TARGET_SINGLE_SPEEDUP = 100.0
+"""One unbatched trial must beat the python-control reference by this factor."""
 TARGET_STEP_SHARE = 0.05
-"""One controller step (its median cost) may use at most this share of the sample period."""
+"""One period step (its median cost) may use at most this share of the sample period."""
+TARGET_STEP_P99_SHARE = 0.01
+"""The period step's p99 may use at most this share of the sample period."""
+TARGET_PLANT_P99_SHARE = 0.02
+"""The sim HAL's plant step's p99 may use at most this share of the sample period."""
+TARGET_PARALLEL = 1.6
+"""The batch on every core (when there are two or more) must beat one core by this factor."""
 TARGET_REALTIME = 200.0
 """The batch must simulate at least this many trial-seconds per wall second."""
+
+AGREEMENT_TOLERANCE_MM = 0.002
+"""python-control's trajectory and batch trial 0's, both without quantisation, friction and the
+estimator, may differ by at most this much [mm] anywhere on the reference move (30 mm): an
+eighth of an encoder count.  What separates them is the sampled loop's zero-order hold and Euler
+adaptation against the continuous ones: 0.45 µm on the reference scenario (2026-12-15), while a
+controller with a tenth of the gain K in the batch differs by tens of µm."""
 
 REFERENCE_MAX_FINAL_ERROR_MM = 0.5
 """The python-control trial must end within this tracking error [mm] or the ratio is void."""
@@ -80,7 +105,10 @@ class CoreBenchResult:
 
     Times: ``*_s`` seconds, ``*_ms`` milliseconds, ``*_us`` microseconds.  Real-time factors
     are simulated seconds per wall second.  ``python_control_final_error_mm`` is the largest
-    |x_d − x| over the axes at the end of the reference trial [mm], the check that it tracked.
+    |x_d − x| over the axes at the end of the reference trial [mm], the check that it tracked;
+    ``reference_deviation_mm`` the largest |x_python-control − x_batch trial 0| of the
+    same-loop check [mm].  ``step_us_*`` time one estimate + controller step of the period.
+    ``failed`` names the figures that missed their targets (empty: all met).
     """
 
     n_trials: int
@@ -96,6 +124,21 @@ class CoreBenchResult:
     python_control_final_error_mm: float
     sample_period_s: float
     observe_s: float
+    workers: int = 1
+    batch_one_core_wall_s: float = 0.0
+    parallel_speedup: float = 0.0
+    single_trial_ms: float = 0.0
+    single_trial_speedup_vs_python_control: float = 0.0
+    step_p99_share_of_period: float = 0.0
+    plant_step_us_p50: float = 0.0
+    plant_step_us_p99: float = 0.0
+    plant_step_p99_share_of_period: float = 0.0
+    hal_read_us_p50: float = 0.0
+    hal_read_us_p99: float = 0.0
+    reference_deviation_mm: float = 0.0
+    reference_tolerance_mm: float = AGREEMENT_TOLERANCE_MM
+    kernel_warmup_s: float = 0.0
+    failed: tuple[str, ...] = ()
 
 
 def _reference_params(scenario: Scenario, controller: AdaptiveController, truth: PlantTruth) -> dict[str, Any]:
@@ -142,7 +185,7 @@ def _closed_loop_rhs(t: float, xs: FloatArray, u: FloatArray, params: dict[str, 
     s1, s2 = load_scales(scenario.plant, t)
     theta1 = params["theta1"] * s1
     theta2 = params["theta2"] * s2
-    friction = params["coulomb"] * np.tanh(vel / FRICTION_SMOOTHING_MM_S)
+    friction = params["coulomb"] * np.tanh(vel / FRICTION_SMOOTHING_MM_S)  # zero in the same-loop check
     drive = command - disturbance_v(scenario.plant, t)
     acc = (drive - theta2 * vel - friction) / theta1
     return np.concatenate((vel, acc, theta_rate.reshape(-1)))
@@ -154,8 +197,8 @@ def _closed_loop_output(t: float, xs: FloatArray, u: FloatArray, params: dict[st
 
 
 def python_control_reference(
-    scenario: Scenario, controller: AdaptiveController, truth: PlantTruth
-) -> tuple[float, float]:
+    scenario: Scenario, controller: AdaptiveController, truth: PlantTruth, *, trajectory: bool = False
+) -> tuple[float, float] | tuple[float, float, FloatArray]:
     """Solve one trial of the closed loop with python-control; (wall time [s], final error [mm]).
 
     The system: per axis θ1 ẍ + θ2 ẋ + fc·tanh(ẋ / 0.5 mm/s) + w(t) = v, with v the
@@ -165,6 +208,7 @@ def python_control_reference(
     kept, since they are continuous functions of time.  ``truth`` is one trial's plant, shape
     ``(1, 3)``.  The time grid is the scenario's samples plus the end point, 0 … ``observe_s``.
     Only ``input_output_response`` is timed; building the system is not part of a run.
+    With ``trajectory``, the positions at every grid point, (K + 1, 3) [mm], come third.
     """
     if truth.n_trials != 1:
         raise ParameterError(f"truth: the reference runs one trial, got {truth.n_trials}")
@@ -186,18 +230,22 @@ def python_control_reference(
     response = control.input_output_response(system, timepts, 0.0, x0)
     wall_s = time.perf_counter() - t0
     desired_end, _, _ = scenario.trajectory.sample(float(timepts[-1]))
-    final_error = float(np.max(np.abs(desired_end - np.asarray(response.outputs)[:, -1])))
+    outputs = np.asarray(response.outputs)
+    final_error = float(np.max(np.abs(desired_end - outputs[:, -1])))
+    if trajectory:
+        return wall_s, final_error, outputs.T.copy()
     return wall_s, final_error
 
 
 def time_controller_step(
     scenario: Scenario, controller: AdaptiveController, repetitions: int = DEFAULT_STEP_REPETITIONS
 ) -> tuple[float, float]:
-    """p50 and p99 [µs] of one 3-axis ``controller.step`` for a single trial.
+    """p50 and p99 [µs] of one period's maths for a single trial: the 3-axis velocity estimate
+    and ``controller.step``, as the live loop calls them.
 
     The inputs cycle through the scenario's reference with a small tracking error (0.05 mm
-    behind, 0.5 mm/s slow) so the step sees the values it sees in a run, and the state is fed
-    forward as in the live loop.  Each call is timed alone with ``perf_counter_ns``; the
+    behind, 0.5 mm/s slow) so the step sees the values it sees in a run, and the states are fed
+    forward as in the live loop.  Each call pair is timed alone with ``perf_counter_ns``; the
     timer's own cost is left in, as the live loop pays it too.
     """
     if repetitions < 1:
@@ -207,21 +255,69 @@ def time_controller_step(
     xd, vd, ad = scenario.trajectory.sample(times)
     # Built before timing: constructing the inputs is the caller's cost, not the step's.
     refs = [Reference(xd[k], vd[k], ad[k]) for k in range(len(times))]
-    meas = [Measurement(xd[k][None, :] - 0.05, vd[k][None, :] - 0.5) for k in range(len(times))]
-    state: AdaptiveState = controller.init(meas[0].position_mm)
+    positions = [xd[k][None, :] - 0.05 for k in range(len(times))]
+    estimator = scenario.estimator
+    est_state = estimator.init(positions[0])
+    state: AdaptiveState = controller.init(positions[0])
     n = len(refs)
-    for k in range(_STEP_WARMUP):
-        _, state = controller.step(state, meas[k % n], refs[k % n], dt)
-    samples = np.empty(repetitions, dtype=np.int64)
     clock = time.perf_counter_ns
     step = controller.step
-    for k in range(repetitions):
-        m, r = meas[k % n], refs[k % n]
+    estimate = estimator.step
+    samples = np.empty(repetitions, dtype=np.int64)
+    for k in range(-_STEP_WARMUP, repetitions):
+        x, r = positions[k % n], refs[k % n]
         t0 = clock()
-        _, state = step(state, m, r, dt)
-        samples[k] = clock() - t0
+        velocity, est_state = estimate(est_state, x, dt, r.acceleration_mm_s2)
+        _, state = step(state, Measurement(x, velocity), r, dt)
+        t1 = clock()
+        if k >= 0:
+            samples[k] = t1 - t0
     p50, p99 = np.percentile(samples, [50.0, 99.0])
     return float(p50) / 1e3, float(p99) / 1e3
+
+
+def time_sim_hal(
+    scenario: Scenario, seed: int, repetitions: int = DEFAULT_STEP_REPETITIONS
+) -> tuple[float, float, float, float]:
+    """p50, p99 [µs] of one ``SimHal.write`` (the DAC and the plant over one period) and of one
+    ``SimHal.read``, on the scenario's plant (trial 0 of ``seed``), enabled, driven by a slow
+    sine of a few volts so that the axes move, reverse and stick as in a run."""
+    hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, seed)
+    hal.enable()
+    clock = time.perf_counter_ns
+    writes = np.empty(repetitions, dtype=np.int64)
+    reads = np.empty(repetitions, dtype=np.int64)
+    phase = 2.0 * np.pi * np.arange(N_AXES) / N_AXES
+    commands = [3.0 * np.sin(2.0 * np.pi * 2.0 * k * scenario.sample_period_s + phase) for k in range(2000)]
+    for k in range(-_STEP_WARMUP, repetitions):
+        tick = k + _STEP_WARMUP
+        t0 = clock()
+        hal.read(tick)
+        t1 = clock()
+        hal.write(tick, commands[tick % len(commands)])
+        t2 = clock()
+        if k >= 0:
+            reads[k] = t1 - t0
+            writes[k] = t2 - t1
+    hal.close()
+    w50, w99 = np.percentile(writes, [50.0, 99.0])
+    r50, r99 = np.percentile(reads, [50.0, 99.0])
+    return float(w50) / 1e3, float(w99) / 1e3, float(r50) / 1e3, float(r99) / 1e3
+
+
+def same_loop_deviation(scenario: Scenario, controller: AdaptiveController, truth: PlantTruth) -> float:
+    """The largest |x_python-control(t_k) − x_batch(t_k)| [mm] over samples and axes, with the
+    encoder, the DAC, friction and the estimator switched off in both (the batch feeds the
+    controller the true velocity), on ``truth``'s θ1, θ2: the check that the reference solves
+    the loop the batch runs."""
+    plain = replace(scenario.plant, encoder_mm_per_count=0.0, dac_bits=0, position_noise_mm=0.0)
+    plain_scenario = replace(scenario, plant=plain)
+    zeros = np.zeros_like(truth.coulomb_v)
+    frictionless = PlantTruth(truth.theta1_v_s2_mm, truth.theta2_v_s_mm, zeros, zeros)
+    batch = simulate(plain_scenario, controller, 1, 0, truth=frictionless, true_velocity=True, record_trials=1)
+    _, _, reference = python_control_reference(plain_scenario, controller, frictionless, trajectory=True)  # type: ignore[misc]
+    k = batch.traces.true_position_mm.shape[1]
+    return float(np.max(np.abs(reference[:k] - batch.traces.true_position_mm[0])))
 
 
 def run_core_bench(
@@ -233,36 +329,45 @@ def run_core_bench(
     reference_trials: int = 3,
     step_repetitions: int = DEFAULT_STEP_REPETITIONS,
 ) -> CoreBenchResult:
-    """Measure the four figures of the module docstring in one go; see :class:`CoreBenchResult`.
+    """Measure the figures of the module docstring in one go; see :class:`CoreBenchResult`.
 
-    ``reference_trials`` python-control runs (of batch trial 0's plant) and as many single-trial
-    ``simulate`` runs are timed and their medians taken; the batch runs once, as it is long
-    enough to average out the noise by itself.  Raises ``AssertionError`` if the python-control
-    trial does not track (final error ≥ 0.5 mm): a broken reference would make the ratio void.
+    The kernel is compiled (or loaded) first and its time reported, so that no figure includes
+    it.  ``reference_trials`` python-control runs (of batch trial 0's plant) and as many
+    single-trial ``simulate`` runs are timed and their medians taken; the batches run once
+    each, as they are long enough to average out the noise by themselves.  Raises
+    ``AssertionError`` if the python-control trial does not track (final error ≥ 0.5 mm): a
+    broken reference would make the ratio void.
     """
     if n_trials < 1:
         raise ParameterError(f"n_trials: {n_trials} must be >= 1")
     if reference_trials < 1:
         raise ParameterError(f"reference_trials: {reference_trials} must be >= 1")
 
+    warmup_s = warm_up().seconds
+    workers = available_workers()
     t0 = time.perf_counter()
     batch = simulate(scenario, controller, n_trials, seed)
     batch_wall_s = time.perf_counter() - t0
     if not batch.success:
         raise RuntimeError(f"core bench: the batch simulation failed: {batch.message}")
+    t0 = time.perf_counter()
+    simulate(scenario, controller, n_trials, seed, workers=1)
+    one_core_s = time.perf_counter() - t0
 
     # The reference uses exactly batch trial 0's plant, so both solve the same problem.
     truth0 = batch.truth.trial(0)
     runs = [python_control_reference(scenario, controller, truth0) for _ in range(reference_trials)]
-    reference_s = statistics.median(wall for wall, _ in runs)
-    final_error_mm = max(err for _, err in runs)
+    reference_s = statistics.median(run[0] for run in runs)
+    final_error_mm = max(run[1] for run in runs)
     assert final_error_mm < REFERENCE_MAX_FINAL_ERROR_MM, (
         f"core bench: the python-control reference ended {final_error_mm:.3g} mm from the target "
         f"(limit {REFERENCE_MAX_FINAL_ERROR_MM} mm); its closed loop is broken, so the speed-up "
         "against it would mean nothing"
     )
+    deviation_mm = same_loop_deviation(scenario, controller, truth0)
 
     step_p50, step_p99 = time_controller_step(scenario, controller, step_repetitions)
+    plant_p50, plant_p99, read_p50, read_p99 = time_sim_hal(scenario, seed, step_repetitions)
 
     singles = []
     for _ in range(reference_trials):
@@ -271,9 +376,10 @@ def run_core_bench(
         singles.append(time.perf_counter() - t0)
     single_s = statistics.median(singles)
 
+    period_us = scenario.sample_period_s * 1e6
     observe_s = scenario.n_samples * scenario.sample_period_s
     batch_per_trial_s = batch_wall_s / n_trials
-    return CoreBenchResult(
+    result = CoreBenchResult(
         n_trials=n_trials,
         batch_wall_s=batch_wall_s,
         batch_per_trial_ms=batch_per_trial_s * 1e3,
@@ -281,15 +387,44 @@ def run_core_bench(
         speedup_vs_python_control=reference_s / batch_per_trial_s,
         step_us_p50=step_p50,
         step_us_p99=step_p99,
-        # The median is the step's cost; the p99 on a shared machine is mostly its interrupt
-        # jitter, which the loop's own period statistics (the service benchmark) account for.
-        step_share_of_period=step_p50 / (scenario.sample_period_s * 1e6),
+        step_share_of_period=step_p50 / period_us,
         single_trial_realtime_factor=observe_s / single_s,
         batch_realtime_factor_per_trial=n_trials * observe_s / batch_wall_s,
         python_control_final_error_mm=final_error_mm,
         sample_period_s=scenario.sample_period_s,
         observe_s=observe_s,
+        workers=workers,
+        batch_one_core_wall_s=one_core_s,
+        parallel_speedup=one_core_s / batch_wall_s,
+        single_trial_ms=single_s * 1e3,
+        single_trial_speedup_vs_python_control=reference_s / single_s,
+        step_p99_share_of_period=step_p99 / period_us,
+        plant_step_us_p50=plant_p50,
+        plant_step_us_p99=plant_p99,
+        plant_step_p99_share_of_period=plant_p99 / period_us,
+        hal_read_us_p50=read_p50,
+        hal_read_us_p99=read_p99,
+        reference_deviation_mm=deviation_mm,
+        kernel_warmup_s=warmup_s,
     )
+    return replace(result, failed=tuple(name for name, ok in checks(result) if not ok))
+
+
+def checks(r: CoreBenchResult) -> list[tuple[str, bool]]:
+    """Each target of the benchmark and whether ``r`` met it; the names ``format_core_bench`` prints."""
+    out = [
+        ("python-control final error", r.python_control_final_error_mm < REFERENCE_MAX_FINAL_ERROR_MM),
+        ("same loop as python-control", r.reference_deviation_mm <= r.reference_tolerance_mm),
+        ("batch speed-up vs python-control", r.speedup_vs_python_control >= TARGET_SPEEDUP),
+        ("single trial speed-up vs python-control", r.single_trial_speedup_vs_python_control >= TARGET_SINGLE_SPEEDUP),
+        ("period step p50 share", r.step_share_of_period <= TARGET_STEP_SHARE),
+        ("period step p99 share", r.step_p99_share_of_period <= TARGET_STEP_P99_SHARE),
+        ("sim HAL plant step p99 share", r.plant_step_p99_share_of_period <= TARGET_PLANT_P99_SHARE),
+        ("real-time factor, batch", r.batch_realtime_factor_per_trial >= TARGET_REALTIME),
+    ]
+    if r.workers >= 2:
+        out.append(("parallel batch vs one core", r.parallel_speedup >= TARGET_PARALLEL))
+    return out
 
 
 def _verdict(ok: bool) -> str:
@@ -299,40 +434,87 @@ def _verdict(ok: bool) -> str:
 def format_core_bench(result: CoreBenchResult) -> str:
     """A plain-text table of the figures, with each target and whether it was met."""
     r = result
-    reference_ok = r.python_control_final_error_mm < REFERENCE_MAX_FINAL_ERROR_MM
+    met = dict(checks(r))
     period_us = r.sample_period_s * 1e6
+
+    def verdict(name: str) -> str:
+        return "" if name not in met else _verdict(met[name])
+
+    def share(x: float) -> str:
+        return f"{100.0 * x:.2f} %"
+
     rows: list[tuple[str, str, str, str]] = [
-        (f"batch of {r.n_trials} trials × {r.observe_s:g} s (ARC)", f"{r.batch_wall_s:.3f} s", "", ""),
-        ("  per trial", f"{r.batch_per_trial_ms:.3f} ms", "", ""),
+        ("kernel compile or load (before timing)", f"{r.kernel_warmup_s:.2f} s", "", ""),
+        (
+            f"batch of {r.n_trials} trials × {r.observe_s:g} s (ARC), {r.workers} cores",
+            f"{r.batch_wall_s:.3f} s",
+            "",
+            "",
+        ),
+        ("  per trial", f"{r.batch_per_trial_ms:.4f} ms", "", ""),
+        ("  the same batch on one core", f"{r.batch_one_core_wall_s:.3f} s", "", ""),
+        (
+            "  parallel batch vs one core",
+            f"{r.parallel_speedup:.2f}×",
+            f">= {TARGET_PARALLEL:g}×" if r.workers >= 2 else "(one core)",
+            verdict("parallel batch vs one core"),
+        ),
         ("python-control, one trial (median)", f"{r.python_control_per_trial_ms:.1f} ms", "", ""),
         (
             "  its final tracking error",
             f"{r.python_control_final_error_mm:.4f} mm",
             f"< {REFERENCE_MAX_FINAL_ERROR_MM:g} mm",
-            _verdict(reference_ok),
+            verdict("python-control final error"),
         ),
         (
-            "speed-up vs python-control",
+            "  same loop as python-control (max |Δx|)",
+            f"{r.reference_deviation_mm:.2g} mm",
+            f"<= {r.reference_tolerance_mm:g} mm",
+            verdict("same loop as python-control"),
+        ),
+        (
+            "batch speed-up vs python-control",
             f"{r.speedup_vs_python_control:.0f}×",
             f">= {TARGET_SPEEDUP:g}×",
-            _verdict(r.speedup_vs_python_control >= TARGET_SPEEDUP),
+            verdict("batch speed-up vs python-control"),
         ),
-        ("controller step, n=1, p50", f"{r.step_us_p50:.1f} µs", "", ""),
+        ("single trial (median)", f"{r.single_trial_ms:.2f} ms", "", ""),
         (
-            f"  p50 share of the {period_us:g} µs period",
-            f"{100.0 * r.step_share_of_period:.2f} %",
-            f"<= {100.0 * TARGET_STEP_SHARE:g} %",
-            _verdict(r.step_share_of_period <= TARGET_STEP_SHARE),
+            "  single trial speed-up vs python-control",
+            f"{r.single_trial_speedup_vs_python_control:.0f}×",
+            f">= {TARGET_SINGLE_SPEEDUP:g}×",
+            verdict("single trial speed-up vs python-control"),
         ),
-        ("controller step, n=1, p99", f"{r.step_us_p99:.1f} µs", "", ""),
-        (f"  p99 share of the {period_us:g} µs period", f"{100.0 * r.step_us_p99 / period_us:.2f} %", "", ""),
+        ("  real-time factor, single trial", f"{r.single_trial_realtime_factor:.0f}×", "", ""),
         (
             "real-time factor, batch, per trial",
             f"{r.batch_realtime_factor_per_trial:.0f}×",
             f">= {TARGET_REALTIME:g}×",
-            _verdict(r.batch_realtime_factor_per_trial >= TARGET_REALTIME),
+            verdict("real-time factor, batch"),
         ),
-        ("real-time factor, single trial", f"{r.single_trial_realtime_factor:.1f}×", "", ""),
+        ("period step (estimate + ARC), n=1, p50", f"{r.step_us_p50:.1f} µs", "", ""),
+        (
+            f"  p50 share of the {period_us:g} µs period",
+            share(r.step_share_of_period),
+            f"<= {100.0 * TARGET_STEP_SHARE:g} %",
+            verdict("period step p50 share"),
+        ),
+        ("period step, p99", f"{r.step_us_p99:.1f} µs", "", ""),
+        (
+            "  p99 share of the period",
+            share(r.step_p99_share_of_period),
+            f"<= {100.0 * TARGET_STEP_P99_SHARE:g} %",
+            verdict("period step p99 share"),
+        ),
+        ("sim HAL plant step (write), p50", f"{r.plant_step_us_p50:.1f} µs", "", ""),
+        ("sim HAL plant step (write), p99", f"{r.plant_step_us_p99:.1f} µs", "", ""),
+        (
+            "  p99 share of the period",
+            share(r.plant_step_p99_share_of_period),
+            f"<= {100.0 * TARGET_PLANT_P99_SHARE:g} %",
+            verdict("sim HAL plant step p99 share"),
+        ),
+        ("sim HAL read, p50 / p99", f"{r.hal_read_us_p50:.1f} / {r.hal_read_us_p99:.1f} µs", "", ""),
     ]
     header = ("figure", "value", "target", "")
     widths = [max(len(row[i]) for row in [header, *rows]) for i in range(4)]
@@ -347,6 +529,10 @@ def format_core_bench(result: CoreBenchResult) -> str:
 
     rule = "-" * len(line(("x" * widths[0], "x" * widths[1], "x" * widths[2], "x" * widths[3])))
     out = [line(header), rule, *(line(row) for row in rows), rule]
-    failed = [name for name, _, _, verdict in rows if verdict == "FAIL"]
-    out.append("all targets met" if not failed else f"FAILED: {', '.join(n.strip() for n in failed)}")
+    out.append(
+        "python-control models the plant's θ1, θ2, load changes and disturbance, smooth Coulomb friction and the "
+        "controller on the true state; not quantisation, stiction, Stribeck friction, the estimator or the "
+        "1 kHz zero-order hold"
+    )
+    out.append("all targets met" if not r.failed else f"FAILED: {', '.join(r.failed)}")
     return "\n".join(out)

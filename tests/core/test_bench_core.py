@@ -6,6 +6,7 @@ figures are checked, never whether a target was met.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import fields
 
@@ -14,15 +15,17 @@ import pytest
 
 from arcsync_core.controllers import AdaptiveController
 from arcsync_core.estimators import VelocityEstimator
-from arcsync_core.plant import PlantParams
+from arcsync_core.plant import PlantParams, PlantTruth
 from arcsync_core.simulate import Scenario, simulate
 from arcsync_core.trajectory import plan_move
 from server.bench.core import (
     REFERENCE_MAX_FINAL_ERROR_MM,
     CoreBenchResult,
+    checks,
     format_core_bench,
     python_control_reference,
     run_core_bench,
+    same_loop_deviation,
 )
 
 LOAD = np.array([1.0, 1.25, 0.8])
@@ -66,8 +69,10 @@ def result() -> CoreBenchResult:
 def test_every_figure_is_finite_and_positive(result: CoreBenchResult) -> None:
     for f in fields(result):
         value = getattr(result, f.name)
+        if f.name == "failed":
+            continue
         assert math.isfinite(value), f"{f.name} = {value}"
-        if f.name != "python_control_final_error_mm":
+        if f.name not in ("python_control_final_error_mm", "reference_deviation_mm"):
             assert value > 0, f"{f.name} = {value}"
     assert result.n_trials == 20
 
@@ -83,6 +88,47 @@ def test_figures_are_consistent(result: CoreBenchResult) -> None:
     assert r.step_us_p50 <= r.step_us_p99
     assert r.step_share_of_period == pytest.approx(r.step_us_p50 / (r.sample_period_s * 1e6))
     assert r.batch_realtime_factor_per_trial == pytest.approx(r.n_trials * r.observe_s / r.batch_wall_s)
+    assert r.parallel_speedup == pytest.approx(r.batch_one_core_wall_s / r.batch_wall_s)
+    assert r.single_trial_speedup_vs_python_control == pytest.approx(r.python_control_per_trial_ms / r.single_trial_ms)
+    assert r.plant_step_us_p50 <= r.plant_step_us_p99
+    assert r.hal_read_us_p50 <= r.hal_read_us_p99
+    assert r.step_p99_share_of_period == pytest.approx(r.step_us_p99 / (r.sample_period_s * 1e6))
+    # The verdict lists exactly the checks that failed.
+    assert set(r.failed) == {name for name, ok in checks(r) if not ok}
+
+
+def test_the_reference_solves_the_same_loop(result: CoreBenchResult) -> None:
+    """Without quantisation, friction and the estimator, python-control's continuous loop and
+    the kernel's sampled one agree to the stated tolerance (physics, not speed)."""
+    assert result.reference_deviation_mm <= result.reference_tolerance_mm
+
+
+def test_the_same_loop_check_can_fail() -> None:
+    """A different controller in the batch than in the reference shows up as a deviation."""
+    scenario, arc = _scenario(), _arc()
+    truth = simulate(scenario, arc, 1, 0).truth
+    ok = same_loop_deviation(scenario, arc, truth)
+    softer = dataclasses.replace(arc, k_v_s_mm=np.full(3, 0.03))
+    plain = dataclasses.replace(scenario.plant, encoder_mm_per_count=0.0, dac_bits=0)
+    zeros = np.zeros((1, 3))
+    batch = simulate(
+        dataclasses.replace(scenario, plant=plain),
+        softer,
+        1,
+        0,
+        truth=PlantTruth(truth.theta1_v_s2_mm, truth.theta2_v_s_mm, zeros, zeros),
+        true_velocity=True,
+        record_trials=1,
+    )
+    _, _, reference = python_control_reference(
+        dataclasses.replace(scenario, plant=plain),
+        arc,
+        PlantTruth(truth.theta1_v_s2_mm, truth.theta2_v_s_mm, zeros, zeros),
+        trajectory=True,
+    )
+    k = batch.traces.true_position_mm.shape[1]
+    mismatch = float(np.max(np.abs(reference[:k] - batch.traces.true_position_mm[0])))
+    assert mismatch > 10 * ok
 
 
 def test_reference_and_batch_trial_0_both_reach_the_target() -> None:
@@ -97,6 +143,6 @@ def test_reference_and_batch_trial_0_both_reach_the_target() -> None:
 
 def test_format_marks_each_target(result: CoreBenchResult) -> None:
     text = format_core_bench(result)
-    for label in ("speed-up vs python-control", "p50 share", "real-time factor, batch"):
+    for label in ("speed-up vs python-control", "p50 share", "p99 share", "real-time factor, batch", "same loop"):
         line = next(row for row in text.splitlines() if label in row)
         assert line.rstrip().endswith(("pass", "FAIL")), line

@@ -1,0 +1,110 @@
+"""Compile or load the kernel before a loop's first period, say how long it took, then freeze it.
+
+numba compiles a function the first time it is called with new argument types.  Inside a 1 kHz
+loop that would be a stall of seconds, so every process that runs periods calls :func:`warm_up`
+first: it drives each public step API (plant, DAC, estimators, controllers, metrics, the batch)
+once with the argument types the loop and the simulator use, which loads the machine code from
+the disk cache or, on a fresh machine, compiles it.  :func:`freeze` then forbids compiling: a
+call with argument types nobody warmed up raises ``TypeError`` at once (and the loop trips)
+instead of stalling.  The time and whether anything was compiled are returned for the caller
+to report; nothing is hidden.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from types import ModuleType
+
+import numba
+import numpy as np
+
+from arcsync_core.controllers import AdaptiveController, Measurement, PidController, Reference
+from arcsync_core.estimators import ESTIMATORS, VelocityEstimator
+from arcsync_core.kernel import closed_loop, controller_kernel, estimator_kernel, metrics_kernel, plant_kernel
+from arcsync_core.kernel.jit import cache_dir
+from arcsync_core.metrics import MetricsAccumulator
+from arcsync_core.plant import PlantParams, PlantState, dac_output, encoder_read, nominal_truth, plant_step
+from arcsync_core.sim_types import Scenario
+from arcsync_core.simulate import simulate
+from arcsync_core.trajectory import plan_move
+
+_MODULES: tuple[ModuleType, ...] = (plant_kernel, estimator_kernel, controller_kernel, metrics_kernel, closed_loop)
+
+
+@dataclass(frozen=True)
+class WarmUp:
+    """What :func:`warm_up` did: ``seconds`` it took, how many functions it ``compiled`` (0: all
+    came from the cache) and the cache folder."""
+
+    seconds: float
+    compiled: int
+    cache: str
+
+    def describe(self) -> str:
+        """One line for a log: loaded or compiled, how long, where the cache is."""
+        if self.compiled:
+            return (
+                f"kernel: compiled {self.compiled} functions in {self.seconds:.1f} s "
+                f"(first run of this version on this machine; cached in {self.cache})"
+            )
+        return f"kernel: loaded from the cache in {self.seconds:.2f} s ({self.cache})"
+
+
+def dispatchers() -> list[numba.core.registry.CPUDispatcher]:
+    """Every compiled function of the kernel."""
+    found = []
+    for module in _MODULES:
+        for value in vars(module).values():
+            if isinstance(value, numba.core.registry.CPUDispatcher) and value.__module__ == module.__name__:
+                found.append(value)
+    return found
+
+
+def _misses() -> int:
+    return sum(sum(d.stats.cache_misses.values()) for d in dispatchers())
+
+
+def warm_up(*, batch: bool = True) -> WarmUp:
+    """Call every step API once with the loop's and the simulator's argument types (and, with
+    ``batch``, the parallel closed loop for each controller kind); see the module docstring."""
+    t0 = time.perf_counter()
+    before = _misses()
+    theta1 = np.array([0.0025, 0.003, 0.002])
+    theta2 = np.array([0.05, 0.06, 0.04])
+    plant = PlantParams(theta1, theta2)
+    truth = nominal_truth(plant, 0.2)
+    state = PlantState.at_rest(1)
+    one = np.zeros((1, 3))
+    plant_step(plant, truth, state, dac_output(plant, one), 0.0, 1e-3)
+    encoder_read(plant, state.position_mm)
+    box = np.stack([theta1, theta2, np.zeros(3)], -1)
+    lower = np.stack([0.5 * theta1, 0.5 * theta2, -np.ones(3)], -1)
+    upper = np.stack([2.0 * theta1, 2.0 * theta2, np.ones(3)], -1)
+    arc = AdaptiveController(
+        np.full(3, 40.0), np.full(3, 30.0), np.full(3, 0.3), np.ones((3, 3)) * 1e-5, lower, upper, box, np.ones((3, 3))
+    )
+    pid = PidController(np.full(3, 50.0), np.full(3, 100.0), np.full(3, 0.5))
+    row = np.zeros(3)
+    for kind in ESTIMATORS:
+        estimator = VelocityEstimator(kind=kind)
+        estimator.step(estimator.init(one), one, 1e-3, row)
+        estimator.step(estimator.init(one), one, 1e-3)
+    for ctrl in (arc, pid):
+        command, ctrl_state = ctrl.step(ctrl.init(one), Measurement(one, one), Reference(row, row, row), 1e-3)
+        metrics = MetricsAccumulator(1, None, 10.0)
+        metrics.add(one, one, command, command, getattr(ctrl_state, "estimates", None))
+    if batch:
+        move = plan_move([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], "cycloidal", duration_s=0.01)
+        scenario = Scenario(plant, move, 1e-3, 0.01)
+        for ctrl in (arc, pid):
+            simulate(scenario, ctrl, 2, 0)
+    return WarmUp(time.perf_counter() - t0, _misses() - before, str(cache_dir()))
+
+
+def freeze() -> None:
+    """Forbid compiling from now on (see the module docstring); :func:`warm_up` first."""
+    for dispatcher in dispatchers():
+        # Functions only ever inlined into others have no signatures of their own to keep.
+        if dispatcher.signatures:
+            dispatcher.disable_compile()
