@@ -19,6 +19,7 @@ Arrays: per-axis quantities have the axis last, trials first: shape ``(n_trials,
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -129,6 +130,18 @@ class PlantParams:
             value = getattr(self, name)
             _check(bool(np.isfinite(value)) and value >= 0, f"{name}: {value} must be finite and >= 0")
 
+    @cached_property
+    def kernel_constants(self) -> FloatArray:
+        """What the compiled plant step reads of these parameters, packed (3,): sub-steps, the
+        speed [mm/s] above which Stribeck friction is negligible, −1/v_s² [s²/mm²]."""
+        return np.array(
+            [
+                float(self.substeps),
+                STRIBECK_NEGLIGIBLE * self.stribeck_velocity_mm_s,
+                -1.0 / self.stribeck_velocity_mm_s**2,
+            ]
+        )
+
     @property
     def dac_step_v(self) -> float:
         """One DAC step [V]; 0 when the DAC is not quantised."""
@@ -149,6 +162,12 @@ class PlantTruth:
     @property
     def n_trials(self) -> int:
         return int(self.theta1_v_s2_mm.shape[0])
+
+    @cached_property
+    def packed(self) -> FloatArray:
+        """The four parameters per trial as the compiled kernel reads them, (n, 4, 3): θ1, θ2,
+        Coulomb, static (a copy taken once: the arrays are not to be changed in place)."""
+        return np.stack((self.theta1_v_s2_mm, self.theta2_v_s_mm, self.coulomb_v, self.static_v), axis=1)
 
     def trial(self, index: int) -> PlantTruth:
         """One trial's truth, still shaped ``(1, 3)``."""
@@ -282,16 +301,11 @@ def plant_step(
         state.velocity_mm_s,
         np.asarray(drive_v, dtype=np.float64),
         _NO_DISTURBANCE if isinstance(disturbance, float) else disturbance,
-        truth.theta1_v_s2_mm,
-        truth.theta2_v_s_mm,
+        truth.packed,
         s1,
         s2,
-        truth.coulomb_v,
-        truth.static_v,
+        params.kernel_constants,
         dt_s,
-        params.substeps,
-        STRIBECK_NEGLIGIBLE * params.stribeck_velocity_mm_s,
-        -1.0 / params.stribeck_velocity_mm_s**2,
         x_next,
         v_next,
     )

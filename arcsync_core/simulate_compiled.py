@@ -182,7 +182,7 @@ def run_compiled(
     ad_all = np.ascontiguousarray(ad_all, dtype=np.float64)
     scale1, scale2 = load_scales_per_sample(plant, time_s)
     disturbance = disturbance_per_sample(plant, time_s)
-    packed_truth = np.stack((truth.theta1_v_s2_mm, truth.theta2_v_s_mm, truth.coulomb_v, truth.static_v), axis=1)
+    packed_truth = truth.packed
     constants = plant_constants(plant, dt, ctrl.command_limit_v)
     estimator_constants = np.array([blend, w2, position_gain])
 

@@ -108,3 +108,13 @@ def freeze() -> None:
         # Functions only ever inlined into others have no signatures of their own to keep.
         if dispatcher.signatures:
             dispatcher.disable_compile()
+
+
+def main() -> None:
+    """``python -m arcsync_core.warmup``: compile (or load) the whole kernel now and say how long
+    it took, so that the first server or test does not pay for it unannounced."""
+    print(warm_up().describe())
+
+
+if __name__ == "__main__":
+    main()

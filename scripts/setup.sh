@@ -22,3 +22,7 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   rm -f "$log"
   echo "$want" > "$stamp"
 fi
+# The compiled kernel (numba): compiled once per version and machine (tens of seconds on a fresh
+# one), loaded from its cache in well under a second after that.  Done here, with its time
+# printed, so that no server or test start pays for it unannounced.
+.venv/bin/python -m arcsync_core.warmup

@@ -106,36 +106,40 @@ def trial_step(
             v_mm_s[a] = 0.0 if (v * v_next < 0.0 and below_breakaway) else v_next
 
 
+SUBSTEPS, FAST_MM_S, INV_VS2 = range(3)
+"""Indices of the packed plant constants: sub-steps per sample, the speed above which Stribeck
+friction is negligible [mm/s], −1/v_s² [s²/mm²]."""
+THETA1, THETA2, COULOMB, STATIC = range(4)
+"""Indices of a packed truth's rows: θ1 [V·s²/mm], θ2 [V·s/mm], Coulomb and static friction [V]."""
+
+
 @compiled
 def plant_step_batch(
     x_mm: FloatArray,
     v_mm_s: FloatArray,
     drive_v: FloatArray,
     disturbance_v: FloatArray,
-    theta1: FloatArray,
-    theta2: FloatArray,
+    truth: FloatArray,
     scale1: FloatArray,
     scale2: FloatArray,
-    coulomb_v: FloatArray,
-    static_v: FloatArray,
+    constants: FloatArray,
     dt_s: float,
-    substeps: int,
-    fast_mm_s: float,
-    inv_vs2: float,
     out_x_mm: FloatArray,
     out_v_mm_s: FloatArray,
 ) -> None:
-    """Every trial and axis over one sample: (n, 3) states, drives and truths; ``disturbance_v``,
-    ``scale1`` and ``scale2`` (the load changes' multipliers of θ1, θ2) are (3,).  Writes the
-    new state into ``out_*`` (which may be the inputs)."""
+    """Every trial and axis over one sample: (n, 3) states and drives, ``truth`` (n, 4, 3)
+    packed per trial (``THETA1`` …), ``constants`` (3,) packed (``SUBSTEPS`` …);
+    ``disturbance_v``, ``scale1`` and ``scale2`` (the load changes' multipliers of θ1, θ2) are
+    (3,).  Writes the new state into ``out_*``."""
+    substeps = int(constants[SUBSTEPS])
     lag = np.empty((3, 4))
     inv_theta2 = np.empty(3)
     u = np.empty(3)
     slow = np.empty(3)
     for i in range(x_mm.shape[0]):
         for a in range(3):
-            t2 = theta2[i, a] * scale2[a]
-            lag_constants(dt_s, substeps, (theta1[i, a] * scale1[a]) / t2, lag[a])
+            t2 = truth[i, THETA2, a] * scale2[a]
+            lag_constants(dt_s, substeps, (truth[i, THETA1, a] * scale1[a]) / t2, lag[a])
             inv_theta2[a] = 1.0 / t2
             u[a] = drive_v[i, a] - disturbance_v[a]
             out_x_mm[i, a] = x_mm[i, a]
@@ -146,12 +150,12 @@ def plant_step_batch(
             u,
             lag,
             inv_theta2,
-            coulomb_v[i],
-            static_v[i],
+            truth[i, COULOMB],
+            truth[i, STATIC],
             dt_s,
             substeps,
-            fast_mm_s,
-            inv_vs2,
+            constants[FAST_MM_S],
+            constants[INV_VS2],
             slow,
         )
 

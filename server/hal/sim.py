@@ -249,12 +249,14 @@ class SimHal(HalBase):
         self._check_open()
         _check_tick(tick)
         command = np.asarray(command_v, dtype=np.float64)
-        if command.shape != (N_AXES,) or not np.all(np.isfinite(command)):
-            # Refuse before touching the drive: a NaN through the DAC model would poison the state.
+        # Refuse before touching the drive: a NaN through the DAC model would poison the state.
+        # (Per element in Python: three floats check faster than numpy's isfinite and all.)
+        if command.shape != (N_AXES,) or not all(map(math.isfinite, command.tolist())):
             raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
         self._trigger(tick)
-        if self.state is HalState.ENABLED:
-            drive = dac_output(self._plant, command[None, :])
+        fault = self._drive_fault() if self._active else None
+        if self._enabled and fault is None:
+            drive = dac_output(self._plant, command.reshape(1, N_AXES))
         else:
             # Disabled means no torque now, lag or not, and nothing left queued to apply later.
             drive = self._next_drive = np.zeros((1, N_AXES))
@@ -264,13 +266,12 @@ class SimHal(HalBase):
             self._drive = drive
         held = self._state
         new = plant_step(self._plant, self._truth, held, self._drive, tick * self._dt, self._dt)
-        position = new.position_mm.copy()
-        velocity = new.velocity_mm_s.copy()
-        for axis in self._stuck_axes():
-            position[0, axis] = held.position_mm[0, axis]
-            velocity[0, axis] = 0.0
-        self._state = PlantState(position, velocity)
-        fault = self._drive_fault()
+        stuck = self._stuck_axes() if self._active else ()
+        for axis in stuck:
+            # plant_step returns fresh arrays: holding a seized axis in them changes nothing else.
+            new.position_mm[0, axis] = held.position_mm[0, axis]
+            new.velocity_mm_s[0, axis] = 0.0
+        self._state = new
         if fault is not None:
             raise HalFault("drive_fault", f"axis {fault.axis}: drive fault, output held at 0 V", fault.axis)
 

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ArcsyncError
+from arcsync_core.warmup import freeze, warm_up
 from server.estop.channel import EstopChannel
 from server.loop.build import build_machine
 from server.loop.shared import (
@@ -122,6 +123,9 @@ def _raise_bus_threads(priority: int) -> None:
 def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     """The loop process: build the machine, then run it every period until told to stop."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # The kernel is compiled (first run of a version on a machine) or loaded before the first
+    # period, and frozen before the loop starts: a period never waits on the compiler.
+    log.info("loop: %s", warm_up(batch=False).describe())
     try:
         machine, cfg = build_machine(spec.config_path)
     except ArcsyncError as exc:
@@ -130,6 +134,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         log.error("loop: start-up refused: %s", exc)
         commands.send(StartRefused(str(exc)))
         return
+    freeze()
     ring = attach_ring(spec.ring_name)
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
