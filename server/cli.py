@@ -278,10 +278,6 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 
 def _run_serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from server.api.app import create_app
-    from server.api.edge import EdgeLimits, protocol_class
     from server.auth import check_bind
     from server.config import load_config
 
@@ -294,6 +290,17 @@ def _run_serve(args: argparse.Namespace) -> int:
     port = cfg.server.port if args.port is None else args.port
     check_bind(host)
     check_bind(cfg.server.estop.host)
+    # The loop process starts (imports, compiled kernel, machine) while this one imports the web
+    # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
+    from server.loop.client import start_early
+
+    start_early(args.config, cfg.sample_period_s)
+
+    import uvicorn
+
+    from server.api.app import create_app
+    from server.api.edge import EdgeLimits, protocol_class
+
     estop_port = args.estop_port if args.estop_port is not None else cfg.server.estop.port
     if estop_port is None:
         estop_port = port + 1 if 0 < port < 65535 else 0
