@@ -17,6 +17,7 @@ from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
 from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.simulate import SimResult, simulate
+from arcsync_core.simulate_compiled import available_workers
 
 MAX_TRIALS = 100_000
 T = TypeVar("T", int, float)
@@ -85,6 +86,12 @@ def _parser() -> argparse.ArgumentParser:
         type=_bounded_int("--seed", 0, 2**32 - 1),
         default=None,
         help="seed of the plant draws (default: the config's seed)",
+    )
+    sim.add_argument(
+        "--workers",
+        type=_bounded_int("--workers", 1, available_workers()),
+        default=None,
+        help=f"cores to spread the trials over (default: all {available_workers()})",
     )
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write the paper's figures as PNG")
@@ -210,7 +217,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
                 bar.n = round(100 * fraction)
                 bar.refresh()
 
-        results[kind] = simulate(scenario, controllers[kind], args.trials, seed, progress=tick)
+        results[kind] = simulate(scenario, controllers[kind], args.trials, seed, progress=tick, workers=args.workers)
         if bar is not None:
             bar.close()
     summaries = {k: result_summary(r) for k, r in results.items()}

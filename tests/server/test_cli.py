@@ -60,12 +60,20 @@ def test_table_without_json() -> None:
     assert "max tracking error [mm]" in out.stdout and "arc" in out.stdout
 
 
+def test_workers_change_nothing_but_the_time() -> None:
+    one = json.loads(arcsync("simulate", "--config", REF, "--trials", "4", "--workers", "1", "--json").stdout)
+    every = json.loads(arcsync("simulate", "--config", REF, "--trials", "4", "--json").stdout)
+    assert one == every
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
         (["--trials", "0"], "--trials: 0 must be in [1, 100000]"),
         (["--trials", "many"], "--trials: 'many' is not an integer"),
         (["--seed", "-1"], "--seed: -1 must be in"),
+        (["--workers", "0"], "--workers: 0 must be in [1, "),
+        (["--workers", "999"], "--workers: 999 must be in [1, "),
         (["--controller", "lqr"], "invalid choice: 'lqr'"),
         (["--bogus"], "unrecognized arguments: --bogus"),
     ],
