@@ -270,10 +270,10 @@ def _run_bench(args: argparse.Namespace) -> int:
     from server.bench.core import format_core_bench, run_core_bench
     from server.config import build
 
-    _, scenario, controllers = build(args.config)
+    cfg, scenario, controllers = build(args.config)
     arc = controllers["arc"]
     assert isinstance(arc, AdaptiveController)
-    result = run_core_bench(scenario, arc, n_trials=args.trials or 1000)
+    result = run_core_bench(scenario, arc, n_trials=args.trials or 1000, realtime_priority=cfg.loop.realtime_priority)
     if args.json:
         from dataclasses import asdict
 
@@ -281,7 +281,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(format_core_bench(result))
-    return 0
+    return 1 if result.failed else 0
 
 
 def _run_serve(args: argparse.Namespace) -> int:

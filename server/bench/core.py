@@ -31,8 +31,11 @@ All figures are taken in the same call so that they share the machine's state at
 
 from __future__ import annotations
 
+import contextlib
+import os
 import statistics
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -138,6 +141,7 @@ class CoreBenchResult:
     reference_deviation_mm: float = 0.0
     reference_tolerance_mm: float = AGREEMENT_TOLERANCE_MM
     kernel_warmup_s: float = 0.0
+    step_timed_realtime: bool = False
     failed: tuple[str, ...] = ()
 
 
@@ -237,6 +241,26 @@ def python_control_reference(
     return wall_s, final_error
 
 
+@contextlib.contextmanager
+def realtime(priority: int) -> Iterator[bool]:
+    """Run the block under SCHED_FIFO ``priority``, as the loop process runs its periods (yields
+    whether it was granted), and put the normal policy back after.  The per-call timings are
+    then the code's and the CPU's, not the other processes' on a shared machine."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        yield False
+        return
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError):
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.sched_setscheduler(0, before[0], before[1])
+
+
 def time_controller_step(
     scenario: Scenario, controller: AdaptiveController, repetitions: int = DEFAULT_STEP_REPETITIONS
 ) -> tuple[float, float]:
@@ -328,8 +352,12 @@ def run_core_bench(
     seed: int = 0,
     reference_trials: int = 3,
     step_repetitions: int = DEFAULT_STEP_REPETITIONS,
+    realtime_priority: int = 0,
 ) -> CoreBenchResult:
     """Measure the figures of the module docstring in one go; see :class:`CoreBenchResult`.
+
+    ``realtime_priority`` > 0 times the period step and the sim HAL under SCHED_FIFO at that
+    priority (the loop's own, from the config), when the system grants it.
 
     The kernel is compiled (or loaded) first and its time reported, so that no figure includes
     it.  ``reference_trials`` python-control runs (of batch trial 0's plant) and as many
@@ -366,8 +394,9 @@ def run_core_bench(
     )
     deviation_mm = same_loop_deviation(scenario, controller, truth0)
 
-    step_p50, step_p99 = time_controller_step(scenario, controller, step_repetitions)
-    plant_p50, plant_p99, read_p50, read_p99 = time_sim_hal(scenario, seed, step_repetitions)
+    with realtime(realtime_priority) as timed_realtime:
+        step_p50, step_p99 = time_controller_step(scenario, controller, step_repetitions)
+        plant_p50, plant_p99, read_p50, read_p99 = time_sim_hal(scenario, seed, step_repetitions)
 
     singles = []
     for _ in range(reference_trials):
@@ -406,6 +435,7 @@ def run_core_bench(
         hal_read_us_p99=read_p99,
         reference_deviation_mm=deviation_mm,
         kernel_warmup_s=warmup_s,
+        step_timed_realtime=timed_realtime,
     )
     return replace(result, failed=tuple(name for name, ok in checks(result) if not ok))
 
@@ -492,7 +522,12 @@ def format_core_bench(result: CoreBenchResult) -> str:
             f">= {TARGET_REALTIME:g}×",
             verdict("real-time factor, batch"),
         ),
-        ("period step (estimate + ARC), n=1, p50", f"{r.step_us_p50:.1f} µs", "", ""),
+        (
+            "period step (estimate + ARC), n=1, p50",
+            f"{r.step_us_p50:.1f} µs",
+            "(SCHED_FIFO, as the loop)" if r.step_timed_realtime else "(normal scheduling)",
+            "",
+        ),
         (
             f"  p50 share of the {period_us:g} µs period",
             share(r.step_share_of_period),

@@ -69,7 +69,7 @@ def result() -> CoreBenchResult:
 def test_every_figure_is_finite_and_positive(result: CoreBenchResult) -> None:
     for f in fields(result):
         value = getattr(result, f.name)
-        if f.name == "failed":
+        if f.name in ("failed", "step_timed_realtime"):
             continue
         assert math.isfinite(value), f"{f.name} = {value}"
         if f.name not in ("python_control_final_error_mm", "reference_deviation_mm"):
