@@ -33,7 +33,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
-from arcsync_core.kernel.controller_kernel import adaptive_batch, pid_batch
+from arcsync_core.kernel.controller_kernel import (
+    COUPLING,
+    GAMMA,
+    KD,
+    KI,
+    KP,
+    KS,
+    N_PARAMS,
+    ROBUST,
+    THETA_MAX,
+    THETA_MIN,
+    K,
+    adaptive_batch,
+    pid_batch,
+)
 
 FloatArray = NDArray[np.float64]
 ControllerKind = str
@@ -249,7 +263,7 @@ class PidController:
     ks_v_mm: FloatArray = field(default_factory=lambda: np.zeros(3))
     command_limit_v: float = 10.0
     kind: ControllerKind = "pid"
-    # The kernel's packed gains (4, 3): kp, ki, kd, ks rows.
+    # The kernel's packed gains (N_PARAMS, 3): kp, ki, kd, ks rows.
     _gains: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -257,10 +271,13 @@ class PidController:
             object.__setattr__(self, name, _vector(f"pid.{name}", getattr(self, name), rng))
         if not (np.isfinite(self.command_limit_v) and self.command_limit_v > 0):
             raise ParameterError(f"command_limit_v: {self.command_limit_v} must be finite and > 0")
-        object.__setattr__(self, "_gains", np.stack([self.kp_v_mm, self.ki_v_mm_s, self.kd_v_s_mm, self.ks_v_mm]))
+        packed = np.zeros((N_PARAMS, 3))
+        packed[[KP, KI, KD, KS]] = np.stack([self.kp_v_mm, self.ki_v_mm_s, self.kd_v_s_mm, self.ks_v_mm])
+        object.__setattr__(self, "_gains", packed)
 
-    def kernel_gains(self) -> FloatArray:
-        """The gains as the compiled kernel takes them, (4, 3): kp, ki, kd, ks per axis."""
+    def kernel_params(self) -> FloatArray:
+        """The gains as the compiled kernel takes them, (N_PARAMS, 3) per axis
+        (:mod:`arcsync_core.kernel.controller_kernel`)."""
         return self._gains
 
     def init(self, position_mm: FloatArray) -> PidState:
@@ -273,7 +290,7 @@ class PidController:
         x, v, ref = _kernel_inputs(measurement, reference)
         command = np.empty(x.shape)
         integral = np.empty(x.shape)
-        pid_batch(x, v, ref[0], ref[1], state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
+        pid_batch(x, v, ref, state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
         return command, PidState(integral)
 
 
@@ -306,8 +323,8 @@ class AdaptiveController:
     _kp_plus_ks: FloatArray = field(init=False, repr=False, compare=False)
     _coupling: FloatArray = field(init=False, repr=False, compare=False)
     _robust_quarter: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
-    # The kernel's packed gains (4, 3): K, then θM_j²/(4 ε_j) for α, ẋ, 1; writable copies of the box and γ.
-    _kernel: tuple[FloatArray, FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
+    # The kernel's packed gains (N_PARAMS, 3): K, the robust weights, C, γ, the box.
+    _kernel: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         name = self.kind
@@ -340,14 +357,19 @@ class AdaptiveController:
         coupling = np.full((3, 3), 1.0 / 3.0) * self.ks_1_s[None, :] - np.diag(self._kp_plus_ks)
         object.__setattr__(self, "_coupling", coupling)
         object.__setattr__(self, "_robust_quarter", tuple(0.25 * w for w in weight.T))
-        packed = np.stack([self.k_v_s_mm, *self._robust_quarter])
-        object.__setattr__(self, "_kernel", (packed, self.gamma.copy(), self.theta_min.copy(), self.theta_max.copy()))
+        packed = np.empty((N_PARAMS, 3))
+        packed[K] = self.k_v_s_mm
+        packed[ROBUST : ROBUST + 3] = np.stack(self._robust_quarter)
+        packed[COUPLING : COUPLING + 3] = self._coupling
+        packed[GAMMA : GAMMA + 3] = self.gamma.T
+        packed[THETA_MIN : THETA_MIN + 3] = self.theta_min.T
+        packed[THETA_MAX : THETA_MAX + 3] = self.theta_max.T
+        object.__setattr__(self, "_kernel", packed)
 
-    def kernel_gains(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """The gains as the compiled kernel takes them: packed (4, 3) (K, then the robust weights
-        θM_j²/(4 ε_j) of α, ẋ, 1), the coupling C (3, 3), γ, θ_min, θ_max (3, 3)."""
-        packed, gamma, lo, hi = self._kernel
-        return packed, self._coupling, gamma, lo, hi
+    def kernel_params(self) -> FloatArray:
+        """The gains as the compiled kernel takes them, (N_PARAMS, 3) per axis: K, the robust
+        weights θM_j²/(4 ε_j), the coupling C, γ and the box (:mod:`arcsync_core.kernel.controller_kernel`)."""
+        return self._kernel
 
     def init(self, position_mm: FloatArray) -> AdaptiveState:
         n = np.shape(position_mm)[0]
@@ -382,21 +404,14 @@ class AdaptiveController:
     ) -> tuple[FloatArray, AdaptiveState]:
         assert isinstance(state, AdaptiveState)
         x, v, ref = _kernel_inputs(measurement, reference)
-        packed, gamma, lo, hi = self._kernel
         command = np.empty(x.shape)
         updated = np.empty(state.estimates.shape)
         adaptive_batch(
             x,
             v,
-            ref[0],
-            ref[1],
-            ref[2],
+            ref,
             state.estimates,
-            packed,
-            self._coupling,
-            gamma,
-            lo,
-            hi,
+            self._kernel,
             self.robust,
             self.projection,
             self.command_limit_v,

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import VelocityEstimator
 from arcsync_core.metrics import RunMetrics
-from arcsync_core.plant import PlantParams, PlantTruth
+from arcsync_core.plant import PlantParams, PlantTruth, draw_plants
 from arcsync_core.trajectory import Move, MoveSequence
 
 FloatArray = NDArray[np.float64]
@@ -69,3 +69,19 @@ class SimResult:
     truth: PlantTruth
     success: bool
     message: str
+
+
+def trial_draws(
+    scenario: Scenario, n_trials: int, seed: int, truth: PlantTruth | None
+) -> tuple[PlantTruth, np.random.Generator]:
+    """What a run of ``n_trials`` from ``seed`` faces: the plants (``truth``, or drawn from
+    ``default_rng(seed)``) and the encoder-noise stream ``default_rng([seed, 1])``; checked."""
+    if n_trials < 1:
+        raise ParameterError(f"trials: {n_trials} must be >= 1")
+    if seed < 0:
+        raise ParameterError(f"seed: {seed} must be >= 0")
+    if truth is None:
+        truth = draw_plants(scenario.plant, n_trials, np.random.default_rng(seed))
+    elif truth.n_trials != n_trials:
+        raise ParameterError(f"truth: has {truth.n_trials} trials, expected {n_trials}")
+    return truth, np.random.default_rng([seed, 1])

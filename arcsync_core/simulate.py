@@ -21,18 +21,16 @@ from arcsync_core.controllers import (
     Reference,
     sync_error,
 )
-from arcsync_core.errors import ParameterError
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.plant import (
     PlantParams,
     PlantState,
     PlantTruth,
     dac_output,
-    draw_plants,
     encoder_read,
     plant_step,
 )
-from arcsync_core.sim_types import Scenario, SimResult, Traces
+from arcsync_core.sim_types import Scenario, SimResult, Traces, trial_draws
 from arcsync_core.simulate_compiled import kernel_controller, run_compiled
 
 FloatArray = NDArray[np.float64]
@@ -110,17 +108,8 @@ def simulate_stepped(
     """:func:`simulate` a sample at a time through the step APIs (each step still compiled):
     for a custom ``measure`` and for controllers without a kernel; the reference the compiled
     loop is tested against."""
-    if n_trials < 1:
-        raise ParameterError(f"trials: {n_trials} must be >= 1")
-    if seed < 0:
-        raise ParameterError(f"seed: {seed} must be >= 0")
-    rng = np.random.default_rng(seed)
+    truth, noise_rng = trial_draws(scenario, n_trials, seed, truth)
     plant = scenario.plant
-    if truth is None:
-        truth = draw_plants(plant, n_trials, rng)
-    elif truth.n_trials != n_trials:
-        raise ParameterError(f"truth: has {truth.n_trials} trials, expected {n_trials}")
-    noise_rng = np.random.default_rng([seed, 1])
     read = measure or encoder_read
     dt = scenario.sample_period_s
     k_total = scenario.n_samples

@@ -23,8 +23,8 @@ from arcsync_core.kernel.closed_loop import ADAPTIVE, N_PLANT_CONSTANTS, PID, ru
 from arcsync_core.kernel.estimator_kernel import OBSERVER
 from arcsync_core.kernel.plant_kernel import STRIBECK_NEGLIGIBLE
 from arcsync_core.metrics import MetricsAccumulator
-from arcsync_core.plant import N_AXES, PlantParams, PlantState, PlantTruth, draw_plants, encoder_read
-from arcsync_core.sim_types import Scenario, SimResult, Traces
+from arcsync_core.plant import N_AXES, PlantParams, PlantState, PlantTruth, encoder_read
+from arcsync_core.sim_types import Scenario, SimResult, Traces, trial_draws
 
 FloatArray = NDArray[np.float64]
 
@@ -39,15 +39,11 @@ _PARALLEL = threading.Lock()
 
 @dataclass(frozen=True)
 class KernelController:
-    """A controller as the kernel takes it: its kind code and packed gains (see
-    :mod:`arcsync_core.kernel.controller_kernel`); unused arrays are zeros."""
+    """A controller as the kernel takes it: its kind code, packed gains (see
+    :mod:`arcsync_core.kernel.controller_kernel`), initial estimates (zeros for PID) and flags."""
 
     kind: int
-    gains: FloatArray
-    coupling: FloatArray
-    gamma: FloatArray
-    theta_min: FloatArray
-    theta_max: FloatArray
+    params: FloatArray
     theta0: FloatArray
     robust: bool
     projection: bool
@@ -63,14 +59,9 @@ def kernel_controller(controller: AnyController) -> KernelController | None:
     """The kernel's view of ``controller``, or None for a kind it does not implement (a
     subclass may have changed the law, so only the classes themselves qualify)."""
     if type(controller) is AdaptiveController:
-        packed, coupling, gamma, lo, hi = controller.kernel_gains()
         return KernelController(
             ADAPTIVE,
-            packed,
-            coupling,
-            gamma,
-            lo,
-            hi,
+            controller.kernel_params(),
             controller.theta0,
             controller.robust,
             controller.projection,
@@ -78,9 +69,7 @@ def kernel_controller(controller: AnyController) -> KernelController | None:
         )
     if type(controller) is PidController:
         zeros = np.zeros((N_AXES, N_AXES))
-        return KernelController(
-            PID, controller.kernel_gains(), zeros, zeros, zeros, zeros, zeros, False, False, controller.command_limit_v
-        )
+        return KernelController(PID, controller.kernel_params(), zeros, False, False, controller.command_limit_v)
     return None
 
 
@@ -145,21 +134,12 @@ def run_compiled(
     ctrl = kernel_controller(controller)
     if ctrl is None:
         raise ParameterError(f"controller {controller.kind!r}: the compiled kernel does not implement it")
-    if n_trials < 1:
-        raise ParameterError(f"trials: {n_trials} must be >= 1")
-    if seed < 0:
-        raise ParameterError(f"seed: {seed} must be >= 0")
     max_workers = available_workers()
     threads = max_workers if workers is None else workers
     if not 1 <= threads <= max_workers:
         raise ParameterError(f"workers: {workers} must be in [1, {max_workers}] (the cores available)")
-    rng = np.random.default_rng(seed)
+    truth, noise_rng = trial_draws(scenario, n_trials, seed, truth)
     plant = scenario.plant
-    if truth is None:
-        truth = draw_plants(plant, n_trials, rng)
-    elif truth.n_trials != n_trials:
-        raise ParameterError(f"truth: has {truth.n_trials} trials, expected {n_trials}")
-    noise_rng = np.random.default_rng([seed, 1])
     dt = scenario.sample_period_s
     k_total = scenario.n_samples
     start_mm, _, _ = scenario.trajectory.sample(0.0)
@@ -226,11 +206,7 @@ def run_compiled(
                     use_feed,
                     true_velocity,
                     ctrl.kind,
-                    ctrl.gains,
-                    ctrl.coupling,
-                    ctrl.gamma,
-                    ctrl.theta_min,
-                    ctrl.theta_max,
+                    ctrl.params,
                     ctrl.robust,
                     ctrl.projection,
                     x,

@@ -55,11 +55,7 @@ def run_trials(
     use_feed: bool,
     true_velocity: bool,
     controller_kind: int,
-    gains: FloatArray,
-    coupling: FloatArray,
-    gamma: FloatArray,
-    theta_min: FloatArray,
-    theta_max: FloatArray,
+    params: FloatArray,
     robust: bool,
     projection: bool,
     x_mm: FloatArray,
@@ -82,8 +78,8 @@ def run_trials(
     ``truth`` (n, 4, 3): θ1, θ2, Coulomb and static friction per axis.  ``scale1``/``scale2``
     multiply θ1/θ2 per sample (load changes); ``disturbance_v`` is w(t_k).  ``noise_mm`` holds
     the encoder noise of samples ``noise_first_k`` … ``k_stop − 1`` as (k, n, 3), or has no rows
-    when there is none.  ``controller_kind``: :data:`PID` (``gains`` (4, 3) kp, ki, kd, ks) or
-    :data:`ADAPTIVE` (see :mod:`.controller_kernel`).
+    when there is none.  ``controller_kind``: :data:`PID` or
+    :data:`ADAPTIVE`, ``params`` its packed gains (see :mod:`.controller_kernel`).
     """
     n = x_mm.shape[0]
     recorded = traces.shape[1]
@@ -144,11 +140,7 @@ def run_trials(
                     vd_mm_s[k],
                     ad_mm_s2[k],
                     theta[i],
-                    gains,
-                    coupling,
-                    gamma,
-                    theta_min,
-                    theta_max,
+                    params,
                     robust,
                     projection,
                     limit,
@@ -163,7 +155,7 @@ def run_trials(
                     xd_mm[k],
                     vd_mm_s[k],
                     integral_mm_s[i],
-                    gains,
+                    params,
                     limit,
                     dt,
                     command,

@@ -1,13 +1,15 @@
 """PID and AC/ARC in compiled code, one trial (three axes) per call (the laws of
 :mod:`arcsync_core.controllers`, which calls these; arc-math.md).
 
-Per-axis gains are packed as rows of one array so that a call passes few arguments:
+A controller's gains are packed per axis (columns) into one ``params`` array of
+:data:`N_PARAMS` rows, so that a call passes few arguments:
 
-* PID ``gains`` (4, 3): kp [V/mm], ki [V/(mm·s)], kd [V·s/mm], ks [V/mm].
-* Adaptive ``gains`` (4, 3): K [V·s/mm], then θM_j²/(4 ε_j) for the regressor columns α, ẋ, 1
-  (the robust term's weights, the quarter folded in); ``coupling`` (3, 3) C with
-  C[i, j] = ks_j/3 − δ_ij (kp_j + ks_j), so that Z = ẋ_d − ẋ + (x − x_d) C and
-  α = ẍ_d + (ẋ − ẋ_d) C; ``gamma``, ``theta_min``, ``theta_max`` (3 axes, 3 parameters θ1, θ2, d).
+* PID: rows ``KP`` [V/mm], ``KI`` [V/(mm·s)], ``KD`` [V·s/mm], ``KS`` [V/mm].
+* AC/ARC: row ``K`` [V·s/mm]; rows ``ROBUST`` + j the robust term's weights θM_j²/(4 ε_j) of
+  the regressor columns α, ẋ, 1 (the quarter folded in); rows ``COUPLING`` + i the coupling C
+  with C[i, j] = ks_j/3 − δ_ij (kp_j + ks_j), so that Z = ẋ_d − ẋ + (x − x_d) C and
+  α = ẍ_d + (ẋ − ẋ_d) C; rows ``GAMMA`` + j, ``THETA_MIN`` + j, ``THETA_MAX`` + j: γ and the box
+  of parameter j (θ1, θ2, d) per axis.
 
 Saturation propagates NaN (a NaN command must reach the machine's interlock, not become ±limit).
 """
@@ -17,6 +19,15 @@ from __future__ import annotations
 from arcsync_core.kernel.jit import compiled
 from arcsync_core.kernel.plant_kernel import sign
 from arcsync_core.kernel.types import FloatArray
+
+KP, KI, KD, KS = range(4)
+K = 0
+ROBUST = 1
+COUPLING = 4
+GAMMA = 7
+THETA_MIN = 10
+THETA_MAX = 13
+N_PARAMS = 16
 
 
 @compiled
@@ -36,7 +47,7 @@ def pid_trial(
     xd_mm: FloatArray,
     vd_mm_s: FloatArray,
     integral_mm_s: FloatArray,
-    gains: FloatArray,
+    params: FloatArray,
     limit_v: float,
     dt_s: float,
     out_command_v: FloatArray,
@@ -52,11 +63,19 @@ def pid_trial(
     for a in range(3):
         e = xd_mm[a] - x_mm[a]
         de = vd_mm_s[a] - v_mm_s[a]
-        raw = gains[0, a] * e + gains[1, a] * integral_mm_s[a] + gains[2, a] * de + gains[3, a] * (e - mean)
+        raw = params[KP, a] * e + params[KI, a] * integral_mm_s[a] + params[KD, a] * de + params[KS, a] * (e - mean)
         command = saturate(raw, limit_v)
         winding = raw != command and sign(e) == sign(raw)
         out_integral_mm_s[a] = integral_mm_s[a] if winding else integral_mm_s[a] + dt_s * e
         out_command_v[a] = command
+
+
+@compiled
+def _clip_to_box(x: float, lower: float, upper: float) -> float:
+    """x clipped into [lower, upper]; NaN stays NaN."""
+    if x != x:
+        return x
+    return min(max(x, lower), upper)
 
 
 @compiled
@@ -67,11 +86,7 @@ def adaptive_trial(
     vd_mm_s: FloatArray,
     ad_mm_s2: FloatArray,
     theta: FloatArray,
-    gains: FloatArray,
-    coupling: FloatArray,
-    gamma: FloatArray,
-    theta_min: FloatArray,
-    theta_max: FloatArray,
+    params: FloatArray,
     robust: bool,
     projection: bool,
     limit_v: float,
@@ -93,7 +108,7 @@ def adaptive_trial(
     ev1 = v_mm_s[1] - vd_mm_s[1]
     ev2 = v_mm_s[2] - vd_mm_s[2]
     for a in range(3):
-        c0, c1, c2 = coupling[0, a], coupling[1, a], coupling[2, a]
+        c0, c1, c2 = params[COUPLING, a], params[COUPLING + 1, a], params[COUPLING + 2, a]
         z = (vd_mm_s[a] - v_mm_s[a]) + (ex0 * c0 + ex1 * c1 + ex2 * c2)
         alpha = ad_mm_s2[a] + (ev0 * c0 + ev1 * c1 + ev2 * c2)
         v = v_mm_s[a]
@@ -101,21 +116,21 @@ def adaptive_trial(
         raw = t1 * alpha
         raw += t2 * v
         raw += d
-        raw += gains[0, a] * z
+        raw += params[K, a] * z
         if robust:
-            h_quarter = gains[1, a] * alpha * alpha
-            h_quarter += gains[2, a] * v * v
-            h_quarter += gains[3, a]
+            h_quarter = params[ROBUST, a] * alpha * alpha
+            h_quarter += params[ROBUST + 1, a] * v * v
+            h_quarter += params[ROBUST + 2, a]
             raw += h_quarter * z
         command = saturate(raw, limit_v)
         rate = (dt_s * z) * (1.0 if raw == command else 0.0)
-        u1 = t1 + gamma[a, 0] * rate * alpha
-        u2 = t2 + gamma[a, 1] * rate * v
-        u3 = d + gamma[a, 2] * rate
+        u1 = t1 + params[GAMMA, a] * rate * alpha
+        u2 = t2 + params[GAMMA + 1, a] * rate * v
+        u3 = d + params[GAMMA + 2, a] * rate
         if projection:
-            u1 = min(max(u1, theta_min[a, 0]), theta_max[a, 0]) if u1 == u1 else u1
-            u2 = min(max(u2, theta_min[a, 1]), theta_max[a, 1]) if u2 == u2 else u2
-            u3 = min(max(u3, theta_min[a, 2]), theta_max[a, 2]) if u3 == u3 else u3
+            u1 = _clip_to_box(u1, params[THETA_MIN, a], params[THETA_MAX, a])
+            u2 = _clip_to_box(u2, params[THETA_MIN + 1, a], params[THETA_MAX + 1, a])
+            u3 = _clip_to_box(u3, params[THETA_MIN + 2, a], params[THETA_MAX + 2, a])
         out_theta[a, 0] = u1
         out_theta[a, 1] = u2
         out_theta[a, 2] = u3
@@ -126,26 +141,26 @@ def adaptive_trial(
 def pid_batch(
     x_mm: FloatArray,
     v_mm_s: FloatArray,
-    xd_mm: FloatArray,
-    vd_mm_s: FloatArray,
+    reference: FloatArray,
     integral_mm_s: FloatArray,
-    gains: FloatArray,
+    params: FloatArray,
     limit_v: float,
     dt_s: float,
     out_command_v: FloatArray,
     out_integral_mm_s: FloatArray,
 ) -> None:
-    """:func:`pid_trial` over (n, 3) trials; the reference is (n, 3) or (1, 3) (shared)."""
-    shared = xd_mm.shape[0] == 1
+    """:func:`pid_trial` over (n, 3) trials; ``reference`` (3, rows, 3): position, velocity,
+    acceleration, rows n or 1 (shared by every trial)."""
+    shared = reference.shape[1] == 1
     for i in range(x_mm.shape[0]):
         r = 0 if shared else i
         pid_trial(
             x_mm[i],
             v_mm_s[i],
-            xd_mm[r],
-            vd_mm_s[r],
+            reference[0, r],
+            reference[1, r],
             integral_mm_s[i],
-            gains,
+            params,
             limit_v,
             dt_s,
             out_command_v[i],
@@ -157,15 +172,9 @@ def pid_batch(
 def adaptive_batch(
     x_mm: FloatArray,
     v_mm_s: FloatArray,
-    xd_mm: FloatArray,
-    vd_mm_s: FloatArray,
-    ad_mm_s2: FloatArray,
+    reference: FloatArray,
     theta: FloatArray,
-    gains: FloatArray,
-    coupling: FloatArray,
-    gamma: FloatArray,
-    theta_min: FloatArray,
-    theta_max: FloatArray,
+    params: FloatArray,
     robust: bool,
     projection: bool,
     limit_v: float,
@@ -173,23 +182,19 @@ def adaptive_batch(
     out_command_v: FloatArray,
     out_theta: FloatArray,
 ) -> None:
-    """:func:`adaptive_trial` over (n, 3) trials, ``theta`` (n, 3, 3); the reference is (n, 3)
-    or (1, 3) (shared)."""
-    shared = xd_mm.shape[0] == 1
+    """:func:`adaptive_trial` over (n, 3) trials, ``theta`` (n, 3, 3); ``reference`` as
+    :func:`pid_batch`'s."""
+    shared = reference.shape[1] == 1
     for i in range(x_mm.shape[0]):
         r = 0 if shared else i
         adaptive_trial(
             x_mm[i],
             v_mm_s[i],
-            xd_mm[r],
-            vd_mm_s[r],
-            ad_mm_s2[r],
+            reference[0, r],
+            reference[1, r],
+            reference[2, r],
             theta[i],
-            gains,
-            coupling,
-            gamma,
-            theta_min,
-            theta_max,
+            params,
             robust,
             projection,
             limit_v,
