@@ -42,14 +42,14 @@ from server.machine import jog as jogging
 from server.machine.commands import (
     Result,
 )
-from server.machine.interlocks import Trip, check_reference, check_tracking
+from server.machine.interlocks import Trip, check_reference, check_tracking, reference_passes, tracking_passes
 from server.machine.jog import Jog
 from server.machine.lag import lag_compensated
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.stops import Braking
-from server.machine.trace import MachineState, trace_row
+from server.machine.trace import N_COLUMNS, MachineState, write_trace_row
 
 FloatArray = NDArray[np.float64]
 
@@ -62,6 +62,12 @@ construction (the queue holds moves only while enabled, and every stop clears it
 bug, and the move fails rather than jump."""
 
 Event = dict[str, Any]
+
+
+def _finite(values: list[float]) -> bool:
+    """Whether every value is finite: ``np.all(np.isfinite(x))`` on ``x.ravel().tolist()``, at a
+    fifth of its cost on the loop's 3- and 9-element arrays."""
+    return all(map(math.isfinite, values))
 
 
 class MachineCore:
@@ -406,10 +412,11 @@ class MachineCore:
             if self.state is not MachineState.FAULT:
                 self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
             return
-        if not np.all(np.isfinite(measured)):
+        values = np.asarray(measured, dtype=np.float64)
+        if not _finite(values.ravel().tolist()):
             self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
             return
-        self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
+        self._measured = values.reshape(1, 3)
         if self._needs_position:
             # The first reading: the estimator starts where the axes are, not at 0 mm (which
             # would look like a jump of the whole distance in one period).
@@ -431,6 +438,13 @@ class MachineCore:
 
     def cycle(self) -> FloatArray:
         """One period: read → estimate → step → write, with interlocks; returns the trace row."""
+        row = np.empty(N_COLUMNS)
+        self.cycle_into(row)
+        return row
+
+    def cycle_into(self, row: FloatArray) -> None:
+        """:meth:`cycle`, writing the period's trace row into ``row`` (N_COLUMNS,): the loop
+        process passes its ring row, so that a period allocates no row of its own."""
         t = self.t_s
         self.hal_time_s = 0.0
         self.step_time_s = 0.0
@@ -447,15 +461,17 @@ class MachineCore:
         # The estimator runs in every state: the velocity reported at rest is the measured one.
         t_step = time.perf_counter()
         velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        if not np.all(np.isfinite(velocity)):
+        velocity_list = velocity.ravel().tolist()
+        if not _finite(velocity_list):
             if armed:
                 self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
                 armed = False
             self._est_state = self.estimator.init(self._measured)
             velocity = np.zeros((1, 3))
+            velocity_list = [0.0, 0.0, 0.0]
         self._velocity = velocity
         if armed:
-            tracking, sync = self._close_loop(xd, vd, ad, velocity, t, t_step)
+            tracking, sync = self._close_loop(xd, vd, ad, velocity, velocity_list, t, t_step)
             desired = xd
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
@@ -463,35 +479,52 @@ class MachineCore:
             self._last_command = np.zeros((1, 3))
             with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
                 self._timed(self.hal.write, self.tick, np.zeros(3))
-            tracking = np.zeros((1, 3))
-            sync = np.zeros((1, 3))
+            tracking = sync = np.zeros((1, 3))
             desired = self._measured[0]
         active = self.current or self.settling
         move_id = active.request.id if active is not None else -1
-        row = self._row(move_id, desired, self._velocity, tracking, sync, self._last_command, estimates=True)
+        self._write_row(row, move_id, desired, self._velocity, tracking, sync, self._last_command, estimates=True)
         self.tick += 1
-        return row
 
     def _close_loop(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray, t_s: float, t_step: float
+        self,
+        xd: FloatArray,
+        vd: FloatArray,
+        ad: FloatArray,
+        velocity: FloatArray,
+        velocity_list: list[float],
+        t_s: float,
+        t_step: float,
     ) -> tuple[FloatArray, FloatArray]:
         """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; returns the tracking and synchronisation errors (1, 3) [mm]."""
+        lifecycle and the braking; returns the tracking and synchronisation errors (1, 3) [mm].
+
+        ``velocity_list`` is ``velocity`` as floats: the interlocks screen plain floats first
+        (:mod:`server.machine.interlocks`), and run their numpy checks only when a screen fails."""
         measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
         command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
         self.step_time_s = time.perf_counter() - t_step
         tracking = xd - self._measured
         sync = sync_error(tracking)
-        if not np.all(np.isfinite(command)):
+        state = self._ctrl_state
+        if not _finite(command.ravel().tolist()):
             self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-        elif isinstance(self._ctrl_state, AdaptiveState) and not np.all(np.isfinite(self._ctrl_state.estimates)):
-            estimates = self._ctrl_state.estimates.reshape(-1).tolist()
+        elif isinstance(state, AdaptiveState) and not _finite(state.estimates.ravel().tolist()):
+            estimates = state.estimates.reshape(-1).tolist()
             self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
         else:
-            trip = check_reference(self.limits, xd)
+            bounds = self.limits.bounds
+            trip = None
+            if not reference_passes(bounds, xd.ravel().tolist()):
+                trip = check_reference(self.limits, xd)
             if trip is None:
-                np.maximum(self.peak_following_error_mm, np.abs(tracking[0]), out=self.peak_following_error_mm)
-                trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
+                tracking_list = tracking.ravel().tolist()
+                self._update_peak(tracking_list, tracking)
+                measured_list = self._measured.ravel().tolist()
+                if not tracking_passes(
+                    bounds, tracking_list, sync.ravel().tolist(), vd.ravel().tolist(), measured_list, velocity_list
+                ):
+                    trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
             if trip is not None:
                 self._trip(trip)
         if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
@@ -508,6 +541,15 @@ class MachineCore:
             elif self.tick >= braking.deadline_tick:
                 self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
         return tracking, sync
+
+    def _update_peak(self, tracking_list: list[float], tracking: FloatArray) -> None:
+        """Count this period's |tracking error| into the peak per axis: ``np.maximum`` into the
+        peak's array, called only when some axis is not already within its peak (NaN included)."""
+        peak = self.peak_following_error_mm
+        p0, p1, p2 = peak.tolist()
+        e0, e1, e2 = tracking_list
+        if not (abs(e0) <= p0 and abs(e1) <= p1 and abs(e2) <= p2):
+            np.maximum(peak, np.abs(tracking[0]), out=peak)
 
     def _lag_compensated(
         self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
@@ -533,8 +575,9 @@ class MachineCore:
 
     # ---- views -------------------------------------------------------------------------------
 
-    def _row(
+    def _write_row(
         self,
+        row: FloatArray,
         move_id: int,
         desired_mm: FloatArray,
         velocity: FloatArray,
@@ -542,11 +585,12 @@ class MachineCore:
         sync: FloatArray,
         command: FloatArray,
         estimates: bool,
-    ) -> FloatArray:
-        """This period's trace row from the machine's state and the given values ((3,) or (1, 3))."""
+    ) -> None:
+        """This period's trace row, from the machine's state and the given values ((3,) or (1, 3)), into ``row``."""
         state = self._ctrl_state
         theta = state.estimates[0] if estimates and isinstance(state, AdaptiveState) else None
-        return trace_row(
+        write_trace_row(
+            row,
             self.tick,
             self.t_s,
             self.state,
@@ -564,7 +608,9 @@ class MachineCore:
         """A trace row for a period that raised (the loop's, after :meth:`fail_safe`): the state, the
         last measurement as both desired and measured, zero velocity, errors and command."""
         zeros = np.zeros((1, 3))
-        return self._row(-1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
+        row = np.empty(N_COLUMNS)
+        self._write_row(row, -1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
+        return row
 
     def status(self) -> Result:
         return {

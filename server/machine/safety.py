@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +49,12 @@ class SafetyLimits:
     estop_category: int = 1
     brake_timeout_s: float = 0.5
     max_queued_moves: int = 10_000
+
+    @cached_property
+    def bounds(self) -> PeriodBounds:
+        """The per-period interlock bounds as plain floats (:class:`PeriodBounds`), computed once
+        per limits object (a changed limit is a new object: the dataclass is frozen)."""
+        return PeriodBounds.of(self)
 
     def following_limit_mm(self, desired_velocity_mm_s: FloatArray) -> FloatArray:
         """The following-error trip per axis, linear in speed from the at-rest to the full-speed value."""
@@ -151,6 +158,59 @@ class SafetyLimits:
         inside = (position_mm >= self.soft_min_mm - margin_mm) & (position_mm <= self.soft_max_mm + margin_mm)
         outside = np.nonzero(~inside)[0]
         return int(outside[0]) if outside.size else None
+
+
+Floats3 = tuple[float, float, float]
+
+
+def _floats3(values: FloatArray | float) -> Floats3:
+    a, b, c = np.broadcast_to(np.asarray(values, dtype=np.float64), (3,)).tolist()
+    return (a, b, c)
+
+
+@dataclass(frozen=True)
+class PeriodBounds:
+    """The bounds of the interlocks checked every period, per axis as plain floats, each computed
+    with the same floating-point operations, in the same order, as :class:`SafetyLimits`' numpy
+    checks (so a value passes here exactly when it passes there).
+
+    numpy spends about a microsecond on each call before it computes anything, and a period's
+    checks made some twenty such calls on 3-element arrays; the loop screens with these floats
+    and calls the numpy checks only when a screen fails (they then name the trip).
+    """
+
+    reference_low_mm: Floats3
+    """soft_min_mm - 1e-6: the reference's lower bound (``check_reference``)."""
+    reference_high_mm: Floats3
+    measured_low_mm: Floats3
+    """soft_min_mm - soft_limit_margin_mm: the measured position's lower bound."""
+    measured_high_mm: Floats3
+    rest_mm: Floats3
+    """following_error_at_rest_mm."""
+    span_mm: Floats3
+    """following_error_at_speed_mm - following_error_at_rest_mm."""
+    full_speed_mm_s: Floats3
+    sync_trip_mm: float
+    speed_limit_mm_s: Floats3
+    """max_velocity_mm_s + overspeed_margin_mm_s."""
+    screens: bool
+    """Whether the float screens may run: a zero full speed divides by zero in Python (numpy
+    gives inf), so then every period takes the numpy checks."""
+
+    @staticmethod
+    def of(limits: SafetyLimits) -> PeriodBounds:
+        return PeriodBounds(
+            _floats3(limits.soft_min_mm - 1e-6),
+            _floats3(limits.soft_max_mm + 1e-6),
+            _floats3(limits.soft_min_mm - limits.soft_limit_margin_mm),
+            _floats3(limits.soft_max_mm + limits.soft_limit_margin_mm),
+            _floats3(limits.following_error_at_rest_mm),
+            _floats3(limits.following_error_at_speed_mm - limits.following_error_at_rest_mm),
+            _floats3(limits.full_speed_mm_s),
+            float(limits.sync_error_trip_mm),
+            _floats3(limits.max_velocity_mm_s + limits.overspeed_margin_mm_s),
+            all(f != 0.0 for f in _floats3(limits.full_speed_mm_s)),
+        )
 
 
 def safety_limits(cfg: ArcsyncConfig) -> SafetyLimits:

@@ -79,20 +79,51 @@ def trace_row(
 ) -> NDArray[np.float64]:
     """One trace row (N_COLUMNS,): the per-axis values (3,) each [mm], [mm/s], [V]; ``estimates``
     the adaptive estimates (3, 3) axis × (θ1, θ2, d), None (no adaptive controller): NaN there."""
-    row = np.full(N_COLUMNS, np.nan)
-    row[COL["tick"]] = tick
-    row[COL["t_s"]] = t_s
-    row[COL["state"]] = STATE_CODES[state]
-    row[COL["move_id"]] = move_id
-    row[_DESIRED] = desired_mm
-    row[_MEASURED] = measured_mm
-    row[_VELOCITY] = velocity_mm_s
-    row[_TRACKING] = tracking_error_mm
-    row[_SYNC] = sync_error_mm
-    row[_COMMAND] = command_v
-    if estimates is not None:
-        row[COL["estimate_0_theta1"] :] = estimates.reshape(-1)
+    row = np.empty(N_COLUMNS)
+    write_trace_row(
+        row,
+        tick,
+        t_s,
+        state,
+        move_id,
+        desired_mm,
+        measured_mm,
+        velocity_mm_s,
+        tracking_error_mm,
+        sync_error_mm,
+        command_v,
+        estimates,
+    )
     return row
+
+
+def write_trace_row(
+    out: NDArray[np.float64],
+    tick: int,
+    t_s: float,
+    state: MachineState,
+    move_id: int,
+    desired_mm: NDArray[np.float64],
+    measured_mm: NDArray[np.float64],
+    velocity_mm_s: NDArray[np.float64],
+    tracking_error_mm: NDArray[np.float64],
+    sync_error_mm: NDArray[np.float64],
+    command_v: NDArray[np.float64],
+    estimates: NDArray[np.float64] | None,
+) -> None:
+    """:func:`trace_row` written into ``out`` (N_COLUMNS,), every column: the loop writes each
+    period's row in place rather than allocate one."""
+    out[_HEAD] = (tick, t_s, STATE_CODES[state], move_id)
+    out[_DESIRED] = desired_mm
+    out[_MEASURED] = measured_mm
+    out[_VELOCITY] = velocity_mm_s
+    out[_TRACKING] = tracking_error_mm
+    out[_SYNC] = sync_error_mm
+    out[_COMMAND] = command_v
+    if estimates is None:
+        out[_ESTIMATES] = np.nan
+    else:
+        out[_ESTIMATES] = estimates.reshape(-1)
 
 
 _DESIRED = axis_columns("desired_mm")
@@ -101,3 +132,6 @@ _VELOCITY = axis_columns("velocity_mm_s")
 _TRACKING = axis_columns("tracking_error_mm")
 _SYNC = axis_columns("sync_error_mm")
 _COMMAND = axis_columns("command_v")
+_HEAD = slice(COL["tick"], COL["move_id"] + 1)
+_ESTIMATES = slice(COL["estimate_0_theta1"], N_COLUMNS)
+assert (COL["tick"], COL["t_s"], COL["state"], COL["move_id"]) == (0, 1, 2, 3)
