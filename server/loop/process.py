@@ -22,6 +22,7 @@ import gc
 import json
 import logging
 import os
+import select
 import sys
 import threading
 import time
@@ -153,11 +154,27 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     next_deadline = clock()
     last_start = next_deadline
     row = np.zeros(RING_COLUMNS)
+    trace = row[:N_COLUMNS]  # the machine writes each period's trace row here, in place
     hal_counters = machine.hal.counters
     running = True
     snapshot.publish(status_document(machine))
     status.alive = time.time()
     commands.send(Ready(realtime, os.getpid()))
+    # The status block's counters and histograms, kept here too: the loop is their only writer,
+    # so it never needs to read them back (each named slot costs a float conversion).
+    cycles = late_periods = 0
+    period_max_us = compute_max_us = 0.0
+    period_histogram = status.period_histogram
+    compute_histogram = status.compute_histogram
+    busy_histogram = status.busy_histogram
+    peak_following_error_mm = status.peak_following_error_mm
+    hal_slots = status.hal_counters
+    # One poll object for the command pipe, made once: ``Connection.poll`` builds a selector on
+    # every call, which cost the period 7 µs (hot) to 30 µs (after a sleep) for the usual "nothing".
+    # Any event counts as readable, as for ``Connection.poll``: a hang-up (the API gone) too, and
+    # the ``recv`` then raises EOFError.
+    pipe = select.poll()
+    pipe.register(commands.fileno(), select.POLLIN)
     try:
         while running:
             start = clock()
@@ -177,7 +194,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 # Before the command pipe: whatever queues there, the e-stop is first in this period.
                 _estop_from_port(machine, estop)
                 changed = True
-            while commands.poll():
+            while pipe.poll(0):
                 changed = True
                 message = commands.recv()
                 if message is None:
@@ -187,22 +204,22 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
             if not running:
                 break
             try:
-                trace = machine.cycle()
+                machine.cycle_into(trace)
             except Exception as exc:
                 # Whatever raised, the axes get a zero command and a disabled HAL, and the loop keeps
                 # running (publishing state, answering reset) rather than dying with the drives on.
                 _loop_error(machine, "period", exc)
-                trace = machine.fault_row()
+                trace[:] = machine.fault_row()
                 machine.tick += 1
             # The HAL's share is kept apart: with the sim HAL it is the simulated plant, work that a
             # real drive does on its own processor and no part of the controller's budget.
             hal_s = machine.hal_time_s
-            busy = clock() - start - hal_s
-            compute = machine.step_time_s
-            row[:N_COLUMNS] = trace
-            row[PERIOD_COL] = period * 1e6
-            row[COMPUTE_COL] = compute * 1e6
-            row[BUSY_COL] = busy * 1e6
+            busy_us = (clock() - start - hal_s) * 1e6
+            compute_us = machine.step_time_s * 1e6
+            period_us = period * 1e6
+            row[PERIOD_COL] = period_us
+            row[COMPUTE_COL] = compute_us
+            row[BUSY_COL] = busy_us
             row[HAL_COL] = hal_s * 1e6
             ring.write(row)
             estop.publish_tick(machine.tick)
@@ -212,19 +229,23 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 changed = True
             if changed:
                 snapshot.publish(status_document(machine))
-            status.peak_following_error_mm[:] = machine.peak_following_error_mm
+            peak_following_error_mm[:] = machine.peak_following_error_mm
             if hal_counters is not None:
-                status.hal_counters[:] = hal_counters
-            n = status.cycles = status.cycles + 1
+                hal_slots[:] = hal_counters
+            cycles += 1
+            status.cycles = cycles
             status.tick = machine.tick
-            if n > 1:
+            if cycles > 1:
                 if period > late_s:
-                    status.late_periods += 1
-                status.period_histogram[min(int(period * 1e6 / HIST_BIN_US), HIST_BINS - 1)] += 1
-                status.period_max_us = max(status.period_max_us, period * 1e6)
-            status.compute_max_us = max(status.compute_max_us, compute * 1e6)
-            status.compute_histogram[min(int(compute * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
-            status.busy_histogram[min(int(busy * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+                    late_periods += 1
+                    status.late_periods = late_periods
+                period_histogram[min(int(period_us / HIST_BIN_US), HIST_BINS - 1)] += 1
+                if period_us > period_max_us:
+                    period_max_us = status.period_max_us = period_us
+            if compute_us > compute_max_us:
+                compute_max_us = status.compute_max_us = compute_us
+            compute_histogram[min(int(compute_us / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+            busy_histogram[min(int(busy_us / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
             status.alive = time.time()
             if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
                 log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)

@@ -30,8 +30,15 @@ BUSY_COL = N_COLUMNS + 2
 HAL_COL = N_COLUMNS + 3
 HIST_BIN_US = 50.0
 HIST_BINS = 100  # periods: 0-5 ms in 50 µs bins; the last bin collects everything longer
-COMPUTE_BIN_US = 10.0
-COMPUTE_BINS = 100  # compute times: 0-1 ms in 10 µs bins; the last bin collects everything longer
+COMPUTE_BIN_US = 2.0
+COMPUTE_BINS = 100
+"""Compute and busy times: 0-200 µs in 2 µs bins, the last bin collecting everything from 198 µs.
+
+Fine enough to tell whether a p99 is within 2 % (20 µs) or 5 % (50 µs) of a 1 ms period, the
+targets of both; a time past 200 µs (a fifth of the period) fails either target by far, and its
+size shows in the ring rows' exact p99 (``/api/state``'s ``loop.p99_busy_us``).  Uniform bins,
+as the Prometheus exposition (``server.api.prometheus``) names each bucket by ``COMPUTE_BIN_US``;
+as many bins as before, so a scrape costs what it did."""
 HAL_SLOTS = 6  # TPDO cycles, late cycles, longest run of late cycles, heartbeat age per axis [s]
 
 # The status block's layout (float64 slots): eight named scalars (StatusBlock's fields), then the arrays.

@@ -49,7 +49,7 @@ from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.stops import Braking
-from server.machine.trace import N_COLUMNS, MachineState, write_trace_row
+from server.machine.trace import N_COLUMNS, MachineState, write_trace_floats, write_trace_row
 
 FloatArray = NDArray[np.float64]
 
@@ -101,6 +101,8 @@ class MachineCore:
         self.gains_tick = 0
         self._hold_mm = np.zeros(3)
         self._measured = np.zeros((1, 3))
+        self._measured_list = [0.0, 0.0, 0.0]
+        """``_measured`` as floats, set with it: the period's checks and row use floats."""
         self._velocity = np.zeros((1, 3))
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
@@ -413,10 +415,12 @@ class MachineCore:
                 self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
             return
         values = np.asarray(measured, dtype=np.float64)
-        if not _finite(values.ravel().tolist()):
+        flat = values.ravel().tolist()
+        if not _finite(flat):
             self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
             return
         self._measured = values.reshape(1, 3)
+        self._measured_list = flat
         if self._needs_position:
             # The first reading: the estimator starts where the axes are, not at 0 mm (which
             # would look like a jump of the whole distance in one period).
@@ -471,19 +475,20 @@ class MachineCore:
             velocity_list = [0.0, 0.0, 0.0]
         self._velocity = velocity
         if armed:
-            tracking, sync = self._close_loop(xd, vd, ad, velocity, velocity_list, t, t_step)
-            desired = xd
+            vectors = self._close_loop(xd, vd, ad, velocity, velocity_list, t, t_step)
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
             self._hold_mm = self._measured[0].copy()
             self._last_command = np.zeros((1, 3))
             with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
                 self._timed(self.hal.write, self.tick, np.zeros(3))
-            tracking = sync = np.zeros((1, 3))
-            desired = self._measured[0]
+            measured = self._measured_list
+            vectors = [*measured, *measured, *velocity_list, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         active = self.current or self.settling
         move_id = active.request.id if active is not None else -1
-        self._write_row(row, move_id, desired, self._velocity, tracking, sync, self._last_command, estimates=True)
+        state = self._ctrl_state
+        theta = state.estimates[0] if isinstance(state, AdaptiveState) else None
+        write_trace_floats(row, self.tick, self.t_s, self.state, move_id, vectors, theta)
         self.tick += 1
 
     def _close_loop(
@@ -495,9 +500,10 @@ class MachineCore:
         velocity_list: list[float],
         t_s: float,
         t_step: float,
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> list[float]:
         """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; returns the tracking and synchronisation errors (1, 3) [mm].
+        lifecycle and the braking; returns the trace row's 18 per-axis values as floats (desired,
+        measured, velocity, tracking and synchronisation errors, command: see ``write_trace_floats``).
 
         ``velocity_list`` is ``velocity`` as floats: the interlocks screen plain floats first
         (:mod:`server.machine.interlocks`), and run their numpy checks only when a screen fails."""
@@ -506,6 +512,9 @@ class MachineCore:
         self.step_time_s = time.perf_counter() - t_step
         tracking = xd - self._measured
         sync = sync_error(tracking)
+        desired_list = xd.ravel().tolist()
+        tracking_list = tracking.ravel().tolist()
+        sync_list = sync.ravel().tolist()
         state = self._ctrl_state
         if not _finite(command.ravel().tolist()):
             self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
@@ -515,14 +524,12 @@ class MachineCore:
         else:
             bounds = self.limits.bounds
             trip = None
-            if not reference_passes(bounds, xd.ravel().tolist()):
+            if not reference_passes(bounds, desired_list):
                 trip = check_reference(self.limits, xd)
             if trip is None:
-                tracking_list = tracking.ravel().tolist()
                 self._update_peak(tracking_list, tracking)
-                measured_list = self._measured.ravel().tolist()
                 if not tracking_passes(
-                    bounds, tracking_list, sync.ravel().tolist(), vd.ravel().tolist(), measured_list, velocity_list
+                    bounds, tracking_list, sync_list, vd.ravel().tolist(), self._measured_list, velocity_list
                 ):
                     trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
             if trip is not None:
@@ -540,7 +547,15 @@ class MachineCore:
                 self._end_braking("at rest")
             elif self.tick >= braking.deadline_tick:
                 self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
-        return tracking, sync
+        vectors = [
+            *desired_list,
+            *self._measured_list,
+            *velocity_list,
+            *tracking_list,
+            *sync_list,
+            *self._last_command.ravel().tolist(),
+        ]
+        return vectors
 
     def _update_peak(self, tracking_list: list[float], tracking: FloatArray) -> None:
         """Count this period's |tracking error| into the peak per axis: ``np.maximum`` into the

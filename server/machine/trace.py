@@ -126,6 +126,25 @@ def write_trace_row(
         out[_ESTIMATES] = estimates.reshape(-1)
 
 
+def write_trace_floats(
+    out: NDArray[np.float64],
+    tick: int,
+    t_s: float,
+    state: MachineState,
+    move_id: int,
+    vectors: list[float],
+    estimates: NDArray[np.float64] | None,
+) -> None:
+    """:func:`write_trace_row` from plain floats: ``vectors`` the 18 per-axis values in column order
+    (desired, measured, velocity, tracking error, sync error, command; 3 each), which the loop has
+    as floats already, so the row takes two numpy calls rather than eight."""
+    out[_HEAD_AND_VECTORS] = [tick, t_s, STATE_CODES[state], move_id, *vectors]
+    if estimates is None:
+        out[_ESTIMATES] = np.nan
+    else:
+        out[_ESTIMATES] = estimates.reshape(-1)
+
+
 _DESIRED = axis_columns("desired_mm")
 _MEASURED = axis_columns("measured_mm")
 _VELOCITY = axis_columns("velocity_mm_s")
@@ -133,5 +152,9 @@ _TRACKING = axis_columns("tracking_error_mm")
 _SYNC = axis_columns("sync_error_mm")
 _COMMAND = axis_columns("command_v")
 _HEAD = slice(COL["tick"], COL["move_id"] + 1)
+_HEAD_AND_VECTORS = slice(COL["tick"], COL["command_v_2"] + 1)
 _ESTIMATES = slice(COL["estimate_0_theta1"], N_COLUMNS)
 assert (COL["tick"], COL["t_s"], COL["state"], COL["move_id"]) == (0, 1, 2, 3)
+_VECTORS = [_DESIRED, _MEASURED, _VELOCITY, _TRACKING, _SYNC, _COMMAND]
+assert [slice(4 + 3 * k, 7 + 3 * k) for k in range(6)] == _VECTORS
+assert _ESTIMATES.start == _HEAD_AND_VECTORS.stop

@@ -17,7 +17,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from server.api.prometheus import exposition, metrics_registry
 from server.bench.service import ServiceBenchError, parse_counter, parse_histogram
-from server.loop.shared import COMPUTE_BINS, HIST_BINS, StatusBlock
+from server.loop.shared import COMPUTE_BIN_US, COMPUTE_BINS, HIST_BINS, StatusBlock
 from server.machine.trace import COL, STATE_CODES, TRACE_COLUMNS, MachineState
 
 FAMILIES = {
@@ -93,8 +93,8 @@ def test_the_bench_reads_back_every_count(status: StatusBlock) -> None:
     assert "_sum" not in text  # the loop keeps no sum
     for name, counts, bins, bin_s in (
         ("arcsync_loop_period_seconds", status.period_histogram, HIST_BINS, 50e-6),
-        ("arcsync_loop_compute_seconds", status.compute_histogram, COMPUTE_BINS, 10e-6),
-        ("arcsync_loop_busy_seconds", status.busy_histogram, COMPUTE_BINS, 10e-6),
+        ("arcsync_loop_compute_seconds", status.compute_histogram, COMPUTE_BINS, COMPUTE_BIN_US * 1e-6),
+        ("arcsync_loop_busy_seconds", status.busy_histogram, COMPUTE_BINS, COMPUTE_BIN_US * 1e-6),
     ):
         edges, cumulative = parse_histogram(text, name)
         assert edges[:-1] == pytest.approx([(b + 1) * bin_s for b in range(bins - 1)]) and math.isinf(edges[-1])
