@@ -105,8 +105,9 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify"),
+        choices=("core", "service", "canopen", "identify", "loop"),
         help="what to measure: core (simulator, controller step), service (the running server), "
+        "loop (the control loop's own cost per period, in process and in the loop process), "
         "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
         "identify (live identification against the sim plant's truth)",
     )
@@ -127,7 +128,7 @@ def _parser() -> argparse.ArgumentParser:
         type=_bounded_float("--seconds", 1.0, 3600.0),
         default=60.0,
         help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
-        "canopen run [s] (default 60)",
+        "canopen run [s]; loop: how long the loop process runs [s] (default 60)",
     )
     bench.add_argument(
         "--browser",
@@ -254,6 +255,10 @@ def _run_bench(args: argparse.Namespace) -> int:
 
         figures = run_identify_bench(args.config, args.seeds, args.trials or 100)
         return _emit(figures, args.json, format_identify_bench)
+    if args.target == "loop":
+        from server.bench.loop import format_loop_bench, run_loop_bench
+
+        return _emit(run_loop_bench(args.config, seconds=args.seconds), args.json, format_loop_bench)
     if args.target == "service":
         from server.bench.service import format_service_bench, run_service_bench
 

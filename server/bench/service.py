@@ -22,17 +22,19 @@ each phase boundary and the difference is that phase's period histogram.  From i
 - the share of periods above 1.5 ms (buckets whose lower edge is ≥ 1.5 ms, over all);
 - the ``arcsync_loop_late_periods_total`` difference (the loop's own count of the same thing).
 
-The controller's compute time comes the same way from ``arcsync_loop_compute_seconds`` (10 µs
-buckets; the loop's work without the time inside the HAL, which on the sim HAL is the simulated
-plant).  Because the histograms have bucket resolution only, ``/api/state`` is also sampled once
-a second and the maximum of its ``loop.p99_jitter_us``, ``loop.p99_compute_us`` and
-``loop.p99_hal_us`` (each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
+The controller's compute time (velocity estimate and controller step) and the loop's busy time
+(all of its work in the period without the time inside the HAL, which on the sim HAL is the
+simulated plant) come the same way from ``arcsync_loop_compute_seconds`` and
+``arcsync_loop_busy_seconds`` (2 µs buckets to 200 µs, the last open).  Because the histograms
+have bucket resolution only, ``/api/state`` is also sampled once a second and the maximum of its
+``loop.p99_jitter_us``, ``loop.p99_compute_us``, ``loop.p99_busy_us`` and ``loop.p99_hal_us``
+(each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
 
 The load goes through :class:`server.bench.http_probe.GetPool`, a lean keep-alive client: httpx at
 200 requests/s took most of a core here and so starved the server it was measuring.
 
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
-compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
+compute p99 ≤ 20 µs (2 %), busy p99 ≤ 50 µs (5 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
 client, from sending the request to having read the whole response, so they include the
 client's own scheduling delay; on a shared machine that makes them an upper bound too.
 """
@@ -58,6 +60,7 @@ from arcsync_core.errors import ParameterError
 from server.bench.launcher import ServiceBenchError, copy_config, log_tail, start_server, stop_server, wait_healthy
 from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
+    TARGET_BUSY_US,
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
     TARGET_LATE_SHARE,
@@ -249,6 +252,7 @@ def run_service_bench(
             "p99_abs_period_dev_us": TARGET_JITTER_US,
             "share_over_1_5ms": TARGET_LATE_SHARE,
             "p99_compute_us": TARGET_COMPUTE_US,
+            "p99_busy_us": TARGET_BUSY_US,
             "state_p99_ms": TARGET_STATE_P99_MS,
             "browser_scene_hz": TARGET_SCENE_HZ,
             "browser_plot_hz": TARGET_PLOT_HZ,

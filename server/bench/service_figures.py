@@ -20,8 +20,12 @@ TARGET_JITTER_US = 50.0
 """p99 of |period − sample period| may be at most this [µs] (5 % of 1 ms)."""
 TARGET_LATE_SHARE = 0.001
 """At most this share of periods may exceed 1.5 sample periods (0.1 %)."""
-TARGET_COMPUTE_US = 100.0
-"""p99 of one cycle's compute time may be at most this [µs] (10 % of 1 ms)."""
+TARGET_COMPUTE_US = 20.0
+"""p99 of one cycle's compute time (velocity estimate and controller step) may be at most this [µs]
+(2 % of 1 ms; issue 13, with the compiled kernel: 10 % before)."""
+TARGET_BUSY_US = 50.0
+"""p99 of one cycle's busy time without the HAL (all of the loop's own work in the period) may be
+at most this [µs] (5 % of 1 ms)."""
 TARGET_STATE_P99_MS = 10.0
 """p99 latency of ``GET /api/state`` may be at most this [ms]."""
 TARGET_SCENE_HZ = 25.0
@@ -211,6 +215,8 @@ def phase_figures(
     hist = histogram_figures(a.edges_s, per_bucket, period_s)
     compute_p99_bound_s = delta_quantile(a.compute_edges_s, a.compute_cumulative, b.compute_cumulative, 0.99)
     busy_p99_bound_s = delta_quantile(a.busy_edges_s, a.busy_cumulative, b.busy_cumulative, 0.99)
+    compute_p50_bound_s = delta_quantile(a.compute_edges_s, a.compute_cumulative, b.compute_cumulative, 0.5)
+    busy_p50_bound_s = delta_quantile(a.busy_edges_s, a.busy_cumulative, b.busy_cumulative, 0.5)
     duration_s = b.t - a.t
     # Samples whose 5 s window lies wholly inside their segment, when segments are long enough
     # to have any; otherwise every sample (its window then reaches back into what came before).
@@ -232,6 +238,11 @@ def phase_figures(
         "sampled_p99_jitter_us_max": max((float(s["p99_jitter_us"]) for s in used), default=math.nan),
         "p99_compute_us_bound": compute_p99_bound_s * 1e6,
         "p99_busy_us_bound": busy_p99_bound_s * 1e6,
+        "p50_compute_us_bound": compute_p50_bound_s * 1e6,
+        "p50_busy_us_bound": busy_p50_bound_s * 1e6,
+        # The compute and busy histograms' bin width [µs] (their first bucket's upper edge): the bounds' resolution.
+        "compute_bin_us": a.compute_edges_s[0] * 1e6 if a.compute_edges_s else math.nan,
+        "sampled_p99_busy_us_max": max((float(s.get("p99_busy_us", math.nan)) for s in used), default=math.nan),
         "sampled_p99_hal_us_max": max((float(s.get("p99_hal_us", math.nan)) for s in used), default=math.nan),
         "sampled_p99_compute_us_max": max((float(s["p99_compute_us"]) for s in used), default=math.nan),
         "state_samples": len(used),
@@ -276,6 +287,7 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
         "sampled_p99_jitter_us_max",
         "share_over_1_5ms",
         "p99_compute_us_bound",
+        "p99_busy_us_bound",
         "state_p99_ms",
         "achieved_rps",
     )
@@ -322,6 +334,7 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
         "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
+        "p99_busy_us_bound": phase["p99_busy_us_bound"] <= TARGET_BUSY_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
         "requests_failed": phase["requests_failed"] == 0,
         "requests_dropped": phase["requests_dropped"] == 0,

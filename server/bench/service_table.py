@@ -8,6 +8,7 @@ from typing import Any
 
 from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
+    TARGET_BUSY_US,
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
     TARGET_LATE_SHARE,
@@ -75,10 +76,18 @@ def format_service_bench(result: dict[str, Any]) -> str:
             "controller compute p99, histogram bound",
             "p99_compute_us_bound",
             bound("p99_compute_us_bound", ".0f", " µs"),
-            f"≤ {TARGET_COMPUTE_US:g} µs (10 %)",
+            f"≤ {TARGET_COMPUTE_US:g} µs (2 %)",
         ),
         ("controller compute p99, max of 1 s samples", "", plain("sampled_p99_compute_us_max", ".1f", " µs"), ""),
-        ("loop busy p99 without the HAL, histogram bound", "", bound("p99_busy_us_bound", ".0f", " µs"), ""),
+        ("controller compute p50, histogram bound", "", bound("p50_compute_us_bound", ".0f", " µs"), ""),
+        (
+            "loop busy p99 without the HAL, histogram bound",
+            "p99_busy_us_bound",
+            bound("p99_busy_us_bound", ".0f", " µs"),
+            f"≤ {TARGET_BUSY_US:g} µs (5 %)",
+        ),
+        ("loop busy p99 without the HAL, max of 1 s samples", "", plain("sampled_p99_busy_us_max", ".1f", " µs"), ""),
+        ("loop busy p50 without the HAL, histogram bound", "", bound("p50_busy_us_bound", ".0f", " µs"), ""),
         ("sim plant (inside the HAL) p99, max of 1 s samples", "", plain("sampled_p99_hal_us_max", ".1f", " µs"), ""),
         ("GET /api/state p50", "", plain("state_p50_ms", ".2f", " ms"), ""),
         ("GET /api/state p99", "state_p99_ms", plain("state_p99_ms", ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),

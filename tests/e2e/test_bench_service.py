@@ -64,6 +64,7 @@ TIMING_VERDICTS = {
     "sampled_p99_jitter_us_max",
     "share_over_1_5ms",
     "p99_compute_us_bound",
+    "p99_busy_us_bound",
     "state_p99_ms",
 }
 LOAD_VERDICTS = {"requests_failed", "requests_dropped", "achieved_rps", "moves_refused", "data_complete"}
