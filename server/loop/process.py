@@ -54,6 +54,7 @@ from server.machine.commands import Answer, Refusal, Request, Result
 from server.machine.commands import Estop as EstopCommand
 from server.machine.machine import Machine
 from server.machine.refusal import CommandRefused, Reason
+from server.machine.rehearsal import Rehearsal
 from server.machine.trace import N_COLUMNS
 
 FloatArray = NDArray[np.float64]
@@ -61,6 +62,12 @@ log = logging.getLogger("arcsync.loop")
 
 LOOP_SWITCH_INTERVAL_S = 2e-4
 """The loop process's GIL switch interval [s] (see loop_main)."""
+SPIN_S = 3e-4
+"""The loop sleeps until this long before each deadline [s], then spins to it."""
+REHEARSAL_MIN_S = 2.2e-4
+"""The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`) only when at least
+this long remains to the deadline after the sleep [s]: a cold rehearsal took 50-100 µs here, so
+it fits after a sleep that overshot by up to 80 µs, and it must never delay the period it prepares."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +182,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     # the ``recv`` then raises EOFError.
     pipe = select.poll()
     pipe.register(commands.fileno(), select.POLLIN)
+    rehearsal = Rehearsal()
     try:
         while running:
             start = clock()
@@ -258,8 +266,14 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 next_deadline = now
                 continue
             remaining = next_deadline - now
-            if remaining > 3e-4:
-                time.sleep(remaining - 3e-4)
+            if remaining > SPIN_S:
+                time.sleep(remaining - SPIN_S)
+            if next_deadline - clock() > REHEARSAL_MIN_S:
+                # Whatever ran on this core during the sleep evicted the period's code and data:
+                # bring them back in the spin, which would idle anyway (the results are thrown away).
+                estop.pending()
+                pipe.poll(0)
+                rehearsal.run(machine)
             while clock() < next_deadline:
                 pass
     except (EOFError, BrokenPipeError, ConnectionResetError):
