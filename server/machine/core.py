@@ -42,7 +42,14 @@ from server.machine import jog as jogging
 from server.machine.commands import (
     Result,
 )
-from server.machine.interlocks import Trip, check_reference, check_tracking, reference_passes, tracking_passes
+from server.machine.interlocks import (
+    Trip,
+    all_finite,
+    check_reference,
+    check_tracking,
+    reference_passes,
+    tracking_passes,
+)
 from server.machine.jog import Jog
 from server.machine.lag import lag_compensated
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
@@ -53,21 +60,12 @@ from server.machine.trace import N_COLUMNS, MachineState, write_trace_floats, wr
 
 FloatArray = NDArray[np.float64]
 
-STATUS_QUEUE_IDS = 1000
-"""How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
-not fit the loop's 64 KB status snapshot."""
 START_GAP_MM = 1e-6
 """How far the axes may stand from a queued move's planned start when it starts [mm]: none by
 construction (the queue holds moves only while enabled, and every stop clears it), so more is a
 bug, and the move fails rather than jump."""
 
 Event = dict[str, Any]
-
-
-def _finite(values: list[float]) -> bool:
-    """Whether every value is finite: ``np.all(np.isfinite(x))`` on ``x.ravel().tolist()``, at a
-    fifth of its cost on the loop's 3- and 9-element arrays."""
-    return all(map(math.isfinite, values))
 
 
 class MachineCore:
@@ -416,7 +414,7 @@ class MachineCore:
             return
         values = np.asarray(measured, dtype=np.float64)
         flat = values.ravel().tolist()
-        if not _finite(flat):
+        if not all_finite(flat):
             self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
             return
         self._measured = values.reshape(1, 3)
@@ -466,7 +464,7 @@ class MachineCore:
         t_step = time.perf_counter()
         velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
         velocity_list = velocity.ravel().tolist()
-        if not _finite(velocity_list):
+        if not all_finite(velocity_list):
             if armed:
                 self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
                 armed = False
@@ -516,9 +514,9 @@ class MachineCore:
         tracking_list = tracking.ravel().tolist()
         sync_list = sync.ravel().tolist()
         state = self._ctrl_state
-        if not _finite(command.ravel().tolist()):
+        if not all_finite(command.ravel().tolist()):
             self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-        elif isinstance(state, AdaptiveState) and not _finite(state.estimates.ravel().tolist()):
+        elif isinstance(state, AdaptiveState) and not all_finite(state.estimates.ravel().tolist()):
             estimates = state.estimates.reshape(-1).tolist()
             self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
         else:
@@ -626,22 +624,3 @@ class MachineCore:
         row = np.empty(N_COLUMNS)
         self._write_row(row, -1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
         return row
-
-    def status(self) -> Result:
-        return {
-            "state": self.state.value,
-            "tick": self.tick,
-            "controller": self.kind,
-            "fault": self.fault,
-            "queue": [queued.id for queued in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
-            "queue_length": len(self.queue),
-            "running": self.current.request.id if self.current else None,
-            "jogging": self.jog is not None,
-            "braking": self.braking is not None,
-            "identifying": self.identifying,
-            # How much later than written a command acts (the HAL's lag): what an identification
-            # fit must shift the commands by.
-            "command_lag_s": self.command_lag_s,
-            "peak_following_error_mm": self.peak_following_error_mm.tolist(),
-            "gains_tick": self.gains_tick,
-        }

@@ -12,6 +12,7 @@ as ever, every period, at a fraction of numpy's per-call cost on 3-element array
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,6 +97,12 @@ def check_tracking(
             axis,
         )
     return None
+
+
+def all_finite(values: list[float]) -> bool:
+    """Whether every value is finite: ``np.all(np.isfinite(x))`` on ``x.ravel().tolist()``, at a
+    fifth of its cost on the loop's 3- and 9-element arrays."""
+    return all(map(math.isfinite, values))
 
 
 def reference_passes(bounds: PeriodBounds, desired_mm: list[float]) -> bool:

@@ -19,6 +19,7 @@ per-period checks), ``moves`` (requests and their plans), ``stops`` (controlled 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import Any, assert_never
 
 import numpy as np
@@ -63,6 +64,10 @@ from server.machine.refusal import CommandRefused, Reason
 from server.machine.trace import MachineState
 
 FloatArray = NDArray[np.float64]
+
+STATUS_QUEUE_IDS = 1000
+"""How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
+not fit the loop's 64 KB status snapshot."""
 
 
 class Machine(MachineCore):
@@ -389,3 +394,23 @@ class Machine(MachineCore):
         except ParameterError as exc:
             raise CommandRefused(str(exc), Reason.INVALID) from None
         return {"injected": command.kind, "axis": command.axis}
+
+    def status(self) -> Result:
+        """The machine's status document (``GET /api/state``'s machine part, the status snapshot)."""
+        return {
+            "state": self.state.value,
+            "tick": self.tick,
+            "controller": self.kind,
+            "fault": self.fault,
+            "queue": [queued.id for queued in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
+            "queue_length": len(self.queue),
+            "running": self.current.request.id if self.current else None,
+            "jogging": self.jog is not None,
+            "braking": self.braking is not None,
+            "identifying": self.identifying,
+            # How much later than written a command acts (the HAL's lag): what an identification
+            # fit must shift the commands by.
+            "command_lag_s": self.command_lag_s,
+            "peak_following_error_mm": self.peak_following_error_mm.tolist(),
+            "gains_tick": self.gains_tick,
+        }
