@@ -62,12 +62,15 @@ log = logging.getLogger("arcsync.loop")
 
 LOOP_SWITCH_INTERVAL_S = 2e-4
 """The loop process's GIL switch interval [s] (see loop_main)."""
-SPIN_S = 3e-4
-"""The loop sleeps until this long before each deadline [s], then spins to it."""
-REHEARSAL_MIN_S = 2.2e-4
+SPIN_S = 4e-4
+"""The loop sleeps until this long before each deadline [s], then spins to it (300 µs before the
+rehearsal: the 100 µs more hold it, and the cheaper periods saved more CPU than they cost)."""
+REHEARSAL_MIN_S = 2.5e-4
 """The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`) only when at least
-this long remains to the deadline after the sleep [s]: a cold rehearsal took 50-100 µs here, so
-it fits after a sleep that overshot by up to 80 µs, and it must never delay the period it prepares."""
+this long remains to the deadline after the sleep [s] (a cold rehearsal took 50-100 µs here); it
+must never delay the period it prepares, so it also gives up :data:`REHEARSAL_MARGIN_S` before."""
+REHEARSAL_MARGIN_S = 5e-5
+"""A rehearsal stops at its next stage boundary once the deadline is this near [s]."""
 
 
 @dataclass(frozen=True)
@@ -273,7 +276,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 # bring them back in the spin, which would idle anyway (the results are thrown away).
                 estop.pending()
                 pipe.poll(0)
-                rehearsal.run(machine)
+                rehearsal.run(machine, next_deadline - REHEARSAL_MARGIN_S)
             while clock() < next_deadline:
                 pass
     except (EOFError, BrokenPipeError, ConnectionResetError):

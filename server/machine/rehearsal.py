@@ -19,6 +19,8 @@ finds what it needs in the caches.  The real period still does, and checks, ever
 from __future__ import annotations
 
 import contextlib
+import math
+import time
 
 import numpy as np
 
@@ -37,13 +39,15 @@ class Rehearsal:
         self._metrics: MetricsAccumulator | None = None
         self._metrics_box: object = None
 
-    def run(self, machine: MachineCore) -> None:
-        """Rehearse the next period of ``machine`` (its state unchanged).  Any error is left for the
-        period itself to meet and act on: a rehearsal has no effect, not even a failing one."""
+    def run(self, machine: MachineCore, stop_at_s: float = math.inf) -> None:
+        """Rehearse the next period of ``machine`` (its state unchanged), giving up at its stages'
+        boundaries once ``time.perf_counter()`` passes ``stop_at_s``: a rehearsal must not delay the
+        period it prepares.  Any error is left for the period itself to meet and act on: a
+        rehearsal has no effect, not even a failing one."""
         with contextlib.suppress(Exception):  # the real period meets the same error and trips on it
-            self._run(machine)
+            self._run(machine, stop_at_s)
 
-    def _run(self, machine: MachineCore) -> None:
+    def _run(self, machine: MachineCore, stop_at_s: float) -> None:
         # Private members of the machine are read here, never written: the rehearsal is its shadow.
         t_s = machine.t_s
         dt_s = machine.dt_s
@@ -57,10 +61,12 @@ class Rehearsal:
             xd, vd, ad = machine._hold_mm, np.zeros(3), np.zeros(3)
         velocity, _ = machine.estimator.step(machine._est_state, measured, dt_s, ad)
         velocity_list = velocity.ravel().tolist()
-        if not machine.armed:
+        if not machine.armed or time.perf_counter() > stop_at_s:
             return
         measurement, reference = machine._lag_compensated(xd, vd, ad, velocity)
         command, state = machine.controller.step(machine._ctrl_state, measurement, reference, dt_s)
+        if time.perf_counter() > stop_at_s:
+            return
         tracking = xd - measured
         sync = sync_error(tracking)
         desired_list = xd.ravel().tolist()
