@@ -19,6 +19,12 @@ from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.simulate import SimResult, simulate
 
 MAX_TRIALS = 100_000
+MIN_PERIOD_MS = 0.05
+"""``bench latency --period-ms`` bounds [ms] (as :data:`server.bench.latency.MIN_PERIOD_S` and ``MAX_PERIOD_S``)."""
+MAX_PERIOD_MS = 100.0
+BENCH_SECONDS = 60.0
+"""``bench --seconds`` default [s] (``bench latency``: :data:`LATENCY_SECONDS`)."""
+LATENCY_SECONDS = 10.0
 T = TypeVar("T", int, float)
 
 # The rows of the readable table: (JSON key, label, format).
@@ -105,10 +111,11 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify"),
+        choices=("core", "service", "canopen", "identify", "latency"),
         help="what to measure: core (simulator, controller step), service (the running server), "
-        "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
-        "identify (live identification against the sim plant's truth)",
+        "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
+        "identify (live identification against the sim plant's truth) or latency (the loop's "
+        "own timing on this host with no work: what the platform alone does to the loop)",
     )
     bench.add_argument(
         "--config",
@@ -125,9 +132,15 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--seconds",
         type=_bounded_float("--seconds", 1.0, 3600.0),
-        default=60.0,
+        default=None,
         help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
-        "canopen run [s] (default 60)",
+        "canopen run [s] (default 60); latency: length of the probe [s] (default 10)",
+    )
+    bench.add_argument(
+        "--period-ms",
+        type=_bounded_float("--period-ms", MIN_PERIOD_MS, MAX_PERIOD_MS),
+        default=None,
+        help="latency: the probe's period [ms] (default: the config's sample_period_s)",
     )
     bench.add_argument(
         "--browser",
@@ -245,6 +258,15 @@ def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
 def _run_bench(args: argparse.Namespace) -> int:
     if args.config is None:
         args.config = Path("configs/canopen-virtual.yaml" if args.target == "canopen" else "configs/reference.yaml")
+    if args.period_ms is not None and args.target != "latency":
+        raise ParameterError(f"--period-ms: {args.period_ms:g} is for bench latency only, not bench {args.target}")
+    if args.seconds is None:
+        args.seconds = LATENCY_SECONDS if args.target == "latency" else BENCH_SECONDS
+    if args.target == "latency":
+        from server.bench.latency import format_latency, run_latency_bench
+
+        period_s = None if args.period_ms is None else args.period_ms * 1e-3
+        return _emit(run_latency_bench(args.config, args.seconds, period_s), args.json, format_latency)
     if args.target == "canopen":
         from server.bench.canopen import format_canopen_bench, run_canopen_bench
 
@@ -299,6 +321,11 @@ def _run_serve(args: argparse.Namespace) -> int:
         estop_port = port + 1 if 0 < port < 65535 else 0
     limits = cfg.server.limits
     check_descriptors(limits.max_connections + cfg.server.estop.max_connections)
+    from server.bench.latency import start_serve_probe
+
+    # The host's bare loop for 1 s in a process of its own, beside the start-up rather than before
+    # it: the server listens as soon as it would without it, and the probe logs when it is done.
+    start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority)
     edge = EdgeLimits(
         limits.max_header_bytes,
         limits.max_header_count,

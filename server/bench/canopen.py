@@ -19,10 +19,11 @@ paper's spec) on every move, both means within 20 % of the sim HAL's at the same
 late-TPDO cycles ≤ 0.1 % at 500 Hz and none at 250 Hz.  A server that reports no bus counters
 fails the late-TPDO verdict (``meets.bus_counters`` false): missing counters are not zero.
 
-Before each rate's canopen run, a bare loop of the bench's own (no work, no bus: sleep to 300 µs
-before each deadline, then spin, as the control loop does, at SCHED_FIFO where allowed, in a
-process of its own) measures what this host alone does to a loop at that period, so that the
-loop's jitter and late periods can be read against the host's (``host`` per rate).
+Before each rate's canopen run, the bare-loop probe (:mod:`server.bench.latency`: the loop's own
+timing and scheduling, no work, no bus, in a process of its own) measures what this host alone
+does to a loop at that period, so that the loop's jitter and late periods can be read against the
+host's (``host`` per rate): the loop's late periods in the canopen run may exceed the probe's by
+at most 0.05 percentage points (``meets.loop_late_over_host``; no probe fails it).
 
 250 Hz needs its own tuning (``RATE_TUNING``): the reference observer bandwidth makes the
 discrete observer unstable there (gain 2ωTs = 3 at 60 Hz), and a command lag of 4 ms needs a
@@ -34,21 +35,19 @@ tuning, so the comparison holds.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
-import os
 import secrets
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import httpx
-import numpy as np
 import yaml
 
 from arcsync_core.errors import ArcsyncError
+from server.bench.latency import run_probe, summarise_probe
 from server.bench.launcher import copy_config, running_server
+from server.config import load_config
 
 RATES_HZ = (500.0, 250.0)
 """The loop rates compared [Hz]."""
@@ -72,10 +71,9 @@ TARGET_RATIO = 1.2
 TARGET_LATE_SHARE = {500.0: 0.001, 250.0: 0.0}
 HOST_PROBE_S = 5.0
 """Length of the bare-loop probe before each rate [s]."""
-PROBE_SPIN_S = 3e-4
-"""The probe sleeps until this long before each deadline, then spins [s] (the loop's own margin)."""
-LATE_FACTOR = 1.5
-"""A period longer than this × the target is late (as the loop counts them)."""
+TARGET_LATE_OVER_HOST = 0.0005
+"""The loop's late-period share in a canopen run may exceed the bare-loop probe's by at most this
+(0.05 percentage points): the loop is judged by what it adds over the platform."""
 
 
 class CanopenBenchError(ArcsyncError):
@@ -110,46 +108,19 @@ def bench_config(source: Path, folder: Path, rate_hz: float, hal: str, lag_cycle
     return path
 
 
-def _bare_loop(period_s: float, seconds: float, priority: int) -> dict[str, Any]:
-    """In a process of its own: ``seconds`` of an empty loop at ``period_s`` [s]; its timing."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        realtime = True
-    except (OSError, AttributeError):
-        realtime = False  # not allowed here: the figures are then those of normal scheduling
-    n = max(2, int(seconds / period_s))
-    stamps = np.empty(n)
-    clock = time.perf_counter
-    deadline = clock() + period_s
-    for i in range(n):
-        rest = deadline - clock() - PROBE_SPIN_S
-        if rest > 0:
-            time.sleep(rest)
-        while clock() < deadline:
-            pass
-        stamps[i] = clock()
-        deadline += period_s
-        if stamps[i] > deadline:  # held off past the next deadline: restart the schedule, as the loop does
-            deadline = stamps[i] + period_s
-    periods = np.diff(stamps)
-    jitter_us = np.abs(periods - period_s) * 1e6
-    return {
-        "period_s": period_s,
-        "periods": len(periods),
-        "realtime": realtime,
-        "p50_jitter_us": float(np.percentile(jitter_us, 50)),
-        "p99_jitter_us": float(np.percentile(jitter_us, 99)),
-        "max_jitter_us": float(jitter_us.max()),
-        "late_share": float(np.mean(periods > LATE_FACTOR * period_s)),
-    }
-
-
 def host_latency(period_s: float, seconds: float = HOST_PROBE_S, priority: int = 50) -> dict[str, Any]:
-    """What this host does to an empty loop at ``period_s`` [s] over ``seconds`` [s]: jitter
-    |period - target| percentiles [µs] and the share of periods over 1.5 × target."""
-    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-        result: dict[str, Any] = pool.submit(_bare_loop, period_s, seconds, priority).result()
-    return result
+    """What this host does to an empty loop at ``period_s`` [s] over ``seconds`` [s], with the loop's
+    own timing and scheduling at ``priority`` (:mod:`server.bench.latency`): jitter |period - target|
+    percentiles [µs], the late periods (over 1.5 × target) and whether SCHED_FIFO was granted."""
+    return summarise_probe([run_probe(period_s, seconds, priority)])
+
+
+def loop_over_host_verdict(canopen: dict[str, Any], host: dict[str, Any] | None) -> bool:
+    """Whether the loop's late periods in a canopen run are at most the host's bare loop's
+    + :data:`TARGET_LATE_OVER_HOST`; a missing probe or loop figure fails (NaN compares false)."""
+    loop_share = canopen.get("loop_late_share", math.nan)
+    host_share = (host or {}).get("late_share", math.nan) if (host or {}).get("periods") else math.nan
+    return bool(loop_share <= host_share + TARGET_LATE_OVER_HOST)
 
 
 def _run_moves(client: httpx.Client, headers: dict[str, str], seconds: float) -> list[dict[str, Any]]:
@@ -246,10 +217,11 @@ def run_canopen_bench(
     """Every rate of RATES_HZ: the host's bare loop for ``probe_seconds``, canopen for ``seconds``,
     then sim for ``sim_seconds`` (the same first moves)."""
     figures: dict[str, Any] = {"config": str(config), "seconds": seconds, "rates": {}}
+    priority = load_config(config).loop.realtime_priority  # the loop's own scheduling
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-configs-") as tmp:
         folder = Path(tmp)
         for rate in RATES_HZ:
-            host = host_latency(1.0 / rate, probe_seconds)  # alone: no server runs meanwhile
+            host = host_latency(1.0 / rate, probe_seconds, priority)  # alone: no server runs meanwhile
             canopen = run_condition(bench_config(config, folder, rate, "canopen"), seconds)
             sim = run_condition(bench_config(config, folder, rate, "sim"), min(seconds, sim_seconds))
             lagged = run_condition(bench_config(config, folder, rate, "sim", lag_cycles=1), min(seconds, sim_seconds))
@@ -288,6 +260,7 @@ def run_canopen_bench(
                     and ratios["sync_mean_mm"] <= TARGET_RATIO,
                     "late_tpdo": late_ok,
                     "bus_counters": counters,
+                    "loop_late_over_host": loop_over_host_verdict(canopen, host),
                 },
             }
     return figures
@@ -326,7 +299,9 @@ def format_canopen_bench(figures: dict[str, Any]) -> str:
         else:
             lines.append("  late-TPDO cycles          MISSING: the server reported no bus counters (verdict: fail)")
         host = f.get("host")
-        if host is not None:
+        if host is None:
+            lines.append("  p99 jitter, late periods  bare-loop probe MISSING (the late-period verdict fails)")
+        else:
             loop_jitter = c.get("loop_p99_jitter_us", math.nan)
             loop_late = 100 * c.get("loop_late_share", math.nan)
             lines.append(
@@ -338,7 +313,8 @@ def format_canopen_bench(figures: dict[str, Any]) -> str:
         lines.append(
             f"  meets: spec (< {TARGET_TRACKING_MM} / < {TARGET_SYNC_MM} mm) {m['spec']}, "
             f"within 20 % of sim {m['within_20_percent']}, late TPDOs {m['late_tpdo']}, "
-            f"bus counters {m.get('bus_counters', True)}"
+            f"bus counters {m.get('bus_counters', True)}, late periods ≤ host's + "
+            f"{100 * TARGET_LATE_OVER_HOST:g} pp {m.get('loop_late_over_host', False)}"
         )
         if c["fault"]:
             lines.append(f"  canopen fault: {c['fault']}")

@@ -31,8 +31,15 @@ a second and the maximum of its ``loop.p99_jitter_us``, ``loop.p99_compute_us`` 
 The load goes through :class:`server.bench.http_probe.GetPool`, a lean keep-alive client: httpx at
 200 requests/s took most of a core here and so starved the server it was measuring.
 
+The host's own share of those figures is measured in the same run by the bare-loop probe
+(:mod:`server.bench.latency`: the loop's own timing and scheduling with no work, in a process of
+its own), for half of ``probe_seconds`` right before the server starts and half right after it
+stops, so that it never competes with the loop and brackets the run on a host whose load comes
+and goes.  Its figures are printed beside the loop's, pooled over both halves.
+
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
-compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
+the loop's late periods no more than the probe's + 0.05 percentage points, compute p99 ≤ 100 µs
+(10 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
 client, from sending the request to having read the whole response, so they include the
 client's own scheduling delay; on a shared machine that makes them an upper bound too.
 """
@@ -55,11 +62,14 @@ from prometheus_client.metrics_core import Metric
 from prometheus_client.parser import text_string_to_metric_families
 
 from arcsync_core.errors import ParameterError
+from server.bench.latency import MIN_SECONDS as MIN_PROBE_SECONDS
+from server.bench.latency import run_probe, summarise_probe
 from server.bench.launcher import ServiceBenchError, copy_config, log_tail, start_server, stop_server, wait_healthy
 from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
+    TARGET_LATE_OVER_PROBE,
     TARGET_LATE_SHARE,
     TARGET_PLOT_HZ,
     TARGET_SCENE_HZ,
@@ -70,10 +80,14 @@ from server.bench.service_figures import (
     missing_figures,
     phase_figures,
     phase_verdicts,
+    probe_figures,
 )
 from server.bench.service_load import BASELINE_POLL_HZ, child_pids, host_load, process_cpu_s, run_segments
 from server.bench.service_table import format_service_bench
 from server.config import load_config
+
+PROBE_SECONDS = 6.0
+"""The bare-loop probe's default length [s], half before the server starts and half after it stops."""
 
 __all__ = [
     "TARGET_ACHIEVED_SHARE",
@@ -160,6 +174,7 @@ def run_service_bench(
     ws_clients: int = 2,
     ws_rate_hz: float = 50.0,
     browser: bool = False,
+    probe_seconds: float = PROBE_SECONDS,
 ) -> dict[str, Any]:
     """Start the server on ``config``, run the unloaded and the loaded phase, stop it; the figures.
 
@@ -168,11 +183,14 @@ def run_service_bench(
 
     ``seconds`` is each phase's length [s], ``rate_rps`` the load client's offered rate
     [requests/s], ``ws_clients`` the WebSocket clients and ``ws_rate_hz`` their subscribed rate
-    [Hz].  Returns ``{"config", "seconds", "rate_rps", "ws_clients", "ws_rate_hz",
-    "sample_period_us", "realtime", "targets", "phases": {"unloaded": ..., "loaded": ...},
-    "verdicts": {...}, "passed"}`` (:func:`phase_verdicts` per phase; ``passed`` if all hold) with
-    the per-phase figures of :func:`phase_figures` (units in the key names: ``_us``, ``_ms``,
-    ``_s``, ``_hz``, ``_rps``).  The server is always stopped, and its temporary directory
+    [Hz].  ``probe_seconds`` [s] is the bare-loop probe's length, half before the server starts
+    and half after it stops.  Returns ``{"config", "seconds", "rate_rps", "ws_clients",
+    "ws_rate_hz", "sample_period_us", "realtime", "targets", "probe", "phases": {"unloaded": ...,
+    "loaded": ...}, "verdicts": {...}, "passed"}`` (:func:`phase_verdicts` per phase; ``passed`` if
+    all hold) with the per-phase figures of :func:`phase_figures` and :func:`probe_figures`
+    (units in the key names: ``_us``, ``_ms``, ``_s``, ``_hz``, ``_rps``), ``probe`` the probe's
+    pooled figures (:func:`server.bench.latency.summarise_probe`) with ``before`` and ``after``, each
+    half's.  The server is always stopped, and its temporary directory
     removed, whatever happens.
     """
     for name, value in (("seconds", seconds), ("rate_rps", rate_rps), ("ws_rate_hz", ws_rate_hz)):
@@ -182,8 +200,14 @@ def run_service_bench(
         raise ParameterError(f"ws_rate_hz: {ws_rate_hz} must be in [1, 100] (the server's subscription bound)")
     if ws_clients < 0:
         raise ParameterError(f"ws_clients: {ws_clients} must be >= 0")
+    if not (math.isfinite(probe_seconds) and 2 * MIN_PROBE_SECONDS <= probe_seconds <= 600.0):
+        raise ParameterError(f"probe_seconds: {probe_seconds} must be in [{2 * MIN_PROBE_SECONDS:g}, 600]")
     config = Path(config).resolve()
-    period_s = load_config(config).sample_period_s  # also refuses a bad config before anything starts
+    cfg = load_config(config)  # also refuses a bad config before anything starts
+    period_s = cfg.sample_period_s
+    priority = cfg.loop.realtime_priority
+    # Alone on the host's side of the machine: no server (no loop) runs during either half.
+    probe_before = run_probe(period_s, probe_seconds / 2, priority)
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-") as tmp:
         workdir = Path(tmp)
@@ -209,6 +233,13 @@ def run_service_bench(
             load_end = host_load()
         finally:
             stop_server(server)
+    probe_after = run_probe(period_s, probe_seconds / 2, priority)
+    probe: dict[str, Any] = summarise_probe([probe_before, probe_after])
+    probe.update(
+        seconds=probe_seconds,
+        before=summarise_probe([probe_before]),
+        after=summarise_probe([probe_after]),
+    )
     segments, logs = run["segments"], run["logs"]
     phases: dict[str, dict[str, Any]] = {
         "unloaded": phase_figures(
@@ -232,6 +263,7 @@ def run_service_bench(
             phases[name] = figures
     for figures in phases.values():
         figures["segments"] = len(segments["unloaded"])
+        probe_figures(figures, probe)
     all_pairs = [s for name in phases for pair in segments[name] for s in pair]
     verdicts = {name: phase_verdicts(figures) for name, figures in phases.items()}
     return {
@@ -253,7 +285,9 @@ def run_service_bench(
             "browser_scene_hz": TARGET_SCENE_HZ,
             "browser_plot_hz": TARGET_PLOT_HZ,
             "achieved_share_of_offered": TARGET_ACHIEVED_SHARE,
+            "late_share_over_probe": TARGET_LATE_OVER_PROBE,
         },
+        "probe": probe,
         "phases": phases,
         "verdicts": verdicts,
         # The one answer: every target of every condition met, with the load that was offered.

@@ -34,6 +34,11 @@ this share of what was offered (requests/s) or subscribed (messages/s): a server
 latency low by answering fewer requests, or a stream that thins out under load, has not met the
 load it was given."""
 
+TARGET_LATE_OVER_PROBE = 0.0005
+"""The loop's late periods (its own count, over its cycles) may exceed the bare-loop probe's share
+in the same run by at most this (0.05 percentage points): the loop is judged by what it adds over
+the platform (:mod:`server.bench.latency`)."""
+
 LATE_FACTOR = 1.5
 """A period longer than this many sample periods is late (the loop's own definition)."""
 STATE_WINDOW_S = 5.0
@@ -266,6 +271,23 @@ def phase_figures(
     }
 
 
+def probe_figures(phase: dict[str, Any], probe: dict[str, Any] | None) -> None:
+    """Put the bare-loop probe's figures beside one phase's loop figures (in place).
+
+    Adds ``loop_late_share`` (the loop's late-period counter over its cycles in the phase),
+    ``probe_late_share``, ``probe_p99_jitter_us``, ``probe_periods`` and
+    ``loop_late_share_over_probe`` (the difference); NaN where there is no probe, which fails
+    the verdict (a missing probe is not a quiet host)."""
+    cycles = phase.get("cycles", 0)
+    phase["loop_late_share"] = phase["late_periods"] / cycles if cycles > 0 else math.nan
+    probe = probe or {}
+    phase["probe_periods"] = int(probe.get("periods", 0))
+    for key in ("late_share", "p99_jitter_us"):
+        value = probe.get(key)
+        phase[f"probe_{key}"] = float(value) if isinstance(value, int | float) and phase["probe_periods"] else math.nan
+    phase["loop_late_share_over_probe"] = phase["loop_late_share"] - phase["probe_late_share"]
+
+
 def missing_figures(phase: dict[str, Any]) -> list[str]:
     """The figures a verdict needs that one phase does not have: ``nan`` (nothing was measured) or a
     count of zero where something must have been counted.  ``inf`` is a measurement (a value in the
@@ -279,11 +301,13 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
         "state_p99_ms",
         "achieved_rps",
     )
+    # Judged against the probe only where the run put one beside it (every run of the bench does).
+    platform = ("loop_late_share", "probe_late_share")
     browser = ("browser_scene_hz_min", "browser_plot_redraw_hz_min")
     missing = [key for key in must_count if not phase.get(key, 0) > 0]
     missing += [
         key
-        for key in (*must_measure, *(k for k in browser if k in phase))
+        for key in (*must_measure, *(k for k in (*platform, *browser) if k in phase))
         if not isinstance(phase.get(key), int | float) or math.isnan(phase[key])
     ]
     if phase.get("ws_target_hz") is not None and phase.get("ws_clients", 0) > 0:
@@ -300,7 +324,9 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
     failed or was dropped, at least :data:`TARGET_ACHIEVED_SHARE` of the offered request rate was
     served, every move queued was accepted, and (where WebSocket clients ran) each of them received
     at least that share of its subscribed rate without an error; and every figure a verdict needs
-    was measured (``data_complete``, see :func:`missing_figures`).
+    was measured (``data_complete``, see :func:`missing_figures`).  The loop's late periods are
+    judged against the bare-loop probe's in the same run (:func:`probe_figures`): at most
+    :data:`TARGET_LATE_OVER_PROBE` more, and no probe fails it.
     """
     browser = {}
     if "browser_scene_hz_min" in phase:
@@ -328,5 +354,8 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "achieved_rps": phase["achieved_rps"] >= TARGET_ACHIEVED_SHARE * phase["target_rps"],
         **ws,
         "moves_refused": phase["moves_queued"] > 0 and phase["moves_refused"] == 0,
+        # NaN (no probe, no cycles) compares false: a missing probe fails this verdict.
+        "loop_late_share_over_probe": phase.get("loop_late_share", math.nan)
+        <= phase.get("probe_late_share", math.nan) + TARGET_LATE_OVER_PROBE,
         "data_complete": not missing_figures(phase),
     }

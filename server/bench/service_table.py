@@ -10,6 +10,7 @@ from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
+    TARGET_LATE_OVER_PROBE,
     TARGET_LATE_SHARE,
     TARGET_PLOT_HZ,
     TARGET_SCENE_HZ,
@@ -49,6 +50,12 @@ def format_service_bench(result: dict[str, Any]) -> str:
     def pct(ph: dict[str, Any]) -> str:
         return f"{_fmt(100 * ph['share_over_1_5ms'], '.3f', ' %')} ({ph['periods_over_1_5ms']})"
 
+    def pct_of(key: str) -> Callable[[dict[str, Any]], str]:
+        return lambda ph: _fmt(100 * ph[key], ".3f", " %") if key in ph else "-"
+
+    def points(key: str) -> Callable[[dict[str, Any]], str]:
+        return lambda ph: _fmt(100 * ph[key], "+.3f", " pp") if key in ph else "-"
+
     def share(key: str) -> Callable[[dict[str, Any]], str]:
         return lambda ph: _fmt(100 * ph[key], ".0f", " %")
 
@@ -70,6 +77,15 @@ def format_service_bench(result: dict[str, Any]) -> str:
         ),
         ("periods > 1.5 ms", "share_over_1_5ms", pct, f"≤ {100 * TARGET_LATE_SHARE:g} %"),
         ("late periods (counter delta)", "", lambda ph: f"{ph['late_periods']}", ""),
+        ("late periods, share of cycles", "", pct_of("loop_late_share"), ""),
+        ("bare-loop probe: late periods", "", pct_of("probe_late_share"), ""),
+        ("bare-loop probe: p99 |period - T|", "", plain("probe_p99_jitter_us", ".1f", " µs"), ""),
+        (
+            "late periods over the probe's",
+            "loop_late_share_over_probe",
+            points("loop_late_share_over_probe"),
+            f"≤ +{100 * TARGET_LATE_OVER_PROBE:g} pp",
+        ),
         ("overruns (> 2 periods behind)", "", lambda ph: f"{ph['overruns']}", ""),
         (
             "controller compute p99, histogram bound",
@@ -161,7 +177,7 @@ def format_service_bench(result: dict[str, Any]) -> str:
         f"{result['host']['cpus']} CPUs, load average {result['host']['loadavg_start'][0]:.2f} at start, "
         f"{result['host']['loadavg_end'][0]:.2f} at end"
     )
-    out = [head, line(header), rule, *(line(r) for r in rows), rule]
+    out = [head, _probe_line(result.get("probe")), line(header), rule, *(line(r) for r in rows), rule]
     # Every failed verdict is named, by its row's label (or its key, should one have no row).
     labels = {key: label for label, key, _fn, _t in specs if key}
     failed = [
@@ -181,3 +197,18 @@ def format_service_bench(result: dict[str, Any]) -> str:
         for path, lat in result["phases"]["loaded"]["latency_ms"].items()
     ]
     return "\n".join(out)
+
+
+def _probe_line(probe: dict[str, Any] | None) -> str:
+    """The bare-loop probe of the same run in one line (pooled; the late share before and after)."""
+    if not probe or not probe.get("periods"):
+        return "bare-loop probe: MISSING (the late-period verdict fails without it)"
+    halves = "/".join(_fmt(100 * probe[h]["late_share"], ".3f") for h in ("before", "after") if h in probe)
+    return (
+        f"bare-loop probe (the loop's timing, no work; {probe.get('seconds', math.nan):g} s, half before the "
+        f"server, half after): {probe['periods']} periods, |period - T| p50 / p99 / p99.9 / max "
+        f"{_fmt(probe['p50_jitter_us'], '.1f')} / {_fmt(probe['p99_jitter_us'], '.1f')} / "
+        f"{_fmt(probe['p999_jitter_us'], '.1f')} / {_fmt(probe['max_jitter_us'], '.1f')} µs, late periods "
+        f"{_fmt(100 * probe['late_share'], '.3f', ' %')} (before/after {halves} %), SCHED_FIFO "
+        f"{'yes' if probe['realtime'] else 'NO'}"
+    )

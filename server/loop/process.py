@@ -18,7 +18,6 @@ Channels between the two processes:
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import logging
 import os
@@ -49,6 +48,7 @@ from server.loop.shared import (
     StatusBlock,
     attach_ring,
 )
+from server.loop.timing import LATE_FACTOR, quiet_gc, set_realtime, wait_period
 from server.machine.commands import Answer, Refusal, Request, Result
 from server.machine.commands import Estop as EstopCommand
 from server.machine.machine import Machine
@@ -89,17 +89,6 @@ class StartRefused:
     error: str
 
 
-def _set_realtime(priority: int) -> bool:
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        log.warning("loop: real-time priority %d not granted (%s); running with normal scheduling", priority, exc)
-        return False
-    return True
-
-
 def _raise_bus_threads(priority: int) -> None:
     """SCHED_FIFO ``priority`` (one above the loop's) for the other threads of this process.
 
@@ -134,7 +123,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
     estop = EstopChannel(spec.estop_name)
-    realtime = _set_realtime(cfg.loop.realtime_priority)
+    realtime = set_realtime(cfg.loop.realtime_priority)
     if realtime:
         _raise_bus_threads(cfg.loop.realtime_priority + 1)
     # A thread that wants the GIL waits up to the switch interval (5 ms by default) for a busy one
@@ -142,13 +131,9 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
     status.realtime = 1.0 if realtime else 0.0
     dt = machine.dt_s
-    late_s = 1.5 * dt
+    late_s = LATE_FACTOR * dt
     stall_s = float(cfg.loop.max_period_s)
-    # The loop allocates only short-lived arrays; reference counting frees them. A cyclic
-    # collection pass can take milliseconds, so it is switched off here.
-    gc.collect()
-    gc.freeze()
-    gc.disable()
+    quiet_gc()
     clock = time.perf_counter
     next_deadline = clock()
     last_start = next_deadline
@@ -229,18 +214,10 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
             if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
                 log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
                 break  # the API process died: stop driving (the HAL is disabled below)
-            next_deadline += dt
-            now = clock()
-            if now > next_deadline + dt:
-                # More than a period behind: do not burst to catch up, restart the schedule.
-                status.overruns += 1
-                next_deadline = now
-                continue
-            remaining = next_deadline - now
-            if remaining > 3e-4:
-                time.sleep(remaining - 3e-4)
-            while clock() < next_deadline:
-                pass
+            # The same wait as the bare-loop probe's (server.bench.latency): sleep, then spin.
+            next_deadline, overran = wait_period(next_deadline, dt)
+            if overran:
+                status.overruns += 1  # more than a period behind: the schedule restarted
     except (EOFError, BrokenPipeError, ConnectionResetError):
         # The API's end of a pipe closed: the API process is gone (killed, crashed).
         log.error("loop: the API process's pipe closed; it is gone; disabling the HAL and exiting")

@@ -1,0 +1,73 @@
+"""The loop's timing, in one place: its scheduling, its wait for the next deadline, what counts as late.
+
+The control loop (:mod:`server.loop.process`) and the bare-loop probe (:mod:`server.bench.latency`)
+both use these, so that the probe measures exactly what this host does to the loop's own way of
+keeping time, with no work in the period:
+
+- :func:`set_realtime`: SCHED_FIFO at the config's ``loop.realtime_priority`` when granted (no
+  CPU affinity is set: the loop runs wherever the kernel puts it);
+- :func:`quiet_gc`: the cyclic garbage collector frozen and off (a pass can take milliseconds);
+- :func:`wait_period`: sleep until :data:`SPIN_S` before the next deadline, then spin to it; more
+  than a period behind, restart the schedule rather than burst to catch up (an *overrun*);
+- :data:`LATE_FACTOR`: a period (start to start) longer than this many sample periods is *late*;
+  the loop does not count its first period (it has no start before it).
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import time
+
+log = logging.getLogger("arcsync.loop")
+
+SPIN_S = 3e-4
+"""The wait sleeps until this long before a deadline, then spins [s]: a sleep's wake-up is late by
+up to a few hundred µs, a spin by a few µs."""
+LATE_FACTOR = 1.5
+"""A period longer than this many sample periods is late (``late_periods`` in the loop's status)."""
+
+
+def set_realtime(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` (1-99) for the calling process; whether it was granted.
+
+    ``priority`` 0 asks for none (False).  When the kernel refuses, a warning is logged and the
+    process keeps its normal scheduling."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as exc:
+        log.warning("loop: real-time priority %d not granted (%s); running with normal scheduling", priority, exc)
+        return False
+    return True
+
+
+def quiet_gc() -> None:
+    """Collect once, freeze what survives and switch the cyclic collector off.
+
+    The loop allocates only short-lived arrays, which reference counting frees; a cyclic pass
+    can take milliseconds."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+
+
+def wait_period(next_deadline_s: float, dt_s: float) -> tuple[float, bool]:
+    """Wait for the deadline after ``next_deadline_s`` (``time.perf_counter`` [s]), ``dt_s`` [s] on.
+
+    Returns (the deadline waited for, whether the wait overran): when the clock is already more
+    than a period past that deadline, it does not wait and the schedule restarts from now (no
+    burst of short periods to catch up)."""
+    clock = time.perf_counter
+    deadline = next_deadline_s + dt_s
+    now = clock()
+    if now > deadline + dt_s:
+        return now, True
+    remaining = deadline - now
+    if remaining > SPIN_S:
+        time.sleep(remaining - SPIN_S)
+    while clock() < deadline:
+        pass
+    return deadline, False
