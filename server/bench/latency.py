@@ -1,7 +1,8 @@
 """The bare-loop probe (``arcsync bench latency``): what this host alone does to the loop's timing.
 
-The probe is the control loop with nothing in its period: in a process of its own it takes the
-loop's scheduling (SCHED_FIFO at ``loop.realtime_priority`` when granted, the cyclic garbage
+The probe is the control loop with nothing in its period: in a process of its own
+(:func:`server.loop.timing.probe_starts`, whose module imports next to nothing) it takes the loop's
+scheduling (SCHED_FIFO at ``loop.realtime_priority`` when granted, the cyclic garbage
 collector off) and keeps time with the loop's own wait (:mod:`server.loop.timing`: sleep until
 300 µs before each deadline, then spin; more than a period behind, restart the schedule).  Each
 period is timed start to start, as the loop times its own, and the figures are those the loop
@@ -16,13 +17,14 @@ which probes the host for 1 s while it starts and warns when the p99 is above 20
 
 from __future__ import annotations
 
+import atexit
+import json
 import logging
 import math
-import multiprocessing as mp
 import os
+import subprocess
+import sys
 import threading
-import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,8 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from arcsync_core.errors import ParameterError
-from server.loop.timing import LATE_FACTOR, quiet_gc, set_realtime, wait_period
+from arcsync_core.errors import ArcsyncError, ParameterError
+from server.loop.timing import LATE_FACTOR
 
 FloatArray = NDArray[np.float64]
 
@@ -52,7 +54,16 @@ WARN_SHARE_ENV = "ARCSYNC_LATENCY_WARN_SHARE"
 SERVE_PROBE_ENV = "ARCSYNC_LATENCY_PROBE_S"
 """A test hook: the length of ``serve``'s start-up probe [s], instead of :data:`SERVE_PROBE_S`."""
 
+PROBE_SLACK_S = 30.0
+"""The probe's process may take this much longer than its periods before it is given up [s]."""
+ROOT = Path(__file__).resolve().parents[2]
+"""The project root, where the probe's process starts (``python -m server.loop.timing``)."""
+
 log = logging.getLogger("arcsync.latency")
+
+
+class ProbeError(ArcsyncError):
+    """The probe's process did not run or did not answer."""
 
 
 @dataclass(frozen=True)
@@ -78,32 +89,43 @@ def check_probe_args(period_s: float, seconds: float) -> None:
         raise ParameterError(f"seconds: {seconds} must be in [{MIN_SECONDS:g}, {MAX_SECONDS:g}] s")
 
 
-def bare_loop(period_s: float, seconds: float, priority: int) -> ProbeRun:
-    """``seconds`` [s] of the loop's timing at ``period_s`` [s] with no work, in the calling process.
-
-    Takes the loop's scheduling for the calling process for good (SCHED_FIFO at ``priority``,
-    the garbage collector off): call it in a process of its own (:func:`run_probe`)."""
-    check_probe_args(period_s, seconds)
-    realtime = set_realtime(priority)
-    quiet_gc()
-    n = max(2, round(seconds / period_s))
-    starts = np.empty(n + 1)
-    clock = time.perf_counter
-    overruns = 0
-    deadline = clock()
-    for i in range(n + 1):
-        starts[i] = clock()  # where the loop's period starts: right after the wait
-        deadline, overran = wait_period(deadline, period_s)
-        overruns += overran
-    return ProbeRun(period_s, np.diff(starts), realtime, priority, overruns)
-
-
 def run_probe(period_s: float, seconds: float, priority: int) -> ProbeRun:
-    """:func:`bare_loop` in a fresh process of its own (spawned: nothing of this one's state), so
-    that its scheduling is the loop's and nothing else in this process runs in its time."""
+    """``seconds`` [s] of the loop's timing at ``period_s`` [s] with no work, at SCHED_FIFO
+    ``priority`` when granted, in a fresh process of its own (``python -m server.loop.timing``:
+    :func:`server.loop.timing.probe_starts`), so that its scheduling is the loop's and nothing of
+    this process runs in its time.  The process imports next to nothing before it starts timing.
+
+    Raises :class:`ProbeError` if it fails.  Blocks until it is done (``seconds`` and a little)."""
+    return finish_probe(start_probe(period_s, seconds, priority), period_s, seconds, priority)
+
+
+def start_probe(period_s: float, seconds: float, priority: int) -> subprocess.Popen[bytes]:
+    """The probe's process of :func:`run_probe`, started; :func:`finish_probe` waits for it."""
     check_probe_args(period_s, seconds)
-    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-        return pool.submit(bare_loop, period_s, seconds, priority).result()
+    n_periods = max(2, round(seconds / period_s))
+    command = [sys.executable, "-m", "server.loop.timing", repr(period_s), str(n_periods), str(priority)]
+    # From the project root, so that ``-m`` finds the package wherever the caller runs.
+    return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def finish_probe(proc: subprocess.Popen[bytes], period_s: float, seconds: float, priority: int) -> ProbeRun:
+    """Wait for a probe's process (:func:`start_probe`) and read its periods; :class:`ProbeError`
+    if it fails or takes :data:`PROBE_SLACK_S` longer than its periods (it is killed then)."""
+    try:
+        out, err = proc.communicate(timeout=seconds + PROBE_SLACK_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    head, _, body = out.partition(b"\n")
+    try:
+        meta = json.loads(head)
+        starts = np.frombuffer(body, dtype=np.float64)
+        if proc.returncode != 0 or starts.size != meta["n"]:
+            raise ValueError(f"exit code {proc.returncode}, {starts.size} of {meta['n']} period starts")
+    except (ValueError, KeyError, TypeError) as exc:
+        stderr = err.decode("utf-8", "replace")[-500:]
+        raise ProbeError(f"latency probe: the probe process failed ({exc}): {stderr}") from None
+    return ProbeRun(period_s, np.diff(starts), bool(meta["realtime"]), priority, int(meta["overruns"]))
 
 
 def host_load() -> list[float]:
@@ -233,7 +255,10 @@ def start_serve_probe(period_s: float, priority: int) -> threading.Thread:
 
     def probe() -> None:
         try:
-            figures = summarise_probe([run_probe(period_s, seconds, priority)])
+            proc = start_probe(period_s, seconds, priority)
+            # Should the server stop first, its probe stops with it rather than spin on alone.
+            atexit.register(_end, proc)
+            figures = summarise_probe([finish_probe(proc, period_s, seconds, priority)])
         except Exception as exc:  # a probe that cannot run must not stop the server
             log.warning("latency probe: could not probe the host (%r)", exc)
             return
@@ -252,6 +277,13 @@ def start_serve_probe(period_s: float, priority: int) -> threading.Thread:
     thread = threading.Thread(target=probe, name="latency-probe", daemon=True)
     thread.start()
     return thread
+
+
+def _end(proc: subprocess.Popen[bytes]) -> None:
+    """Kill a probe's process that is still running (at the server's exit)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
 
 
 def _log_to_stderr() -> None:

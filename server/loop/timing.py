@@ -71,3 +71,48 @@ def wait_period(next_deadline_s: float, dt_s: float) -> tuple[float, bool]:
     while clock() < deadline:
         pass
     return deadline, False
+
+
+def probe_starts(period_s: float, n_periods: int, priority: int) -> tuple[list[float], bool, int]:
+    """The loop's timing with no work: ``n_periods`` periods of ``period_s`` [s] in this process.
+
+    Takes the loop's scheduling for the calling process for good (SCHED_FIFO at ``priority``
+    when granted, the collector off), so it runs in a process of its own (``python -m
+    server.loop.timing``, started by :mod:`server.bench.latency`).  Returns (the ``n_periods`` + 1
+    period starts, ``time.perf_counter`` [s], where the loop's own periods start: right after the
+    wait; whether SCHED_FIFO was granted; the overruns)."""
+    realtime = set_realtime(priority)
+    quiet_gc()
+    starts = [0.0] * (n_periods + 1)
+    clock = time.perf_counter
+    overruns = 0
+    deadline = clock()
+    for i in range(n_periods + 1):
+        starts[i] = clock()
+        deadline, overran = wait_period(deadline, period_s)
+        overruns += overran
+    return starts, realtime, overruns
+
+
+def _probe_main(argv: list[str]) -> int:
+    """``python -m server.loop.timing PERIOD_S N_PERIODS PRIORITY``: one JSON line (``realtime``,
+    ``overruns``, ``n``), then the ``n`` period starts as native float64 bytes, on stdout.
+
+    This module imports nothing heavy, so the probe's process costs the host next to nothing
+    before it starts timing (``serve`` runs it beside its own start-up)."""
+    import array
+    import json
+    import sys
+
+    period_s, n_periods, priority = float(argv[0]), int(argv[1]), int(argv[2])
+    starts, realtime, overruns = probe_starts(period_s, n_periods, priority)
+    head = json.dumps({"realtime": realtime, "overruns": overruns, "n": len(starts)})
+    sys.stdout.buffer.write(head.encode("ascii") + b"\n" + array.array("d", starts).tobytes())
+    sys.stdout.buffer.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_probe_main(sys.argv[1:]))
