@@ -17,7 +17,6 @@ which probes the host for 1 s while it starts and warns when the p99 is above 20
 
 from __future__ import annotations
 
-import atexit
 import json
 import logging
 import math
@@ -104,6 +103,7 @@ def start_probe(period_s: float, seconds: float, priority: int) -> subprocess.Po
     check_probe_args(period_s, seconds)
     n_periods = max(2, round(seconds / period_s))
     command = [sys.executable, "-m", "server.loop.timing", repr(period_s), str(n_periods), str(priority)]
+    command.append(str(os.getpid()))  # the probe dies with this process (Linux), never spins on alone
     # From the project root, so that ``-m`` finds the package wherever the caller runs.
     return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
@@ -255,9 +255,8 @@ def start_serve_probe(period_s: float, priority: int) -> threading.Thread:
 
     def probe() -> None:
         try:
+            # Should the server stop first, its probe dies with it (start_probe) rather than spin on alone.
             proc = start_probe(period_s, seconds, priority)
-            # Should the server stop first, its probe stops with it rather than spin on alone.
-            atexit.register(_end, proc)
             figures = summarise_probe([finish_probe(proc, period_s, seconds, priority)])
         except Exception as exc:  # a probe that cannot run must not stop the server
             log.warning("latency probe: could not probe the host (%r)", exc)
@@ -277,13 +276,6 @@ def start_serve_probe(period_s: float, priority: int) -> threading.Thread:
     thread = threading.Thread(target=probe, name="latency-probe", daemon=True)
     thread.start()
     return thread
-
-
-def _end(proc: subprocess.Popen[bytes]) -> None:
-    """Kill a probe's process that is still running (at the server's exit)."""
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
 
 
 def _log_to_stderr() -> None:

@@ -15,6 +15,7 @@ keeping time, with no work in the period:
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import os
@@ -94,9 +95,24 @@ def probe_starts(period_s: float, n_periods: int, priority: int) -> tuple[list[f
     return starts, realtime, overruns
 
 
+def _die_with_parent(parent_pid: int) -> bool:
+    """Have the kernel kill this process when its parent goes (Linux's PR_SET_PDEATHSIG); whether
+    the parent is still ``parent_pid`` (it may have gone before the request was made).
+
+    ``serve`` cannot stop its start-up probe at exit (uvicorn ends the process by re-raising
+    SIGTERM, past any atexit hook), and a probe spinning on without its server helps no one."""
+    import ctypes
+    import signal
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    return os.getppid() == parent_pid
+
+
 def _probe_main(argv: list[str]) -> int:
-    """``python -m server.loop.timing PERIOD_S N_PERIODS PRIORITY``: one JSON line (``realtime``,
-    ``overruns``, ``n``), then the ``n`` period starts as native float64 bytes, on stdout.
+    """``python -m server.loop.timing PERIOD_S N_PERIODS PRIORITY PARENT_PID``: one JSON line
+    (``realtime``, ``overruns``, ``n``), then the ``n`` period starts as native float64 bytes, on
+    stdout.  Exits 1 at once if its parent is no longer ``PARENT_PID``.
 
     This module imports nothing heavy, so the probe's process costs the host next to nothing
     before it starts timing (``serve`` runs it beside its own start-up)."""
@@ -104,6 +120,8 @@ def _probe_main(argv: list[str]) -> int:
     import json
     import sys
 
+    if not _die_with_parent(int(argv[3])):
+        return 1
     period_s, n_periods, priority = float(argv[0]), int(argv[1]), int(argv[2])
     starts, realtime, overruns = probe_starts(period_s, n_periods, priority)
     head = json.dumps({"realtime": realtime, "overruns": overruns, "n": len(starts)})

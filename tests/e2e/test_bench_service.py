@@ -56,6 +56,11 @@ PHASE_NUMBERS = (
     "client_cpu_share",
     "server_api_cpu_share",
     "loop_cpu_share",
+    "loop_late_share",
+    "probe_late_share",
+    "probe_p99_jitter_us",
+    "probe_periods",
+    "loop_late_share_over_probe",
 )
 
 
@@ -65,6 +70,7 @@ TIMING_VERDICTS = {
     "share_over_1_5ms",
     "p99_compute_us_bound",
     "state_p99_ms",
+    "loop_late_share_over_probe",
 }
 LOAD_VERDICTS = {"requests_failed", "requests_dropped", "achieved_rps", "moves_refused", "data_complete"}
 WS_VERDICTS = {"ws_messages_per_s_per_client", "ws_errors"}
@@ -112,6 +118,21 @@ def test_the_clients_made_requests_and_received_telemetry(result: dict[str, Any]
     assert unloaded["ws_messages"] == 0  # the WebSocket clients only run in the loaded phase
     # The lean client re-sends on a kept-alive connection the server closed; it never misreads one.
     assert not any("ProbeError" in cause for cause in loaded["failures"]), loaded["failures"]
+
+
+def test_the_bare_loop_probe_ran_in_the_same_run_and_sits_beside_the_loop(result: dict[str, Any]) -> None:
+    probe = result["probe"]
+    assert probe["periods"] == probe["before"]["periods"] + probe["after"]["periods"] > 0
+    assert probe["period_s"] * 1e6 == result["sample_period_us"]
+    assert 0 <= probe["p50_jitter_us"] <= probe["p99_jitter_us"] <= probe["p999_jitter_us"] <= probe["max_jitter_us"]
+    assert isinstance(probe["realtime"], bool)
+    for name, figures in result["phases"].items():
+        assert figures["probe_late_share"] == probe["late_share"]
+        assert figures["loop_late_share"] == figures["late_periods"] / figures["cycles"]
+        expected = figures["loop_late_share"] <= probe["late_share"] + result["targets"]["late_share_over_probe"]
+        assert result["verdicts"][name]["loop_late_share_over_probe"] is expected
+    text = format_service_bench(result)
+    assert "bare-loop probe (the loop's timing, no work" in text and "late periods over the probe's" in text
 
 
 def test_the_table_shows_both_phases_and_the_verdicts(result: dict[str, Any]) -> None:
