@@ -7,6 +7,7 @@ exits 0 whatever its figures (they are data, not errors).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -301,6 +302,7 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 def _run_serve(args: argparse.Namespace) -> int:
     import uvicorn
+    from uvicorn.config import STARTUP_FAILURE
 
     from server.api.app import create_app
     from server.api.edge import EdgeLimits, protocol_class
@@ -321,11 +323,6 @@ def _run_serve(args: argparse.Namespace) -> int:
         estop_port = port + 1 if 0 < port < 65535 else 0
     limits = cfg.server.limits
     check_descriptors(limits.max_connections + cfg.server.estop.max_connections)
-    from server.bench.latency import start_serve_probe
-
-    # The host's bare loop for 1 s in a process of its own, beside the start-up rather than before
-    # it: the server listens as soon as it would without it, and the probe logs when it is done.
-    start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority)
     edge = EdgeLimits(
         limits.max_header_bytes,
         limits.max_header_count,
@@ -336,15 +333,27 @@ def _run_serve(args: argparse.Namespace) -> int:
     )
     # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
     # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
-    uvicorn.run(
-        create_app(args.config, estop_port),
-        host=host,
-        port=port,
-        log_level="info",
-        ws_max_size=65536,
-        http=protocol_class(edge),
-        timeout_keep_alive=limits.keep_alive_timeout_s,
+    server = uvicorn.Server(
+        uvicorn.Config(
+            create_app(args.config, estop_port),
+            host=host,
+            port=port,
+            log_level="info",
+            ws_max_size=65536,
+            http=protocol_class(edge),
+            timeout_keep_alive=limits.keep_alive_timeout_s,
+        )
     )
+    from server.bench.latency import start_serve_probe
+
+    # The host's bare loop for 1 s in a process of its own, once the server listens: the start-up
+    # is as fast as without it, and the probe logs its figures (a warning if noisy) when done.
+    start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority, lambda: server.started)
+    # What uvicorn.run does for one worker without reload, with the server at hand for the probe.
+    with contextlib.suppress(KeyboardInterrupt):
+        server.run()
+    if not server.started:
+        sys.exit(STARTUP_FAILURE)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""``arcsync serve`` probes the host's bare loop while it starts, and warns when the host is too noisy.
+"""``arcsync serve`` probes the host's bare loop as it starts, and warns when the host is too noisy.
 
 The warning's threshold and the probe's length are forced through the server's two test hooks
 (environment variables of :mod:`server.bench.latency`): a threshold of 0 % of the period, which
