@@ -45,7 +45,7 @@ import httpx
 import yaml
 
 from arcsync_core.errors import ArcsyncError
-from server.bench.latency import run_probe, summarise_probe
+from server.bench.latency import ProbeError, run_probe, summarise_probe
 from server.bench.launcher import copy_config, running_server
 from server.config import load_config
 
@@ -221,7 +221,10 @@ def run_canopen_bench(
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-configs-") as tmp:
         folder = Path(tmp)
         for rate in RATES_HZ:
-            host = host_latency(1.0 / rate, probe_seconds, priority)  # alone: no server runs meanwhile
+            try:
+                host: dict[str, Any] | None = host_latency(1.0 / rate, probe_seconds, priority)  # alone: no server runs
+            except ProbeError as exc:
+                host, figures.setdefault("host_errors", {})[f"{rate:g}"] = None, str(exc)  # the verdict fails
             canopen = run_condition(bench_config(config, folder, rate, "canopen"), seconds)
             sim = run_condition(bench_config(config, folder, rate, "sim"), min(seconds, sim_seconds))
             lagged = run_condition(bench_config(config, folder, rate, "sim", lag_cycles=1), min(seconds, sim_seconds))

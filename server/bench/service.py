@@ -58,12 +58,13 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 from prometheus_client.metrics_core import Metric
 from prometheus_client.parser import text_string_to_metric_families
 
 from arcsync_core.errors import ParameterError
 from server.bench.latency import MIN_SECONDS as MIN_PROBE_SECONDS
-from server.bench.latency import run_probe, summarise_probe
+from server.bench.latency import ProbeError, ProbeRun, run_probe, summarise_probe
 from server.bench.launcher import ServiceBenchError, copy_config, log_tail, start_server, stop_server, wait_healthy
 from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
@@ -207,7 +208,7 @@ def run_service_bench(
     period_s = cfg.sample_period_s
     priority = cfg.loop.realtime_priority
     # Alone on the host's side of the machine: no server (no loop) runs during either half.
-    probe_before = run_probe(period_s, probe_seconds / 2, priority)
+    probe_before = _probe_or_error(period_s, probe_seconds / 2, priority)
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-") as tmp:
         workdir = Path(tmp)
@@ -233,13 +234,9 @@ def run_service_bench(
             load_end = host_load()
         finally:
             stop_server(server)
-    probe_after = run_probe(period_s, probe_seconds / 2, priority)
-    probe: dict[str, Any] = summarise_probe([probe_before, probe_after])
-    probe.update(
-        seconds=probe_seconds,
-        before=summarise_probe([probe_before]),
-        after=summarise_probe([probe_after]),
-    )
+    probe_after = _probe_or_error(period_s, probe_seconds / 2, priority)
+    probe = _pooled_probe(probe_before, probe_after, period_s, priority)
+    probe["seconds"] = probe_seconds
     segments, logs = run["segments"], run["logs"]
     phases: dict[str, dict[str, Any]] = {
         "unloaded": phase_figures(
@@ -293,3 +290,24 @@ def run_service_bench(
         # The one answer: every target of every condition met, with the load that was offered.
         "passed": all(all(v.values()) for v in verdicts.values()),
     }
+
+
+def _probe_or_error(period_s: float, seconds: float, priority: int) -> ProbeRun | str:
+    """One half of the bare-loop probe, or why it failed (the late-period verdict then fails)."""
+    try:
+        return run_probe(period_s, seconds, priority)
+    except ProbeError as exc:
+        return str(exc)
+
+
+def _pooled_probe(before: ProbeRun | str, after: ProbeRun | str, period_s: float, priority: int) -> dict[str, Any]:
+    """The probe's figures pooled over the halves that ran, with each half's (``before``, ``after``)
+    and ``errors`` (why a half did not run); no half at all: no periods, NaN figures."""
+    halves = {"before": before, "after": after}
+    ran = [run for run in halves.values() if isinstance(run, ProbeRun)]
+    empty = ProbeRun(period_s, np.empty(0), False, priority, 0)
+    probe: dict[str, Any] = summarise_probe(ran or [empty])
+    for name, run in halves.items():
+        probe[name] = summarise_probe([run if isinstance(run, ProbeRun) else empty])
+    probe["errors"] = [run for run in halves.values() if isinstance(run, str)]
+    return probe

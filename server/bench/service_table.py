@@ -202,7 +202,8 @@ def format_service_bench(result: dict[str, Any]) -> str:
 def _probe_line(probe: dict[str, Any] | None) -> str:
     """The bare-loop probe of the same run in one line (pooled; the late share before and after)."""
     if not probe or not probe.get("periods"):
-        return "bare-loop probe: MISSING (the late-period verdict fails without it)"
+        why = "; ".join((probe or {}).get("errors", []))
+        return f"bare-loop probe: MISSING (the late-period verdict fails without it){': ' + why if why else ''}"
     halves = "/".join(_fmt(100 * probe[h]["late_share"], ".3f") for h in ("before", "after") if h in probe)
     return (
         f"bare-loop probe (the loop's timing, no work; {probe.get('seconds', math.nan):g} s, half before the "

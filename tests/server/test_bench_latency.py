@@ -215,3 +215,19 @@ def test_the_canopen_verdict_judges_the_loop_against_the_host_probe() -> None:
     assert not loop_over_host_verdict({"loop_late_share": 0.0}, None)
     assert not loop_over_host_verdict({"loop_late_share": 0.0}, {"periods": 0, "late_share": 0.0})
     assert not loop_over_host_verdict({}, host)  # no loop figure either
+
+
+def test_a_probe_half_that_failed_is_reported_and_none_at_all_fails_the_verdict() -> None:
+    from server.bench.service import _pooled_probe
+    from server.bench.service_table import _probe_line
+
+    t = 1e-3
+    one = _pooled_probe(_run([t] * 100 + [2 * t]), "latency probe: the probe process failed", t, 50)
+    assert one["periods"] == 101 and one["late_periods"] == 1 and one["after"]["periods"] == 0
+    assert one["errors"] == ["latency probe: the probe process failed"]
+    none = _pooled_probe("no process", "no process either", t, 50)
+    assert none["periods"] == 0 and math.isnan(none["late_share"]) and math.isnan(none["p99_jitter_us"])
+    assert _probe_line(none).startswith("bare-loop probe: MISSING") and "no process either" in _probe_line(none)
+    phase = _phase(0, 10_000)
+    probe_figures(phase, none)
+    assert math.isnan(phase["probe_late_share"]) and "probe_late_share" in missing_figures(phase)
