@@ -20,6 +20,7 @@ import gc
 import logging
 import os
 import time
+from collections.abc import Callable
 
 log = logging.getLogger("arcsync.loop")
 
@@ -55,12 +56,16 @@ def quiet_gc() -> None:
     gc.disable()
 
 
-def wait_period(next_deadline_s: float, dt_s: float) -> tuple[float, bool]:
+def wait_period(
+    next_deadline_s: float, dt_s: float, before_spin: Callable[[float], object] | None = None
+) -> tuple[float, bool]:
     """Wait for the deadline after ``next_deadline_s`` (``time.perf_counter`` [s]), ``dt_s`` [s] on.
 
-    Returns (the deadline waited for, whether the wait overran): when the clock is already more
-    than a period past that deadline, it does not wait and the schedule restarts from now (no
-    burst of short periods to catch up)."""
+    ``before_spin(deadline)``, if given, runs after the sleep and before the spin (the loop's
+    place for work that would otherwise idle; the bare-loop probe gives none).  Returns (the
+    deadline waited for, whether the wait overran): when the clock is already more than a period
+    past that deadline, it does not wait and the schedule restarts from now (no burst of short
+    periods to catch up)."""
     clock = time.perf_counter
     deadline = next_deadline_s + dt_s
     now = clock()
@@ -69,6 +74,8 @@ def wait_period(next_deadline_s: float, dt_s: float) -> tuple[float, bool]:
     remaining = deadline - now
     if remaining > SPIN_S:
         time.sleep(remaining - SPIN_S)
+    if before_spin is not None:
+        before_spin(deadline)
     while clock() < deadline:
         pass
     return deadline, False

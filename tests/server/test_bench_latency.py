@@ -144,6 +144,14 @@ def test_a_wait_more_than_a_period_behind_restarts_the_schedule() -> None:
     assert not overran and time.perf_counter() >= deadline
 
 
+def test_work_before_the_spin_runs_once_per_wait_and_never_on_an_overrun() -> None:
+    seen: list[float] = []
+    deadline, overran = wait_period(time.perf_counter(), 2e-3, seen.append)
+    assert not overran and seen == [deadline]
+    wait_period(time.perf_counter() - 1.0, 1e-3, seen.append)
+    assert seen == [deadline]
+
+
 def test_the_loop_keeps_time_with_the_shared_implementation() -> None:
     """The probe measures the loop's own wait only while the loop has no other: process.py takes
     its scheduling, its wait and its late factor from server.loop.timing and sleeps nowhere else."""
