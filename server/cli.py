@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import socket
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -333,23 +334,34 @@ def _run_serve(args: argparse.Namespace) -> int:
     )
     # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
     # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
-    server = uvicorn.Server(
-        uvicorn.Config(
-            create_app(args.config, estop_port),
-            host=host,
-            port=port,
-            log_level="info",
-            ws_max_size=65536,
-            http=protocol_class(edge),
-            timeout_keep_alive=limits.keep_alive_timeout_s,
-        )
+    config = uvicorn.Config(
+        create_app(args.config, estop_port),
+        host=host,
+        port=port,
+        log_level="info",
+        ws_max_size=65536,
+        http=protocol_class(edge),
+        timeout_keep_alive=limits.keep_alive_timeout_s,
     )
-    from server.bench.latency import start_serve_probe
 
-    # The host's bare loop for 1 s in a process of its own, once the server listens: the start-up
-    # is as fast as without it, and the probe logs its figures (a warning if noisy) when done.
-    start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority, lambda: server.started)
-    # What uvicorn.run does for one worker without reload, with the server at hand for the probe.
+    class ProbingServer(uvicorn.Server):
+        """uvicorn's server, which starts ``serve``'s 1 s probe of the host's bare loop
+        (:mod:`server.bench.latency`) once its sockets listen, not during the start-up: the
+        probe spins through the end of each period at SCHED_FIFO, as the loop does, and on this
+        2-core host that much CPU taken from the start-up (imports, the loop process's build)
+        answered 0.1-0.9 s later.  From here (no thread polls whether the server listens yet,
+        taking the GIL from the start-up) it costs the start-up nothing; the loop runs beside it,
+        so it probes the host as the loop has it."""
+
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+            await super().startup(sockets)
+            if self.started:
+                from server.bench.latency import start_serve_probe
+
+                start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority)
+
+    server = ProbingServer(config)
+    # What uvicorn.run does for one worker without reload, with the server at hand.
     with contextlib.suppress(KeyboardInterrupt):
         server.run()
     if not server.started:

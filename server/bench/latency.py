@@ -25,8 +25,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,8 +54,6 @@ WARN_SHARE_ENV = "ARCSYNC_LATENCY_WARN_SHARE"
 SERVE_PROBE_ENV = "ARCSYNC_LATENCY_PROBE_S"
 """A test hook: the length of ``serve``'s start-up probe [s], instead of :data:`SERVE_PROBE_S`."""
 
-LISTEN_POLL_S = 0.02
-"""``serve``'s probe asks this often whether the server listens yet [s]."""
 PROBE_SLACK_S = 30.0
 """The probe's process may take this much longer than its periods before it is given up [s]."""
 ROOT = Path(__file__).resolve().parents[2]
@@ -249,23 +245,16 @@ def _env_float(name: str, default: float, low: float, high: float) -> float:
     return value
 
 
-def start_serve_probe(period_s: float, priority: int, listening: Callable[[], bool]) -> threading.Thread:
-    """``serve``'s start-up probe, which does not delay the start-up: a thread that waits until
-    ``listening()`` (the server answers), then probes the host for :data:`SERVE_PROBE_S` in a
-    process of its own and logs the figures, and a WARNING (:func:`host_warning`) if the p99 is
-    above :data:`WARN_SHARE` of ``period_s``.  Returns the (daemon) thread, started.
-
-    Why after, not during, the start-up: the probe spins through the end of each period at
-    SCHED_FIFO, as the loop does, and on two cores that much CPU taken from the start-up (imports,
-    the loop process's build) measured 0.1-0.9 s later answers.  Once the server listens it costs
-    the start-up nothing; the loop then runs beside it, so it probes the host as the loop has it."""
+def start_serve_probe(period_s: float, priority: int) -> threading.Thread:
+    """``serve``'s probe, started once the server listens (so it does not delay the start-up): a
+    thread that probes the host for :data:`SERVE_PROBE_S` in a process of its own and logs the
+    figures, and a WARNING (:func:`host_warning`) if the p99 is above :data:`WARN_SHARE` of
+    ``period_s``.  Returns the (daemon) thread, started."""
     _log_to_stderr()
     seconds = _env_float(SERVE_PROBE_ENV, SERVE_PROBE_S, MIN_SECONDS, 60.0)
     share = _env_float(WARN_SHARE_ENV, WARN_SHARE, 0.0, 1.0)
 
     def probe() -> None:
-        while not listening():
-            time.sleep(LISTEN_POLL_S)
         try:
             # Should the server stop first, its probe dies with it (start_probe) rather than spin on alone.
             proc = start_probe(period_s, seconds, priority)
