@@ -18,7 +18,7 @@ from typing import Any
 import httpx
 import yaml
 
-from server.bench.launcher import ServiceBenchError, start_server, stop_server, wait_healthy
+from server.bench.launcher import ServiceBenchError, start_server, stop_server, wait_healthy, wait_start_probe
 from tests.paths import REFERENCE
 
 TOKEN = "test-token-0123456789abcdef"
@@ -42,7 +42,7 @@ FINISHED_MOVE_STATES = ("done", "aborted", "failed")
 class Server:
     """A running ``arcsync serve`` process and an HTTP client for it."""
 
-    def __init__(self, config: Path) -> None:
+    def __init__(self, config: Path, *, wait_probe: bool = True) -> None:
         self.config = config
         # The server's output goes to ``server-<port>.log`` beside the config (read_log reads it).
         self.server = start_server(config, TOKEN)
@@ -54,6 +54,10 @@ class Server:
         """The e-stop listener's port (None: ``server.estop.enabled`` is false)."""
         try:
             wait_healthy(self.server)
+            if wait_probe:
+                # The server's 1 s start-up probe of the host spins at the loop's priority: a test
+                # acts after it, on a machine as quiet as it was before serve probed at all.
+                wait_start_probe(self.server)
         except ServiceBenchError as exc:
             self.stop()
             first_line = str(exc).splitlines()[0]

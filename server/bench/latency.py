@@ -56,6 +56,8 @@ SERVE_PROBE_ENV = "ARCSYNC_LATENCY_PROBE_S"
 
 PROBE_SLACK_S = 30.0
 """The probe's process may take this much longer than its periods before it is given up [s]."""
+PROBE_MODULE = "server.loop.timing"
+"""The module the probe's process runs (``python -m``)."""
 ROOT = Path(__file__).resolve().parents[2]
 """The project root, where the probe's process starts (``python -m server.loop.timing``)."""
 
@@ -103,7 +105,7 @@ def start_probe(period_s: float, seconds: float, priority: int) -> subprocess.Po
     """The probe's process of :func:`run_probe`, started; :func:`finish_probe` waits for it."""
     check_probe_args(period_s, seconds)
     n_periods = max(2, round(seconds / period_s))
-    command = [sys.executable, "-m", "server.loop.timing", repr(period_s), str(n_periods), str(priority)]
+    command = [sys.executable, "-m", PROBE_MODULE, repr(period_s), str(n_periods), str(priority)]
     command.append(str(os.getpid()))  # the probe dies with this process (Linux), never spins on alone
     # From the project root, so that ``-m`` finds the package wherever the caller runs.
     return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -127,6 +129,14 @@ def finish_probe(proc: subprocess.Popen[bytes], period_s: float, seconds: float,
         stderr = err.decode("utf-8", "replace")[-500:]
         raise ProbeError(f"latency probe: the probe process failed ({exc}): {stderr}") from None
     return ProbeRun(period_s, np.diff(starts), bool(meta["realtime"]), priority, int(meta["overruns"]))
+
+
+def is_probe_process(pid: int) -> bool:
+    """Whether process ``pid`` is a probe's (:func:`start_probe`), from ``/proc`` (False if gone)."""
+    try:
+        return PROBE_MODULE.encode() in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
 
 
 def host_load() -> list[float]:

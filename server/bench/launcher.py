@@ -3,7 +3,8 @@
 :func:`start_server` runs ``python -m server.cli serve`` on 127.0.0.1, on a free port and with the
 e-stop listener on a free port too, writing the server's output to a log file (a file, not a pipe:
 nobody reads the output while it runs, and a full pipe would block uvicorn's logging and so its
-request handling).  :func:`wait_healthy` waits until ``/healthz`` says ok; :func:`stop_server`
+request handling).  :func:`wait_healthy` waits until ``/healthz`` says ok, :func:`wait_start_probe`
+until the server's 1 s start-up probe of the host has reported; :func:`stop_server`
 sends SIGTERM (uvicorn's lifespan then disables the machine and stops the loop) and kills the
 server if it does not stop in time.  :func:`copy_config` makes the copy of a config a benchmark
 runs on, with its database in the copy's own folder.
@@ -42,6 +43,10 @@ KILL_WAIT_S = 5.0
 """How long to wait for the killed server to be reaped [s]."""
 HEALTH_POLL_S = 0.2
 """``/healthz`` is asked this often while the server starts [s]."""
+PROBE_WAIT_S = 15.0
+"""How long to wait for the server's start-up probe to report [s] (it takes 1 s once the server listens)."""
+PROBE_LOG_MARK = " arcsync.latency "
+"""What the start-up probe's log lines carry (its logger's name, between the time and the level)."""
 
 
 class ServiceBenchError(ArcsyncError):
@@ -138,6 +143,22 @@ def wait_healthy(server: ServerProcess, timeout_s: float = STARTUP_TIMEOUT_S) ->
     raise ServiceBenchError(f"server: no healthy /healthz within {timeout_s:g} s:\n{log_tail(server.log_path)}")
 
 
+def wait_start_probe(server: ServerProcess, timeout_s: float = PROBE_WAIT_S) -> str | None:
+    """Wait until the server's start-up probe of the host (``serve`` runs one for 1 s once it
+    listens, :mod:`server.bench.latency`) has logged its figures; that line, or None if it has not
+    within ``timeout_s`` [s] (or the server exited).
+
+    A benchmark measures, and a test acts, only after it: the probe spins at the loop's SCHED_FIFO
+    priority and would otherwise share the first second of a run with it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and server.proc.poll() is None:
+        for line in log_tail(server.log_path, 1_000_000).splitlines():
+            if PROBE_LOG_MARK in line:
+                return line
+        time.sleep(HEALTH_POLL_S)
+    return None
+
+
 def stop_server(server: ServerProcess) -> None:
     """SIGTERM (a graceful shutdown: the lifespan disables the machine and stops the loop), then
     SIGKILL if the server has not exited within :data:`STOP_TIMEOUT_S`.  Nothing if it has exited."""
@@ -154,10 +175,12 @@ def stop_server(server: ServerProcess) -> None:
 
 @contextlib.contextmanager
 def running_server(config: Path, token: str, *, log_path: Path | None = None) -> Iterator[ServerProcess]:
-    """:func:`start_server` and :func:`wait_healthy` on entry, :func:`stop_server` on exit, whatever happens."""
+    """:func:`start_server`, :func:`wait_healthy` and :func:`wait_start_probe` on entry, :func:`stop_server` on
+    exit, whatever happens."""
     server = start_server(config, token, log_path=log_path)
     try:
         wait_healthy(server)
+        wait_start_probe(server)
         yield server
     finally:
         stop_server(server)

@@ -64,8 +64,16 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from arcsync_core.errors import ParameterError
 from server.bench.latency import MIN_SECONDS as MIN_PROBE_SECONDS
-from server.bench.latency import ProbeError, ProbeRun, run_probe, summarise_probe
-from server.bench.launcher import ServiceBenchError, copy_config, log_tail, start_server, stop_server, wait_healthy
+from server.bench.latency import ProbeError, ProbeRun, is_probe_process, run_probe, summarise_probe
+from server.bench.launcher import (
+    ServiceBenchError,
+    copy_config,
+    log_tail,
+    start_server,
+    stop_server,
+    wait_healthy,
+    wait_start_probe,
+)
 from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
     TARGET_COMPUTE_US,
@@ -217,9 +225,11 @@ def run_service_bench(
         proc = server.proc
         try:
             wait_healthy(server)
+            wait_start_probe(server)  # the server's own 1 s probe of the host spins at the loop's priority
             # The loop process is the API process's only child (spawned by the lifespan); its CPU
             # use shows how much of the machine the real-time spin leaves to everything else.
-            loop_pids = child_pids(proc.pid)
+            # The server's start-up probe of the host (server.bench.latency) is a child too, for a second.
+            loop_pids = [pid for pid in child_pids(proc.pid) if not is_probe_process(pid)]
             load_start = host_load()
             try:
 

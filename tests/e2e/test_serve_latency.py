@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from server.bench.latency import SERVE_PROBE_ENV, WARN_SHARE_ENV
+from server.bench.latency import SERVE_PROBE_ENV, WARN_SHARE_ENV, is_probe_process
 from server.bench.service_load import child_pids
 from tests.service_harness import Server, write_config
 
@@ -30,7 +30,7 @@ def config(tmp_path: Path) -> Path:
 @pytest.fixture
 def forced_warning(monkeypatch: pytest.MonkeyPatch, config: Path) -> Iterator[Server]:
     monkeypatch.setenv(WARN_SHARE_ENV, "0")
-    server = Server(config)
+    server = Server(config, wait_probe=False)
     try:
         yield server
     finally:
@@ -38,6 +38,9 @@ def forced_warning(monkeypatch: pytest.MonkeyPatch, config: Path) -> Iterator[Se
 
 
 def test_serve_logs_the_probe_and_warns_above_the_bound(forced_warning: Server) -> None:
+    from server.bench.launcher import wait_start_probe
+
+    assert wait_start_probe(forced_warning.server) is not None  # what the harness waits for
     server = forced_warning
     server.wait_for(lambda: "arcsync.latency WARNING" in server.read_log(), timeout_s=30.0, what="the warning")
     log = server.read_log()
@@ -52,12 +55,13 @@ def test_serve_logs_the_probe_and_warns_above_the_bound(forced_warning: Server) 
 
 def test_the_probe_does_not_delay_the_server_answering(monkeypatch: pytest.MonkeyPatch, config: Path) -> None:
     monkeypatch.setenv(SERVE_PROBE_ENV, str(LONG_PROBE_S))
-    server = Server(config)  # returns once /healthz answers ok
+    server = Server(config, wait_probe=False)  # returns once /healthz answers ok
     try:
         # Answering, and the probe has not reported: the server did not wait for it.
         assert server.get("/api/state").status_code == 200
         assert "latency probe" not in server.read_log()
-        probes = [pid for pid in child_pids(server.proc.pid) if b"server.loop.timing" in _cmdline(pid)]
+        children = child_pids(server.proc.pid)
+        probes = [pid for pid in children if is_probe_process(pid)]
         assert len(probes) == 1, "the probe runs in a process of its own"
     finally:
         server.stop()
@@ -75,10 +79,3 @@ def _alive(pid: int) -> bool:
     except (OSError, IndexError):
         return False
     return state != "Z"
-
-
-def _cmdline(pid: int) -> bytes:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return b""
