@@ -7,7 +7,9 @@ exits 0 whatever its figures (they are data, not errors).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import socket
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -20,6 +22,12 @@ from arcsync_core.simulate import SimResult, simulate
 from arcsync_core.simulate_compiled import available_workers
 
 MAX_TRIALS = 100_000
+MIN_PERIOD_MS = 0.05
+"""``bench latency --period-ms`` bounds [ms] (as :data:`server.bench.latency.MIN_PERIOD_S` and ``MAX_PERIOD_S``)."""
+MAX_PERIOD_MS = 100.0
+BENCH_SECONDS = 60.0
+"""``bench --seconds`` default [s] (``bench latency``: :data:`LATENCY_SECONDS`)."""
+LATENCY_SECONDS = 10.0
 T = TypeVar("T", int, float)
 
 # The rows of the readable table: (JSON key, label, format).
@@ -112,11 +120,12 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify", "loop"),
+        choices=("core", "service", "canopen", "identify", "loop", "latency"),
         help="what to measure: core (simulator, controller step), service (the running server), "
         "loop (the control loop's own cost per period, in process and in the loop process), "
-        "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
-        "identify (live identification against the sim plant's truth)",
+        "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
+        "identify (live identification against the sim plant's truth) or latency (the loop's "
+        "own timing on this host with no work: what the platform alone does to the loop)",
     )
     bench.add_argument(
         "--config",
@@ -133,9 +142,16 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--seconds",
         type=_bounded_float("--seconds", 1.0, 3600.0),
-        default=60.0,
+        default=None,
         help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
-        "canopen run [s]; loop: how long the loop process runs [s] (default 60)",
+        "canopen run [s]; loop: how long the loop process runs [s] (default 60); "
+        "latency: length of the probe [s] (default 10)",
+    )
+    bench.add_argument(
+        "--period-ms",
+        type=_bounded_float("--period-ms", MIN_PERIOD_MS, MAX_PERIOD_MS),
+        default=None,
+        help="latency: the probe's period [ms] (default: the config's sample_period_s)",
     )
     bench.add_argument(
         "--browser",
@@ -253,6 +269,15 @@ def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
 def _run_bench(args: argparse.Namespace) -> int:
     if args.config is None:
         args.config = Path("configs/canopen-virtual.yaml" if args.target == "canopen" else "configs/reference.yaml")
+    if args.period_ms is not None and args.target != "latency":
+        raise ParameterError(f"--period-ms: {args.period_ms:g} is for bench latency only, not bench {args.target}")
+    if args.seconds is None:
+        args.seconds = LATENCY_SECONDS if args.target == "latency" else BENCH_SECONDS
+    if args.target == "latency":
+        from server.bench.latency import format_latency, run_latency_bench
+
+        period_s = None if args.period_ms is None else args.period_ms * 1e-3
+        return _emit(run_latency_bench(args.config, args.seconds, period_s), args.json, format_latency)
     if args.target == "canopen":
         from server.bench.canopen import format_canopen_bench, run_canopen_bench
 
@@ -309,6 +334,7 @@ def _run_serve(args: argparse.Namespace) -> int:
     start_early(args.config, cfg.sample_period_s)
 
     import uvicorn
+    from uvicorn.config import STARTUP_FAILURE
 
     from server.api.app import create_app
     from server.api.edge import EdgeLimits, protocol_class
@@ -328,7 +354,7 @@ def _run_serve(args: argparse.Namespace) -> int:
     )
     # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
     # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
-    uvicorn.run(
+    config = uvicorn.Config(
         create_app(args.config, estop_port),
         host=host,
         port=port,
@@ -337,6 +363,29 @@ def _run_serve(args: argparse.Namespace) -> int:
         http=protocol_class(edge),
         timeout_keep_alive=limits.keep_alive_timeout_s,
     )
+
+    class ProbingServer(uvicorn.Server):
+        """uvicorn's server, which starts ``serve``'s 1 s probe of the host's bare loop
+        (:mod:`server.bench.latency`) once its sockets listen, not during the start-up: the
+        probe spins through the end of each period at SCHED_FIFO, as the loop does, and on this
+        2-core host that much CPU taken from the start-up (imports, the loop process's build)
+        answered 0.1-0.9 s later.  From here (no thread polls whether the server listens yet,
+        taking the GIL from the start-up) it costs the start-up nothing; the loop runs beside it,
+        so it probes the host as the loop has it."""
+
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+            await super().startup(sockets)
+            if self.started:
+                from server.bench.latency import start_serve_probe
+
+                start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority)
+
+    server = ProbingServer(config)
+    # What uvicorn.run does for one worker without reload, with the server at hand.
+    with contextlib.suppress(KeyboardInterrupt):
+        server.run()
+    if not server.started:
+        sys.exit(STARTUP_FAILURE)
     return 0
 
 

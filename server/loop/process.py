@@ -18,7 +18,6 @@ Channels between the two processes:
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import logging
 import os
@@ -51,6 +50,7 @@ from server.loop.shared import (
     StatusBlock,
     attach_ring,
 )
+from server.loop.timing import LATE_FACTOR, quiet_gc, set_realtime, wait_period
 from server.machine.commands import Answer, Refusal, Request, Result
 from server.machine.commands import Estop as EstopCommand
 from server.machine.machine import Machine
@@ -63,9 +63,6 @@ log = logging.getLogger("arcsync.loop")
 
 LOOP_SWITCH_INTERVAL_S = 2e-4
 """The loop process's GIL switch interval [s] (see loop_main)."""
-SPIN_S = 4e-4
-"""The loop sleeps until this long before each deadline [s], then spins to it (300 µs before the
-rehearsal: the 100 µs more hold it, and the cheaper periods saved more CPU than they cost)."""
 REHEARSAL_MIN_S = 2.5e-4
 """The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`) only when at least
 this long remains to the deadline after the sleep [s] (a cold rehearsal took 50-100 µs here); it
@@ -99,17 +96,6 @@ class StartRefused:
     """The loop's only message when it cannot start (bad config, bus load, a drive that does not answer)."""
 
     error: str
-
-
-def _set_realtime(priority: int) -> bool:
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        log.warning("loop: real-time priority %d not granted (%s); running with normal scheduling", priority, exc)
-        return False
-    return True
 
 
 def _raise_bus_threads(priority: int) -> None:
@@ -150,7 +136,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
     estop = EstopChannel(spec.estop_name)
-    realtime = _set_realtime(cfg.loop.realtime_priority)
+    realtime = set_realtime(cfg.loop.realtime_priority)
     if realtime:
         _raise_bus_threads(cfg.loop.realtime_priority + 1)
     # A thread that wants the GIL waits up to the switch interval (5 ms by default) for a busy one
@@ -158,13 +144,9 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
     status.realtime = 1.0 if realtime else 0.0
     dt = machine.dt_s
-    late_s = 1.5 * dt
+    late_s = LATE_FACTOR * dt
     stall_s = float(cfg.loop.max_period_s)
-    # The loop allocates only short-lived arrays; reference counting frees them. A cyclic
-    # collection pass can take milliseconds, so it is switched off here.
-    gc.collect()
-    gc.freeze()
-    gc.disable()
+    quiet_gc()
     clock = time.perf_counter
     next_deadline = clock()
     last_start = next_deadline
@@ -191,6 +173,15 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     pipe = select.poll()
     pipe.register(commands.fileno(), select.POLLIN)
     rehearsal = Rehearsal()
+
+    def rehearse(deadline_s: float) -> None:
+        # Whatever ran on this core during the sleep evicted the period's code and data: bring
+        # them back in the spin, which would idle anyway (the results are thrown away).
+        if deadline_s - clock() > REHEARSAL_MIN_S:
+            estop.pending()
+            pipe.poll(0)
+            rehearsal.run(machine, deadline_s - REHEARSAL_MARGIN_S)
+
     try:
         while running:
             start = clock()
@@ -266,24 +257,11 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
             if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
                 log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
                 break  # the API process died: stop driving (the HAL is disabled below)
-            next_deadline += dt
-            now = clock()
-            if now > next_deadline + dt:
-                # More than a period behind: do not burst to catch up, restart the schedule.
-                status.overruns += 1
-                next_deadline = now
-                continue
-            remaining = next_deadline - now
-            if remaining > SPIN_S:
-                time.sleep(remaining - SPIN_S)
-            if next_deadline - clock() > REHEARSAL_MIN_S:
-                # Whatever ran on this core during the sleep evicted the period's code and data:
-                # bring them back in the spin, which would idle anyway (the results are thrown away).
-                estop.pending()
-                pipe.poll(0)
-                rehearsal.run(machine, next_deadline - REHEARSAL_MARGIN_S)
-            while clock() < next_deadline:
-                pass
+            # The same wait as the bare-loop probe's (server.loop.timing): sleep, then spin, the
+            # spin's start spent rehearsing the next period.
+            next_deadline, overran = wait_period(next_deadline, dt, rehearse)
+            if overran:
+                status.overruns += 1  # more than a period behind: the schedule restarted
     except (EOFError, BrokenPipeError, ConnectionResetError):
         # The API's end of a pipe closed: the API process is gone (killed, crashed).
         log.error("loop: the API process's pipe closed; it is gone; disabling the HAL and exiting")
