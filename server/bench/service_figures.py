@@ -360,7 +360,7 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
         "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
-        "p99_busy_us_bound": phase["p99_busy_us_bound"] <= TARGET_BUSY_US,
+        "p99_busy_us_bound": phase.get("p99_busy_us_bound", math.nan) <= TARGET_BUSY_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
         "requests_failed": phase["requests_failed"] == 0,
         "requests_dropped": phase["requests_dropped"] == 0,
