@@ -97,11 +97,29 @@ def run_trials(
     noisy = noise_mm.shape[0] > 0
     adaptive = controller_kind == ADAPTIVE
     for i in numba.prange(n):
+        # The trial's state in arrays of its own for the chunk, copied in here and out at the end:
+        # a row of a shared array passed to a function is a view whose reference count is
+        # updated atomically on every use, which cost more than the arithmetic.
+        x = x_mm[i].copy()
+        v = v_mm_s[i].copy()
+        measured = measured_mm[i].copy()
+        est_position = est_position_mm[i].copy()
+        est_velocity = est_velocity_mm_s[i].copy()
+        integral = integral_mm_s[i].copy()
+        estimates = theta[i].copy()
+        sums = acc[i].copy()
+        lowest = est_min[i].copy()
+        highest = est_max[i].copy()
+        coulomb = truth[i, 2].copy()
+        static = truth[i, 3].copy()
+        xd = np.empty(3)
+        vd = np.empty(3)
+        ad = np.empty(3)
         velocity = np.empty(3)
         command = np.empty(3)
         drive = np.empty(3)
-        tracking = np.empty(3)
-        sync = np.empty(3)
+        tracking = np.zeros(3)
+        sync = np.zeros(3)
         # The lag's constants depend on θ1, θ2 only: kept until a load change moves them.
         theta1_seen = np.full(3, np.nan)
         theta2_seen = np.full(3, np.nan)
@@ -110,70 +128,51 @@ def run_trials(
         net_drive = np.empty(3)
         slow = np.empty(3)
         for k in range(k_start, k_stop):
+            for a in range(3):
+                xd[a] = xd_mm[k, a]
+                vd[a] = vd_mm_s[k, a]
+                ad[a] = ad_mm_s2[k, a]
             if k > 0:
                 for a in range(3):
-                    x = x_mm[i, a] + noise_mm[k - noise_first_k, i, a] if noisy else x_mm[i, a]
-                    measured_mm[i, a] = encoder(x, count)
+                    reading = x[a] + noise_mm[k - noise_first_k, i, a] if noisy else x[a]
+                    measured[a] = encoder(reading, count)
             for a in range(3):
                 if true_velocity:
-                    velocity[a] = v_mm_s[i, a]
+                    velocity[a] = v[a]
                 else:
                     vel, pos = estimate_axis(
                         estimator_kind,
-                        est_position_mm[i, a],
-                        est_velocity_mm_s[i, a],
-                        measured_mm[i, a],
+                        est_position[a],
+                        est_velocity[a],
+                        measured[a],
                         dt,
                         blend,
                         w2,
                         position_gain,
-                        ad_mm_s2[k, a] if use_feed else 0.0,
+                        ad[a] if use_feed else 0.0,
                     )
-                    est_position_mm[i, a] = pos
-                    est_velocity_mm_s[i, a] = vel
+                    est_position[a] = pos
+                    est_velocity[a] = vel
                     velocity[a] = vel
             if adaptive:
                 adaptive_trial(
-                    measured_mm[i],
-                    velocity,
-                    xd_mm[k],
-                    vd_mm_s[k],
-                    ad_mm_s2[k],
-                    theta[i],
-                    params,
-                    robust,
-                    projection,
-                    limit,
-                    dt,
-                    command,
-                    theta[i],
+                    measured, velocity, xd, vd, ad, estimates, params, robust, projection, limit, dt, command, estimates
                 )
             else:
-                pid_trial(
-                    measured_mm[i],
-                    velocity,
-                    xd_mm[k],
-                    vd_mm_s[k],
-                    integral_mm_s[i],
-                    params,
-                    limit,
-                    dt,
-                    command,
-                    integral_mm_s[i],
-                )
+                pid_trial(measured, velocity, xd, vd, integral, params, limit, dt, command, integral)
             for a in range(3):
                 drive[a] = dac(command[a], dac_limit, dac_step)
-                tracking[a] = xd_mm[k, a] - measured_mm[i, a]
+                tracking[a] = xd[a] - measured[a]
             mean = (tracking[0] + tracking[1] + tracking[2]) * (1.0 / 3.0)
             for a in range(3):
                 sync[a] = tracking[a] - mean
-            add_sample(acc[i], tracking, sync, drive, command, limit)
+            add_sample(sums, tracking, sync, drive, command, limit)
             if adaptive:
-                add_estimates(est_min[i], est_max[i], theta[i], k == 0)
+                add_estimates(lowest, highest, estimates, k == 0)
             if i < recorded:
                 for a in range(3):
-                    traces[T_MEASURED, i, k, a] = measured_mm[i, a]
-                    traces[T_TRUE, i, k, a] = x_mm[i, a]
+                    traces[T_MEASURED, i, k, a] = measured[a]
+                    traces[T_TRUE, i, k, a] = x[a]
                     traces[T_VELOCITY, i, k, a] = velocity[a]
                     traces[T_TRACKING, i, k, a] = tracking[a]
                     traces[T_SYNC, i, k, a] = sync[a]
@@ -181,7 +180,7 @@ def run_trials(
                 if adaptive:
                     for a in range(3):
                         for j in range(3):
-                            estimate_traces[i, k, a, j] = theta[i, a, j]
+                            estimate_traces[i, k, a, j] = estimates[a, j]
             for a in range(3):
                 t1 = truth[i, 0, a] * scale1[k, a]
                 t2 = truth[i, 1, a] * scale2[k, a]
@@ -191,21 +190,17 @@ def run_trials(
                     lag_constants(dt, substeps, t1 / t2, lag[a])
                     inv_theta2[a] = 1.0 / t2
                 net_drive[a] = drive[a] - disturbance_v[k, a]
-            trial_step(
-                x_mm[i],
-                v_mm_s[i],
-                net_drive,
-                lag,
-                inv_theta2,
-                truth[i, 2],
-                truth[i, 3],
-                dt,
-                substeps,
-                fast,
-                inv_vs2,
-                slow,
-            )
+            trial_step(x, v, net_drive, lag, inv_theta2, coulomb, static, dt, substeps, fast, inv_vs2, slow)
+        x_mm[i] = x
+        v_mm_s[i] = v
+        measured_mm[i] = measured
+        est_position_mm[i] = est_position
+        est_velocity_mm_s[i] = est_velocity
+        integral_mm_s[i] = integral
+        theta[i] = estimates
+        acc[i] = sums
+        est_min[i] = lowest
+        est_max[i] = highest
         if k_stop > k_start:
-            for a in range(3):
-                last_tracking_mm[i, a] = tracking[a]
-                last_sync_mm[i, a] = sync[a]
+            last_tracking_mm[i] = tracking
+            last_sync_mm[i] = sync

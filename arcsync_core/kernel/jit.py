@@ -9,8 +9,9 @@ The folder is ``$ARCSYNC_KERNEL_CACHE`` or ``~/.cache/arcsync/kernel``, under ``
 ``error_model="numpy"``: a division by zero gives inf or NaN as numpy does (which the machine's
 interlocks catch) instead of raising inside the kernel.  ``fastmath`` stays off: the kernel
 must give the numpy implementation's numbers (IEEE order of operations, no fused multiply-add
-contraction), as the recorded fixtures check to 1e-9.  Every function is inlined into its
-callers at numba's level (``inline="always"``), so that passing a row of an array costs nothing.
+contraction), as the recorded fixtures check to 1e-9.  Inlining is left to LLVM: numba's own
+``inline="always"`` measured 25 % slower on the closed loop (its inlined array arguments keep
+their reference counting, which LLVM's inlining of the compiled callees avoids).
 
 The decorators are typed pass-throughs so that mypy checks the functions' Python signatures
 (numba ships no type information).
@@ -61,8 +62,8 @@ def _jit(fn: F, **options: Any) -> F:
 
 
 def compiled(fn: F) -> F:
-    """Compile ``fn`` for one thread (cached, inlined into compiled callers); signature kept."""
-    return _jit(fn, inline="always")
+    """Compile ``fn`` for one thread (cached); the signature is kept."""
+    return _jit(fn)
 
 
 def compiled_parallel(fn: F) -> F:
