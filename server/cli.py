@@ -130,6 +130,13 @@ def _parser() -> argparse.ArgumentParser:
         "canopen run [s] (default 60)",
     )
     bench.add_argument(
+        "--rate-rps",
+        type=_bounded_float("--rate-rps", 1.0, 2000.0),
+        default=200.0,
+        help="service: requests/s the load client offers in the loaded phase, round-robin over its "
+        "endpoints (default 200)",
+    )
+    bench.add_argument(
         "--browser",
         action="store_true",
         help="service: add a third condition, the loaded one with the console open in Chromium",
@@ -257,7 +264,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     if args.target == "service":
         from server.bench.service import format_service_bench, run_service_bench
 
-        figures = run_service_bench(args.config, seconds=args.seconds, browser=args.browser)
+        figures = run_service_bench(args.config, seconds=args.seconds, rate_rps=args.rate_rps, browser=args.browser)
         return _emit(figures, args.json, format_service_bench)
 
     from server.bench.core import format_core_bench, run_core_bench

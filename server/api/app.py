@@ -25,6 +25,7 @@ from server.api import handlers
 from server.api.body_limit import BodyLimit
 from server.api.prometheus import metrics_registry
 from server.api.refusals import http_status
+from server.api.render_cache import RouteCaches
 from server.api.routes import ROUTERS, faults
 from server.api.routes.pages import DOCS_ASSETS, WEB_ASSETS
 from server.api.schemas import ERRORS
@@ -62,6 +63,7 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
         svc = Service(path, http_status, estop_port)
         app.state.svc = svc
         app.state.metrics = metrics_registry(svc)
+        app.state.render_caches = RouteCaches()
         app.state.console = None
         try:
             if svc.cfg.server.console.enabled:

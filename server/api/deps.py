@@ -1,4 +1,5 @@
-"""What the routes depend on: the running service, who may write and who did, and the scrape registry.
+"""What the routes depend on: the running service, who may write and who did, the scrape registry
+and the render caches.
 
 Each is a FastAPI dependency (``Annotated[..., Depends(...)]``) read from the app's state, which
 the lifespan in :mod:`server.api.app` fills; nothing here holds state of its own.  They are
@@ -12,6 +13,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 from prometheus_client import CollectorRegistry
 
+from server.api.render_cache import RouteCaches
 from server.auth import token_matches
 from server.console.session import console_write_allowed
 from server.service.service import Service
@@ -79,6 +81,15 @@ async def get_metrics_registry(request: Request) -> CollectorRegistry:
 
 
 MetricsRegistry = Annotated[CollectorRegistry, Depends(get_metrics_registry)]
+
+
+async def get_render_caches(request: Request) -> RouteCaches:
+    """The app's render caches (created by the lifespan; see :mod:`server.api.render_cache`)."""
+    caches: RouteCaches = request.app.state.render_caches
+    return caches
+
+
+Caches = Annotated[RouteCaches, Depends(get_render_caches)]
 
 
 # ---- the console's hooks (its own routes take them as plain functions) ------------------------

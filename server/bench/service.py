@@ -32,7 +32,8 @@ The load goes through :class:`server.bench.http_probe.GetPool`, a lean keep-aliv
 200 requests/s took most of a core here and so starved the server it was measuring.
 
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
-compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
+compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms, and under load every other
+endpoint's p99 ≤ 100 ms.  Latencies are measured by the
 client, from sending the request to having read the whole response, so they include the
 client's own scheduling delay; on a shared machine that makes them an upper bound too.
 """
@@ -61,6 +62,7 @@ from server.bench.service_figures import (
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
     TARGET_LATE_SHARE,
+    TARGET_OTHER_P99_MS,
     TARGET_PLOT_HZ,
     TARGET_SCENE_HZ,
     TARGET_STATE_P99_MS,
@@ -77,6 +79,8 @@ from server.config import load_config
 
 __all__ = [
     "TARGET_ACHIEVED_SHARE",
+    "TARGET_OTHER_P99_MS",
+    "TARGET_STATE_P99_MS",
     "ServiceBenchError",
     "format_service_bench",
     "histogram_figures",
@@ -250,6 +254,7 @@ def run_service_bench(
             "share_over_1_5ms": TARGET_LATE_SHARE,
             "p99_compute_us": TARGET_COMPUTE_US,
             "state_p99_ms": TARGET_STATE_P99_MS,
+            "other_p99_ms": TARGET_OTHER_P99_MS,
             "browser_scene_hz": TARGET_SCENE_HZ,
             "browser_plot_hz": TARGET_PLOT_HZ,
             "achieved_share_of_offered": TARGET_ACHIEVED_SHARE,

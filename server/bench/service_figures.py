@@ -24,6 +24,8 @@ TARGET_COMPUTE_US = 100.0
 """p99 of one cycle's compute time may be at most this [µs] (10 % of 1 ms)."""
 TARGET_STATE_P99_MS = 10.0
 """p99 latency of ``GET /api/state`` may be at most this [ms]."""
+TARGET_OTHER_P99_MS = 100.0
+"""p99 latency of every other endpoint of the load (each one's own p99) may be at most this [ms]."""
 TARGET_SCENE_HZ = 25.0
 """With the console open, the browser's scene must update at least this often [Hz]."""
 TARGET_PLOT_HZ = 10.0
@@ -218,6 +220,9 @@ def phase_figures(
     used = clean or [loop for _, loop in log.samples]
     completed = sum(log.requests.values())
     state = log.latencies_s.get("/api/state", [])
+    # The other endpoints of the load, each judged by its own p99: the worst one is the figure.
+    others = {path: percentile_ms(lat, 99.0) for path, lat in log.latencies_s.items() if path != "/api/state"}
+    worst = max(others, key=lambda path: others[path], default=None)
     ws = log.ws_messages
     return {
         "duration_s": duration_s,
@@ -240,6 +245,8 @@ def phase_figures(
         "state_p50_ms": percentile_ms(state, 50.0),
         "state_p99_ms": percentile_ms(state, 99.0),
         "state_max_ms": max(state) * 1e3 if state else math.nan,
+        "other_p99_ms_max": others[worst] if worst is not None else math.nan,
+        "other_p99_worst_path": worst,
         "latency_ms": {
             path: {"n": len(lat), "p50": percentile_ms(lat, 50.0), "p99": percentile_ms(lat, 99.0)}
             for path, lat in sorted(log.latencies_s.items())
@@ -266,12 +273,18 @@ def phase_figures(
     }
 
 
+def loaded_condition(phase: dict[str, Any]) -> bool:
+    """Whether the paced load ran in this condition (its figures were taken with a WebSocket rate:
+    the unloaded conditions have none)."""
+    return phase.get("ws_target_hz") is not None
+
+
 def missing_figures(phase: dict[str, Any]) -> list[str]:
     """The figures a verdict needs that one phase does not have: ``nan`` (nothing was measured) or a
     count of zero where something must have been counted.  ``inf`` is a measurement (a value in the
     histogram's open last bucket), not a gap."""
     must_count = ("duration_s", "cycles", "histogram_periods", "state_requests", "state_samples")
-    must_measure = (
+    must_measure: tuple[str, ...] = (
         "p99_abs_period_dev_us_bound",
         "sampled_p99_jitter_us_max",
         "share_over_1_5ms",
@@ -279,6 +292,8 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
         "state_p99_ms",
         "achieved_rps",
     )
+    if loaded_condition(phase):
+        must_measure = (*must_measure, "other_p99_ms_max")
     browser = ("browser_scene_hz_min", "browser_plot_redraw_hz_min")
     missing = [key for key in must_count if not phase.get(key, 0) > 0]
     missing += [
@@ -296,7 +311,8 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
 def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
     """Whether each target was met in one phase (a ``nan`` figure fails, as nothing was shown).
 
-    Besides the timing targets, the phase must have carried the load it was offered: no request
+    Where the paced load ran, every other endpoint's p99 must be within :data:`TARGET_OTHER_P99_MS`
+    too.  Besides the timing targets, the phase must have carried the load it was offered: no request
     failed or was dropped, at least :data:`TARGET_ACHIEVED_SHARE` of the offered request rate was
     served, every move queued was accepted, and (where WebSocket clients ran) each of them received
     at least that share of its subscribed rate without an error; and every figure a verdict needs
@@ -316,6 +332,10 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
             "ws_messages_per_s_per_client": len(rates) == phase["ws_clients"] and all(r >= floor_hz for r in rates),
             "ws_errors": phase["ws_errors"] == 0,
         }
+    other = {}
+    if loaded_condition(phase):
+        # nan (no other endpoint answered) fails here too, and in data_complete.
+        other = {"other_p99_ms_max": phase.get("other_p99_ms_max", math.nan) <= TARGET_OTHER_P99_MS}
     return {
         **browser,
         "p99_abs_period_dev_us_bound": phase["p99_abs_period_dev_us_bound"] <= TARGET_JITTER_US,
@@ -323,6 +343,7 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
         "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
+        **other,
         "requests_failed": phase["requests_failed"] == 0,
         "requests_dropped": phase["requests_dropped"] == 0,
         "achieved_rps": phase["achieved_rps"] >= TARGET_ACHIEVED_SHARE * phase["target_rps"],

@@ -11,6 +11,7 @@ from server.bench.service_figures import (
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
     TARGET_LATE_SHARE,
+    TARGET_OTHER_P99_MS,
     TARGET_PLOT_HZ,
     TARGET_SCENE_HZ,
     TARGET_STATE_P99_MS,
@@ -83,6 +84,16 @@ def format_service_bench(result: dict[str, Any]) -> str:
         ("GET /api/state p50", "", plain("state_p50_ms", ".2f", " ms"), ""),
         ("GET /api/state p99", "state_p99_ms", plain("state_p99_ms", ".2f", " ms"), f"≤ {TARGET_STATE_P99_MS:g} ms"),
         ("GET /api/state timed", "", lambda ph: f"{ph['state_requests']}", ""),
+        (
+            "other endpoints p99, the worst",
+            "other_p99_ms_max",
+            lambda ph: (
+                "-"
+                if ph.get("other_p99_worst_path") is None
+                else (f"{_fmt(ph['other_p99_ms_max'], '.1f', ' ms')} ({ph['other_p99_worst_path']})")
+            ),
+            f"≤ {TARGET_OTHER_P99_MS:g} ms each",
+        ),
         (
             "requests/s achieved (offered)",
             "achieved_rps",

@@ -94,6 +94,7 @@ class Storage:
         self._lock = threading.Lock()
         self._read_lock = threading.Lock()
         self._closed = False
+        self._writes = 0
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # isolation_level=None: no implicit transactions, so every BEGIN/COMMIT below is ours
@@ -163,6 +164,17 @@ class Storage:
                 self._conn.close()
                 self._read_conn.close()
 
+    @property
+    def writes(self) -> int:
+        """How many write transactions this storage has ended (committed or not): a version.
+
+        A reader that cached something it read can tell whether the database may have changed
+        since: the count is bumped after each write transaction ends, so a read taken after a
+        write returned always sees a count above the one cached before it (the render caches of
+        ``/api/runs`` and ``/api/events`` key on it).  Writes of another process are not counted.
+        """
+        return self._writes
+
     def __enter__(self) -> Storage:
         return self
 
@@ -195,6 +207,9 @@ class Storage:
                 conn.execute("COMMIT")
             except sqlite3.Error as exc:
                 raise StorageError(f"{self.path}: {exc}") from exc
+            finally:
+                if write:
+                    self._writes += 1
 
     @staticmethod
     def _run_row(conn: sqlite3.Connection, run_id: int) -> sqlite3.Row:
@@ -302,13 +317,26 @@ class Storage:
         return run_dict(row)
 
     def list_runs(
-        self, *, limit: int = 50, offset: int = 0, kind: str | None = None, state: str | None = None
+        self,
+        *,
+        limit: int = 50,
+        offset: int = 0,
+        kind: str | None = None,
+        state: str | None = None,
+        before_id: int | None = None,
     ) -> list[dict[str, Any]]:
-        """Runs newest first, optionally of one ``kind`` and/or ``state``, as :meth:`get_run` dicts."""
+        """Runs newest first, optionally of one ``kind`` and/or ``state``, as :meth:`get_run` dicts.
+
+        ``before_id``: only runs with a smaller id (the cursor of the next page is the last id of
+        this one: pages neither repeat nor skip a run, whatever is created meanwhile).
+        """
         check_int("limit", limit, 1, MAX_LIMIT)
         check_int("offset", offset, 0)
         where: list[str] = []
         args: list[Any] = []
+        if before_id is not None:
+            where.append("r.id < ?")
+            args.append(check_int("before_id", before_id, 1))
         if kind is not None:
             where.append("r.kind = ?")
             args.append(check_text("kind", kind))
@@ -508,15 +536,25 @@ class Storage:
         assert event_id is not None
         return event_id
 
-    def list_events(self, *, since_id: int = 0, limit: int = 200, kind: str | None = None) -> list[dict[str, Any]]:
-        """Events with ``id > since_id`` in ascending id order (the order they were written)."""
+    def list_events(
+        self, *, since_id: int = 0, limit: int = 200, kind: str | None = None, before_id: int | None = None
+    ) -> list[dict[str, Any]]:
+        """Events with ``id > since_id`` in ascending id order (the order they were written): the
+        oldest ``limit`` of them, or with ``before_id`` the newest ``limit`` with ``id < before_id``
+        (paging back from the newest: the next page's ``before_id`` is this page's first id)."""
         check_int("since_id", since_id, 0)
         check_int("limit", limit, 1, MAX_LIMIT)
         sql = "SELECT * FROM events WHERE id > ?"
         args: list[Any] = [since_id]
+        if before_id is not None:
+            sql += " AND id < ?"
+            args.append(check_int("before_id", before_id, 1))
         if kind is not None:
             sql += " AND kind = ?"
             args.append(check_text("kind", kind))
+        order = "id" if before_id is None else "id DESC"
         with self._transaction(write=False) as conn:
-            rows = conn.execute(sql + " ORDER BY id LIMIT ?", (*args, limit)).fetchall()
+            rows = conn.execute(sql + f" ORDER BY {order} LIMIT ?", (*args, limit)).fetchall()
+        if before_id is not None:
+            rows.reverse()
         return [event_dict(r) for r in rows]

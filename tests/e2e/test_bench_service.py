@@ -19,6 +19,8 @@ from arcsync_core.errors import ParameterError
 from server.bench.service import (
     TARGET_ACHIEVED_SHARE,
     TARGET_JITTER_US,
+    TARGET_OTHER_P99_MS,
+    TARGET_STATE_P99_MS,
     format_service_bench,
     histogram_figures,
     missing_figures,
@@ -69,6 +71,8 @@ TIMING_VERDICTS = {
 LOAD_VERDICTS = {"requests_failed", "requests_dropped", "achieved_rps", "moves_refused", "data_complete"}
 WS_VERDICTS = {"ws_messages_per_s_per_client", "ws_errors"}
 """Only where WebSocket clients ran (the loaded phase)."""
+OTHER_VERDICTS = {"other_p99_ms_max"}
+"""Only where the paced load ran (the loaded phase): every other endpoint's p99."""
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +89,7 @@ def test_every_figure_is_present_and_finite(result: dict[str, Any], phase: str) 
         assert math.isfinite(figures[key]), f"{phase}.{key} = {figures[key]}"
     for path, lat in figures["latency_ms"].items():
         assert lat["n"] > 0 and math.isfinite(lat["p50"]) and math.isfinite(lat["p99"]), path
-    expected = TIMING_VERDICTS | LOAD_VERDICTS | (WS_VERDICTS if phase == "loaded" else set())
+    expected = TIMING_VERDICTS | LOAD_VERDICTS | (WS_VERDICTS | OTHER_VERDICTS if phase == "loaded" else set())
     assert set(result["verdicts"][phase]) == expected
 
 
@@ -156,17 +160,25 @@ def test_the_verdicts_follow_the_measured_figures(result: dict[str, Any]) -> Non
     assert result["verdicts"]["loaded"]["ws_messages_per_s_per_client"] is all(
         r >= floor_hz for r in loaded["ws_messages_per_s_per_client"]
     )
+    # The worst of the other endpoints: each one's own p99, /api/state judged on its own.
+    others = {path: lat["p99"] for path, lat in loaded["latency_ms"].items() if path != "/api/state"}
+    assert loaded["other_p99_ms_max"] == max(others.values())
+    assert loaded["other_p99_worst_path"] in others
+    assert result["verdicts"]["loaded"]["other_p99_ms_max"] is (max(others.values()) <= TARGET_OTHER_P99_MS)
     assert result["passed"] is all(all(v.values()) for v in result["verdicts"].values())
     assert result["targets"]["achieved_share_of_offered"] == TARGET_ACHIEVED_SHARE
 
 
 def _served_in_full(measured: dict[str, Any]) -> dict[str, Any]:
     """The measured loaded phase with its load figures set to what was offered, and the period
-    deviation to half its target (this host's own stalls can push the measured one past it, and
-    then flipping it to infinity changes no verdict); the other timings kept."""
+    deviation and the latencies to half their targets (this host's own stalls can push the
+    measured ones past them, and then flipping one to infinity or nan changes no verdict); the
+    other timings kept."""
     phase = copy.deepcopy(measured)
     phase.update(
         p99_abs_period_dev_us_bound=TARGET_JITTER_US / 2,
+        state_p99_ms=TARGET_STATE_P99_MS / 2,
+        other_p99_ms_max=TARGET_OTHER_P99_MS / 2,
         requests_failed=0,
         requests_dropped=0,
         achieved_rps=phase["target_rps"],
@@ -190,6 +202,8 @@ def _served_in_full(measured: dict[str, Any]) -> dict[str, Any]:
         ({"moves_queued": 0}, {"moves_refused"}),
         ({"state_p99_ms": math.nan}, {"state_p99_ms", "data_complete"}),
         ({"achieved_rps": math.nan}, {"achieved_rps", "data_complete"}),
+        ({"other_p99_ms_max": math.nan}, {"other_p99_ms_max", "data_complete"}),
+        ({"other_p99_ms_max": "just over its target"}, {"other_p99_ms_max"}),
         ({"histogram_periods": 0}, {"data_complete"}),
         ({"state_samples": 0}, {"data_complete"}),
         ({"p99_abs_period_dev_us_bound": math.inf}, {"p99_abs_period_dev_us_bound"}),  # measured: off the scale
@@ -200,11 +214,13 @@ def test_a_shortfall_or_a_gap_fails_its_verdict(
 ) -> None:
     full = _served_in_full(result["phases"]["loaded"])
     before = phase_verdicts(full)
-    assert all(before[key] for key in LOAD_VERDICTS | WS_VERDICTS), before
+    assert all(before[key] for key in LOAD_VERDICTS | WS_VERDICTS | OTHER_VERDICTS), before
     phase = copy.deepcopy(full)
     for key, value in change.items():
         if value == "0.94 offered":
             value = 0.94 * phase["target_rps"]
+        elif value == "just over its target":
+            value = TARGET_OTHER_P99_MS * 1.001
         elif value == "0.94 subscribed":
             value = [0.94 * phase["ws_target_hz"]] * phase["ws_clients"]
         phase[key] = value

@@ -1,5 +1,12 @@
 """Telemetry: the last seconds of trace rows (REST), and a stream of samples (WebSocket).
 
+``GET /api/telemetry`` is bounded by its window (``seconds`` ≤ 10, so at most 10,000 rows before
+``every`` decimates them); ``since_tick`` is its cursor: only rows of a later tick, so a poller
+that passes the last tick it got (with ``every=1``) sees each row once, with no gap while the
+window still holds the rows since.  Its data change every period, so it is not cached; its body
+is rendered in the worker thread (one ``tolist`` of the window, pydantic's serialiser), not
+validated and rendered again by FastAPI on the event loop.
+
 The WebSocket ``/api/telemetry/ws`` sends one sample (:func:`server.api.rows.sample`) at the
 subscribed rate; a client changes its subscription (rate, fields) by sending a
 :class:`~server.api.schemas.TelemetrySubscribe` as JSON, answered ``{"subscribed": ...}`` or
@@ -12,28 +19,38 @@ import asyncio
 import contextlib
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Query, Response, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from server.api.deps import Svc
+from server.api.render_cache import json_bytes, json_response
 from server.api.rows import sample
-from server.api.schemas import TelemetrySubscribe
-from server.machine.trace import TRACE_COLUMNS
+from server.api.schemas import MAX_ID, TelemetrySubscribe
+from server.machine.trace import COL, TRACE_COLUMNS
 from server.service.requests import describe_errors
 from server.service.service import Service
 
 router = APIRouter()
 
 
-@router.get("/api/telemetry")
+SHOWN_COLUMNS = tuple((i, name) for i, name in enumerate(TRACE_COLUMNS) if name != "state")
+"""The trace columns ``/api/telemetry`` sends (index in a row, name): all but the state code."""
+
+
+@router.get("/api/telemetry", response_model=dict[str, Any])
 def get_telemetry(
     svc: Svc,
     seconds: Annotated[float, Query(gt=0, le=10, allow_inf_nan=False)] = 1.0,
     every: Annotated[int, Query(ge=1, le=1000)] = 10,
-) -> dict[str, Any]:
-    rows = svc.loop.ring.latest(int(seconds / svc.dt_s))[::every]
-    cols = {name: rows[:, i].tolist() for i, name in enumerate(TRACE_COLUMNS) if name not in ("state",)}
-    return {"columns": list(cols), "n": len(rows), "data": cols}
+    since_tick: Annotated[int | None, Query(ge=0, le=MAX_ID)] = None,
+) -> Response:
+    rows = svc.loop.ring.latest(int(seconds / svc.dt_s))
+    if since_tick is not None:
+        rows = rows[rows[:, COL["tick"]] > since_tick]
+    rows = rows[::every]
+    by_column = rows.T.tolist()  # one conversion for the whole window (empty lists if no rows)
+    cols = {name: by_column[i] for i, name in SHOWN_COLUMNS}
+    return json_response(json_bytes({"columns": list(cols), "n": len(rows), "data": cols}))
 
 
 @router.websocket("/api/telemetry/ws")
