@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -100,6 +102,12 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="the e-stop listener's TCP port (0: any free one, see /healthz; default: "
         "server.estop.port, else the API's port + 1)",
+    )
+    serve.add_argument(
+        "--no-state-server",
+        action="store_true",
+        help="uvicorn serves every request itself, GET /api/state too (default: a process of its own "
+        "answers GET /api/state from shared memory on the same port and passes the rest to uvicorn)",
     )
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
@@ -316,15 +324,24 @@ def _run_serve(args: argparse.Namespace) -> int:
     )
     # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
     # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
-    uvicorn.run(
-        create_app(args.config, estop_port),
-        host=host,
-        port=port,
-        log_level="info",
-        ws_max_size=65536,
-        http=protocol_class(edge),
-        timeout_keep_alive=limits.keep_alive_timeout_s,
-    )
+    options: dict[str, Any] = {
+        "log_level": "info",
+        "ws_max_size": 65536,
+        "http": protocol_class(edge),
+        "timeout_keep_alive": limits.keep_alive_timeout_s,
+    }
+    if args.no_state_server:
+        uvicorn.run(create_app(args.config, estop_port), host=host, port=port, **options)
+        return 0
+    from server.api.state_server import PublicAddress
+
+    # The state server takes host:port and answers GET /api/state there itself; uvicorn listens
+    # behind it on a Unix socket in a folder only this user can enter.
+    with tempfile.TemporaryDirectory(prefix="arcsync-api-") as private:
+        os.chmod(private, 0o700)
+        backend = str(Path(private) / "api.sock")
+        app = create_app(args.config, estop_port, PublicAddress(host, port, backend))
+        uvicorn.run(app, uds=backend, **options)
     return 0
 
 

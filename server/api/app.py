@@ -30,6 +30,7 @@ from server.api.routes import ROUTERS, faults
 from server.api.routes.pages import DOCS_ASSETS, WEB_ASSETS
 from server.api.schemas import ERRORS
 from server.api.security_headers import SecurityHeaders
+from server.api.state_server import PublicAddress, StateServerProcess
 from server.config import load_config
 from server.console import proxy, session
 from server.console.console import Console
@@ -44,9 +45,11 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 """The API process's thread switch interval [s] (Python's default is 0.005)."""
 
 
-def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAPI:
+def create_app(config_path: Path | str, estop_port: int | None = None, public: PublicAddress | None = None) -> FastAPI:
     """The service for one config file; start it with uvicorn (``arcsync serve``).  ``estop_port``:
-    where the e-stop listener binds (0: any free port; None: ``server.estop.port``)."""
+    where the e-stop listener binds (0: any free port; None: ``server.estop.port``).  ``public``:
+    the state server (:mod:`server.api.state_server`) listens there and passes all but
+    ``GET /api/state`` to uvicorn on ``public.backend_path``; None: uvicorn serves everything."""
     path = Path(config_path).resolve()
     cfg = load_config(path)
 
@@ -65,12 +68,17 @@ def create_app(config_path: Path | str, estop_port: int | None = None) -> FastAP
         app.state.metrics = metrics_registry(svc)
         app.state.render_caches = RouteCaches()
         app.state.console = None
+        state_server: StateServerProcess | None = None
         try:
+            if public is not None:
+                state_server = StateServerProcess(public, svc)
             if svc.cfg.server.console.enabled:
                 app.state.console = Console(svc, svc.cfg.server.console)
                 app.state.console.start()
             yield
         finally:
+            if state_server is not None:
+                state_server.stop()
             if app.state.console is not None:
                 app.state.console.stop()
             svc.close()

@@ -25,6 +25,11 @@ adds, per connection:
   once, which frees its file descriptor (the e-stop keeps its own listener: server.estop.port).
 
 Every refusal closes the connection: after an unread body the stream cannot be trusted.
+
+On a Unix socket (under ``arcsync serve`` the API listens on one, behind the state server,
+:mod:`server.api.state_server`) a connection's first line is ``ARCSYNC-PEER host port lhost
+lport``: the client's address and the public one it reached, which the request then carries as
+if it had come straight in.  Only the state server can connect there (a folder of mode 0700).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import socket
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,6 +57,9 @@ class EdgeLimits:
     body_timeout_s: float
     max_connections: int
 
+
+PEER_LINE_MAX_BYTES = 256
+"""The ``ARCSYNC-PEER`` line of a Unix-socket connection is at most this long [bytes]."""
 
 _REASONS = {
     408: "Request Timeout",
@@ -83,11 +92,15 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         self._body_bytes = 0
         self._timer: asyncio.TimerHandle | None = None
         self._app_called = False  # the current request has been handed to the app
+        self._peer_line: bytearray | None = None  # a Unix-socket connection's ARCSYNC-PEER line, until read
 
     # ---- the connection -----------------------------------------------------------------
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         over = len(self.connections) >= self.limits.max_connections
         super().connection_made(transport)
+        sock = transport.get_extra_info("socket")
+        if sock is not None and sock.family == socket.AF_UNIX:
+            self._peer_line = bytearray()
         if over:
             self.connections.discard(self)
             self._refuse(503, f"connections: {self.limits.max_connections} are open, the limit; try again later")
@@ -102,6 +115,11 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
     def data_received(self, data: bytes) -> None:
         if self._refused:
             return
+        if self._peer_line is not None:
+            rest = self._read_peer_line(data)
+            if rest is None:
+                return
+            data = rest
         if self._awaiting_headers:
             if self._timer is None:  # the first byte of a next request on a kept-alive connection
                 self._arm(self.limits.header_timeout_s, "headers")
@@ -111,6 +129,37 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             self._refuse(
                 431, f"headers: more than {self.limits.max_header_bytes} bytes (request line and headers), the limit"
             )
+
+    def _read_peer_line(self, data: bytes) -> bytes | None:
+        """Take the ``ARCSYNC-PEER`` line off the start of the stream: what follows it, or None
+        while it is incomplete (or refused: a Unix-socket connection must begin with it)."""
+        line = self._peer_line
+        assert line is not None
+        line += data
+        end = line.find(b"\r\n")
+        if end < 0:
+            if len(line) > PEER_LINE_MAX_BYTES:
+                self._peer_line = None
+                self._close_unread("peer line: too long")
+            return None
+        self._peer_line = None
+        try:
+            prefix, host, port, local_host, local_port = line[:end].decode("ascii").split(" ")
+            if prefix != "ARCSYNC-PEER":
+                raise ValueError(prefix)
+            self.client = (host, int(port))
+            self.server = (local_host, int(local_port))
+        except ValueError:
+            self._close_unread("peer line: not 'ARCSYNC-PEER host port local_host local_port'")
+            return None
+        return bytes(line[end + 2 :])
+
+    def _close_unread(self, why: str) -> None:
+        self._refused = True
+        self._disarm()
+        log.warning("edge: closed a Unix-socket connection: %s", why)
+        if self.transport is not None:
+            self.transport.close()
 
     # ---- parser callbacks (ignored once refused: the rest of a parsed chunk is dropped) ---------
     def on_message_begin(self) -> None:

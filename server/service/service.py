@@ -23,7 +23,6 @@ from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
 from server.loop.client import LoopClient, LoopError
-from server.loop.shared import BUSY_COL, COMPUTE_COL, HAL_COL, PERIOD_COL
 from server.machine.commands import (
     CancelMove,
     Command,
@@ -48,15 +47,13 @@ from server.service.audit import RefusalAudit
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
+from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
 from server.service.recorder import Recorder, state_of
 from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
-from server.service.retention import RetentionPolicy, disk_check, enforce, free_disk_mb
+from server.service.retention import RetentionPolicy, disk_check, enforce
 from server.service.storage import NotFound, Storage
 
-LOOP_STATS_MAX_AGE_S = 0.2
-"""``loop`` figures of ``/api/state`` and ``/metrics`` are recomputed at most this often [s]: they
-summarise 5 s of periods, and at 200 requests/s recomputing them per request cost a millisecond each."""
 STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
     "enable": Enable,
     "disable": Disable,
@@ -97,6 +94,10 @@ class Service:
         enforce(self.storage, self.retention)
         self.moves = MoveBook(self._first_move_id())
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
+        loop = self.loop
+        self.view = LoopView(
+            self.cfg, self.dt_s, data_dir, self.retention, loop.ring, loop.status, loop.snapshot, loop.process.is_alive
+        )
         self.estop_port: EstopPort | None = None
         try:
             self.estop_port = self._start_estop_port(estop_port)
@@ -114,7 +115,6 @@ class Service:
         )
         self.recorder.start()
         self.started_at = time.time()
-        self.loop_stats_cache: tuple[float, dict[str, Any]] | None = None
         self._housekeeping_stop = threading.Event()
         self._housekeeping = threading.Thread(target=self._housekeep, name="arcsync-housekeeping", daemon=True)
         self._housekeeping.start()
@@ -135,14 +135,7 @@ class Service:
 
     def storage_status(self) -> dict[str, Any]:
         """Free disk on the data directory's filesystem against its floor (for /api/state and /healthz)."""
-        free_mb = free_disk_mb(self.data_dir)
-        return {
-            "free_disk_mb": round(free_mb, 1),
-            "min_free_disk_mb": self.retention.min_free_disk_mb,
-            "low_disk": not free_mb >= self.retention.min_free_disk_mb,
-            "max_trace_mb": self.retention.max_trace_mb,
-            "retention_days": self.retention.retention_days,
-        }
+        return self.view.storage_status()
 
     def _start_estop_port(self, port: int | None) -> EstopPort | None:
         e = self.cfg.server.estop
@@ -181,21 +174,9 @@ class Service:
         self.storage.close()
 
     def loop_stalled(self) -> dict[str, Any] | None:
-        """A ``loop_stalled`` fault while the loop's heartbeat is older than ``loop.stall_timeout_s``
-        (the loop stopped, hung or died), else None.  Not latched here: the API cannot disable a
-        HAL that only the loop drives, so it reports what it sees and refuses writes meanwhile."""
-        age_s = time.time() - self.loop.status.alive
-        limit_s = self.cfg.loop.stall_timeout_s
-        if age_s <= limit_s and self.loop.process.is_alive():
-            return None
-        alive = "alive" if self.loop.process.is_alive() else "not running"
-        return {
-            "code": "loop_stalled",
-            "axis": None,
-            "heartbeat_age_s": round(age_s, 4),
-            "message": f"the loop's heartbeat is {age_s * 1e3:.0f} ms old (limit {limit_s * 1e3:.0f} ms); "
-            f"the loop process is {alive}",
-        }
+        """A ``loop_stalled`` fault while the loop's heartbeat is late or the loop is gone, else None
+        (see :meth:`server.service.loop_view.LoopView.loop_stalled`)."""
+        return self.view.loop_stalled()
 
     def call(self, command: Command) -> Result:
         """Run a command in the loop; a refusal becomes a ServiceError of its reason with the loop's message."""
@@ -332,61 +313,19 @@ class Service:
 
     def machine_status(self) -> dict[str, Any]:
         """The machine's status from the loop's shared snapshot (no round trip through the loop)."""
-        try:
-            return self.loop.machine_status()
-        except LoopError as exc:
-            raise ServiceError(Reason.UNAVAILABLE, str(exc)) from None
+        return self.view.machine_status()
 
     def loop_stats(self) -> dict[str, Any]:
-        """Loop figures over the last 5 s of ring rows, cached for LOOP_STATS_MAX_AGE_S; counters always fresh."""
-        now = time.monotonic()
-        cached = self.loop_stats_cache
-        if cached is None or now - cached[0] > LOOP_STATS_MAX_AGE_S:
-            cached = (now, self._window_stats())
-            self.loop_stats_cache = cached
-        st = self.loop.status
-        return {
-            "rate_hz": 1.0 / self.dt_s,
-            "cycles": int(st.cycles),
-            "late_periods": int(st.late_periods),
-            "overruns": int(st.overruns),
-            **cached[1],
-            "realtime": bool(st.realtime),
-        }
+        """Loop figures over the last 5 s of ring rows (cached briefly); counters always fresh."""
+        return self.view.loop_stats()
 
     def bus_stats(self, status: dict[str, Any]) -> dict[str, Any]:
-        """The CANopen HAL's counters: SYNC cycles, cycles whose TPDOs missed their deadline, the
-        longest run of such cycles, each node's heartbeat age [s], and the last EMCY decoded."""
-        hal = self.loop.status.hal_counters
-        return {
-            "cycles": int(hal[0]),
-            "late_tpdo_cycles": int(hal[1]),
-            "longest_late_run": int(hal[2]),
-            "heartbeat_age_s": [round(float(x), 4) for x in hal[3:6]],
-            "last_emcy": status.get("last_emcy"),
-        }
-
-    def _window_stats(self) -> dict[str, Any]:
-        window = self.loop.ring.latest(5000, columns=(PERIOD_COL, COMPUTE_COL, BUSY_COL, HAL_COL))
-        if not len(window):
-            window = np.array([[self.dt_s * 1e6, 0.0, 0.0, 0.0]])
-        periods = window[1:, 0] if len(window) > 1 else window[:, 0]
-        p99 = np.percentile(window[:, 1:], 99, axis=0)
-        return {
-            "p99_period_us": float(np.percentile(periods, 99)),
-            "p99_jitter_us": float(np.percentile(np.abs(periods - self.dt_s * 1e6), 99)),
-            "p99_compute_us": float(p99[0]),
-            "p99_busy_us": float(p99[1]),
-            "p99_hal_us": float(p99[2]),
-            "window_periods": len(periods),
-        }
+        """The CANopen HAL's counters (see :meth:`server.service.loop_view.LoopView.bus_stats`)."""
+        return self.view.bus_stats(status)
 
     def latest(self) -> np.ndarray:
-        rows = self.loop.ring.latest(1)
-        if not len(rows):
-            raise ServiceError(Reason.UNAVAILABLE, "loop: no telemetry yet")
-        row: np.ndarray = rows[-1]
-        return row
+        """The newest trace row; refused (unavailable) before the first."""
+        return self.view.latest()
 
 
 def _gains(result: Result) -> Mapping[str, JsonValue]:

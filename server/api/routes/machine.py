@@ -9,14 +9,13 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 
 from server.api.deps import Actor, Stopper, Svc
 from server.api.refusals import http_status
-from server.api.rows import vec
+from server.api.render_cache import json_bytes, json_response
+from server.api.state_doc import state_document
 from server.machine.refusal import Reason
-from server.machine.trace import COL
-from server.service.recorder import state_of
 from server.service.requests import JogCommand
 
 router = APIRouter()
@@ -42,37 +41,12 @@ def healthz(svc: Svc) -> JSONResponse:
 
 
 # async: it reads shared memory only (no loop round trip, no database), so it runs on the
-# event loop and skips the thread-pool hop the other endpoints pay.
-@router.get("/api/state")
-async def get_state(svc: Svc) -> dict[str, Any]:
-    row = svc.latest()
-    status = svc.machine_status()
-    stalled = svc.loop_stalled()
-    if stalled is not None:
-        # The last row says what the loop last did, not what it does now: nobody is in control.
-        status = {**status, "fault": stalled}
-    return {
-        "state": state_of(row) if stalled is None else "fault",
-        "braking": bool(status.get("braking")),
-        "tick": int(row[COL["tick"]]),
-        "t_s": float(row[COL["t_s"]]),
-        "positions_mm": vec(row, "measured_mm"),
-        "desired_mm": vec(row, "desired_mm"),
-        "velocity_mm_s": vec(row, "velocity_mm_s"),
-        "tracking_error_mm": vec(row, "tracking_error_mm"),
-        "sync_error_mm": vec(row, "sync_error_mm"),
-        "command_v": vec(row, "command_v"),
-        "controller": status["controller"],
-        "hal": svc.cfg.hal.kind,
-        "fault": status["fault"],
-        "queue": status["queue"],
-        "queue_length": status.get("queue_length", len(status["queue"])),
-        "running_move": status["running"],
-        "peak_following_error_mm": status["peak_following_error_mm"],
-        "loop": svc.loop_stats(),
-        **({"bus": svc.bus_stats(status)} if svc.cfg.hal.kind == "canopen" else {}),
-        "storage": svc.storage_status(),
-    }
+# event loop and skips the thread-pool hop the other endpoints pay.  Under ``arcsync serve`` the
+# state server (server.api.state_server) answers it first; this route serves it where that
+# process does not run (another ASGI server, a test client) and on connections it passes on.
+@router.get("/api/state", response_model=dict[str, Any])
+async def get_state(svc: Svc) -> Response:
+    return json_response(json_bytes(state_document(svc.view)))
 
 
 # ---- machine commands -------------------------------------------------------------------

@@ -1,0 +1,500 @@
+"""The state server: a process of its own on the API's port that answers ``GET /api/state`` itself.
+
+Why: measured under the service bench's load (200 requests/s over six endpoints), ``/api/state``
+took 0.6 ms in its handler but 40-80 ms at p99 from the client, waiting for the API
+interpreter's event loop and GIL behind the heavy endpoints; the same load with ``/api/state``
+sent to a separate small process gave 5.3 ms p99.  So this process owns the public port: it reads
+each request's head, answers ``GET /api/state`` from the loop's shared memory (the same document,
+rendered by the same code, as the API's route: :mod:`server.api.state_doc`), and passes every
+other request, byte for byte, to the API (uvicorn on a Unix socket in a private folder).
+
+It stays out of the way of everything else:
+
+- a request is answered here only if the connection has no answer of the API's still to come
+  (the API's answers are parsed only to count them), so answers never change order;
+- anything it does not read to the end (a chunked body, an upgrade to a WebSocket, ``HEAD``,
+  ``Expect``, a head above the size limit, a head it cannot parse) turns the connection into a
+  plain byte pipe to the API for the rest of its life, and the API's edge
+  (:mod:`server.api.edge`) refuses what it always refused, as it always did;
+- the API learns the client's address from a first line only this process writes
+  (``ARCSYNC-PEER``), so the audit log names the client as before;
+- the connection count and the head timeout are enforced here with the edge's own answers (a
+  connection that never sends a request never reaches the API); bodies and their limits are the
+  API's.
+
+The process exits when its parent (the API process) is gone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import email.utils
+import logging
+import multiprocessing as mp
+import os
+import signal
+import socket
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import httptools
+
+from arcsync_core.errors import ArcsyncError
+from server.api.edge import refusal
+from server.api.render_cache import json_bytes
+from server.api.security_headers import DEFAULT_HEADERS
+from server.api.state_doc import state_document
+from server.config import load_config
+from server.loop.shared import SharedSnapshot, StatusBlock, attach_ring
+from server.service.loop_view import LoopView
+from server.service.retention import RetentionPolicy
+from server.service.service import Service
+
+log = logging.getLogger("arcsync.state_server")
+
+
+class StateServerError(ArcsyncError):
+    """The state server could not start (its port taken, say)."""
+
+
+PEER_PREFIX = b"ARCSYNC-PEER "
+"""The first line of every connection this process opens to the API: ``ARCSYNC-PEER host port``."""
+READ_BYTES = 65536
+"""Bytes read from a socket at a time."""
+CONNECT_ATTEMPTS_S = 5.0
+"""How long a connection to the API is retried while the API starts listening [s]."""
+SETTLE_POLL_S = 0.005
+"""How often a closing connection checks whether the API has finished its last answer [s]."""
+PARENT_CHECK_S = 1.0
+"""How often the process checks that its parent is still there [s]."""
+
+
+@dataclass(frozen=True)
+class StateServerSpec:
+    """Everything the state server needs, picklable (it starts by ``spawn``)."""
+
+    host: str
+    port: int
+    backend_path: str
+    """The API's Unix socket."""
+    config_path: str
+    data_dir: str
+    ring_name: str
+    status_name: str
+    snapshot_name: str
+    loop_pid: int
+    parent_pid: int
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text(encoding="ascii").rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return False
+    return bool(fields) and fields[0] not in ("Z", "X")
+
+
+@dataclass
+class _Request:
+    method: str
+    path: str
+    keep_alive: bool
+    content_length: int
+    simple: bool
+    """Read to its end by its head and Content-Length alone (no chunks, upgrade, expect, HEAD)."""
+
+
+def parse_head(head: bytes) -> _Request | None:
+    """A request head (request line and headers, ending in a blank line); None if it is not one
+    this process can frame (the API then sees it unchanged and answers it as before)."""
+    try:
+        lines = head.decode("latin-1").split("\r\n")
+        method, target, version = lines[0].split(" ")
+    except ValueError:
+        return None
+    if version not in ("HTTP/1.1", "HTTP/1.0") or not target.startswith("/"):
+        return None
+    fields: dict[str, str] = {}
+    for line in lines[1:]:
+        if not line:
+            continue
+        name, sep, value = line.partition(":")
+        name = name.strip().lower()
+        if not sep or not name or name in fields:
+            return None  # a repeated field (two Content-Lengths, say) is the API's to refuse
+        fields[name] = value.strip()
+    connection = fields.get("connection", "").lower()
+    keep_alive = "close" not in connection and (version == "HTTP/1.1" or "keep-alive" in connection)
+    length_text = fields.get("content-length", "0")
+    if not length_text.isdigit():
+        return None
+    simple = not ({"transfer-encoding", "upgrade", "expect"} & fields.keys()) and method not in ("HEAD", "CONNECT")
+    return _Request(method, target.split("?", 1)[0], keep_alive, int(length_text), simple)
+
+
+class _Responses:
+    """Counts the API's complete answers on one backend connection (httptools' callbacks)."""
+
+    def __init__(self, link: _Link) -> None:
+        self.link = link
+        self.parser: httptools.HttpResponseParser | None = None
+        self.closing = False
+        """The last complete answer closes the connection (``Connection: close``)."""
+
+    def on_message_complete(self) -> None:
+        self.link.outstanding = max(0, self.link.outstanding - 1)
+        if self.parser is not None and not self.parser.should_keep_alive():
+            self.closing = True
+
+
+class _Link:
+    """One client connection: its own stream, and a connection to the API opened when needed."""
+
+    def __init__(self, server: StateServer, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.server = server
+        self.reader = reader
+        self.writer = writer
+        self.outstanding = 0
+        """Requests passed to the API whose answer has not ended."""
+        self.raw = False
+        """Every byte goes to the API as it comes (see the module docstring)."""
+        self.backend: asyncio.StreamWriter | None = None
+        self.backend_used = 0.0
+        self.pump: asyncio.Task[None] | None = None
+        self.done = asyncio.Event()
+
+    async def _backend(self) -> asyncio.StreamWriter:
+        """The connection to the API, (re)opened if there is none or it may have timed out idle."""
+        idle_s = time.monotonic() - self.backend_used
+        if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s - 1.0:
+            self._drop_backend()  # uvicorn closes an idle connection after keep_alive_s: do not race it
+        if self.backend is None:
+            deadline = time.monotonic() + CONNECT_ATTEMPTS_S
+            while True:
+                try:
+                    reader, writer = await asyncio.open_unix_connection(self.server.spec.backend_path)
+                    break
+                except (FileNotFoundError, ConnectionRefusedError):
+                    if time.monotonic() > deadline:
+                        raise
+                    await asyncio.sleep(0.05)
+            peer = self.writer.get_extra_info("peername") or ("unknown", 0)
+            local = self.writer.get_extra_info("sockname") or (self.server.spec.host, self.server.spec.port)
+            writer.write(PEER_PREFIX + f"{peer[0]} {peer[1]} {local[0]} {local[1]}\r\n".encode("ascii"))
+            self.backend = writer
+            self.pump = asyncio.create_task(self._answers(reader, writer))
+        self.backend_used = time.monotonic()
+        return self.backend
+
+    def _drop_backend(self) -> None:
+        if self.pump is not None:
+            self.pump.cancel()
+            self.pump = None
+        if self.backend is not None:
+            self.backend.close()
+            self.backend = None
+
+    async def _answers(self, reader: asyncio.StreamReader, backend: asyncio.StreamWriter) -> None:
+        """Copy the API's answers to the client, counting them; the API closing mid-answer closes both."""
+        answers = _Responses(self)
+        parser = httptools.HttpResponseParser(answers)
+        answers.parser = parser
+        counting = True
+        try:
+            while True:
+                data = await reader.read(READ_BYTES)
+                if not data:
+                    break
+                if counting:
+                    try:
+                        parser.feed_data(data)
+                    except httptools.HttpParserUpgrade:
+                        self.raw, counting = True, False  # 101: a WebSocket from here on
+                    except httptools.HttpParserError:
+                        self.raw, counting = True, False
+                self.writer.write(data)
+                self.backend_used = time.monotonic()
+                await self.writer.drain()
+                if answers.closing and self.outstanding == 0:
+                    break  # the API closes after this answer: so does the client's connection
+        except (OSError, asyncio.IncompleteReadError):
+            pass
+        if self.backend is backend:
+            self.backend = None
+            self.pump = None
+        backend.close()
+        if self.outstanding > 0 or self.raw or answers.closing:
+            self.done.set()  # the API ended an answer (or a pipe) by closing: so does the client's connection
+
+    async def run(self) -> None:
+        reading = asyncio.create_task(self._requests())
+        closing = asyncio.create_task(self.done.wait())
+        try:
+            await asyncio.wait({reading, closing}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (reading, closing):
+                task.cancel()
+            with contextlib.suppress(BaseException):
+                await self.writer.drain()
+            self._drop_backend()
+            self.writer.close()
+
+    async def _read(self, timeout_s: float | None) -> bytes:
+        if timeout_s is None:
+            return await self.reader.read(READ_BYTES)
+        return await asyncio.wait_for(self.reader.read(READ_BYTES), max(0.0, timeout_s))
+
+    async def _forward(self, data: bytes) -> None:
+        backend = await self._backend()
+        backend.write(data)
+        await backend.drain()
+
+    async def _requests(self) -> None:
+        """Read requests: answer ``GET /api/state`` here when the API owes no answer, pass the rest on."""
+        limits = self.server
+        buf = bytearray()
+        head_deadline: float | None = time.monotonic() + limits.header_timeout_s
+        while True:
+            if self.raw:
+                if buf:
+                    await self._forward(bytes(buf))
+                    buf.clear()
+                data = await self.reader.read(READ_BYTES)
+                if not data:
+                    await self._end_of_client()
+                    return
+                await self._forward(data)
+                continue
+            end = buf.find(b"\r\n\r\n")
+            if end < 0:
+                if len(buf) > limits.max_header_bytes:
+                    self.raw = True  # the API's edge answers 431, as it always has
+                    continue
+                try:
+                    if head_deadline is None:
+                        # Idle between requests: closed quietly after the keep-alive time, as uvicorn does.
+                        data = await self._read(None if self.outstanding else limits.keep_alive_s)
+                    else:
+                        data = await self._read(head_deadline - time.monotonic())
+                except TimeoutError:
+                    if head_deadline is not None and self.outstanding == 0:
+                        detail = f"headers: not complete within {limits.header_timeout_s:g} s, the limit"
+                        self.writer.write(refusal(408, detail))
+                    return
+                if not data:
+                    if buf:
+                        await self._forward(bytes(buf))
+                    await self._end_of_client()
+                    return
+                if head_deadline is None:
+                    head_deadline = time.monotonic() + limits.header_timeout_s
+                buf += data
+                continue
+            head = bytes(buf[: end + 4])
+            del buf[: end + 4]
+            request = parse_head(head)
+            head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
+            if request is not None and await self._answer_here(request, head):
+                if not request.keep_alive:
+                    return
+                continue
+            self.outstanding += 1
+            await self._forward(head)
+            if request is None or not request.simple or len(head) > limits.max_header_bytes:
+                self.raw = True
+                continue
+            await self._pass_body(request.content_length, buf)
+            if not request.keep_alive:
+                await self._end_of_client()  # the API answers, then closes; the client's connection too
+                return
+
+    async def _pass_body(self, length: int, buf: bytearray) -> None:
+        """Pass a body of ``length`` bytes to the API: what is buffered first, then from the client."""
+        take = min(length, len(buf))
+        if take:
+            await self._forward(bytes(buf[:take]))
+            del buf[:take]
+        left = length - take
+        while left > 0:
+            data = await self.reader.read(min(READ_BYTES, left))
+            if not data:
+                return
+            await self._forward(data)
+            left -= len(data)
+
+    async def _answer_here(self, request: _Request, head: bytes) -> bool:
+        """Answer ``GET /api/state`` from shared memory if nothing of the API's is still to come."""
+        if not (
+            request.simple
+            and request.method == "GET"
+            and request.path == "/api/state"
+            and request.content_length == 0
+            and self.outstanding == 0
+            and len(head) <= self.server.max_header_bytes
+            and head.count(b"\r\n") - 2 <= self.server.max_header_count
+        ):
+            return False
+        try:
+            body = json_bytes(state_document(self.server.view))
+        except Exception:  # before the first row, say: the API answers it (503) as it always has
+            return False
+        self.writer.write(self.server.response(body, request.keep_alive))
+        await self.writer.drain()
+        return True
+
+    async def _end_of_client(self) -> None:
+        """The client sent its last byte (or asked to close): let the API finish what it owes."""
+        if self.raw:
+            await self.done.wait()  # a pipe ends when the API closes it
+            return
+        while self.outstanding > 0 and not self.done.is_set():
+            await asyncio.sleep(SETTLE_POLL_S)
+
+
+class StateServer:
+    """Accepts the API's public connections (see the module docstring)."""
+
+    def __init__(self, spec: StateServerSpec) -> None:
+        self.spec = spec
+        cfg = load_config(spec.config_path)
+        limits = cfg.server.limits
+        self.max_header_bytes = limits.max_header_bytes
+        self.max_header_count = limits.max_header_count
+        self.header_timeout_s = limits.header_timeout_s
+        self.keep_alive_s = float(limits.keep_alive_timeout_s)
+        self.max_connections = limits.max_connections
+        st = cfg.storage
+        self.view = LoopView(
+            cfg,
+            cfg.sample_period_s,
+            Path(spec.data_dir),
+            RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb),
+            attach_ring(spec.ring_name),
+            StatusBlock(spec.status_name),
+            SharedSnapshot(spec.snapshot_name),
+            lambda: pid_alive(spec.loop_pid),
+        )
+        self.links: set[_Link] = set()
+        self._date = (0, b"")
+
+    def response(self, body: bytes, keep_alive: bool) -> bytes:
+        """A 200 of ``body`` with the headers the API sends (uvicorn's, then the app's)."""
+        now = int(time.time())
+        if self._date[0] != now:
+            self._date = (now, email.utils.formatdate(now, usegmt=True).encode("ascii"))
+        head = [
+            b"HTTP/1.1 200 OK",
+            b"date: " + self._date[1],
+            b"server: uvicorn",
+            b"content-length: " + str(len(body)).encode("ascii"),
+            b"content-type: application/json",
+            *(name + b": " + value for name, value in DEFAULT_HEADERS),
+        ]
+        if not keep_alive:
+            head.append(b"connection: close")
+        return b"\r\n".join(head) + b"\r\n\r\n" + body
+
+    async def serve(self, sock: socket.socket) -> None:
+        server = await asyncio.start_server(self._accept, sock=sock, limit=READ_BYTES)
+        async with server:
+            while pid_alive(self.spec.parent_pid) and os.getppid() == self.spec.parent_pid:
+                await asyncio.sleep(PARENT_CHECK_S)
+
+    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        sock = writer.get_extra_info("socket")
+        if sock is not None:
+            # Without it an answer passed on in two writes (uvicorn writes head and body apart)
+            # waited for the client's delayed ACK of the first: 20-45 ms a request, measured.
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        if len(self.links) >= self.max_connections:
+            detail = f"connections: {self.max_connections} are open, the limit; try again later"
+            writer.write(refusal(503, detail))
+            writer.close()
+            return
+        link = _Link(self, reader, writer)
+        self.links.add(link)
+        try:
+            await link.run()
+        except (OSError, asyncio.IncompleteReadError):
+            pass
+        finally:
+            self.links.discard(link)
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """The public listening socket (``SO_REUSEADDR``, as uvicorn binds)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    sock.listen(2048)
+    sock.setblocking(False)
+    return sock
+
+
+def state_server_main(spec: StateServerSpec, ready: Connection) -> None:
+    """The process: bind the port, say so (``"ok"`` or why not), serve until the parent goes."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal's Ctrl-C is the API's to handle; it stops us
+    try:
+        sock = bind(spec.host, spec.port)
+        server = StateServer(spec)
+    except Exception as exc:
+        ready.send(f"{type(exc).__name__}: {exc}")
+        return
+    ready.send("ok")
+    ready.close()
+    asyncio.run(server.serve(sock))
+
+
+@dataclass(frozen=True)
+class PublicAddress:
+    """Where the state server listens (the API's public address) and where the API listens behind it."""
+
+    host: str
+    port: int
+    backend_path: str
+
+
+class StateServerProcess:
+    """The API process's handle on the state server: started once the loop's blocks exist, stopped last."""
+
+    START_TIMEOUT_S = 30.0
+
+    def __init__(self, address: PublicAddress, svc: Service) -> None:
+        loop = svc.loop
+        spec = StateServerSpec(
+            address.host,
+            address.port,
+            address.backend_path,
+            str(svc.config_path),
+            str(svc.data_dir),
+            loop.ring.name,
+            loop.status.name,
+            loop.snapshot.name,
+            int(loop.process.pid or 0),
+            os.getpid(),
+        )
+        ctx = mp.get_context("spawn")
+        ours, theirs = ctx.Pipe(duplex=False)
+        self.process = ctx.Process(target=state_server_main, args=(spec, theirs), name="arcsync-state", daemon=True)
+        self.process.start()
+        theirs.close()
+        answer = ours.recv() if ours.poll(self.START_TIMEOUT_S) else "no answer within 30 s"
+        ours.close()
+        if answer != "ok":
+            self.stop()
+            raise StateServerError(f"state server: cannot serve {address.host}:{address.port}: {answer}")
+
+    def stop(self) -> None:
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join(5.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(2.0)
