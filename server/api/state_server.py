@@ -238,6 +238,9 @@ class _Link:
         finally:
             for task in (reading, closing):
                 task.cancel()
+            # A failed connection to the API, a reset by the client: the connection ends either way.
+            with contextlib.suppress(BaseException):
+                await reading
             with contextlib.suppress(BaseException):
                 await self.writer.drain()
             self._drop_backend()
@@ -349,7 +352,11 @@ class _Link:
     async def _end_of_client(self) -> None:
         """The client sent its last byte (or asked to close): let the API finish what it owes."""
         if self.raw:
-            await self.done.wait()  # a pipe ends when the API closes it
+            # A pipe (a WebSocket, say): tell the API the client is gone, and end when it closes.
+            if self.backend is not None:
+                with contextlib.suppress(OSError, RuntimeError):
+                    self.backend.write_eof()
+            await self.done.wait()
             return
         while self.outstanding > 0 and not self.done.is_set():
             await asyncio.sleep(SETTLE_POLL_S)
