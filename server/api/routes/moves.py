@@ -9,8 +9,10 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
+from fastapi.responses import Response
 
 from server.api.deps import Actor, Svc
+from server.api.render_cache import json_bytes, json_response
 from server.api.schemas import Id
 from server.machine.refusal import Reason
 from server.service.errors import ServiceError
@@ -24,9 +26,11 @@ def post_move(body: MoveCreate, svc: Svc, actor: Actor) -> dict[str, Any]:
     return svc.queue_move(body, actor=actor)
 
 
-@router.get("/api/moves")
-def list_moves(svc: Svc, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[dict[str, Any]]:
-    return svc.moves.recent(limit)
+# Rendered here, in the worker thread (see server.api.render_cache): FastAPI would validate the
+# list and render it again on the event loop.  Not cached: a move's state changes every period.
+@router.get("/api/moves", response_model=list[dict[str, Any]])
+def list_moves(svc: Svc, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> Response:
+    return json_response(json_bytes(svc.moves.recent(limit)))
 
 
 @router.get("/api/moves/{move_id}")
