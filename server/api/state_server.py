@@ -66,12 +66,6 @@ READ_BYTES = 65536
 """Bytes read from a socket at a time."""
 CONNECT_ATTEMPTS_S = 5.0
 """How long a connection to the API is retried while the API starts listening [s]."""
-NICE = -10
-"""The state server's nice value (where it may set one: root or CAP_SYS_NICE; else it keeps 0).
-Not SCHED_FIFO, as the e-stop port is: every request passes through this process, and a flood
-at a real-time priority would starve the API behind it.  A nice of -10 gives it ten times the
-CPU weight of a normal process, so it is woken and run ahead of the host's other work without
-ever being able to shut that work out."""
 SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
@@ -454,8 +448,6 @@ def state_server_main(spec: StateServerSpec, ready: Connection) -> None:
     """The process: bind the port, say so (``"ok"`` or why not), serve until the parent goes."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal's Ctrl-C is the API's to handle; it stops us
-    with contextlib.suppress(OSError):
-        os.setpriority(os.PRIO_PROCESS, 0, NICE)
     try:
         sock = bind(spec.host, spec.port)
         server = StateServer(spec)
