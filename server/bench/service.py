@@ -73,7 +73,14 @@ from server.bench.service_figures import (
     phase_figures,
     phase_verdicts,
 )
-from server.bench.service_load import BASELINE_POLL_HZ, child_pids, host_load, process_cpu_s, run_segments
+from server.bench.service_load import (
+    BASELINE_POLL_HZ,
+    child_pids,
+    host_load,
+    listening_pids,
+    process_cpu_s,
+    run_segments,
+)
 from server.bench.service_table import format_service_bench
 from server.config import load_config
 
@@ -131,7 +138,7 @@ def parse_counter(metrics_text: str, name: str) -> int:
     raise ServiceBenchError(f"metrics: no {name} in /metrics")
 
 
-async def _snapshot(client: httpx.AsyncClient, server_pid: int, loop_pids: list[int]) -> Snapshot:
+async def _snapshot(client: httpx.AsyncClient, api_pids: list[int], loop_pids: list[int]) -> Snapshot:
     metrics, state = await asyncio.gather(client.get("/metrics"), client.get("/api/state"))
     metrics.raise_for_status()
     state.raise_for_status()
@@ -142,7 +149,7 @@ async def _snapshot(client: httpx.AsyncClient, server_pid: int, loop_pids: list[
     return Snapshot(
         time.perf_counter(),
         time.process_time(),
-        process_cpu_s(server_pid),
+        sum(process_cpu_s(p) for p in api_pids),
         loop_cpu_s,
         edges,
         cumulative,
@@ -196,14 +203,18 @@ def run_service_bench(
         proc = server.proc
         try:
             wait_healthy(server)
-            # The loop process is the API process's only child (spawned by the lifespan); its CPU
-            # use shows how much of the machine the real-time spin leaves to everything else.
-            loop_pids = child_pids(proc.pid)
+            # The loop process is spawned by the lifespan; its CPU use shows how much of the
+            # machine the real-time spin leaves to everything else.  The state server (the
+            # process listening on the API's port) is the API's too: counted with the API process.
+            children = child_pids(proc.pid)
+            front = listening_pids(server.port, children)
+            loop_pids = [p for p in children if p not in front]
+            api_pids = [proc.pid, *front]
             load_start = host_load()
             try:
 
                 def snapshot(client: httpx.AsyncClient) -> Awaitable[Snapshot]:
-                    return _snapshot(client, proc.pid, loop_pids)
+                    return _snapshot(client, api_pids, loop_pids)
 
                 run = asyncio.run(
                     run_segments(server.url, snapshot, token, seconds, rate_rps, ws_clients, ws_rate_hz, browser)

@@ -266,7 +266,8 @@ def phase_figures(
         "moves_queued": log.moves_queued,
         "moves_refused": log.moves_refused,
         # Shares of one core: the bench client (this process, all threads), the server's API
-        # process (uvicorn and its threads) and its loop process (which spins out each period's end).
+        # processes (uvicorn and its threads, and the state server on its port) and its loop
+        # process (which spins out each period's end).
         "client_cpu_share": (b.client_cpu_s - a.client_cpu_s) / duration_s,
         "server_api_cpu_share": (b.server_cpu_s - a.server_cpu_s) / duration_s,
         "loop_cpu_share": (b.loop_cpu_s - a.loop_cpu_s) / duration_s,

@@ -74,6 +74,35 @@ def child_pids(pid: int) -> list[int]:
     return out
 
 
+def listening_pids(port: int, pids: list[int]) -> list[int]:
+    """Those of ``pids`` holding the socket that listens on TCP ``port`` (``/proc/net/tcp``, ``tcp6``
+    and each process's file descriptors); empty where none does or ``/proc`` does not say."""
+    inodes = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text(encoding="ascii").splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            # local_address is HEX_IP:HEX_PORT; state 0A is LISTEN; the inode is field 10 (proc(5)).
+            if len(fields) > 9 and fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f"socket:[{fields[9]}]")
+    found = []
+    for pid in pids:
+        try:
+            fds = list(Path(f"/proc/{pid}/fd").iterdir())
+        except OSError:
+            continue  # gone meanwhile, or not ours to read
+        links = set()
+        for fd in fds:
+            with contextlib.suppress(OSError):  # closed between the listing and the read
+                links.add(os.readlink(fd))
+        if links & inodes:
+            found.append(pid)
+    return found
+
+
 def host_load() -> list[float]:
     """The 1, 5 and 15 min load averages (runnable processes), or nan where there are none."""
     try:
