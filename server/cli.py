@@ -7,8 +7,10 @@ exits 0 whatever its figures (they are data, not errors).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import socket
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
@@ -19,8 +21,15 @@ from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
 from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.simulate import SimResult, simulate
+from arcsync_core.simulate_compiled import available_workers
 
 MAX_TRIALS = 100_000
+MIN_PERIOD_MS = 0.05
+"""``bench latency --period-ms`` bounds [ms] (as :data:`server.bench.latency.MIN_PERIOD_S` and ``MAX_PERIOD_S``)."""
+MAX_PERIOD_MS = 100.0
+BENCH_SECONDS = 60.0
+"""``bench --seconds`` default [s] (``bench latency``: :data:`LATENCY_SECONDS`)."""
+LATENCY_SECONDS = 10.0
 T = TypeVar("T", int, float)
 
 # The rows of the readable table: (JSON key, label, format).
@@ -88,6 +97,12 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="seed of the plant draws (default: the config's seed)",
     )
+    sim.add_argument(
+        "--workers",
+        type=_bounded_int("--workers", 1, available_workers()),
+        default=None,
+        help=f"cores to spread the trials over (default: all {available_workers()})",
+    )
     sim.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sim.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write the paper's figures as PNG")
     sim.add_argument("--no-progress", action="store_true", help="never show a progress bar")
@@ -113,10 +128,12 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify"),
+        choices=("core", "service", "canopen", "identify", "loop", "latency"),
         help="what to measure: core (simulator, controller step), service (the running server), "
-        "canopen (the reference move on emulated CiA 402 drives against the sim HAL) or "
-        "identify (live identification against the sim plant's truth)",
+        "loop (the control loop's own cost per period, in process and in the loop process), "
+        "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
+        "identify (live identification against the sim plant's truth) or latency (the loop's "
+        "own timing on this host with no work: what the platform alone does to the loop)",
     )
     bench.add_argument(
         "--config",
@@ -133,9 +150,16 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--seconds",
         type=_bounded_float("--seconds", 1.0, 3600.0),
-        default=60.0,
+        default=None,
         help="service: length of each phase, unloaded and loaded [s]; canopen: length of each "
-        "canopen run [s] (default 60)",
+        "canopen run [s]; loop: how long the loop process runs [s] (default 60); "
+        "latency: length of the probe [s] (default 10)",
+    )
+    bench.add_argument(
+        "--period-ms",
+        type=_bounded_float("--period-ms", MIN_PERIOD_MS, MAX_PERIOD_MS),
+        default=None,
+        help="latency: the probe's period [ms] (default: the config's sample_period_s)",
     )
     bench.add_argument(
         "--rate-rps",
@@ -225,7 +249,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
                 bar.n = round(100 * fraction)
                 bar.refresh()
 
-        results[kind] = simulate(scenario, controllers[kind], args.trials, seed, progress=tick)
+        results[kind] = simulate(scenario, controllers[kind], args.trials, seed, progress=tick, workers=args.workers)
         if bar is not None:
             bar.close()
     summaries = {k: result_summary(r) for k, r in results.items()}
@@ -260,6 +284,15 @@ def _emit(figures: Any, as_json: bool, table: Callable[[Any], str]) -> int:
 def _run_bench(args: argparse.Namespace) -> int:
     if args.config is None:
         args.config = Path("configs/canopen-virtual.yaml" if args.target == "canopen" else "configs/reference.yaml")
+    if args.period_ms is not None and args.target != "latency":
+        raise ParameterError(f"--period-ms: {args.period_ms:g} is for bench latency only, not bench {args.target}")
+    if args.seconds is None:
+        args.seconds = LATENCY_SECONDS if args.target == "latency" else BENCH_SECONDS
+    if args.target == "latency":
+        from server.bench.latency import format_latency, run_latency_bench
+
+        period_s = None if args.period_ms is None else args.period_ms * 1e-3
+        return _emit(run_latency_bench(args.config, args.seconds, period_s), args.json, format_latency)
     if args.target == "canopen":
         from server.bench.canopen import format_canopen_bench, run_canopen_bench
 
@@ -269,6 +302,10 @@ def _run_bench(args: argparse.Namespace) -> int:
 
         figures = run_identify_bench(args.config, args.seeds, args.trials or 100)
         return _emit(figures, args.json, format_identify_bench)
+    if args.target == "loop":
+        from server.bench.loop import format_loop_bench, run_loop_bench
+
+        return _emit(run_loop_bench(args.config, seconds=args.seconds), args.json, format_loop_bench)
     if args.target == "service":
         from server.bench.service import format_service_bench, run_service_bench
 
@@ -278,10 +315,10 @@ def _run_bench(args: argparse.Namespace) -> int:
     from server.bench.core import format_core_bench, run_core_bench
     from server.config import build
 
-    _, scenario, controllers = build(args.config)
+    cfg, scenario, controllers = build(args.config)
     arc = controllers["arc"]
     assert isinstance(arc, AdaptiveController)
-    result = run_core_bench(scenario, arc, n_trials=args.trials or 1000)
+    result = run_core_bench(scenario, arc, n_trials=args.trials or 1000, realtime_priority=cfg.loop.realtime_priority)
     if args.json:
         from dataclasses import asdict
 
@@ -289,14 +326,10 @@ def _run_bench(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(format_core_bench(result))
-    return 0
+    return 1 if result.failed else 0
 
 
 def _run_serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from server.api.app import create_app
-    from server.api.edge import EdgeLimits, protocol_class
     from server.auth import check_bind
     from server.config import load_config
 
@@ -309,6 +342,18 @@ def _run_serve(args: argparse.Namespace) -> int:
     port = cfg.server.port if args.port is None else args.port
     check_bind(host)
     check_bind(cfg.server.estop.host)
+    # The loop process starts (imports, compiled kernel, machine) while this one imports the web
+    # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
+    from server.loop.client import start_early
+
+    start_early(args.config, cfg.sample_period_s)
+
+    import uvicorn
+    from uvicorn.config import STARTUP_FAILURE
+
+    from server.api.app import create_app
+    from server.api.edge import EdgeLimits, protocol_class
+
     estop_port = args.estop_port if args.estop_port is not None else cfg.server.estop.port
     if estop_port is None:
         estop_port = port + 1 if 0 < port < 65535 else 0
@@ -330,8 +375,33 @@ def _run_serve(args: argparse.Namespace) -> int:
         "http": protocol_class(edge),
         "timeout_keep_alive": limits.keep_alive_timeout_s,
     }
+
+    class ProbingServer(uvicorn.Server):
+        """uvicorn's server, which starts ``serve``'s 1 s probe of the host's bare loop
+        (:mod:`server.bench.latency`) once its sockets listen, not during the start-up: the
+        probe spins through the end of each period at SCHED_FIFO, as the loop does, and on this
+        2-core host that much CPU taken from the start-up (imports, the loop process's build)
+        answered 0.1-0.9 s later.  From here (no thread polls whether the server listens yet,
+        taking the GIL from the start-up) it costs the start-up nothing; the loop runs beside it,
+        so it probes the host as the loop has it."""
+
+        async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+            await super().startup(sockets)
+            if self.started:
+                from server.bench.latency import start_serve_probe
+
+                start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority)
+
+    def run(config: uvicorn.Config) -> None:
+        server = ProbingServer(config)
+        # What uvicorn.run does for one worker without reload, with the server at hand.
+        with contextlib.suppress(KeyboardInterrupt):
+            server.run()
+        if not server.started:
+            sys.exit(STARTUP_FAILURE)
+
     if args.no_state_server:
-        uvicorn.run(create_app(args.config, estop_port), host=host, port=port, **options)
+        run(uvicorn.Config(create_app(args.config, estop_port), host=host, port=port, **options))
         return 0
     from server.api.state_server import PublicAddress
 
@@ -341,7 +411,7 @@ def _run_serve(args: argparse.Namespace) -> int:
         os.chmod(private, 0o700)
         backend = str(Path(private) / "api.sock")
         app = create_app(args.config, estop_port, PublicAddress(host, port, backend))
-        uvicorn.run(app, uds=backend, **options)
+        run(uvicorn.Config(app, uds=backend, **options))
     return 0
 
 

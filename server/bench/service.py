@@ -22,18 +22,27 @@ each phase boundary and the difference is that phase's period histogram.  From i
 - the share of periods above 1.5 ms (buckets whose lower edge is ≥ 1.5 ms, over all);
 - the ``arcsync_loop_late_periods_total`` difference (the loop's own count of the same thing).
 
-The controller's compute time comes the same way from ``arcsync_loop_compute_seconds`` (10 µs
-buckets; the loop's work without the time inside the HAL, which on the sim HAL is the simulated
-plant).  Because the histograms have bucket resolution only, ``/api/state`` is also sampled once
-a second and the maximum of its ``loop.p99_jitter_us``, ``loop.p99_compute_us`` and
-``loop.p99_hal_us`` (each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
+The controller's compute time (velocity estimate and controller step) and the loop's busy time
+(all of its work in the period without the time inside the HAL, which on the sim HAL is the
+simulated plant) come the same way from ``arcsync_loop_compute_seconds`` and
+``arcsync_loop_busy_seconds`` (2 µs buckets to 200 µs, the last open).  Because the histograms
+have bucket resolution only, ``/api/state`` is also sampled once a second and the maximum of its
+``loop.p99_jitter_us``, ``loop.p99_compute_us``, ``loop.p99_busy_us`` and ``loop.p99_hal_us``
+(each a p99 over the last ≤ 5 s of ring rows) is reported per phase.
 
 The load goes through :class:`server.bench.http_probe.GetPool`, a lean keep-alive client: httpx at
 200 requests/s took most of a core here and so starved the server it was measuring.
 
+The host's own share of those figures is measured in the same run by the bare-loop probe
+(:mod:`server.bench.latency`: the loop's own timing and scheduling with no work, in a process of
+its own), for half of ``probe_seconds`` right before the server starts and half right after it
+stops, so that it never competes with the loop and brackets the run on a host whose load comes
+and goes.  Its figures are printed beside the loop's, pooled over both halves.
+
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
-compute p99 ≤ 100 µs (10 %), ``GET /api/state`` p99 ≤ 10 ms, and under load every other
-endpoint's p99 ≤ 100 ms.  Latencies are measured by the
+the loop's late periods no more than the probe's + 0.05 percentage points, compute p99 ≤ 20 µs
+(2 %), busy p99 ≤ 50 µs (5 %), ``GET /api/state`` p99 ≤ 10 ms, and under load every other endpoint's
+p99 ≤ 100 ms.  Latencies are measured by the
 client, from sending the request to having read the whole response, so they include the
 client's own scheduling delay; on a shared machine that makes them an upper bound too.
 """
@@ -52,15 +61,28 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 from prometheus_client.metrics_core import Metric
 from prometheus_client.parser import text_string_to_metric_families
 
 from arcsync_core.errors import ParameterError
-from server.bench.launcher import ServiceBenchError, copy_config, log_tail, start_server, stop_server, wait_healthy
+from server.bench.latency import MIN_SECONDS as MIN_PROBE_SECONDS
+from server.bench.latency import ProbeError, ProbeRun, is_probe_process, run_probe, summarise_probe
+from server.bench.launcher import (
+    ServiceBenchError,
+    copy_config,
+    log_tail,
+    start_server,
+    stop_server,
+    wait_healthy,
+    wait_start_probe,
+)
 from server.bench.service_figures import (
     TARGET_ACHIEVED_SHARE,
+    TARGET_BUSY_US,
     TARGET_COMPUTE_US,
     TARGET_JITTER_US,
+    TARGET_LATE_OVER_PROBE,
     TARGET_LATE_SHARE,
     TARGET_OTHER_P99_MS,
     TARGET_PLOT_HZ,
@@ -72,6 +94,7 @@ from server.bench.service_figures import (
     missing_figures,
     phase_figures,
     phase_verdicts,
+    probe_figures,
 )
 from server.bench.service_load import (
     BASELINE_POLL_HZ,
@@ -83,6 +106,9 @@ from server.bench.service_load import (
 )
 from server.bench.service_table import format_service_bench
 from server.config import load_config
+
+PROBE_SECONDS = 6.0
+"""The bare-loop probe's default length [s], half before the server starts and half after it stops."""
 
 __all__ = [
     "TARGET_ACHIEVED_SHARE",
@@ -171,6 +197,7 @@ def run_service_bench(
     ws_clients: int = 2,
     ws_rate_hz: float = 50.0,
     browser: bool = False,
+    probe_seconds: float = PROBE_SECONDS,
 ) -> dict[str, Any]:
     """Start the server on ``config``, run the unloaded and the loaded phase, stop it; the figures.
 
@@ -179,11 +206,14 @@ def run_service_bench(
 
     ``seconds`` is each phase's length [s], ``rate_rps`` the load client's offered rate
     [requests/s], ``ws_clients`` the WebSocket clients and ``ws_rate_hz`` their subscribed rate
-    [Hz].  Returns ``{"config", "seconds", "rate_rps", "ws_clients", "ws_rate_hz",
-    "sample_period_us", "realtime", "targets", "phases": {"unloaded": ..., "loaded": ...},
-    "verdicts": {...}, "passed"}`` (:func:`phase_verdicts` per phase; ``passed`` if all hold) with
-    the per-phase figures of :func:`phase_figures` (units in the key names: ``_us``, ``_ms``,
-    ``_s``, ``_hz``, ``_rps``).  The server is always stopped, and its temporary directory
+    [Hz].  ``probe_seconds`` [s] is the bare-loop probe's length, half before the server starts
+    and half after it stops.  Returns ``{"config", "seconds", "rate_rps", "ws_clients",
+    "ws_rate_hz", "sample_period_us", "realtime", "targets", "probe", "phases": {"unloaded": ...,
+    "loaded": ...}, "verdicts": {...}, "passed"}`` (:func:`phase_verdicts` per phase; ``passed`` if
+    all hold) with the per-phase figures of :func:`phase_figures` and :func:`probe_figures`
+    (units in the key names: ``_us``, ``_ms``, ``_s``, ``_hz``, ``_rps``), ``probe`` the probe's
+    pooled figures (:func:`server.bench.latency.summarise_probe`) with ``before`` and ``after``, each
+    half's.  The server is always stopped, and its temporary directory
     removed, whatever happens.
     """
     for name, value in (("seconds", seconds), ("rate_rps", rate_rps), ("ws_rate_hz", ws_rate_hz)):
@@ -193,8 +223,14 @@ def run_service_bench(
         raise ParameterError(f"ws_rate_hz: {ws_rate_hz} must be in [1, 100] (the server's subscription bound)")
     if ws_clients < 0:
         raise ParameterError(f"ws_clients: {ws_clients} must be >= 0")
+    if not (math.isfinite(probe_seconds) and 2 * MIN_PROBE_SECONDS <= probe_seconds <= 600.0):
+        raise ParameterError(f"probe_seconds: {probe_seconds} must be in [{2 * MIN_PROBE_SECONDS:g}, 600]")
     config = Path(config).resolve()
-    period_s = load_config(config).sample_period_s  # also refuses a bad config before anything starts
+    cfg = load_config(config)  # also refuses a bad config before anything starts
+    period_s = cfg.sample_period_s
+    priority = cfg.loop.realtime_priority
+    # Alone on the host's side of the machine: no server (no loop) runs during either half.
+    probe_before = _probe_or_error(period_s, probe_seconds / 2, priority)
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-") as tmp:
         workdir = Path(tmp)
@@ -203,10 +239,12 @@ def run_service_bench(
         proc = server.proc
         try:
             wait_healthy(server)
+            wait_start_probe(server)  # the server's own 1 s probe of the host spins at the loop's priority
             # The loop process is spawned by the lifespan; its CPU use shows how much of the
-            # machine the real-time spin leaves to everything else.  The state server (the
-            # process listening on the API's port) is the API's too: counted with the API process.
-            children = child_pids(proc.pid)
+            # machine the real-time spin leaves to everything else.  The server's start-up probe of
+            # the host (server.bench.latency) is a child too, for a second.  The state server (the
+            # process listening on the API's port) is the API's: counted with the API process.
+            children = [pid for pid in child_pids(proc.pid) if not is_probe_process(pid)]
             front = listening_pids(server.port, children)
             loop_pids = [p for p in children if p not in front]
             api_pids = [proc.pid, *front]
@@ -224,6 +262,9 @@ def run_service_bench(
             load_end = host_load()
         finally:
             stop_server(server)
+    probe_after = _probe_or_error(period_s, probe_seconds / 2, priority)
+    probe = _pooled_probe(probe_before, probe_after, period_s, priority)
+    probe["seconds"] = probe_seconds
     segments, logs = run["segments"], run["logs"]
     phases: dict[str, dict[str, Any]] = {
         "unloaded": phase_figures(
@@ -247,6 +288,7 @@ def run_service_bench(
             phases[name] = figures
     for figures in phases.values():
         figures["segments"] = len(segments["unloaded"])
+        probe_figures(figures, probe)
     all_pairs = [s for name in phases for pair in segments[name] for s in pair]
     verdicts = {name: phase_verdicts(figures) for name, figures in phases.items()}
     return {
@@ -264,14 +306,38 @@ def run_service_bench(
             "p99_abs_period_dev_us": TARGET_JITTER_US,
             "share_over_1_5ms": TARGET_LATE_SHARE,
             "p99_compute_us": TARGET_COMPUTE_US,
+            "p99_busy_us": TARGET_BUSY_US,
             "state_p99_ms": TARGET_STATE_P99_MS,
             "other_p99_ms": TARGET_OTHER_P99_MS,
             "browser_scene_hz": TARGET_SCENE_HZ,
             "browser_plot_hz": TARGET_PLOT_HZ,
             "achieved_share_of_offered": TARGET_ACHIEVED_SHARE,
+            "late_share_over_probe": TARGET_LATE_OVER_PROBE,
         },
+        "probe": probe,
         "phases": phases,
         "verdicts": verdicts,
         # The one answer: every target of every condition met, with the load that was offered.
         "passed": all(all(v.values()) for v in verdicts.values()),
     }
+
+
+def _probe_or_error(period_s: float, seconds: float, priority: int) -> ProbeRun | str:
+    """One half of the bare-loop probe, or why it failed (the late-period verdict then fails)."""
+    try:
+        return run_probe(period_s, seconds, priority)
+    except ProbeError as exc:
+        return str(exc)
+
+
+def _pooled_probe(before: ProbeRun | str, after: ProbeRun | str, period_s: float, priority: int) -> dict[str, Any]:
+    """The probe's figures pooled over the halves that ran, with each half's (``before``, ``after``)
+    and ``errors`` (why a half did not run); no half at all: no periods, NaN figures."""
+    halves = {"before": before, "after": after}
+    ran = [run for run in halves.values() if isinstance(run, ProbeRun)]
+    empty = ProbeRun(period_s, np.empty(0), False, priority, 0)
+    probe: dict[str, Any] = summarise_probe(ran or [empty])
+    for name, run in halves.items():
+        probe[name] = summarise_probe([run if isinstance(run, ProbeRun) else empty])
+    probe["errors"] = [run for run in halves.values() if isinstance(run, str)]
+    return probe

@@ -20,8 +20,12 @@ TARGET_JITTER_US = 50.0
 """p99 of |period − sample period| may be at most this [µs] (5 % of 1 ms)."""
 TARGET_LATE_SHARE = 0.001
 """At most this share of periods may exceed 1.5 sample periods (0.1 %)."""
-TARGET_COMPUTE_US = 100.0
-"""p99 of one cycle's compute time may be at most this [µs] (10 % of 1 ms)."""
+TARGET_COMPUTE_US = 20.0
+"""p99 of one cycle's compute time (velocity estimate and controller step) may be at most this [µs]
+(2 % of 1 ms; issue 13, with the compiled kernel: 10 % before)."""
+TARGET_BUSY_US = 50.0
+"""p99 of one cycle's busy time without the HAL (all of the loop's own work in the period) may be
+at most this [µs] (5 % of 1 ms)."""
 TARGET_STATE_P99_MS = 10.0
 """p99 latency of ``GET /api/state`` may be at most this [ms]."""
 TARGET_OTHER_P99_MS = 100.0
@@ -35,6 +39,11 @@ TARGET_ACHIEVED_SHARE = 0.95
 this share of what was offered (requests/s) or subscribed (messages/s): a server that keeps its
 latency low by answering fewer requests, or a stream that thins out under load, has not met the
 load it was given."""
+
+TARGET_LATE_OVER_PROBE = 0.0005
+"""The loop's late periods (its own count, over its cycles) may exceed the bare-loop probe's share
+in the same run by at most this (0.05 percentage points): the loop is judged by what it adds over
+the platform (:mod:`server.bench.latency`)."""
 
 LATE_FACTOR = 1.5
 """A period longer than this many sample periods is late (the loop's own definition)."""
@@ -213,6 +222,8 @@ def phase_figures(
     hist = histogram_figures(a.edges_s, per_bucket, period_s)
     compute_p99_bound_s = delta_quantile(a.compute_edges_s, a.compute_cumulative, b.compute_cumulative, 0.99)
     busy_p99_bound_s = delta_quantile(a.busy_edges_s, a.busy_cumulative, b.busy_cumulative, 0.99)
+    compute_p50_bound_s = delta_quantile(a.compute_edges_s, a.compute_cumulative, b.compute_cumulative, 0.5)
+    busy_p50_bound_s = delta_quantile(a.busy_edges_s, a.busy_cumulative, b.busy_cumulative, 0.5)
     duration_s = b.t - a.t
     # Samples whose 5 s window lies wholly inside their segment, when segments are long enough
     # to have any; otherwise every sample (its window then reaches back into what came before).
@@ -237,6 +248,11 @@ def phase_figures(
         "sampled_p99_jitter_us_max": max((float(s["p99_jitter_us"]) for s in used), default=math.nan),
         "p99_compute_us_bound": compute_p99_bound_s * 1e6,
         "p99_busy_us_bound": busy_p99_bound_s * 1e6,
+        "p50_compute_us_bound": compute_p50_bound_s * 1e6,
+        "p50_busy_us_bound": busy_p50_bound_s * 1e6,
+        # The compute and busy histograms' bin width [µs] (their first bucket's upper edge): the bounds' resolution.
+        "compute_bin_us": a.compute_edges_s[0] * 1e6 if a.compute_edges_s else math.nan,
+        "sampled_p99_busy_us_max": max((float(s.get("p99_busy_us", math.nan)) for s in used), default=math.nan),
         "sampled_p99_hal_us_max": max((float(s.get("p99_hal_us", math.nan)) for s in used), default=math.nan),
         "sampled_p99_compute_us_max": max((float(s["p99_compute_us"]) for s in used), default=math.nan),
         "state_samples": len(used),
@@ -280,6 +296,23 @@ def loaded_condition(phase: dict[str, Any]) -> bool:
     return phase.get("ws_target_hz") is not None
 
 
+def probe_figures(phase: dict[str, Any], probe: dict[str, Any] | None) -> None:
+    """Put the bare-loop probe's figures beside one phase's loop figures (in place).
+
+    Adds ``loop_late_share`` (the loop's late-period counter over its cycles in the phase),
+    ``probe_late_share``, ``probe_p99_jitter_us``, ``probe_periods`` and
+    ``loop_late_share_over_probe`` (the difference); NaN where there is no probe, which fails
+    the verdict (a missing probe is not a quiet host)."""
+    cycles = phase.get("cycles", 0)
+    phase["loop_late_share"] = phase["late_periods"] / cycles if cycles > 0 else math.nan
+    probe = probe or {}
+    phase["probe_periods"] = int(probe.get("periods", 0))
+    for key in ("late_share", "p99_jitter_us"):
+        value = probe.get(key)
+        phase[f"probe_{key}"] = float(value) if isinstance(value, int | float) and phase["probe_periods"] else math.nan
+    phase["loop_late_share_over_probe"] = phase["loop_late_share"] - phase["probe_late_share"]
+
+
 def missing_figures(phase: dict[str, Any]) -> list[str]:
     """The figures a verdict needs that one phase does not have: ``nan`` (nothing was measured) or a
     count of zero where something must have been counted.  ``inf`` is a measurement (a value in the
@@ -290,16 +323,19 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
         "sampled_p99_jitter_us_max",
         "share_over_1_5ms",
         "p99_compute_us_bound",
+        "p99_busy_us_bound",
         "state_p99_ms",
         "achieved_rps",
     )
     if loaded_condition(phase):
         must_measure = (*must_measure, "other_p99_ms_max")
+    # Judged against the probe only where the run put one beside it (every run of the bench does).
+    platform = ("loop_late_share", "probe_late_share")
     browser = ("browser_scene_hz_min", "browser_plot_redraw_hz_min")
     missing = [key for key in must_count if not phase.get(key, 0) > 0]
     missing += [
         key
-        for key in (*must_measure, *(k for k in browser if k in phase))
+        for key in (*must_measure, *(k for k in (*platform, *browser) if k in phase))
         if not isinstance(phase.get(key), int | float) or math.isnan(phase[key])
     ]
     if phase.get("ws_target_hz") is not None and phase.get("ws_clients", 0) > 0:
@@ -317,7 +353,9 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
     failed or was dropped, at least :data:`TARGET_ACHIEVED_SHARE` of the offered request rate was
     served, every move queued was accepted, and (where WebSocket clients ran) each of them received
     at least that share of its subscribed rate without an error; and every figure a verdict needs
-    was measured (``data_complete``, see :func:`missing_figures`).
+    was measured (``data_complete``, see :func:`missing_figures`).  The loop's late periods are
+    judged against the bare-loop probe's in the same run (:func:`probe_figures`): at most
+    :data:`TARGET_LATE_OVER_PROBE` more, and no probe fails it.
     """
     browser = {}
     if "browser_scene_hz_min" in phase:
@@ -343,6 +381,7 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "sampled_p99_jitter_us_max": phase["sampled_p99_jitter_us_max"] <= TARGET_JITTER_US,
         "share_over_1_5ms": phase["share_over_1_5ms"] <= TARGET_LATE_SHARE,
         "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
+        "p99_busy_us_bound": phase.get("p99_busy_us_bound", math.nan) <= TARGET_BUSY_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
         **other,
         "requests_failed": phase["requests_failed"] == 0,
@@ -350,5 +389,8 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "achieved_rps": phase["achieved_rps"] >= TARGET_ACHIEVED_SHARE * phase["target_rps"],
         **ws,
         "moves_refused": phase["moves_queued"] > 0 and phase["moves_refused"] == 0,
+        # NaN (no probe, no cycles) compares false: a missing probe fails this verdict.
+        "loop_late_share_over_probe": phase.get("loop_late_share", math.nan)
+        <= phase.get("probe_late_share", math.nan) + TARGET_LATE_OVER_PROBE,
         "data_complete": not missing_figures(phase),
     }

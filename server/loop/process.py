@@ -18,10 +18,10 @@ Channels between the two processes:
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import logging
 import os
+import select
 import sys
 import threading
 import time
@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ArcsyncError
+from arcsync_core.warmup import freeze, warm_up
 from server.estop.channel import EstopChannel
 from server.loop.build import build_machine
 from server.loop.shared import (
@@ -49,10 +50,12 @@ from server.loop.shared import (
     StatusBlock,
     attach_ring,
 )
+from server.loop.timing import LATE_FACTOR, quiet_gc, set_realtime, wait_period
 from server.machine.commands import Answer, Refusal, Request, Result
 from server.machine.commands import Estop as EstopCommand
 from server.machine.machine import Machine
 from server.machine.refusal import CommandRefused, Reason
+from server.machine.rehearsal import Rehearsal
 from server.machine.trace import N_COLUMNS
 
 FloatArray = NDArray[np.float64]
@@ -60,6 +63,12 @@ log = logging.getLogger("arcsync.loop")
 
 LOOP_SWITCH_INTERVAL_S = 2e-4
 """The loop process's GIL switch interval [s] (see loop_main)."""
+REHEARSAL_MIN_S = 2.5e-4
+"""The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`) only when at least
+this long remains to the deadline after the sleep [s] (a cold rehearsal took 50-100 µs here); it
+must never delay the period it prepares, so it also gives up :data:`REHEARSAL_MARGIN_S` before."""
+REHEARSAL_MARGIN_S = 5e-5
+"""A rehearsal stops at its next stage boundary once the deadline is this near [s]."""
 
 
 @dataclass(frozen=True)
@@ -89,17 +98,6 @@ class StartRefused:
     error: str
 
 
-def _set_realtime(priority: int) -> bool:
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return False
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        log.warning("loop: real-time priority %d not granted (%s); running with normal scheduling", priority, exc)
-        return False
-    return True
-
-
 def _raise_bus_threads(priority: int) -> None:
     """SCHED_FIFO ``priority`` (one above the loop's) for the other threads of this process.
 
@@ -122,6 +120,9 @@ def _raise_bus_threads(priority: int) -> None:
 def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     """The loop process: build the machine, then run it every period until told to stop."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # The kernel is compiled (first run of a version on a machine) or loaded before the first
+    # period, and frozen before the loop starts: a period never waits on the compiler.
+    log.info("loop: %s", warm_up(batch=False).describe())
     try:
         machine, cfg = build_machine(spec.config_path)
     except ArcsyncError as exc:
@@ -130,11 +131,12 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         log.error("loop: start-up refused: %s", exc)
         commands.send(StartRefused(str(exc)))
         return
+    freeze()
     ring = attach_ring(spec.ring_name)
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
     estop = EstopChannel(spec.estop_name)
-    realtime = _set_realtime(cfg.loop.realtime_priority)
+    realtime = set_realtime(cfg.loop.realtime_priority)
     if realtime:
         _raise_bus_threads(cfg.loop.realtime_priority + 1)
     # A thread that wants the GIL waits up to the switch interval (5 ms by default) for a busy one
@@ -142,22 +144,44 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
     status.realtime = 1.0 if realtime else 0.0
     dt = machine.dt_s
-    late_s = 1.5 * dt
+    late_s = LATE_FACTOR * dt
     stall_s = float(cfg.loop.max_period_s)
-    # The loop allocates only short-lived arrays; reference counting frees them. A cyclic
-    # collection pass can take milliseconds, so it is switched off here.
-    gc.collect()
-    gc.freeze()
-    gc.disable()
+    quiet_gc()
     clock = time.perf_counter
     next_deadline = clock()
     last_start = next_deadline
     row = np.zeros(RING_COLUMNS)
+    trace = row[:N_COLUMNS]  # the machine writes each period's trace row here, in place
     hal_counters = machine.hal.counters
     running = True
     snapshot.publish(status_document(machine))
     status.alive = time.time()
     commands.send(Ready(realtime, os.getpid()))
+    # The status block's counters and histograms, kept here too: the loop is their only writer,
+    # so it never needs to read them back (each named slot costs a float conversion).
+    cycles = late_periods = 0
+    period_max_us = compute_max_us = 0.0
+    period_histogram = status.period_histogram
+    compute_histogram = status.compute_histogram
+    busy_histogram = status.busy_histogram
+    peak_following_error_mm = status.peak_following_error_mm
+    hal_slots = status.hal_counters
+    # One poll object for the command pipe, made once: ``Connection.poll`` builds a selector on
+    # every call, which cost the period 7 µs (hot) to 30 µs (after a sleep) for the usual "nothing".
+    # Any event counts as readable, as for ``Connection.poll``: a hang-up (the API gone) too, and
+    # the ``recv`` then raises EOFError.
+    pipe = select.poll()
+    pipe.register(commands.fileno(), select.POLLIN)
+    rehearsal = Rehearsal()
+
+    def rehearse(deadline_s: float) -> None:
+        # Whatever ran on this core during the sleep evicted the period's code and data: bring
+        # them back in the spin, which would idle anyway (the results are thrown away).
+        if deadline_s - clock() > REHEARSAL_MIN_S:
+            estop.pending()
+            pipe.poll(0)
+            rehearsal.run(machine, deadline_s - REHEARSAL_MARGIN_S)
+
     try:
         while running:
             start = clock()
@@ -177,7 +201,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 # Before the command pipe: whatever queues there, the e-stop is first in this period.
                 _estop_from_port(machine, estop)
                 changed = True
-            while commands.poll():
+            while pipe.poll(0):
                 changed = True
                 message = commands.recv()
                 if message is None:
@@ -187,22 +211,22 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
             if not running:
                 break
             try:
-                trace = machine.cycle()
+                machine.cycle_into(trace)
             except Exception as exc:
                 # Whatever raised, the axes get a zero command and a disabled HAL, and the loop keeps
                 # running (publishing state, answering reset) rather than dying with the drives on.
                 _loop_error(machine, "period", exc)
-                trace = machine.fault_row()
+                trace[:] = machine.fault_row()
                 machine.tick += 1
             # The HAL's share is kept apart: with the sim HAL it is the simulated plant, work that a
             # real drive does on its own processor and no part of the controller's budget.
             hal_s = machine.hal_time_s
-            busy = clock() - start - hal_s
-            compute = machine.step_time_s
-            row[:N_COLUMNS] = trace
-            row[PERIOD_COL] = period * 1e6
-            row[COMPUTE_COL] = compute * 1e6
-            row[BUSY_COL] = busy * 1e6
+            busy_us = (clock() - start - hal_s) * 1e6
+            compute_us = machine.step_time_s * 1e6
+            period_us = period * 1e6
+            row[PERIOD_COL] = period_us
+            row[COMPUTE_COL] = compute_us
+            row[BUSY_COL] = busy_us
             row[HAL_COL] = hal_s * 1e6
             ring.write(row)
             estop.publish_tick(machine.tick)
@@ -212,35 +236,32 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
                 changed = True
             if changed:
                 snapshot.publish(status_document(machine))
-            status.peak_following_error_mm[:] = machine.peak_following_error_mm
+            peak_following_error_mm[:] = machine.peak_following_error_mm
             if hal_counters is not None:
-                status.hal_counters[:] = hal_counters
-            n = status.cycles = status.cycles + 1
+                hal_slots[:] = hal_counters
+            cycles += 1
+            status.cycles = cycles
             status.tick = machine.tick
-            if n > 1:
+            if cycles > 1:
                 if period > late_s:
-                    status.late_periods += 1
-                status.period_histogram[min(int(period * 1e6 / HIST_BIN_US), HIST_BINS - 1)] += 1
-                status.period_max_us = max(status.period_max_us, period * 1e6)
-            status.compute_max_us = max(status.compute_max_us, compute * 1e6)
-            status.compute_histogram[min(int(compute * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
-            status.busy_histogram[min(int(busy * 1e6 / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+                    late_periods += 1
+                    status.late_periods = late_periods
+                period_histogram[min(int(period_us / HIST_BIN_US), HIST_BINS - 1)] += 1
+                if period_us > period_max_us:
+                    period_max_us = status.period_max_us = period_us
+            if compute_us > compute_max_us:
+                compute_max_us = status.compute_max_us = compute_us
+            compute_histogram[min(int(compute_us / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
+            busy_histogram[min(int(busy_us / COMPUTE_BIN_US), COMPUTE_BINS - 1)] += 1
             status.alive = time.time()
             if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
                 log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
                 break  # the API process died: stop driving (the HAL is disabled below)
-            next_deadline += dt
-            now = clock()
-            if now > next_deadline + dt:
-                # More than a period behind: do not burst to catch up, restart the schedule.
-                status.overruns += 1
-                next_deadline = now
-                continue
-            remaining = next_deadline - now
-            if remaining > 3e-4:
-                time.sleep(remaining - 3e-4)
-            while clock() < next_deadline:
-                pass
+            # The same wait as the bare-loop probe's (server.loop.timing): sleep, then spin, the
+            # spin's start spent rehearsing the next period.
+            next_deadline, overran = wait_period(next_deadline, dt, rehearse)
+            if overran:
+                status.overruns += 1  # more than a period behind: the schedule restarted
     except (EOFError, BrokenPipeError, ConnectionResetError):
         # The API's end of a pipe closed: the API process is gone (killed, crashed).
         log.error("loop: the API process's pipe closed; it is gone; disabling the HAL and exiting")

@@ -42,20 +42,24 @@ from server.machine import jog as jogging
 from server.machine.commands import (
     Result,
 )
-from server.machine.interlocks import Trip, check_reference, check_tracking
+from server.machine.interlocks import (
+    Trip,
+    all_finite,
+    check_reference,
+    check_tracking,
+    reference_passes,
+    tracking_passes,
+)
 from server.machine.jog import Jog
 from server.machine.lag import lag_compensated
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.stops import Braking
-from server.machine.trace import MachineState, trace_row
+from server.machine.trace import N_COLUMNS, MachineState, write_trace_floats, write_trace_row
 
 FloatArray = NDArray[np.float64]
 
-STATUS_QUEUE_IDS = 1000
-"""How many queued move ids the status lists (``queue_length`` counts them all): 10,000 ids would
-not fit the loop's 64 KB status snapshot."""
 START_GAP_MM = 1e-6
 """How far the axes may stand from a queued move's planned start when it starts [mm]: none by
 construction (the queue holds moves only while enabled, and every stop clears it), so more is a
@@ -95,6 +99,8 @@ class MachineCore:
         self.gains_tick = 0
         self._hold_mm = np.zeros(3)
         self._measured = np.zeros((1, 3))
+        self._measured_list = [0.0, 0.0, 0.0]
+        """``_measured`` as floats, set with it: the period's checks and row use floats."""
         self._velocity = np.zeros((1, 3))
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
@@ -406,10 +412,13 @@ class MachineCore:
             if self.state is not MachineState.FAULT:
                 self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
             return
-        if not np.all(np.isfinite(measured)):
+        values = np.asarray(measured, dtype=np.float64)
+        flat = values.ravel().tolist()
+        if not all_finite(flat):
             self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
             return
-        self._measured = np.asarray(measured, dtype=np.float64).reshape(1, 3)
+        self._measured = values.reshape(1, 3)
+        self._measured_list = flat
         if self._needs_position:
             # The first reading: the estimator starts where the axes are, not at 0 mm (which
             # would look like a jump of the whole distance in one period).
@@ -431,6 +440,13 @@ class MachineCore:
 
     def cycle(self) -> FloatArray:
         """One period: read → estimate → step → write, with interlocks; returns the trace row."""
+        row = np.empty(N_COLUMNS)
+        self.cycle_into(row)
+        return row
+
+    def cycle_into(self, row: FloatArray) -> None:
+        """:meth:`cycle`, writing the period's trace row into ``row`` (N_COLUMNS,): the loop
+        process passes its ring row, so that a period allocates no row of its own."""
         t = self.t_s
         self.hal_time_s = 0.0
         self.step_time_s = 0.0
@@ -447,51 +463,73 @@ class MachineCore:
         # The estimator runs in every state: the velocity reported at rest is the measured one.
         t_step = time.perf_counter()
         velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        if not np.all(np.isfinite(velocity)):
+        velocity_list = velocity.ravel().tolist()
+        if not all_finite(velocity_list):
             if armed:
                 self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
                 armed = False
             self._est_state = self.estimator.init(self._measured)
             velocity = np.zeros((1, 3))
+            velocity_list = [0.0, 0.0, 0.0]
         self._velocity = velocity
         if armed:
-            tracking, sync = self._close_loop(xd, vd, ad, velocity, t, t_step)
-            desired = xd
+            vectors = self._close_loop(xd, vd, ad, velocity, velocity_list, t, t_step)
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
             self._hold_mm = self._measured[0].copy()
             self._last_command = np.zeros((1, 3))
             with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
                 self._timed(self.hal.write, self.tick, np.zeros(3))
-            tracking = np.zeros((1, 3))
-            sync = np.zeros((1, 3))
-            desired = self._measured[0]
+            measured = self._measured_list
+            vectors = [*measured, *measured, *velocity_list, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
         active = self.current or self.settling
         move_id = active.request.id if active is not None else -1
-        row = self._row(move_id, desired, self._velocity, tracking, sync, self._last_command, estimates=True)
+        state = self._ctrl_state
+        theta = state.estimates[0] if isinstance(state, AdaptiveState) else None
+        write_trace_floats(row, self.tick, self.t_s, self.state, move_id, vectors, theta)
         self.tick += 1
-        return row
 
     def _close_loop(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray, t_s: float, t_step: float
-    ) -> tuple[FloatArray, FloatArray]:
+        self,
+        xd: FloatArray,
+        vd: FloatArray,
+        ad: FloatArray,
+        velocity: FloatArray,
+        velocity_list: list[float],
+        t_s: float,
+        t_step: float,
+    ) -> list[float]:
         """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; returns the tracking and synchronisation errors (1, 3) [mm]."""
+        lifecycle and the braking; returns the trace row's 18 per-axis values as floats (desired,
+        measured, velocity, tracking and synchronisation errors, command: see ``write_trace_floats``).
+
+        ``velocity_list`` is ``velocity`` as floats: the interlocks screen plain floats first
+        (:mod:`server.machine.interlocks`), and run their numpy checks only when a screen fails."""
         measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
         command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
         self.step_time_s = time.perf_counter() - t_step
         tracking = xd - self._measured
         sync = sync_error(tracking)
-        if not np.all(np.isfinite(command)):
+        desired_list = xd.ravel().tolist()
+        tracking_list = tracking.ravel().tolist()
+        sync_list = sync.ravel().tolist()
+        state = self._ctrl_state
+        if not all_finite(command.ravel().tolist()):
             self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-        elif isinstance(self._ctrl_state, AdaptiveState) and not np.all(np.isfinite(self._ctrl_state.estimates)):
-            estimates = self._ctrl_state.estimates.reshape(-1).tolist()
+        elif isinstance(state, AdaptiveState) and not all_finite(state.estimates.ravel().tolist()):
+            estimates = state.estimates.reshape(-1).tolist()
             self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
         else:
-            trip = check_reference(self.limits, xd)
+            bounds = self.limits.bounds
+            trip = None
+            if not reference_passes(bounds, desired_list):
+                trip = check_reference(self.limits, xd)
             if trip is None:
-                np.maximum(self.peak_following_error_mm, np.abs(tracking[0]), out=self.peak_following_error_mm)
-                trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
+                self._update_peak(tracking_list, tracking)
+                if not tracking_passes(
+                    bounds, tracking_list, sync_list, vd.ravel().tolist(), self._measured_list, velocity_list
+                ):
+                    trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
             if trip is not None:
                 self._trip(trip)
         if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
@@ -507,7 +545,24 @@ class MachineCore:
                 self._end_braking("at rest")
             elif self.tick >= braking.deadline_tick:
                 self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
-        return tracking, sync
+        vectors = [
+            *desired_list,
+            *self._measured_list,
+            *velocity_list,
+            *tracking_list,
+            *sync_list,
+            *self._last_command.ravel().tolist(),
+        ]
+        return vectors
+
+    def _update_peak(self, tracking_list: list[float], tracking: FloatArray) -> None:
+        """Count this period's |tracking error| into the peak per axis: ``np.maximum`` into the
+        peak's array, called only when some axis is not already within its peak (NaN included)."""
+        peak = self.peak_following_error_mm
+        p0, p1, p2 = peak.tolist()
+        e0, e1, e2 = tracking_list
+        if not (abs(e0) <= p0 and abs(e1) <= p1 and abs(e2) <= p2):
+            np.maximum(peak, np.abs(tracking[0]), out=peak)
 
     def _lag_compensated(
         self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
@@ -533,8 +588,9 @@ class MachineCore:
 
     # ---- views -------------------------------------------------------------------------------
 
-    def _row(
+    def _write_row(
         self,
+        row: FloatArray,
         move_id: int,
         desired_mm: FloatArray,
         velocity: FloatArray,
@@ -542,11 +598,12 @@ class MachineCore:
         sync: FloatArray,
         command: FloatArray,
         estimates: bool,
-    ) -> FloatArray:
-        """This period's trace row from the machine's state and the given values ((3,) or (1, 3))."""
+    ) -> None:
+        """This period's trace row, from the machine's state and the given values ((3,) or (1, 3)), into ``row``."""
         state = self._ctrl_state
         theta = state.estimates[0] if estimates and isinstance(state, AdaptiveState) else None
-        return trace_row(
+        write_trace_row(
+            row,
             self.tick,
             self.t_s,
             self.state,
@@ -564,23 +621,6 @@ class MachineCore:
         """A trace row for a period that raised (the loop's, after :meth:`fail_safe`): the state, the
         last measurement as both desired and measured, zero velocity, errors and command."""
         zeros = np.zeros((1, 3))
-        return self._row(-1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
-
-    def status(self) -> Result:
-        return {
-            "state": self.state.value,
-            "tick": self.tick,
-            "controller": self.kind,
-            "fault": self.fault,
-            "queue": [queued.id for queued in itertools.islice(self.queue, STATUS_QUEUE_IDS)],
-            "queue_length": len(self.queue),
-            "running": self.current.request.id if self.current else None,
-            "jogging": self.jog is not None,
-            "braking": self.braking is not None,
-            "identifying": self.identifying,
-            # How much later than written a command acts (the HAL's lag): what an identification
-            # fit must shift the commands by.
-            "command_lag_s": self.command_lag_s,
-            "peak_following_error_mm": self.peak_following_error_mm.tolist(),
-            "gains_tick": self.gains_tick,
-        }
+        row = np.empty(N_COLUMNS)
+        self._write_row(row, -1, self._measured[0], zeros, zeros, zeros, zeros, estimates=False)
+        return row

@@ -1,0 +1,197 @@
+"""The plant's period in compiled code: one axis's exact lag solution and friction sub-steps,
+the DAC and the encoder (the models of :mod:`arcsync_core.plant`, which calls these).
+
+Per axis: θ1 ẍ + θ2 ẋ + F(ẋ, v) = u with u the DAC output less the disturbance [V], x [mm],
+ẋ [mm/s], τ = θ1/θ2 [s].  Arrays are ``(n_trials, 3)``; scalars are per axis.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from arcsync_core.kernel.jit import compiled
+from arcsync_core.kernel.types import FloatArray
+
+STRIBECK_NEGLIGIBLE = 4.0
+"""Beyond this many Stribeck velocities the Stribeck term is below exp(-16) of its peak."""
+
+
+@compiled
+def sign(x: float) -> float:
+    """numpy's sign of one float: -1, 0 or 1, NaN for NaN (a signed zero stays itself)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x
+
+
+@compiled
+def lag_constants(dt_s: float, substeps: int, tau_s: float, out: FloatArray) -> None:
+    """What one axis's step needs of τ [s], into ``out`` (4,): the decay exp(−dt/τ) and the lag
+    τ(1 − decay) [s] over a whole sample, the same over one sub-step of dt/substeps.  Callers
+    keep them while τ does not change (it moves only with a load change)."""
+    decay = math.exp(-dt_s / tau_s)
+    out[0] = decay
+    out[1] = tau_s * (1.0 - decay)
+    sub_decay = math.exp(-(dt_s / substeps) / tau_s)
+    out[2] = sub_decay
+    out[3] = tau_s * (1.0 - sub_decay)
+
+
+@compiled
+def trial_step(
+    x_mm: FloatArray,
+    v_mm_s: FloatArray,
+    u_v: FloatArray,
+    lag: FloatArray,
+    inv_theta2: FloatArray,
+    coulomb_v: FloatArray,
+    static_v: FloatArray,
+    dt_s: float,
+    substeps: int,
+    fast_mm_s: float,
+    inv_vs2: float,
+    slow: FloatArray,
+) -> None:
+    """One trial's three axes over one sample holding the net drives ``u_v`` [V], in place on
+    ``x_mm`` [mm] and ``v_mm_s`` [mm/s] (all (3,)); ``lag`` (3, 4) per axis from
+    :func:`lag_constants`; ``slow`` (3,) is scratch space.
+
+    An axis stuck below breakaway stays stuck for the sample; one fast enough whose velocity
+    keeps its sign sees constant Coulomb friction and is solved exactly (the lag's closed form);
+    the rest (slow, reversing, breaking away) are integrated in ``substeps`` sub-steps with
+    friction held over each.  The slow axes' sub-steps run side by side in one loop: each is a
+    chain of dependent operations, and three independent chains keep the CPU busy where one
+    would leave it waiting on the last result.
+    """
+    any_slow = False
+    for a in range(3):
+        x = x_mm[a]
+        v = v_mm_s[a]
+        slow[a] = 0.0
+        if v == 0.0 and abs(u_v[a]) <= static_v[a]:
+            continue  # stuck: stays where it is, at rest
+        w = (u_v[a] - sign(v) * coulomb_v[a]) * inv_theta2[a]
+        v_next = w + (v - w) * lag[a, 0]
+        if v * v_next > 0.0 and abs(v) > fast_mm_s and abs(v_next) > fast_mm_s:
+            x_mm[a] = x + w * dt_s + (v - w) * lag[a, 1]
+            v_mm_s[a] = v_next
+        else:
+            slow[a] = 1.0
+            any_slow = True
+    if not any_slow:
+        return
+    h = dt_s / substeps
+    for _ in range(substeps):
+        for a in range(3):
+            if slow[a] == 0.0:
+                continue
+            u = u_v[a]
+            fs = static_v[a]
+            fc = coulomb_v[a]
+            v = v_mm_s[a]
+            below_breakaway = abs(u) <= fs
+            at_rest = v == 0.0
+            # Friction opposes motion; at rest it opposes the drive, up to breakaway.
+            direction = sign(u) if at_rest else sign(v)
+            friction = direction * (fc + (fs - fc) * math.exp((v * v) * inv_vs2))
+            # Terminal velocity of the linear lag with friction held over the sub-step.
+            w = 0.0 if (at_rest and below_breakaway) else (u - friction) * inv_theta2[a]
+            v_next = w + (v - w) * lag[a, 2]
+            x_mm[a] = x_mm[a] + w * h + (v - w) * lag[a, 3]
+            # Crossing zero velocity below breakaway: the axis sticks there.
+            v_mm_s[a] = 0.0 if (v * v_next < 0.0 and below_breakaway) else v_next
+
+
+SUBSTEPS, FAST_MM_S, INV_VS2 = range(3)
+"""Indices of the packed plant constants: sub-steps per sample, the speed above which Stribeck
+friction is negligible [mm/s], −1/v_s² [s²/mm²]."""
+THETA1, THETA2, COULOMB, STATIC = range(4)
+"""Indices of a packed truth's rows: θ1 [V·s²/mm], θ2 [V·s/mm], Coulomb and static friction [V]."""
+
+
+@compiled
+def plant_step_batch(
+    x_mm: FloatArray,
+    v_mm_s: FloatArray,
+    drive_v: FloatArray,
+    disturbance_v: FloatArray,
+    truth: FloatArray,
+    scale1: FloatArray,
+    scale2: FloatArray,
+    constants: FloatArray,
+    dt_s: float,
+    out_x_mm: FloatArray,
+    out_v_mm_s: FloatArray,
+) -> None:
+    """Every trial and axis over one sample: (n, 3) states and drives, ``truth`` (n, 4, 3)
+    packed per trial (``THETA1`` …), ``constants`` (3,) packed (``SUBSTEPS`` …);
+    ``disturbance_v``, ``scale1`` and ``scale2`` (the load changes' multipliers of θ1, θ2) are
+    (3,).  Writes the new state into ``out_*``."""
+    substeps = int(constants[SUBSTEPS])
+    lag = np.empty((3, 4))
+    inv_theta2 = np.empty(3)
+    u = np.empty(3)
+    slow = np.empty(3)
+    for i in range(x_mm.shape[0]):
+        for a in range(3):
+            t2 = truth[i, THETA2, a] * scale2[a]
+            lag_constants(dt_s, substeps, (truth[i, THETA1, a] * scale1[a]) / t2, lag[a])
+            inv_theta2[a] = 1.0 / t2
+            u[a] = drive_v[i, a] - disturbance_v[a]
+            out_x_mm[i, a] = x_mm[i, a]
+            out_v_mm_s[i, a] = v_mm_s[i, a]
+        trial_step(
+            out_x_mm[i],
+            out_v_mm_s[i],
+            u,
+            lag,
+            inv_theta2,
+            truth[i, COULOMB],
+            truth[i, STATIC],
+            dt_s,
+            substeps,
+            constants[FAST_MM_S],
+            constants[INV_VS2],
+            slow,
+        )
+
+
+@compiled
+def dac(command_v: float, limit_v: float, step_v: float) -> float:
+    """What the DAC puts out [V]: saturated to ±limit, then rounded (half to even) to its steps
+    (``step_v`` 0: not quantised) and saturated again.  NaN passes through."""
+    limited = command_v
+    if limited < -limit_v:
+        limited = -limit_v
+    elif limited > limit_v:
+        limited = limit_v
+    if step_v == 0.0:
+        return limited
+    out: float = np.rint(limited / step_v) * step_v
+    if out < -limit_v:
+        return -limit_v
+    if out > limit_v:
+        return limit_v
+    return out
+
+
+@compiled
+def dac_batch(command_v: FloatArray, limit_v: float, step_v: float, out_v: FloatArray) -> None:
+    """:func:`dac` over (n, 3)."""
+    for i in range(command_v.shape[0]):
+        for a in range(3):
+            out_v[i, a] = dac(command_v[i, a], limit_v, step_v)
+
+
+@compiled
+def encoder(position_mm: float, count_mm: float) -> float:
+    """The encoder's reading of a (noisy) position [mm]: truncation to whole counts of
+    ``count_mm`` (0: not quantised)."""
+    if count_mm == 0.0:
+        return position_mm
+    reading: float = np.floor(position_mm / count_mm) * count_mm
+    return reading
