@@ -66,6 +66,10 @@ READ_BYTES = 65536
 """Bytes read from a socket at a time."""
 CONNECT_ATTEMPTS_S = 5.0
 """How long a connection to the API is retried while the API starts listening [s]."""
+LINGER_S = 1.0
+"""After the API closed a connection, what the client still sends is read and dropped this long [s] ..."""
+LINGER_MAX_BYTES = 1 << 20
+"""... up to this much [bytes]: a client that keeps sending past it (a flood) is cut off."""
 SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
@@ -162,6 +166,8 @@ class _Link:
         """Requests passed to the API whose answer has not ended."""
         self.raw = False
         """Every byte goes to the API as it comes (see the module docstring)."""
+        self.piping = False
+        """Raw bytes have gone to the API's connection: the rest must follow on it, never a new one."""
         self.backend: asyncio.StreamWriter | None = None
         self.backend_used = 0.0
         self.pump: asyncio.Task[None] | None = None
@@ -244,14 +250,36 @@ class _Link:
             with contextlib.suppress(BaseException):
                 await self.writer.drain()
             self._drop_backend()
+            if self.done.is_set():
+                await self._linger()
             self.writer.close()
+
+    async def _linger(self) -> None:
+        """The API closed while the client may still be sending (a 413 before a body it will not
+        read): end our side, and read and drop what still comes for up to LINGER_S and
+        LINGER_MAX_BYTES before closing, or the client's unread bytes turn the close into a reset
+        that can destroy the answer."""
+        with contextlib.suppress(BaseException):
+            if self.writer.can_write_eof() and not self.writer.is_closing():
+                self.writer.write_eof()
+                deadline = time.monotonic() + LINGER_S
+                dropped = 0
+                while (left := deadline - time.monotonic()) > 0 and dropped < LINGER_MAX_BYTES:
+                    data = await asyncio.wait_for(self.reader.read(READ_BYTES), left)
+                    if not data:
+                        break
+                    dropped += len(data)
 
     async def _read(self, timeout_s: float | None) -> bytes:
         if timeout_s is None:
             return await self.reader.read(READ_BYTES)
         return await asyncio.wait_for(self.reader.read(READ_BYTES), max(0.0, timeout_s))
 
-    async def _forward(self, data: bytes) -> None:
+    async def _forward(self, data: bytes, *, fresh: bool = True) -> None:
+        """Pass ``data`` to the API; ``fresh``: a request's head, which may open a connection to it
+        (the rest of a request, a body or a pipe, must go where its head went)."""
+        if not fresh and self.backend is None:
+            raise ConnectionResetError("the API closed the connection in the middle of a request")
         backend = await self._backend()
         backend.write(data)
         await backend.drain()
@@ -264,13 +292,15 @@ class _Link:
         while True:
             if self.raw:
                 if buf:
-                    await self._forward(bytes(buf))
+                    await self._forward(bytes(buf), fresh=not self.piping)
+                    self.piping = True
                     buf.clear()
                 data = await self.reader.read(READ_BYTES)
                 if not data:
                     await self._end_of_client()
                     return
-                await self._forward(data)
+                await self._forward(data, fresh=not self.piping)
+                self.piping = True
                 continue
             end = buf.find(b"\r\n\r\n")
             if end < 0:
@@ -308,7 +338,7 @@ class _Link:
             self.outstanding += 1
             await self._forward(head)
             if request is None or not request.simple or len(head) > limits.max_header_bytes:
-                self.raw = True
+                self.raw = self.piping = True  # the rest goes where this head went
                 continue
             await self._pass_body(request.content_length, buf)
             if not request.keep_alive:
@@ -319,14 +349,14 @@ class _Link:
         """Pass a body of ``length`` bytes to the API: what is buffered first, then from the client."""
         take = min(length, len(buf))
         if take:
-            await self._forward(bytes(buf[:take]))
+            await self._forward(bytes(buf[:take]), fresh=False)
             del buf[:take]
         left = length - take
         while left > 0:
             data = await self.reader.read(min(READ_BYTES, left))
             if not data:
                 return
-            await self._forward(data)
+            await self._forward(data, fresh=False)
             left -= len(data)
 
     async def _answer_here(self, request: _Request, head: bytes) -> bool:
