@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import socket
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -116,6 +118,12 @@ def _parser() -> argparse.ArgumentParser:
         help="the e-stop listener's TCP port (0: any free one, see /healthz; default: "
         "server.estop.port, else the API's port + 1)",
     )
+    serve.add_argument(
+        "--no-state-server",
+        action="store_true",
+        help="uvicorn serves every request itself, GET /api/state too (default: a process of its own "
+        "answers GET /api/state from shared memory on the same port and passes the rest to uvicorn)",
+    )
 
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
@@ -152,6 +160,13 @@ def _parser() -> argparse.ArgumentParser:
         type=_bounded_float("--period-ms", MIN_PERIOD_MS, MAX_PERIOD_MS),
         default=None,
         help="latency: the probe's period [ms] (default: the config's sample_period_s)",
+    )
+    bench.add_argument(
+        "--rate-rps",
+        type=_bounded_float("--rate-rps", 1.0, 2000.0),
+        default=200.0,
+        help="service: requests/s the load client offers in the loaded phase, round-robin over its "
+        "endpoints (default 200)",
     )
     bench.add_argument(
         "--browser",
@@ -294,7 +309,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     if args.target == "service":
         from server.bench.service import format_service_bench, run_service_bench
 
-        figures = run_service_bench(args.config, seconds=args.seconds, browser=args.browser)
+        figures = run_service_bench(args.config, seconds=args.seconds, rate_rps=args.rate_rps, browser=args.browser)
         return _emit(figures, args.json, format_service_bench)
 
     from server.bench.core import format_core_bench, run_core_bench
@@ -354,15 +369,12 @@ def _run_serve(args: argparse.Namespace) -> int:
     )
     # http: uvicorn's httptools protocol with the bounds it lacks (server.edge); its own
     # limit_concurrency stays off: the edge refuses beyond max_connections at the accept instead.
-    config = uvicorn.Config(
-        create_app(args.config, estop_port),
-        host=host,
-        port=port,
-        log_level="info",
-        ws_max_size=65536,
-        http=protocol_class(edge),
-        timeout_keep_alive=limits.keep_alive_timeout_s,
-    )
+    options: dict[str, Any] = {
+        "log_level": "info",
+        "ws_max_size": 65536,
+        "http": protocol_class(edge),
+        "timeout_keep_alive": limits.keep_alive_timeout_s,
+    }
 
     class ProbingServer(uvicorn.Server):
         """uvicorn's server, which starts ``serve``'s 1 s probe of the host's bare loop
@@ -380,12 +392,26 @@ def _run_serve(args: argparse.Namespace) -> int:
 
                 start_serve_probe(cfg.sample_period_s, cfg.loop.realtime_priority)
 
-    server = ProbingServer(config)
-    # What uvicorn.run does for one worker without reload, with the server at hand.
-    with contextlib.suppress(KeyboardInterrupt):
-        server.run()
-    if not server.started:
-        sys.exit(STARTUP_FAILURE)
+    def run(config: uvicorn.Config) -> None:
+        server = ProbingServer(config)
+        # What uvicorn.run does for one worker without reload, with the server at hand.
+        with contextlib.suppress(KeyboardInterrupt):
+            server.run()
+        if not server.started:
+            sys.exit(STARTUP_FAILURE)
+
+    if args.no_state_server:
+        run(uvicorn.Config(create_app(args.config, estop_port), host=host, port=port, **options))
+        return 0
+    from server.api.state_server import PublicAddress
+
+    # The state server takes host:port and answers GET /api/state there itself; uvicorn listens
+    # behind it on a Unix socket in a folder only this user can enter.
+    with tempfile.TemporaryDirectory(prefix="arcsync-api-") as private:
+        os.chmod(private, 0o700)
+        backend = str(Path(private) / "api.sock")
+        app = create_app(args.config, estop_port, PublicAddress(host, port, backend))
+        run(uvicorn.Config(app, uds=backend, **options))
     return 0
 
 

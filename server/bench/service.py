@@ -41,7 +41,8 @@ and goes.  Its figures are printed beside the loop's, pooled over both halves.
 
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
 the loop's late periods no more than the probe's + 0.05 percentage points, compute p99 ≤ 20 µs
-(2 %), busy p99 ≤ 50 µs (5 %), ``GET /api/state`` p99 ≤ 10 ms.  Latencies are measured by the
+(2 %), busy p99 ≤ 50 µs (5 %), ``GET /api/state`` p99 ≤ 10 ms, and under load every other endpoint's
+p99 ≤ 100 ms.  Latencies are measured by the
 client, from sending the request to having read the whole response, so they include the
 client's own scheduling delay; on a shared machine that makes them an upper bound too.
 """
@@ -83,6 +84,7 @@ from server.bench.service_figures import (
     TARGET_JITTER_US,
     TARGET_LATE_OVER_PROBE,
     TARGET_LATE_SHARE,
+    TARGET_OTHER_P99_MS,
     TARGET_PLOT_HZ,
     TARGET_SCENE_HZ,
     TARGET_STATE_P99_MS,
@@ -94,7 +96,14 @@ from server.bench.service_figures import (
     phase_verdicts,
     probe_figures,
 )
-from server.bench.service_load import BASELINE_POLL_HZ, child_pids, host_load, process_cpu_s, run_segments
+from server.bench.service_load import (
+    BASELINE_POLL_HZ,
+    child_pids,
+    host_load,
+    listening_pids,
+    process_cpu_s,
+    run_segments,
+)
 from server.bench.service_table import format_service_bench
 from server.config import load_config
 
@@ -103,6 +112,8 @@ PROBE_SECONDS = 6.0
 
 __all__ = [
     "TARGET_ACHIEVED_SHARE",
+    "TARGET_OTHER_P99_MS",
+    "TARGET_STATE_P99_MS",
     "ServiceBenchError",
     "format_service_bench",
     "histogram_figures",
@@ -153,7 +164,7 @@ def parse_counter(metrics_text: str, name: str) -> int:
     raise ServiceBenchError(f"metrics: no {name} in /metrics")
 
 
-async def _snapshot(client: httpx.AsyncClient, server_pid: int, loop_pids: list[int]) -> Snapshot:
+async def _snapshot(client: httpx.AsyncClient, api_pids: list[int], loop_pids: list[int]) -> Snapshot:
     metrics, state = await asyncio.gather(client.get("/metrics"), client.get("/api/state"))
     metrics.raise_for_status()
     state.raise_for_status()
@@ -164,7 +175,7 @@ async def _snapshot(client: httpx.AsyncClient, server_pid: int, loop_pids: list[
     return Snapshot(
         time.perf_counter(),
         time.process_time(),
-        process_cpu_s(server_pid),
+        sum(process_cpu_s(p) for p in api_pids),
         loop_cpu_s,
         edges,
         cumulative,
@@ -229,15 +240,19 @@ def run_service_bench(
         try:
             wait_healthy(server)
             wait_start_probe(server)  # the server's own 1 s probe of the host spins at the loop's priority
-            # The loop process is the API process's only child (spawned by the lifespan); its CPU
-            # use shows how much of the machine the real-time spin leaves to everything else.
-            # The server's start-up probe of the host (server.bench.latency) is a child too, for a second.
-            loop_pids = [pid for pid in child_pids(proc.pid) if not is_probe_process(pid)]
+            # The loop process is spawned by the lifespan; its CPU use shows how much of the
+            # machine the real-time spin leaves to everything else.  The server's start-up probe of
+            # the host (server.bench.latency) is a child too, for a second.  The state server (the
+            # process listening on the API's port) is the API's: counted with the API process.
+            children = [pid for pid in child_pids(proc.pid) if not is_probe_process(pid)]
+            front = listening_pids(server.port, children)
+            loop_pids = [p for p in children if p not in front]
+            api_pids = [proc.pid, *front]
             load_start = host_load()
             try:
 
                 def snapshot(client: httpx.AsyncClient) -> Awaitable[Snapshot]:
-                    return _snapshot(client, proc.pid, loop_pids)
+                    return _snapshot(client, api_pids, loop_pids)
 
                 run = asyncio.run(
                     run_segments(server.url, snapshot, token, seconds, rate_rps, ws_clients, ws_rate_hz, browser)
@@ -293,6 +308,7 @@ def run_service_bench(
             "p99_compute_us": TARGET_COMPUTE_US,
             "p99_busy_us": TARGET_BUSY_US,
             "state_p99_ms": TARGET_STATE_P99_MS,
+            "other_p99_ms": TARGET_OTHER_P99_MS,
             "browser_scene_hz": TARGET_SCENE_HZ,
             "browser_plot_hz": TARGET_PLOT_HZ,
             "achieved_share_of_offered": TARGET_ACHIEVED_SHARE,

@@ -28,6 +28,8 @@ TARGET_BUSY_US = 50.0
 at most this [µs] (5 % of 1 ms)."""
 TARGET_STATE_P99_MS = 10.0
 """p99 latency of ``GET /api/state`` may be at most this [ms]."""
+TARGET_OTHER_P99_MS = 100.0
+"""p99 latency of every other endpoint of the load (each one's own p99) may be at most this [ms]."""
 TARGET_SCENE_HZ = 25.0
 """With the console open, the browser's scene must update at least this often [Hz]."""
 TARGET_PLOT_HZ = 10.0
@@ -229,6 +231,9 @@ def phase_figures(
     used = clean or [loop for _, loop in log.samples]
     completed = sum(log.requests.values())
     state = log.latencies_s.get("/api/state", [])
+    # The other endpoints of the load, each judged by its own p99: the worst one is the figure.
+    others = {path: percentile_ms(lat, 99.0) for path, lat in log.latencies_s.items() if path != "/api/state"}
+    worst = max(others, key=lambda path: others[path], default=None)
     ws = log.ws_messages
     return {
         "duration_s": duration_s,
@@ -256,6 +261,8 @@ def phase_figures(
         "state_p50_ms": percentile_ms(state, 50.0),
         "state_p99_ms": percentile_ms(state, 99.0),
         "state_max_ms": max(state) * 1e3 if state else math.nan,
+        "other_p99_ms_max": others[worst] if worst is not None else math.nan,
+        "other_p99_worst_path": worst,
         "latency_ms": {
             path: {"n": len(lat), "p50": percentile_ms(lat, 50.0), "p99": percentile_ms(lat, 99.0)}
             for path, lat in sorted(log.latencies_s.items())
@@ -275,11 +282,18 @@ def phase_figures(
         "moves_queued": log.moves_queued,
         "moves_refused": log.moves_refused,
         # Shares of one core: the bench client (this process, all threads), the server's API
-        # process (uvicorn and its threads) and its loop process (which spins out each period's end).
+        # processes (uvicorn and its threads, and the state server on its port) and its loop
+        # process (which spins out each period's end).
         "client_cpu_share": (b.client_cpu_s - a.client_cpu_s) / duration_s,
         "server_api_cpu_share": (b.server_cpu_s - a.server_cpu_s) / duration_s,
         "loop_cpu_share": (b.loop_cpu_s - a.loop_cpu_s) / duration_s,
     }
+
+
+def loaded_condition(phase: dict[str, Any]) -> bool:
+    """Whether the paced load ran in this condition (its figures were taken with a WebSocket rate:
+    the unloaded conditions have none)."""
+    return phase.get("ws_target_hz") is not None
 
 
 def probe_figures(phase: dict[str, Any], probe: dict[str, Any] | None) -> None:
@@ -304,7 +318,7 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
     count of zero where something must have been counted.  ``inf`` is a measurement (a value in the
     histogram's open last bucket), not a gap."""
     must_count = ("duration_s", "cycles", "histogram_periods", "state_requests", "state_samples")
-    must_measure = (
+    must_measure: tuple[str, ...] = (
         "p99_abs_period_dev_us_bound",
         "sampled_p99_jitter_us_max",
         "share_over_1_5ms",
@@ -313,6 +327,8 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
         "state_p99_ms",
         "achieved_rps",
     )
+    if loaded_condition(phase):
+        must_measure = (*must_measure, "other_p99_ms_max")
     # Judged against the probe only where the run put one beside it (every run of the bench does).
     platform = ("loop_late_share", "probe_late_share")
     browser = ("browser_scene_hz_min", "browser_plot_redraw_hz_min")
@@ -332,7 +348,8 @@ def missing_figures(phase: dict[str, Any]) -> list[str]:
 def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
     """Whether each target was met in one phase (a ``nan`` figure fails, as nothing was shown).
 
-    Besides the timing targets, the phase must have carried the load it was offered: no request
+    Where the paced load ran, every other endpoint's p99 must be within :data:`TARGET_OTHER_P99_MS`
+    too.  Besides the timing targets, the phase must have carried the load it was offered: no request
     failed or was dropped, at least :data:`TARGET_ACHIEVED_SHARE` of the offered request rate was
     served, every move queued was accepted, and (where WebSocket clients ran) each of them received
     at least that share of its subscribed rate without an error; and every figure a verdict needs
@@ -354,6 +371,10 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
             "ws_messages_per_s_per_client": len(rates) == phase["ws_clients"] and all(r >= floor_hz for r in rates),
             "ws_errors": phase["ws_errors"] == 0,
         }
+    other = {}
+    if loaded_condition(phase):
+        # nan (no other endpoint answered) fails here too, and in data_complete.
+        other = {"other_p99_ms_max": phase.get("other_p99_ms_max", math.nan) <= TARGET_OTHER_P99_MS}
     return {
         **browser,
         "p99_abs_period_dev_us_bound": phase["p99_abs_period_dev_us_bound"] <= TARGET_JITTER_US,
@@ -362,6 +383,7 @@ def phase_verdicts(phase: dict[str, Any]) -> dict[str, bool]:
         "p99_compute_us_bound": phase["p99_compute_us_bound"] <= TARGET_COMPUTE_US,
         "p99_busy_us_bound": phase.get("p99_busy_us_bound", math.nan) <= TARGET_BUSY_US,
         "state_p99_ms": phase["state_p99_ms"] <= TARGET_STATE_P99_MS,
+        **other,
         "requests_failed": phase["requests_failed"] == 0,
         "requests_dropped": phase["requests_dropped"] == 0,
         "achieved_rps": phase["achieved_rps"] >= TARGET_ACHIEVED_SHARE * phase["target_rps"],
