@@ -18,6 +18,7 @@ Channels between the two processes:
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import os
@@ -123,6 +124,12 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     # The kernel is compiled (first run of a version on a machine) or loaded before the first
     # period, and frozen before the loop starts: a period never waits on the compiler.
     log.info("loop: %s", warm_up(batch=False).describe())
+    # A first full collection now, before the bring-up: with the compiler and the web of imports
+    # loaded it takes 100+ ms, and after the bring-up the drives would count it as a master that
+    # fell silent (their consumer time is ~100 ms).  What survives is frozen, so the collection
+    # after the build (quiet_gc) only looks at what the build made.
+    gc.collect()
+    gc.freeze()
     try:
         machine, cfg = build_machine(spec.config_path)
     except ArcsyncError as exc:
