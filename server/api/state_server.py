@@ -56,6 +56,13 @@ from server.service.service import Service
 log = logging.getLogger("arcsync.state_server")
 
 
+def _backend_gone(task: asyncio.Task[None]) -> bool:
+    """Whether a finished request reader ended on a write to an API connection that had closed."""
+    if task.cancelled():
+        return False
+    return isinstance(task.exception(), ConnectionError | BrokenPipeError)
+
+
 class StateServerError(ArcsyncError):
     """The state server could not start (its port taken, say)."""
 
@@ -241,6 +248,13 @@ class _Link:
         closing = asyncio.create_task(self.done.wait())
         try:
             await asyncio.wait({reading, closing}, return_when=asyncio.FIRST_COMPLETED)
+            if reading.done() and not closing.done() and _backend_gone(reading):
+                # Passing the client's bytes on failed: the API has closed its end, typically
+                # right after an answer that ends the connection (a 431 for a head too large, a
+                # 413) while the client was still sending.  That answer may still be on its way
+                # through _answers: let it arrive before choosing how to close.
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(asyncio.shield(closing), LINGER_S)
         finally:
             for task in (reading, closing):
                 task.cancel()
