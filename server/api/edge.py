@@ -69,6 +69,11 @@ _REASONS = {
 }
 
 
+REFUSAL_LINGER_S = 1.0
+"""How long a refused connection from the state server stays open, reading and dropping, after
+the refusal [s] (see ``BoundedHttpToolsProtocol._refuse``)."""
+
+
 def refusal(status: int, detail: str) -> bytes:
     """A complete HTTP/1.1 response that closes the connection, with the service's JSON error body."""
     body = json.dumps({"detail": detail}).encode()
@@ -244,10 +249,19 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             # The app (if it was called) sees a disconnect on its next receive and its answer is dropped.
             cycle.disconnected = True
             cycle.message_event.set()
-        if self.transport is not None and not self.transport.is_closing():
+        transport = self.transport
+        if transport is not None and not transport.is_closing():
             if not started:
-                self.transport.write(refusal(status, detail))
-            self.transport.close()
+                transport.write(refusal(status, detail))
+            if self._peer_line is not None and transport.can_write_eof():
+                # Behind the state server (a Unix socket): end our side and drop what still comes
+                # for a moment before closing.  Closed at once with the client's bytes unread, the
+                # socket resets the state server's writes, and asyncio then drops the connection
+                # with our answer still unread in it.
+                transport.write_eof()
+                asyncio.get_running_loop().call_later(REFUSAL_LINGER_S, transport.close)
+            else:
+                transport.close()
 
 
 def protocol_class(limits: EdgeLimits) -> type[BoundedHttpToolsProtocol]:

@@ -75,8 +75,10 @@ CONNECT_ATTEMPTS_S = 5.0
 """How long a connection to the API is retried while the API starts listening [s]."""
 LINGER_S = 1.0
 """After the API closed a connection, what the client still sends is read and dropped this long [s] ..."""
-LINGER_MAX_BYTES = 1 << 20
-"""... up to this much [bytes]: a client that keeps sending past it (a flood) is cut off."""
+LINGER_MAX_BYTES = 64 << 20
+"""... up to this much [bytes]: a client that keeps sending past it (a flood) is cut off.  Not
+less: over loopback a client streams a MiB in a millisecond, and a close while it still sends
+is a reset that discards the answer it has not read yet (seen with 1 MiB under load)."""
 SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
@@ -319,7 +321,17 @@ class _Link:
             end = buf.find(b"\r\n\r\n")
             if end < 0:
                 if len(buf) > limits.max_header_bytes:
-                    self.raw = True  # the API's edge answers 431, as it always has
+                    if self.outstanding == 0:
+                        # Refused here, with the edge's own answer, as the head timeout is: passed
+                        # on, the API's 431 raced its own close of the socket and could be lost.
+                        detail = (
+                            f"headers: more than {limits.max_header_bytes} bytes (request line and headers), the limit"
+                        )
+                        self.writer.write(refusal(431, detail))
+                        await self.writer.drain()
+                        self.done.set()  # the client is likely still sending: linger, then close
+                        return
+                    self.raw = True  # behind an answer still owed: the API's edge answers 431
                     continue
                 try:
                     if head_deadline is None:
