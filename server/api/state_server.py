@@ -361,6 +361,20 @@ class _Link:
                 if not request.keep_alive:
                     return
                 continue
+            if (
+                request is not None
+                and request.simple
+                and request.content_length > limits.max_body_bytes
+                and self.outstanding == 0
+            ):
+                # A declared body above the limit: refused here with the edge's own answer.  Passed
+                # on, the API's 413 raced the body still streaming behind it and was lost one time
+                # in six (the client saw the connection end with no answer).
+                detail = f"body: {request.content_length} bytes is above the limit of {limits.max_body_bytes} bytes"
+                self.writer.write(refusal(413, detail))
+                await self.writer.drain()
+                self.done.set()  # the client is still sending its body: linger, then close
+                return
             self.outstanding += 1
             await self._forward(head)
             if request is None or not request.simple or len(head) > limits.max_header_bytes:
@@ -427,6 +441,7 @@ class StateServer:
         limits = cfg.server.limits
         self.max_header_bytes = limits.max_header_bytes
         self.max_header_count = limits.max_header_count
+        self.max_body_bytes = limits.max_body_bytes
         self.header_timeout_s = limits.header_timeout_s
         self.keep_alive_s = float(limits.keep_alive_timeout_s)
         self.max_connections = limits.max_connections
