@@ -75,6 +75,7 @@ from arcsync_core.plant import (
     plant_step,
     trial_truth,
 )
+from arcsync_core.warmup import warm_up
 from server.hal.canopen import cia402
 from server.hal.canopen.cia402 import DriveState
 from server.hal.canopen.emulated_drive import (
@@ -150,6 +151,10 @@ class DriveEmulator:
     ) -> None:
         if len(node_ids) != N_AXES:
             raise ParameterError(f"node_ids: {node_ids} must be {N_AXES} node ids")
+        # The plant's compiled step is loaded (or compiled) now, before the drives' threads run:
+        # loaded on their first SYNC instead, it held the interpreter 50-300 ms and the drives
+        # missed their master's heartbeat (a no-op where the loop process has warmed it up).
+        warm_up(batch=False)
         truth: PlantTruth = trial_truth(plant, seed, trial)
         self._plant = plant
         self._truth = truth
