@@ -317,9 +317,9 @@ class AdaptiveController:
     command_limit_v: float = 10.0
     kind: ControllerKind = "arc"
     # Derived once in __post_init__ so the step does no slicing or re-derivation:
-    # θM_j² / ε_j per regressor column (each (3,)), γ per column, kp + ks.
+    # θM_j² / ε_j per regressor column (each (3,)) and kp + ks, for the numpy helpers (sliding,
+    # robust_gain) the python-control reference uses; the step itself reads the packed _kernel.
     _robust_weight: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
-    _gamma_columns: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
     _kp_plus_ks: FloatArray = field(init=False, repr=False, compare=False)
     _coupling: FloatArray = field(init=False, repr=False, compare=False)
     _robust_quarter: tuple[FloatArray, FloatArray, FloatArray] = field(init=False, repr=False, compare=False)
@@ -351,7 +351,6 @@ class AdaptiveController:
         # Precomputed once: h = Σ_j (θM_j² / ε_j) φ_j².
         weight = (self.theta_max - self.theta_min) ** 2 / self.epsilon
         object.__setattr__(self, "_robust_weight", tuple(weight[:, j].copy() for j in range(3)))
-        object.__setattr__(self, "_gamma_columns", tuple(self.gamma[:, j].copy() for j in range(3)))
         object.__setattr__(self, "_kp_plus_ks", self.kp_1_s + self.ks_1_s)
         # ks_j·ē − (kp_j + ks_j)·e_j for every axis j is e @ C with C[i, j] = ks_j/3 − δ_ij (kp_j + ks_j).
         coupling = np.full((3, 3), 1.0 / 3.0) * self.ks_1_s[None, :] - np.diag(self._kp_plus_ks)
