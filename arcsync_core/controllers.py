@@ -46,8 +46,11 @@ from arcsync_core.kernel.controller_kernel import (
     THETA_MIN,
     K,
     adaptive_batch,
+    adaptive_shared,
     pid_batch,
+    pid_shared,
 )
+from arcsync_core.kernel.types import is_vector
 
 FloatArray = NDArray[np.float64]
 ControllerKind = str
@@ -56,7 +59,7 @@ which lists them; the REST and config layers turn that list into their enumerati
 PARAMETER_NAMES = ("theta1", "theta2", "d")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Measurement:
     """What the controller sees: measured position [mm] and estimated velocity [mm/s], (n, 3)."""
 
@@ -64,7 +67,7 @@ class Measurement:
     velocity_mm_s: FloatArray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Reference:
     """The desired motion at this sample: position [mm], velocity [mm/s], acceleration [mm/s²].
 
@@ -231,14 +234,14 @@ class Controller(Protocol):
     ) -> tuple[FloatArray, ControllerState]: ...
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PidState:
     """The integral of tracking error [mm·s], shape ``(n, 3)``."""
 
     integral_mm_s: FloatArray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class AdaptiveState:
     """The parameter estimates θ̂ = (θ̂1, θ̂2, d̂) per axis, shape ``(n, 3, 3)``."""
 
@@ -287,10 +290,16 @@ class PidController:
         self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
     ) -> tuple[FloatArray, PidState]:
         assert isinstance(state, PidState)
-        x, v, ref = _kernel_inputs(measurement, reference)
+        x = np.asarray(measurement.position_mm, dtype=np.float64)
+        v = np.asarray(measurement.velocity_mm_s, dtype=np.float64)
         command = np.empty(x.shape)
         integral = np.empty(x.shape)
-        pid_batch(x, v, ref, state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
+        xd, vd = reference.position_mm, reference.velocity_mm_s
+        if is_vector(xd) and is_vector(vd):
+            pid_shared(x, v, xd, vd, state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
+        else:
+            ref = _packed_reference(x.shape[0], reference)
+            pid_batch(x, v, ref, state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
         return command, PidState(integral)
 
 
@@ -402,13 +411,32 @@ class AdaptiveController:
         self, state: ControllerState, measurement: Measurement, reference: Reference, dt_s: float
     ) -> tuple[FloatArray, AdaptiveState]:
         assert isinstance(state, AdaptiveState)
-        x, v, ref = _kernel_inputs(measurement, reference)
+        x = np.asarray(measurement.position_mm, dtype=np.float64)
+        v = np.asarray(measurement.velocity_mm_s, dtype=np.float64)
         command = np.empty(x.shape)
         updated = np.empty(state.estimates.shape)
+        xd, vd, ad = reference.position_mm, reference.velocity_mm_s, reference.acceleration_mm_s2
+        if is_vector(xd) and is_vector(vd) and is_vector(ad):
+            adaptive_shared(
+                x,
+                v,
+                xd,
+                vd,
+                ad,
+                state.estimates,
+                self._kernel,
+                self.robust,
+                self.projection,
+                self.command_limit_v,
+                dt_s,
+                command,
+                updated,
+            )
+            return command, AdaptiveState(updated)
         adaptive_batch(
             x,
             v,
-            ref,
+            _packed_reference(x.shape[0], reference),
             state.estimates,
             self._kernel,
             self.robust,
@@ -421,19 +449,17 @@ class AdaptiveController:
         return command, AdaptiveState(updated)
 
 
-def _kernel_inputs(measurement: Measurement, reference: Reference) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The measurement as (n, 3) float arrays and the reference packed as one fresh (3, rows, 3)
-    array (position, velocity, acceleration; rows 1 when every trial follows one reference), so
-    that the kernel always sees the same array types (no compilation for a new layout)."""
-    x = np.asarray(measurement.position_mm, dtype=np.float64)
-    v = np.asarray(measurement.velocity_mm_s, dtype=np.float64)
+def _packed_reference(n: int, reference: Reference) -> FloatArray:
+    """The reference packed as one fresh (3, rows, 3) array (position, velocity, acceleration;
+    rows 1 when every trial follows one reference, else ``n``), so that the kernel always sees
+    the same array types (no compilation for a new layout)."""
     shared = np.ndim(reference.position_mm) == 1 and np.ndim(reference.velocity_mm_s) == 1
     shared = shared and np.ndim(reference.acceleration_mm_s2) == 1
-    ref = np.empty((3, 1 if shared else x.shape[0], 3))
+    ref = np.empty((3, 1 if shared else n, 3))
     ref[0] = reference.position_mm
     ref[1] = reference.velocity_mm_s
     ref[2] = reference.acceleration_mm_s2
-    return x, v, ref
+    return ref
 
 
 def project_update(estimate: FloatArray, update: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:

@@ -14,21 +14,22 @@ the state, so the same code serves a batch of trials and the live loop's single 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
-from arcsync_core.kernel.estimator_kernel import BACKWARD, FILTERED, OBSERVER, estimate_batch
+from arcsync_core.kernel.estimator_kernel import BACKWARD, FILTERED, OBSERVER, estimate_batch, estimate_shared
+from arcsync_core.kernel.types import is_vector
 
 FloatArray = NDArray[np.float64]
 EstimatorKind = Literal["backward", "filtered", "observer"]
 ESTIMATORS: tuple[EstimatorKind, ...] = ("backward", "filtered", "observer")
 
 
-@dataclass
+@dataclass(slots=True)
 class EstimatorState:
     """The estimator's memory, shape ``(n, 3)`` each: last position [mm], velocity [mm/s]."""
 
@@ -44,6 +45,9 @@ class VelocityEstimator:
     cutoff_hz: float = 150.0
     bandwidth_hz: float = 60.0
     use_reference_acceleration: bool = True
+    _constants: tuple[float, tuple[int, float, float, float]] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         if self.kind not in ESTIMATORS:
@@ -59,10 +63,17 @@ class VelocityEstimator:
         return EstimatorState(pos, np.zeros_like(pos))
 
     def constants(self, dt_s: float) -> tuple[int, float, float, float]:
-        """The kernel's view of this estimator at period ``dt_s``: (kind code, blend, ω², 2ωTs)."""
+        """The kernel's view of this estimator at period ``dt_s``: (kind code, blend, ω², 2ωTs).
+
+        Kept for the last ``dt_s`` asked (a loop asks for the same one every period)."""
+        last = self._constants
+        if last is not None and last[0] == dt_s:
+            return last[1]
         w = 2.0 * math.pi * self.bandwidth_hz
         blend = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * dt_s)
-        return _KIND_CODES[self.kind], blend, w * w, 2.0 * w * dt_s
+        constants = (_KIND_CODES[self.kind], blend, w * w, 2.0 * w * dt_s)
+        object.__setattr__(self, "_constants", (dt_s, constants))
+        return constants
 
     def step(
         self,
@@ -77,12 +88,29 @@ class VelocityEstimator:
         kind, blend, w2, position_gain = self.constants(dt_s)
         measured = np.asarray(measured_mm, dtype=np.float64)
         feed = self.use_reference_acceleration and kind == OBSERVER
-        if isinstance(reference_acceleration_mm_s2, float | int):
-            accel = np.full((1, 3), float(reference_acceleration_mm_s2))
-        else:
-            accel = np.asarray(reference_acceleration_mm_s2, dtype=np.float64).reshape(-1, 3)
         velocity = np.empty(measured.shape)
         position = np.empty(measured.shape)
+        accel = reference_acceleration_mm_s2
+        if isinstance(accel, float | int):
+            accel = _ZERO_ACCELERATION if accel == 0 else np.full(3, float(accel))
+        if is_vector(accel):
+            # One acceleration for every trial, passed as it is (the live loop's case).
+            estimate_shared(
+                kind,
+                state.position_mm,
+                state.velocity_mm_s,
+                measured,
+                accel,
+                feed,
+                dt_s,
+                blend,
+                w2,
+                position_gain,
+                velocity,
+                position,
+            )
+            return velocity, EstimatorState(position, velocity)
+        accel = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
         estimate_batch(
             kind,
             state.position_mm,
@@ -99,5 +127,9 @@ class VelocityEstimator:
         )
         return velocity, EstimatorState(position, velocity)
 
+
+# Left writeable: numba types a read-only array apart, and would compile a second variant.
+_ZERO_ACCELERATION = np.zeros(3)
+"""The reference acceleration of a step given none [mm/s²] (the kernel only reads it)."""
 
 _KIND_CODES: dict[str, int] = {"backward": BACKWARD, "filtered": FILTERED, "observer": OBSERVER}

@@ -202,3 +202,69 @@ def adaptive_batch(
             out_command_v[i],
             out_theta[i],
         )
+
+
+@compiled
+def pid_shared(
+    x_mm: FloatArray,
+    v_mm_s: FloatArray,
+    xd_mm: FloatArray,
+    vd_mm_s: FloatArray,
+    integral_mm_s: FloatArray,
+    params: FloatArray,
+    limit_v: float,
+    dt_s: float,
+    out_command_v: FloatArray,
+    out_integral_mm_s: FloatArray,
+) -> None:
+    """:func:`pid_trial` over (n, 3) trials that all follow one reference, ``xd_mm`` and
+    ``vd_mm_s`` (3,): the live loop's case, passed as it is instead of packed per period."""
+    for i in range(x_mm.shape[0]):
+        pid_trial(
+            x_mm[i],
+            v_mm_s[i],
+            xd_mm,
+            vd_mm_s,
+            integral_mm_s[i],
+            params,
+            limit_v,
+            dt_s,
+            out_command_v[i],
+            out_integral_mm_s[i],
+        )
+
+
+@compiled
+def adaptive_shared(
+    x_mm: FloatArray,
+    v_mm_s: FloatArray,
+    xd_mm: FloatArray,
+    vd_mm_s: FloatArray,
+    ad_mm_s2: FloatArray,
+    theta: FloatArray,
+    params: FloatArray,
+    robust: bool,
+    projection: bool,
+    limit_v: float,
+    dt_s: float,
+    out_command_v: FloatArray,
+    out_theta: FloatArray,
+) -> None:
+    """:func:`adaptive_trial` over (n, 3) trials that all follow one reference (each (3,)), as
+    :func:`pid_shared`."""
+    for i in range(x_mm.shape[0]):
+        adaptive_trial(
+            x_mm[i],
+            v_mm_s[i],
+            xd_mm,
+            vd_mm_s,
+            ad_mm_s2,
+            theta[i],
+            params,
+            robust,
+            projection,
+            limit_v,
+            dt_s,
+            out_command_v[i],
+            out_theta[i],
+        )

@@ -77,3 +77,38 @@ def estimate_batch(
             )
             out_velocity_mm_s[i, a] = v
             out_position_mm[i, a] = p
+
+
+@compiled
+def estimate_shared(
+    kind: int,
+    last_position_mm: FloatArray,
+    last_velocity_mm_s: FloatArray,
+    measured_mm: FloatArray,
+    acceleration_mm_s2: FloatArray,
+    use_feed: bool,
+    dt_s: float,
+    blend: float,
+    w2: float,
+    position_gain: float,
+    out_velocity_mm_s: FloatArray,
+    out_position_mm: FloatArray,
+) -> None:
+    """:func:`estimate_batch` with one reference acceleration (3,) for every trial: the live
+    loop's case, which then passes its reference as it is instead of packing it per period."""
+    for i in range(measured_mm.shape[0]):
+        for a in range(3):
+            feed = acceleration_mm_s2[a] if use_feed else 0.0
+            v, p = estimate_axis(
+                kind,
+                last_position_mm[i, a],
+                last_velocity_mm_s[i, a],
+                measured_mm[i, a],
+                dt_s,
+                blend,
+                w2,
+                position_gain,
+                feed,
+            )
+            out_velocity_mm_s[i, a] = v
+            out_position_mm[i, a] = p

@@ -6,3 +6,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+
+_FLOAT64 = np.dtype(np.float64)
+
+
+def is_vector(a: object) -> bool:
+    """Whether ``a`` is a (3,) contiguous float64 array in native byte order: what the kernel's
+    ``*_shared`` steps take as it is (any other layout would make numba compile a variant, which
+    the loop process forbids once frozen).  Attribute reads only: it runs every period."""
+    return type(a) is np.ndarray and a.dtype is _FLOAT64 and a.shape == (3,) and a.strides == (8,)
