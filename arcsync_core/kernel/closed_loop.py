@@ -187,7 +187,7 @@ def run_trials(
                 if t1 != theta1_seen[a] or t2 != theta2_seen[a]:
                     theta1_seen[a] = t1
                     theta2_seen[a] = t2
-                    lag_constants(dt, substeps, t1 / t2, lag[a])
+                    lag_constants(dt, substeps, t1 / t2, lag, a)
                     inv_theta2[a] = 1.0 / t2
                 net_drive[a] = drive[a] - disturbance_v[k, a]
             trial_step(x, v, net_drive, lag, inv_theta2, coulomb, static, dt, substeps, fast, inv_vs2, slow)

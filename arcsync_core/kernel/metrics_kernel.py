@@ -16,19 +16,12 @@ N_ROWS = 7
 
 
 @compiled
-def nan_max(a: float, b: float) -> float:
-    """max(a, b), NaN if either is NaN (numpy's ``maximum``)."""
-    if a != a or b != b:
-        return a + b
-    return a if a >= b else b
-
-
-@compiled
-def nan_min(a: float, b: float) -> float:
-    """min(a, b), NaN if either is NaN (numpy's ``minimum``)."""
-    if a != a or b != b:
-        return a + b
-    return a if a <= b else b
+def widen_max(running: float, x: float) -> float:
+    """The running maximum after ``x``: NaN from the first NaN on, as numpy's ``maximum``, in
+    two comparisons (a NaN ``running`` stays, since neither holds for it)."""
+    if x > running or x != x:
+        return x
+    return running
 
 
 @compiled
@@ -45,11 +38,11 @@ def add_sample(
         e = tracking_mm[a]
         es = sync_mm[a]
         u = drive_v[a]
-        acc[MAX_E, a] = nan_max(acc[MAX_E, a], abs(e))
-        acc[MAX_ES, a] = nan_max(acc[MAX_ES, a], abs(es))
+        acc[MAX_E, a] = widen_max(acc[MAX_E, a], abs(e))
+        acc[MAX_ES, a] = widen_max(acc[MAX_ES, a], abs(es))
         acc[SUM_E2, a] += e * e
         acc[SUM_ES2, a] += es * es
-        acc[PEAK_U, a] = nan_max(acc[PEAK_U, a], abs(u))
+        acc[PEAK_U, a] = widen_max(acc[PEAK_U, a], abs(u))
         acc[SUM_U2, a] += u * u
         if abs(command_v[a]) >= limit_v:
             acc[SATURATED, a] += 1.0
@@ -61,12 +54,13 @@ def add_estimates(est_min: FloatArray, est_max: FloatArray, estimates: FloatArra
     for a in range(3):
         for j in range(3):
             x = estimates[a, j]
-            if first:
+            if first or x != x:
                 est_min[a, j] = x
                 est_max[a, j] = x
-            else:
-                est_min[a, j] = nan_min(est_min[a, j], x)
-                est_max[a, j] = nan_max(est_max[a, j], x)
+            elif x < est_min[a, j]:
+                est_min[a, j] = x  # (a range that holds a NaN keeps it: no comparison with NaN holds)
+            elif x > est_max[a, j]:
+                est_max[a, j] = x
 
 
 @compiled

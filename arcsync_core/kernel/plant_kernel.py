@@ -29,16 +29,17 @@ def sign(x: float) -> float:
 
 
 @compiled
-def lag_constants(dt_s: float, substeps: int, tau_s: float, out: FloatArray) -> None:
-    """What one axis's step needs of τ [s], into ``out`` (4,): the decay exp(−dt/τ) and the lag
-    τ(1 − decay) [s] over a whole sample, the same over one sub-step of dt/substeps.  Callers
-    keep them while τ does not change (it moves only with a load change)."""
+def lag_constants(dt_s: float, substeps: int, tau_s: float, out: FloatArray, a: int) -> None:
+    """What axis ``a``'s step needs of τ [s], into row ``a`` of ``out`` (3, 4): the decay
+    exp(−dt/τ) and the lag τ(1 − decay) [s] over a whole sample, the same over one sub-step of
+    dt/substeps.  Callers keep them while τ does not change (it moves only with a load change).
+    (The row is indexed, not passed as a view, whose reference count would cost more.)"""
     decay = math.exp(-dt_s / tau_s)
-    out[0] = decay
-    out[1] = tau_s * (1.0 - decay)
+    out[a, 0] = decay
+    out[a, 1] = tau_s * (1.0 - decay)
     sub_decay = math.exp(-(dt_s / substeps) / tau_s)
-    out[2] = sub_decay
-    out[3] = tau_s * (1.0 - sub_decay)
+    out[a, 2] = sub_decay
+    out[a, 3] = tau_s * (1.0 - sub_decay)
 
 
 @compiled
@@ -94,12 +95,16 @@ def trial_step(
             fc = coulomb_v[a]
             v = v_mm_s[a]
             below_breakaway = abs(u) <= fs
-            at_rest = v == 0.0
-            # Friction opposes motion; at rest it opposes the drive, up to breakaway.
-            direction = sign(u) if at_rest else sign(v)
-            friction = direction * (fc + (fs - fc) * math.exp((v * v) * inv_vs2))
+            if v == 0.0:
+                if below_breakaway:
+                    continue  # stuck since an earlier sub-step: stays where it is, at rest
+                # At rest, friction opposes the drive; exp(0) = 1 needs no exp.
+                friction = sign(u) * (fc + (fs - fc))
+            else:
+                # Friction opposes motion, with the Stribeck bump near rest.
+                friction = sign(v) * (fc + (fs - fc) * math.exp((v * v) * inv_vs2))
             # Terminal velocity of the linear lag with friction held over the sub-step.
-            w = 0.0 if (at_rest and below_breakaway) else (u - friction) * inv_theta2[a]
+            w = (u - friction) * inv_theta2[a]
             v_next = w + (v - w) * lag[a, 2]
             x_mm[a] = x_mm[a] + w * h + (v - w) * lag[a, 3]
             # Crossing zero velocity below breakaway: the axis sticks there.
@@ -136,28 +141,28 @@ def plant_step_batch(
     inv_theta2 = np.empty(3)
     u = np.empty(3)
     slow = np.empty(3)
+    # One trial's rows copied into arrays of its own: a row passed as a view has its reference
+    # count updated atomically on every call, which cost more than the step (measured: 1.7x).
+    x = np.empty(3)
+    v = np.empty(3)
+    coulomb = np.empty(3)
+    static = np.empty(3)
     for i in range(x_mm.shape[0]):
         for a in range(3):
             t2 = truth[i, THETA2, a] * scale2[a]
-            lag_constants(dt_s, substeps, (truth[i, THETA1, a] * scale1[a]) / t2, lag[a])
+            lag_constants(dt_s, substeps, (truth[i, THETA1, a] * scale1[a]) / t2, lag, a)
             inv_theta2[a] = 1.0 / t2
             u[a] = drive_v[i, a] - disturbance_v[a]
-            out_x_mm[i, a] = x_mm[i, a]
-            out_v_mm_s[i, a] = v_mm_s[i, a]
+            x[a] = x_mm[i, a]
+            v[a] = v_mm_s[i, a]
+            coulomb[a] = truth[i, COULOMB, a]
+            static[a] = truth[i, STATIC, a]
         trial_step(
-            out_x_mm[i],
-            out_v_mm_s[i],
-            u,
-            lag,
-            inv_theta2,
-            truth[i, COULOMB],
-            truth[i, STATIC],
-            dt_s,
-            substeps,
-            constants[FAST_MM_S],
-            constants[INV_VS2],
-            slow,
+            x, v, u, lag, inv_theta2, coulomb, static, dt_s, substeps, constants[FAST_MM_S], constants[INV_VS2], slow
         )
+        for a in range(3):
+            out_x_mm[i, a] = x[a]
+            out_v_mm_s[i, a] = v[a]
 
 
 @compiled
