@@ -46,11 +46,9 @@ from arcsync_core.kernel.controller_kernel import (
     THETA_MIN,
     K,
     adaptive_batch,
-    adaptive_shared,
     pid_batch,
-    pid_shared,
 )
-from arcsync_core.kernel.types import is_vector
+from arcsync_core.kernel.types import is_vector, trial_rows
 
 FloatArray = NDArray[np.float64]
 ControllerKind = str
@@ -294,12 +292,14 @@ class PidController:
         v = np.asarray(measurement.velocity_mm_s, dtype=np.float64)
         command = np.empty(x.shape)
         integral = np.empty(x.shape)
+        gains = (self._gains, self.command_limit_v, dt_s)
         xd, vd = reference.position_mm, reference.velocity_mm_s
-        if is_vector(xd) and is_vector(vd):
-            pid_shared(x, v, xd, vd, state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
+        if is_vector(xd) and is_vector(vd):  # one reference for every trial: the live loop's case
+            pid_batch(x, v, xd, vd, state.integral_mm_s, *gains, command, integral)
         else:
-            ref = _packed_reference(x.shape[0], reference)
-            pid_batch(x, v, ref, state.integral_mm_s, self._gains, self.command_limit_v, dt_s, command, integral)
+            for i, (xd_i, vd_i) in enumerate(trial_rows(x.shape[0], xd, vd)):
+                t = slice(i, i + 1)
+                pid_batch(x[t], v[t], xd_i, vd_i, state.integral_mm_s[t], *gains, command[t], integral[t])
         return command, PidState(integral)
 
 
@@ -415,51 +415,15 @@ class AdaptiveController:
         v = np.asarray(measurement.velocity_mm_s, dtype=np.float64)
         command = np.empty(x.shape)
         updated = np.empty(state.estimates.shape)
+        gains = (self._kernel, self.robust, self.projection, self.command_limit_v, dt_s)
         xd, vd, ad = reference.position_mm, reference.velocity_mm_s, reference.acceleration_mm_s2
-        if is_vector(xd) and is_vector(vd) and is_vector(ad):
-            adaptive_shared(
-                x,
-                v,
-                xd,
-                vd,
-                ad,
-                state.estimates,
-                self._kernel,
-                self.robust,
-                self.projection,
-                self.command_limit_v,
-                dt_s,
-                command,
-                updated,
-            )
-            return command, AdaptiveState(updated)
-        adaptive_batch(
-            x,
-            v,
-            _packed_reference(x.shape[0], reference),
-            state.estimates,
-            self._kernel,
-            self.robust,
-            self.projection,
-            self.command_limit_v,
-            dt_s,
-            command,
-            updated,
-        )
+        if is_vector(xd) and is_vector(vd) and is_vector(ad):  # one reference for every trial: the loop's
+            adaptive_batch(x, v, xd, vd, ad, state.estimates, *gains, command, updated)
+        else:
+            for i, (xd_i, vd_i, ad_i) in enumerate(trial_rows(x.shape[0], xd, vd, ad)):
+                t = slice(i, i + 1)
+                adaptive_batch(x[t], v[t], xd_i, vd_i, ad_i, state.estimates[t], *gains, command[t], updated[t])
         return command, AdaptiveState(updated)
-
-
-def _packed_reference(n: int, reference: Reference) -> FloatArray:
-    """The reference packed as one fresh (3, rows, 3) array (position, velocity, acceleration;
-    rows 1 when every trial follows one reference, else ``n``), so that the kernel always sees
-    the same array types (no compilation for a new layout)."""
-    shared = np.ndim(reference.position_mm) == 1 and np.ndim(reference.velocity_mm_s) == 1
-    shared = shared and np.ndim(reference.acceleration_mm_s2) == 1
-    ref = np.empty((3, 1 if shared else n, 3))
-    ref[0] = reference.position_mm
-    ref[1] = reference.velocity_mm_s
-    ref[2] = reference.acceleration_mm_s2
-    return ref
 
 
 def project_update(estimate: FloatArray, update: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:

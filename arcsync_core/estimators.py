@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
-from arcsync_core.kernel.estimator_kernel import BACKWARD, FILTERED, OBSERVER, estimate_batch, estimate_shared
-from arcsync_core.kernel.types import is_vector
+from arcsync_core.kernel.estimator_kernel import BACKWARD, FILTERED, OBSERVER, estimate_batch
+from arcsync_core.kernel.types import is_vector, trial_rows
 
 FloatArray = NDArray[np.float64]
 EstimatorKind = Literal["backward", "filtered", "observer"]
@@ -93,38 +93,16 @@ class VelocityEstimator:
         accel = reference_acceleration_mm_s2
         if isinstance(accel, float | int):
             accel = _ZERO_ACCELERATION if accel == 0 else np.full(3, float(accel))
-        if is_vector(accel):
-            # One acceleration for every trial, passed as it is (the live loop's case).
-            estimate_shared(
-                kind,
-                state.position_mm,
-                state.velocity_mm_s,
-                measured,
-                accel,
-                feed,
-                dt_s,
-                blend,
-                w2,
-                position_gain,
-                velocity,
-                position,
-            )
-            return velocity, EstimatorState(position, velocity)
-        accel = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
-        estimate_batch(
-            kind,
-            state.position_mm,
-            state.velocity_mm_s,
-            measured,
-            accel,
-            feed,
-            dt_s,
-            blend,
-            w2,
-            position_gain,
-            velocity,
-            position,
-        )
+        constants = (dt_s, blend, w2, position_gain)
+        last_position, last_velocity = state.position_mm, state.velocity_mm_s
+        if is_vector(accel):  # one acceleration for every trial: the live loop's case, one call
+            estimate_batch(kind, last_position, last_velocity, measured, accel, feed, *constants, velocity, position)
+        else:
+            for i, (a,) in enumerate(trial_rows(measured.shape[0], accel)):
+                t = slice(i, i + 1)
+                estimate_batch(
+                    kind, last_position[t], last_velocity[t], measured[t], a, feed, *constants, velocity[t], position[t]
+                )
         return velocity, EstimatorState(position, velocity)
 
 

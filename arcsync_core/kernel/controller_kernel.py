@@ -141,73 +141,6 @@ def adaptive_trial(
 def pid_batch(
     x_mm: FloatArray,
     v_mm_s: FloatArray,
-    reference: FloatArray,
-    integral_mm_s: FloatArray,
-    params: FloatArray,
-    limit_v: float,
-    dt_s: float,
-    out_command_v: FloatArray,
-    out_integral_mm_s: FloatArray,
-) -> None:
-    """:func:`pid_trial` over (n, 3) trials; ``reference`` (3, rows, 3): position, velocity,
-    acceleration, rows n or 1 (shared by every trial)."""
-    shared = reference.shape[1] == 1
-    for i in range(x_mm.shape[0]):
-        r = 0 if shared else i
-        pid_trial(
-            x_mm[i],
-            v_mm_s[i],
-            reference[0, r],
-            reference[1, r],
-            integral_mm_s[i],
-            params,
-            limit_v,
-            dt_s,
-            out_command_v[i],
-            out_integral_mm_s[i],
-        )
-
-
-@compiled
-def adaptive_batch(
-    x_mm: FloatArray,
-    v_mm_s: FloatArray,
-    reference: FloatArray,
-    theta: FloatArray,
-    params: FloatArray,
-    robust: bool,
-    projection: bool,
-    limit_v: float,
-    dt_s: float,
-    out_command_v: FloatArray,
-    out_theta: FloatArray,
-) -> None:
-    """:func:`adaptive_trial` over (n, 3) trials, ``theta`` (n, 3, 3); ``reference`` as
-    :func:`pid_batch`'s."""
-    shared = reference.shape[1] == 1
-    for i in range(x_mm.shape[0]):
-        r = 0 if shared else i
-        adaptive_trial(
-            x_mm[i],
-            v_mm_s[i],
-            reference[0, r],
-            reference[1, r],
-            reference[2, r],
-            theta[i],
-            params,
-            robust,
-            projection,
-            limit_v,
-            dt_s,
-            out_command_v[i],
-            out_theta[i],
-        )
-
-
-@compiled
-def pid_shared(
-    x_mm: FloatArray,
-    v_mm_s: FloatArray,
     xd_mm: FloatArray,
     vd_mm_s: FloatArray,
     integral_mm_s: FloatArray,
@@ -218,7 +151,8 @@ def pid_shared(
     out_integral_mm_s: FloatArray,
 ) -> None:
     """:func:`pid_trial` over (n, 3) trials that all follow one reference, ``xd_mm`` and
-    ``vd_mm_s`` (3,): the live loop's case, passed as it is instead of packed per period."""
+    ``vd_mm_s`` (3,), as the live loop does (callers with a reference per trial step the trials
+    one at a time)."""
     for i in range(x_mm.shape[0]):
         pid_trial(
             x_mm[i],
@@ -235,7 +169,7 @@ def pid_shared(
 
 
 @compiled
-def adaptive_shared(
+def adaptive_batch(
     x_mm: FloatArray,
     v_mm_s: FloatArray,
     xd_mm: FloatArray,
@@ -250,8 +184,8 @@ def adaptive_shared(
     out_command_v: FloatArray,
     out_theta: FloatArray,
 ) -> None:
-    """:func:`adaptive_trial` over (n, 3) trials that all follow one reference (each (3,)), as
-    :func:`pid_shared`."""
+    """:func:`adaptive_trial` over (n, 3) trials, ``theta`` (n, 3, 3), that all follow one
+    reference (each (3,)), as :func:`pid_batch`."""
     for i in range(x_mm.shape[0]):
         adaptive_trial(
             x_mm[i],

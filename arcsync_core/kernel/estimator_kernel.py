@@ -58,44 +58,8 @@ def estimate_batch(
     out_velocity_mm_s: FloatArray,
     out_position_mm: FloatArray,
 ) -> None:
-    """Every trial and axis, (n, 3); ``acceleration_mm_s2`` is (n, 3) or (1, 3) (shared)."""
-    shared = acceleration_mm_s2.shape[0] == 1
-    for i in range(measured_mm.shape[0]):
-        row = 0 if shared else i
-        for a in range(3):
-            feed = acceleration_mm_s2[row, a] if use_feed else 0.0
-            v, p = estimate_axis(
-                kind,
-                last_position_mm[i, a],
-                last_velocity_mm_s[i, a],
-                measured_mm[i, a],
-                dt_s,
-                blend,
-                w2,
-                position_gain,
-                feed,
-            )
-            out_velocity_mm_s[i, a] = v
-            out_position_mm[i, a] = p
-
-
-@compiled
-def estimate_shared(
-    kind: int,
-    last_position_mm: FloatArray,
-    last_velocity_mm_s: FloatArray,
-    measured_mm: FloatArray,
-    acceleration_mm_s2: FloatArray,
-    use_feed: bool,
-    dt_s: float,
-    blend: float,
-    w2: float,
-    position_gain: float,
-    out_velocity_mm_s: FloatArray,
-    out_position_mm: FloatArray,
-) -> None:
-    """:func:`estimate_batch` with one reference acceleration (3,) for every trial: the live
-    loop's case, which then passes its reference as it is instead of packing it per period."""
+    """Every trial and axis, (n, 3), with one reference acceleration (3,) for every trial, as the
+    live loop has (callers with one per trial step the trials one at a time)."""
     for i in range(measured_mm.shape[0]):
         for a in range(3):
             feed = acceleration_mm_s2[a] if use_feed else 0.0
