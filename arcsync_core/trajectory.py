@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.period_kernel import scale_path, stop_ramp_sample
 
 FloatArray = NDArray[np.float64]
 Profile = Literal["cycloidal", "trapezoidal", "scurve"]
@@ -208,11 +209,13 @@ class Move:
         ``(k, 3)``.  Before the start the move holds its start; after the end, its target.
         """
         if np.ndim(t_s) == 0:
-            # The live loop samples one instant per period: scalar arithmetic, then three
-            # per-axis products, costs a fraction of the array path's temporaries.
+            # The live loop samples one instant per period: the progress in scalar arithmetic,
+            # scaled onto the axes in one compiled call (the same operations as the array path's;
+            # as numpy calls on 3-element arrays they were most of the sample's cost).
             s0, ds0, dds0 = self.shape.evaluate_one((float(t_s) - self.t0_s) / self.duration_s)
-            span = self.target_mm - self.start_mm
-            return (self.start_mm + span * s0, span * (ds0 / self.duration_s), span * (dds0 / self.duration_s**2))
+            out = np.empty((3, 3))
+            scale_path(out, self.start_mm, self.target_mm, s0, ds0 / self.duration_s, dds0 / self.duration_s**2)
+            return out[0], out[1], out[2]
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         tau = (t - self.t0_s) / self.duration_s
         s, ds, dds = self.shape.evaluate(tau)
@@ -400,6 +403,11 @@ class StopRamp:
 
     def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Desired position [mm], velocity [mm/s], acceleration [mm/s²], as :meth:`Move.sample`."""
+        if np.ndim(t_s) == 0 and self.duration_s > 0.0:
+            # One instant (the live loop, braking): compiled, the same operations as below.
+            out = np.empty((3, 3))
+            stop_ramp_sample(out, self.start_mm, self.velocity_mm_s, self.duration_s, self.t0_s, self.end_s, float(t_s))
+            return out[0], out[1], out[2]
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         if self.duration_s <= 0.0:
             x = np.broadcast_to(self.start_mm, (t.size, 3)).copy()

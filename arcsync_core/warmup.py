@@ -21,15 +21,29 @@ import numpy as np
 
 from arcsync_core.controllers import AdaptiveController, Measurement, PidController, Reference
 from arcsync_core.estimators import ESTIMATORS, VelocityEstimator
-from arcsync_core.kernel import closed_loop, controller_kernel, estimator_kernel, metrics_kernel, plant_kernel
+from arcsync_core.kernel import (
+    closed_loop,
+    controller_kernel,
+    estimator_kernel,
+    metrics_kernel,
+    period_kernel,
+    plant_kernel,
+)
 from arcsync_core.kernel.jit import cache_dir
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.plant import PlantParams, PlantState, dac_output, encoder_read, nominal_truth, plant_step
 from arcsync_core.sim_types import Scenario
 from arcsync_core.simulate import simulate
-from arcsync_core.trajectory import plan_move
+from arcsync_core.trajectory import plan_move, plan_stop
 
-_MODULES: tuple[ModuleType, ...] = (plant_kernel, estimator_kernel, controller_kernel, metrics_kernel, closed_loop)
+_MODULES: tuple[ModuleType, ...] = (
+    plant_kernel,
+    estimator_kernel,
+    controller_kernel,
+    metrics_kernel,
+    period_kernel,
+    closed_loop,
+)
 
 
 @dataclass(frozen=True)
@@ -94,12 +108,51 @@ def warm_up(*, batch: bool = True) -> WarmUp:
         command, ctrl_state = ctrl.step(ctrl.init(one), Measurement(one, one), Reference(row, row, row), 1e-3)
         metrics = MetricsAccumulator(1, None, 10.0)
         metrics.add(one, one, command, command, getattr(ctrl_state, "estimates", None))
+    _warm_period()
     if batch:
         move = plan_move([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], "cycloidal", duration_s=0.01)
         scenario = Scenario(plant, move, 1e-3, 0.01)
         for ctrl in (arc, pid):
             simulate(scenario, ctrl, 2, 0)
     return WarmUp(time.perf_counter() - t0, _misses() - before, str(cache_dir()))
+
+
+def _strided(shape: tuple[int, ...]) -> np.ndarray:
+    """Zeros of ``shape`` as a non-contiguous view (numba's layout "A")."""
+    wide = np.zeros((*shape[:-1], 2 * shape[-1]))
+    return wide[..., ::2]
+
+
+def _warm_period() -> None:
+    """The live loop's own per-period calls (:mod:`arcsync_core.kernel.period_kernel`): the
+    reference samples through ``Move.sample`` and ``StopRamp.sample``, and the screens and row
+    with the machine's array layouts (contiguous) and, for any other layout an array might
+    arrive in, once more with non-contiguous ones, which a frozen kernel then runs instead."""
+    move = plan_move([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], "cycloidal", duration_s=0.01)
+    move.sample(0.005)
+    plan_stop(np.zeros(3), np.ones(3), np.ones(3), 0.0).sample(0.1)
+    for layout in (np.zeros, _strided):
+        vector, matrix, row = layout((3,)), layout((3, 3)), layout((31,))
+        period_kernel.scale_path(matrix, vector, vector, 0.5, 1.0, 1.0)
+        period_kernel.stop_ramp_sample(matrix, vector, vector, 1.0, 0.0, 1.0, 0.5)
+        one, estimates, errors = layout((1, 3)), layout((1, 3, 3)), layout((2, 1, 3))
+        period_kernel.write_vectors(row, 4, vector, one, one, errors, one, estimates, 22)
+        period_kernel.screen_period(
+            vector,
+            vector,
+            one,
+            one,
+            one,
+            estimates,
+            True,
+            layout((period_kernel.N_BOUNDS, 3)),
+            True,
+            vector,
+            errors,
+            row,
+            4,
+            22,
+        )
 
 
 def freeze() -> None:

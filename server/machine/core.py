@@ -29,12 +29,19 @@ from arcsync_core.controllers import (
     ControllerState,
     Measurement,
     Reference,
-    sync_error,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
 from arcsync_core.feasibility import WorstPlant, worst_plant
 from arcsync_core.identification import ExcitationMove
+from arcsync_core.kernel.period_kernel import (
+    COMMAND_NOT_FINITE,
+    ESTIMATES_NOT_FINITE,
+    PASSES,
+    REFERENCE_OUTSIDE,
+    screen_period,
+    write_vectors,
+)
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.trajectory import Move, StopRamp
 from server.hal.base import Hal, HalFault
@@ -42,21 +49,22 @@ from server.machine import jog as jogging
 from server.machine.commands import (
     Result,
 )
-from server.machine.interlocks import (
-    Trip,
-    all_finite,
-    check_reference,
-    check_tracking,
-    reference_passes,
-    tracking_passes,
-)
+from server.machine.interlocks import Trip, all_finite, check_reference, check_tracking
 from server.machine.jog import Jog
 from server.machine.lag import lag_compensated
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.stops import Braking
-from server.machine.trace import N_COLUMNS, MachineState, write_trace_floats, write_trace_row
+from server.machine.trace import (
+    COMMAND_COLUMNS,
+    ESTIMATES_AT,
+    N_COLUMNS,
+    STATE_CODES,
+    VECTORS_AT,
+    MachineState,
+    write_trace_row,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -99,8 +107,10 @@ class MachineCore:
         self.gains_tick = 0
         self._hold_mm = np.zeros(3)
         self._measured = np.zeros((1, 3))
-        self._measured_list = [0.0, 0.0, 0.0]
-        """``_measured`` as floats, set with it: the period's checks and row use floats."""
+        self._no_errors = np.zeros((2, 1, 3))
+        """The row's tracking and synchronisation errors while not armed (the kernel only reads it)."""
+        self._no_estimates = np.full((1, 3, 3), np.nan)
+        """The row's estimates under a controller without any (the kernel only reads it)."""
         self._velocity = np.zeros((1, 3))
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
@@ -418,7 +428,6 @@ class MachineCore:
             self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
             return
         self._measured = values.reshape(1, 3)
-        self._measured_list = flat
         if self._needs_position:
             # The first reading: the estimator starts where the axes are, not at 0 mm (which
             # would look like a jump of the whole distance in one period).
@@ -463,75 +472,90 @@ class MachineCore:
         # The estimator runs in every state: the velocity reported at rest is the measured one.
         t_step = time.perf_counter()
         velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        velocity_list = velocity.ravel().tolist()
-        if not all_finite(velocity_list):
+        if not all_finite(velocity.ravel().tolist()):
             if armed:
                 self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
                 armed = False
             self._est_state = self.estimator.init(self._measured)
             velocity = np.zeros((1, 3))
-            velocity_list = [0.0, 0.0, 0.0]
         self._velocity = velocity
         if armed:
-            vectors = self._close_loop(xd, vd, ad, velocity, velocity_list, t, t_step)
+            self._close_loop(row, xd, vd, ad, velocity, t, t_step)
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
             self._hold_mm = self._measured[0].copy()
             self._last_command = np.zeros((1, 3))
             with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
                 self._timed(self.hal.write, self.tick, np.zeros(3))
-            measured = self._measured_list
-            vectors = [*measured, *measured, *velocity_list, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            estimates, _ = self._row_estimates()
+            measured = self._measured
+            write_vectors(
+                row,
+                VECTORS_AT,
+                measured[0],
+                measured,
+                velocity,
+                self._no_errors,
+                self._last_command,
+                estimates,
+                ESTIMATES_AT,
+            )
         active = self.current or self.settling
-        move_id = active.request.id if active is not None else -1
-        state = self._ctrl_state
-        theta = state.estimates[0] if isinstance(state, AdaptiveState) else None
-        write_trace_floats(row, self.tick, self.t_s, self.state, move_id, vectors, theta)
+        row[0] = self.tick
+        row[1] = t
+        row[2] = STATE_CODES[self.state]
+        row[3] = active.request.id if active is not None else -1
         self.tick += 1
+
+    def _row_estimates(self) -> tuple[FloatArray, bool]:
+        """The active controller's estimates (1, 3, 3) for the row and the screens, and whether it
+        has any (else a NaN block, which the row stores and the screens do not check)."""
+        state = self._ctrl_state
+        if isinstance(state, AdaptiveState):
+            return state.estimates, True
+        return self._no_estimates, False
 
     def _close_loop(
         self,
+        row: FloatArray,
         xd: FloatArray,
         vd: FloatArray,
         ad: FloatArray,
         velocity: FloatArray,
-        velocity_list: list[float],
         t_s: float,
         t_step: float,
-    ) -> list[float]:
+    ) -> None:
         """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; returns the trace row's 18 per-axis values as floats (desired,
-        measured, velocity, tracking and synchronisation errors, command: see ``write_trace_floats``).
+        lifecycle and the braking; the row's vectors go into ``row``.
 
-        ``velocity_list`` is ``velocity`` as floats: the interlocks screen plain floats first
-        (:mod:`server.machine.interlocks`), and run their numpy checks only when a screen fails."""
+        The errors, the screens, the peak and the row's vectors are one compiled call
+        (:func:`arcsync_core.kernel.period_kernel.screen_period`); only when a screen fails do the
+        numpy checks (:mod:`server.machine.interlocks`) run, to find the axis and word the trip."""
         measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
         command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
         self.step_time_s = time.perf_counter() - t_step
-        tracking = xd - self._measured
-        sync = sync_error(tracking)
-        desired_list = xd.ravel().tolist()
-        tracking_list = tracking.ravel().tolist()
-        sync_list = sync.ravel().tolist()
-        state = self._ctrl_state
-        if not all_finite(command.ravel().tolist()):
-            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-        elif isinstance(state, AdaptiveState) and not all_finite(state.estimates.ravel().tolist()):
-            estimates = state.estimates.reshape(-1).tolist()
-            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
-        else:
-            bounds = self.limits.bounds
-            trip = None
-            if not reference_passes(bounds, desired_list):
-                trip = check_reference(self.limits, xd)
-            if trip is None:
-                self._update_peak(tracking_list, tracking)
-                if not tracking_passes(
-                    bounds, tracking_list, sync_list, vd.ravel().tolist(), self._measured_list, velocity_list
-                ):
-                    trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
-            if trip is not None:
-                self._trip(trip)
+        errors = np.empty((2, 1, 3))
+        estimates, adaptive = self._row_estimates()
+        bounds = self.limits.bounds
+        verdict = screen_period(
+            xd,
+            vd,
+            self._measured,
+            velocity,
+            command,
+            estimates,
+            adaptive,
+            bounds.packed,
+            bounds.screens,
+            self.peak_following_error_mm,
+            errors,
+            row,
+            VECTORS_AT,
+            ESTIMATES_AT,
+        )
+        tracking, sync = errors[0], errors[1]
+        if verdict != PASSES:
+            self._act_on(verdict, command, estimates, xd, vd, tracking, sync)
         if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
             self._last_command = command
             try:
@@ -545,24 +569,39 @@ class MachineCore:
                 self._end_braking("at rest")
             elif self.tick >= braking.deadline_tick:
                 self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
-        vectors = [
-            *desired_list,
-            *self._measured_list,
-            *velocity_list,
-            *tracking_list,
-            *sync_list,
-            *self._last_command.ravel().tolist(),
-        ]
-        return vectors
+        if self._last_command is not command:  # zeroed by a trip or the end of a stop
+            row[COMMAND_COLUMNS] = self._last_command[0]
 
-    def _update_peak(self, tracking_list: list[float], tracking: FloatArray) -> None:
-        """Count this period's |tracking error| into the peak per axis: ``np.maximum`` into the
-        peak's array, called only when some axis is not already within its peak (NaN included)."""
-        peak = self.peak_following_error_mm
-        p0, p1, p2 = peak.tolist()
-        e0, e1, e2 = tracking_list
-        if not (abs(e0) <= p0 and abs(e1) <= p1 and abs(e2) <= p2):
-            np.maximum(peak, np.abs(tracking[0]), out=peak)
+    def _act_on(
+        self,
+        verdict: int,
+        command: FloatArray,
+        estimates: FloatArray,
+        xd: FloatArray,
+        vd: FloatArray,
+        tracking: FloatArray,
+        sync: FloatArray,
+    ) -> None:
+        """Trip on what the period's screens found (``verdict``, a failure code of
+        :func:`screen_period`): the numpy checks name the axis and the limit."""
+        if verdict == COMMAND_NOT_FINITE:
+            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
+            return
+        if verdict == ESTIMATES_NOT_FINITE:
+            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates.reshape(-1).tolist()}"))
+            return
+        trip = None
+        if verdict == REFERENCE_OUTSIDE:
+            trip = check_reference(self.limits, xd)
+            if trip is None:
+                # The check passes what its screen refused (they are built to agree): the check
+                # decides, and the period goes on as a passing reference does.
+                peak = self.peak_following_error_mm
+                np.maximum(peak, np.abs(tracking[0]), out=peak)
+        if trip is None:
+            trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
+        if trip is not None:
+            self._trip(trip)
 
     def _lag_compensated(
         self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray

@@ -3,11 +3,11 @@
 Each check returns the :class:`Trip` it calls for (code, message naming axis, value and limit), or
 None; the machine acts on it.  Every comparison is written so that NaN trips (``not x <= limit``).
 
-Every period first runs the screens (:func:`reference_passes`, :func:`tracking_passes`): the same
-comparisons in plain floats on :class:`~server.machine.safety.PeriodBounds`, True exactly when the
-numpy check would return None (NaN fails them too).  Only when a screen fails does the machine
-call the numpy check, which then finds the axis and words the trip; so the checks are as strict
-as ever, every period, at a fraction of numpy's per-call cost on 3-element arrays.
+Every period first runs the screens (:func:`arcsync_core.kernel.period_kernel.screen_period`,
+compiled): the same comparisons on :class:`~server.machine.safety.PeriodBounds`, refusing exactly
+what these checks refuse (NaN fails them too).  Only when a screen fails does the machine call the
+check here, which then finds the axis and words the trip; so the checks are as strict as ever,
+every period, at a fraction of numpy's per-call cost on 3-element arrays.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from server.machine.safety import PeriodBounds, SafetyLimits
+from server.machine.safety import SafetyLimits
 
 FloatArray = NDArray[np.float64]
 
@@ -103,41 +103,3 @@ def all_finite(values: list[float]) -> bool:
     """Whether every value is finite: ``np.all(np.isfinite(x))`` on ``x.ravel().tolist()``, at a
     fifth of its cost on the loop's 3- and 9-element arrays."""
     return all(map(math.isfinite, values))
-
-
-def reference_passes(bounds: PeriodBounds, desired_mm: list[float]) -> bool:
-    """Whether :func:`check_reference` would pass the reference (3 floats) [mm]."""
-    lo, hi = bounds.reference_low_mm, bounds.reference_high_mm
-    x0, x1, x2 = desired_mm
-    return lo[0] <= x0 <= hi[0] and lo[1] <= x1 <= hi[1] and lo[2] <= x2 <= hi[2]
-
-
-def tracking_passes(
-    bounds: PeriodBounds,
-    tracking_mm: list[float],
-    sync_mm: list[float],
-    desired_velocity_mm_s: list[float],
-    measured_mm: list[float],
-    velocity_mm_s: list[float],
-) -> bool:
-    """Whether :func:`check_tracking` would pass these values (3 floats each) [mm], [mm/s]: the same
-    comparisons, each bound computed with the same operations (``SafetyLimits.following_limit_mm``:
-    rest + (speed - rest) * min(1, |v| / full speed), NaN kept), any NaN failing."""
-    if not bounds.screens:
-        return False
-    rest, span, full = bounds.rest_mm, bounds.span_mm, bounds.full_speed_mm_s
-    for axis in range(3):
-        share = abs(desired_velocity_mm_s[axis]) / full[axis]
-        if share > 1.0:  # np.minimum(1.0, share), which keeps a NaN share NaN
-            share = 1.0
-        if not abs(tracking_mm[axis]) <= rest[axis] + span[axis] * share:
-            return False
-    trip = bounds.sync_trip_mm
-    if not (abs(sync_mm[0]) <= trip and abs(sync_mm[1]) <= trip and abs(sync_mm[2]) <= trip):
-        return False
-    lo, hi = bounds.measured_low_mm, bounds.measured_high_mm
-    x0, x1, x2 = measured_mm
-    if not (lo[0] <= x0 <= hi[0] and lo[1] <= x1 <= hi[1] and lo[2] <= x2 <= hi[2]):
-        return False
-    fast = bounds.speed_limit_mm_s
-    return abs(velocity_mm_s[0]) <= fast[0] and abs(velocity_mm_s[1]) <= fast[1] and abs(velocity_mm_s[2]) <= fast[2]

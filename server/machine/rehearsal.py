@@ -8,8 +8,8 @@ estimator and controller step 20-40 µs instead of 7, the period's own work 80-1
 
 So after its sleep, in the spin before the deadline that it would otherwise spend idle, the loop
 calls :meth:`Rehearsal.run`: the steps the next period will take on the machine's current state
-(the reference sample, the velocity estimate, the controller step, the errors, the interlock
-screens, a trace row, the metrics), every result thrown away.  Nothing of the machine changes:
+(the reference sample, the velocity estimate, the controller step, the compiled errors, screens
+and row, the metrics), every result thrown away.  Nothing of the machine changes:
 the estimator and controller steps are pure (they return new states), the reference is only
 sampled (a jog, whose reference advances as it is read, is not rehearsed), and the row and the
 metrics go to scratch objects of the rehearsal's own.  The HAL is not touched.  The period then
@@ -24,11 +24,11 @@ import time
 
 import numpy as np
 
-from arcsync_core.controllers import AdaptiveState, sync_error
+from arcsync_core.controllers import AdaptiveState
+from arcsync_core.kernel.period_kernel import screen_period
 from arcsync_core.metrics import MetricsAccumulator
 from server.machine.core import MachineCore
-from server.machine.interlocks import reference_passes, tracking_passes
-from server.machine.trace import N_COLUMNS, write_trace_floats
+from server.machine.trace import ESTIMATES_AT, N_COLUMNS, VECTORS_AT
 
 
 class Rehearsal:
@@ -36,6 +36,8 @@ class Rehearsal:
 
     def __init__(self) -> None:
         self._row = np.empty(N_COLUMNS)
+        self._errors = np.empty((2, 1, 3))
+        self._peak = np.zeros(3)
         self._metrics: MetricsAccumulator | None = None
         self._metrics_box: object = None
 
@@ -60,33 +62,38 @@ class Rehearsal:
         else:
             xd, vd, ad = machine._hold_mm, np.zeros(3), np.zeros(3)
         velocity, _ = machine.estimator.step(machine._est_state, measured, dt_s, ad)
-        velocity_list = velocity.ravel().tolist()
+        velocity.ravel().tolist()
         if not machine.armed or time.perf_counter() > stop_at_s:
             return
         measurement, reference = machine._lag_compensated(xd, vd, ad, velocity)
         command, state = machine.controller.step(machine._ctrl_state, measurement, reference, dt_s)
         if time.perf_counter() > stop_at_s:
             return
-        tracking = xd - measured
-        sync = sync_error(tracking)
-        desired_list = xd.ravel().tolist()
-        tracking_list = tracking.ravel().tolist()
-        sync_list = sync.ravel().tolist()
-        command_list = command.ravel().tolist()
-        estimates = state.estimates if isinstance(state, AdaptiveState) else None
-        if estimates is not None:
-            estimates.ravel().tolist()
+        adaptive = isinstance(state, AdaptiveState)
+        estimates = state.estimates if isinstance(state, AdaptiveState) else machine._no_estimates
         bounds = machine.limits.bounds
-        reference_passes(bounds, desired_list)
-        measured_list = measured.ravel().tolist()
-        tracking_passes(bounds, tracking_list, sync_list, vd.ravel().tolist(), measured_list, velocity_list)
-        vectors = [*desired_list, *measured_list, *velocity_list, *tracking_list, *sync_list, *command_list]
-        theta = estimates[0] if estimates is not None else None
-        write_trace_floats(self._row, machine.tick, t_s, machine.state, -1, vectors, theta)
+        self._peak[:] = machine.peak_following_error_mm  # the machine's own peak is not touched
+        errors = self._errors
+        screen_period(
+            xd,
+            vd,
+            measured,
+            velocity,
+            command,
+            estimates,
+            adaptive,
+            bounds.packed,
+            bounds.screens,
+            self._peak,
+            errors,
+            self._row,
+            VECTORS_AT,
+            ESTIMATES_AT,
+        )
         active = machine.current or machine.settling
         if active is not None:
             if self._metrics is None or self._metrics_box is not active.box:
                 # Of the same kind as the move's own (its box decides which sums it keeps).
                 self._metrics = MetricsAccumulator(1, active.box, machine.controller.command_limit_v)
                 self._metrics_box = active.box
-            self._metrics.add(tracking, sync, command, command, estimates)
+            self._metrics.add(errors[0], errors[1], command, command, estimates if adaptive else None)

@@ -14,6 +14,18 @@ from numpy.typing import NDArray
 
 from arcsync_core.feasibility import WorstPlant, feedforward_peak_v, shortest_duration_s
 from arcsync_core.identification import ExcitationMove
+from arcsync_core.kernel.period_kernel import (
+    FULL_SPEED,
+    MEASURED_HIGH,
+    MEASURED_LOW,
+    N_BOUNDS,
+    REFERENCE_HIGH,
+    REFERENCE_LOW,
+    REST,
+    SPAN,
+    SPEED_LIMIT,
+    SYNC_TRIP,
+)
 from arcsync_core.trajectory import Move, StopRamp, plan_stop
 from server.config import ArcsyncConfig
 from server.machine.refusal import CommandRefused, Reason
@@ -52,7 +64,7 @@ class SafetyLimits:
 
     @cached_property
     def bounds(self) -> PeriodBounds:
-        """The per-period interlock bounds as plain floats (:class:`PeriodBounds`), computed once
+        """The per-period interlock bounds (:class:`PeriodBounds`), computed once
         per limits object (a changed limit is a new object: the dataclass is frozen)."""
         return PeriodBounds.of(self)
 
@@ -175,8 +187,9 @@ class PeriodBounds:
     checks (so a value passes here exactly when it passes there).
 
     numpy spends about a microsecond on each call before it computes anything, and a period's
-    checks made some twenty such calls on 3-element arrays; the loop screens with these floats
-    and calls the numpy checks only when a screen fails (they then name the trip).
+    checks made some twenty such calls on 3-element arrays; the loop screens with these bounds in
+    compiled code (:attr:`packed`) and calls the numpy checks only when a screen fails (they then
+    name the trip).
     """
 
     reference_low_mm: Floats3
@@ -196,6 +209,23 @@ class PeriodBounds:
     screens: bool
     """Whether the float screens may run: a zero full speed divides by zero in Python (numpy
     gives inf), so then every period takes the numpy checks."""
+
+    @cached_property
+    def packed(self) -> FloatArray:
+        """These bounds as the compiled screens take them, (N_BOUNDS, 3), rows named in
+        :mod:`arcsync_core.kernel.period_kernel` (the sync-error trip repeated per axis).  Built
+        once per bounds object; the kernel only reads it."""
+        packed = np.empty((N_BOUNDS, 3))
+        packed[REFERENCE_LOW] = self.reference_low_mm
+        packed[REFERENCE_HIGH] = self.reference_high_mm
+        packed[MEASURED_LOW] = self.measured_low_mm
+        packed[MEASURED_HIGH] = self.measured_high_mm
+        packed[REST] = self.rest_mm
+        packed[SPAN] = self.span_mm
+        packed[FULL_SPEED] = self.full_speed_mm_s
+        packed[SPEED_LIMIT] = self.speed_limit_mm_s
+        packed[SYNC_TRIP] = self.sync_trip_mm
+        return packed
 
     @staticmethod
     def of(limits: SafetyLimits) -> PeriodBounds:

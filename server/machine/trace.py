@@ -111,8 +111,8 @@ def write_trace_row(
     command_v: NDArray[np.float64],
     estimates: NDArray[np.float64] | None,
 ) -> None:
-    """:func:`trace_row` written into ``out`` (N_COLUMNS,), every column: the loop writes each
-    period's row in place rather than allocate one."""
+    """:func:`trace_row` written into ``out`` (N_COLUMNS,), every column.  (The machine's period
+    writes its row in compiled code, at :data:`VECTORS_AT` and :data:`ESTIMATES_AT`.)"""
     out[_HEAD] = (tick, t_s, STATE_CODES[state], move_id)
     out[_DESIRED] = desired_mm
     out[_MEASURED] = measured_mm
@@ -126,25 +126,6 @@ def write_trace_row(
         out[_ESTIMATES] = estimates.reshape(-1)
 
 
-def write_trace_floats(
-    out: NDArray[np.float64],
-    tick: int,
-    t_s: float,
-    state: MachineState,
-    move_id: int,
-    vectors: list[float],
-    estimates: NDArray[np.float64] | None,
-) -> None:
-    """:func:`write_trace_row` from plain floats: ``vectors`` the 18 per-axis values in column order
-    (desired, measured, velocity, tracking error, sync error, command; 3 each), which the loop has
-    as floats already, so the row takes two numpy calls rather than eight."""
-    out[_HEAD_AND_VECTORS] = [tick, t_s, STATE_CODES[state], move_id, *vectors]
-    if estimates is None:
-        out[_ESTIMATES] = np.nan
-    else:
-        out[_ESTIMATES] = estimates.reshape(-1)
-
-
 _DESIRED = axis_columns("desired_mm")
 _MEASURED = axis_columns("measured_mm")
 _VELOCITY = axis_columns("velocity_mm_s")
@@ -152,9 +133,16 @@ _TRACKING = axis_columns("tracking_error_mm")
 _SYNC = axis_columns("sync_error_mm")
 _COMMAND = axis_columns("command_v")
 _HEAD = slice(COL["tick"], COL["move_id"] + 1)
-_HEAD_AND_VECTORS = slice(COL["tick"], COL["command_v_2"] + 1)
 _ESTIMATES = slice(COL["estimate_0_theta1"], N_COLUMNS)
+
+VECTORS_AT = COL["desired_mm_0"]
+"""The first of the row's 18 per-axis columns (desired, measured, velocity, tracking error, sync
+error, command; 3 each, in that order): where the compiled period writes them
+(:func:`arcsync_core.kernel.period_kernel.write_vectors`)."""
+ESTIMATES_AT = _ESTIMATES.start
+"""The first of the 9 estimate columns (axis-major), likewise."""
+COMMAND_COLUMNS = _COMMAND
 assert (COL["tick"], COL["t_s"], COL["state"], COL["move_id"]) == (0, 1, 2, 3)
 _VECTORS = [_DESIRED, _MEASURED, _VELOCITY, _TRACKING, _SYNC, _COMMAND]
-assert [slice(4 + 3 * k, 7 + 3 * k) for k in range(6)] == _VECTORS
-assert _ESTIMATES.start == _HEAD_AND_VECTORS.stop
+assert [slice(VECTORS_AT + 3 * k, VECTORS_AT + 3 + 3 * k) for k in range(6)] == _VECTORS
+assert _COMMAND.stop == ESTIMATES_AT

@@ -1,24 +1,35 @@
-"""The loop period's fast paths: the float screens decide as the numpy interlocks do, the trace row
-written from floats is the row ``trace_row`` builds, and a rehearsed period changes nothing."""
+"""The loop period's compiled path: its screens decide as the numpy interlocks do, its errors, peak
+and trace row are numpy's and ``trace_row``'s, and a rehearsed period changes nothing."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from arcsync_core.controllers import sync_error
+from arcsync_core.kernel.period_kernel import (
+    COMMAND_NOT_FINITE,
+    ESTIMATES_NOT_FINITE,
+    PASSES,
+    REFERENCE_OUTSIDE,
+    TRACKING_OUTSIDE,
+    screen_period,
+    write_vectors,
+)
 from server.config import build
 from server.hal.sim import SimHal
 from server.machine.commands import Enable, Estop, InjectFault, QueueMove, Reset, Stop
-from server.machine.interlocks import check_reference, check_tracking, reference_passes, tracking_passes
+from server.machine.interlocks import check_reference, check_tracking
 from server.machine.machine import Machine
 from server.machine.moves import MoveRequest
 from server.machine.rehearsal import Rehearsal
-from server.machine.safety import safety_limits
-from server.machine.trace import N_COLUMNS, MachineState, trace_row, write_trace_floats
+from server.machine.safety import PeriodBounds, safety_limits
+from server.machine.trace import ESTIMATES_AT, N_COLUMNS, VECTORS_AT, MachineState, trace_row
 from tests.paths import REFERENCE
 
 CFG, SCENARIO, CONTROLLERS = build(REFERENCE)
@@ -51,50 +62,172 @@ VALUES = st.one_of(
 TRIPLES = st.lists(VALUES, min_size=3, max_size=3)
 
 
+_CLEAN = np.zeros((1, 3))
+_ESTIMATES = np.full((1, 3, 3), 0.5)
+
+
+def _screen(
+    desired: list[float],
+    measured: list[float],
+    desired_velocity: list[float] | None = None,
+    velocity: list[float] | None = None,
+    *,
+    command: np.ndarray = _CLEAN,
+    estimates: np.ndarray = _ESTIMATES,
+    check_estimates: bool = True,
+    bounds: PeriodBounds = BOUNDS,
+    peak: np.ndarray | None = None,
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """:func:`screen_period` on these values: (verdict, errors (2, 1, 3), row)."""
+    errors = np.full((2, 1, 3), 123.0)
+    row = np.full(N_COLUMNS, 123.0)
+    zeros = [0.0, 0.0, 0.0]
+    verdict = screen_period(
+        np.array(desired),
+        np.array(desired_velocity or zeros),
+        np.array([measured]),
+        np.array([velocity or zeros]),
+        command,
+        estimates,
+        check_estimates,
+        bounds.packed,
+        bounds.screens,
+        np.zeros(3) if peak is None else peak,
+        errors,
+        row,
+        VECTORS_AT,
+        ESTIMATES_AT,
+    )
+    return verdict, errors, row
+
+
 @settings(max_examples=400, deadline=None)
 @given(TRIPLES)
-def test_the_reference_screen_passes_exactly_when_check_reference_does(desired: list[float]) -> None:
-    assert reference_passes(BOUNDS, desired) is (check_reference(LIMITS, np.array(desired)) is None)
+def test_the_reference_screen_refuses_exactly_what_check_reference_does(desired: list[float]) -> None:
+    verdict, _, _ = _screen(desired, [0.0, 0.0, 0.0])
+    assert verdict != REFERENCE_OUTSIDE or check_reference(LIMITS, np.array(desired)) is not None
+    assert verdict == REFERENCE_OUTSIDE or check_reference(LIMITS, np.array(desired)) is None
+
+
+# References inside the soft limits, so that the tracking screens are reached.
+INSIDE = st.lists(
+    st.floats(float(np.max(LIMITS.soft_min_mm)), float(np.min(LIMITS.soft_max_mm))), min_size=3, max_size=3
+)
 
 
 @settings(max_examples=600, deadline=None)
-@given(TRIPLES, TRIPLES, TRIPLES, TRIPLES, TRIPLES)
-def test_the_tracking_screen_passes_exactly_when_check_tracking_does(
-    tracking: list[float],
-    sync: list[float],
+@given(INSIDE, TRIPLES, TRIPLES, TRIPLES)
+def test_the_tracking_screen_refuses_exactly_what_check_tracking_does(
+    desired: list[float],
+    offset: list[float],
     desired_velocity: list[float],
-    measured: list[float],
     velocity: list[float],
 ) -> None:
     with np.errstate(all="ignore"):
+        measured = (np.array(desired) - np.array(offset)).tolist()  # tracking errors near the edges
+        tracking = np.array(desired) - np.array([measured])
         tripped = check_tracking(
             LIMITS,
-            np.array(tracking),
-            np.array(sync),
+            tracking[0],
+            sync_error(tracking)[0],
             np.array(desired_velocity),
             np.array(measured),
             np.array(velocity),
         )
-    passes = tracking_passes(BOUNDS, tracking, sync, desired_velocity, measured, velocity)
-    assert passes is (tripped is None)
+    verdict, _, _ = _screen(desired, measured, desired_velocity, velocity)
+    assert verdict in (PASSES, TRACKING_OUTSIDE)
+    assert (verdict == PASSES) is (tripped is None)
+
+
+@settings(max_examples=200, deadline=None)
+@given(TRIPLES, TRIPLES)
+def test_the_screen_errors_and_peak_are_numpys(desired: list[float], measured: list[float]) -> None:
+    peak = np.array([0.01, 5.0, 0.0])
+    before = peak.copy()
+    verdict, errors, _ = _screen(desired, measured, peak=peak)
+    with np.errstate(all="ignore"):
+        tracking = np.array(desired) - np.array([measured])
+        assert np.array_equal(errors[0], tracking, equal_nan=True)
+        assert np.array_equal(errors[1], sync_error(tracking), equal_nan=True)
+        widened = np.maximum(before, np.abs(tracking[0]))
+    # The peak counts a period whose reference passed, and only then.
+    assert np.array_equal(peak, before if verdict == REFERENCE_OUTSIDE else widened, equal_nan=True)
+
+
+def test_a_command_or_estimate_that_is_not_finite_fails_the_screen_first() -> None:
+    outside = [1e9, 0.0, 0.0]  # the reference screen would fail too: the finiteness comes first
+    for bad in (math.nan, math.inf, -math.inf):
+        command = np.array([[0.0, bad, 0.0]])
+        assert _screen(outside, [0.0, 0.0, 0.0], command=command)[0] == COMMAND_NOT_FINITE
+        estimates = np.full((1, 3, 3), 0.5)
+        estimates[0, 2, 1] = bad
+        assert _screen(outside, [0.0, 0.0, 0.0], estimates=estimates)[0] == ESTIMATES_NOT_FINITE
+        # Without an adaptive controller the row's NaN estimates are not screened.
+        assert _screen(outside, [0.0, 0.0, 0.0], estimates=estimates, check_estimates=False)[0] == REFERENCE_OUTSIDE
 
 
 def test_a_zero_full_speed_leaves_every_period_to_the_numpy_checks() -> None:
     limits = dataclasses.replace(LIMITS, full_speed_mm_s=np.zeros(3))
     zeros = [0.0, 0.0, 0.0]
     assert not limits.bounds.screens
-    assert not tracking_passes(limits.bounds, zeros, zeros, zeros, zeros, zeros)
+    assert _screen(zeros, zeros, bounds=limits.bounds)[0] == TRACKING_OUTSIDE
 
 
-def test_the_row_written_from_floats_is_the_row_trace_row_builds() -> None:
+def test_the_row_the_screen_writes_is_the_row_trace_row_builds() -> None:
     rng = np.random.default_rng(3)
-    vectors = rng.normal(size=(6, 3))
+    desired, measured, velocity, command = rng.normal(size=(4, 3))
     estimates = rng.normal(size=(3, 3))
-    for theta in (estimates, None):
-        expected = trace_row(17, 0.017, MachineState.MOVING, 4, *vectors, theta)
-        row = np.full(N_COLUMNS, 123.0)
-        write_trace_floats(row, 17, 0.017, MachineState.MOVING, 4, vectors.reshape(-1).tolist(), theta)
-        assert np.array_equal(row, expected, equal_nan=True)
+    tracking = desired - measured[None, :]
+    expected = trace_row(
+        17,
+        0.017,
+        MachineState.MOVING,
+        4,
+        desired,
+        measured,
+        velocity,
+        tracking[0],
+        sync_error(tracking)[0],
+        command,
+        estimates,
+    )
+    _, _, row = _screen(
+        desired.tolist(),
+        measured.tolist(),
+        None,
+        velocity.tolist(),
+        command=command[None, :],
+        estimates=estimates[None],
+    )
+    assert np.array_equal(row[VECTORS_AT:], expected[VECTORS_AT:])
+    # Not armed, the machine writes the same columns with write_vectors, NaN estimates for none.
+    row = np.full(N_COLUMNS, 123.0)
+    errors = np.stack([tracking, sync_error(tracking)])
+    write_vectors(
+        row,
+        VECTORS_AT,
+        desired,
+        measured[None],
+        velocity[None],
+        errors,
+        command[None],
+        np.full((1, 3, 3), np.nan),
+        ESTIMATES_AT,
+    )
+    expected = trace_row(
+        17,
+        0.017,
+        MachineState.MOVING,
+        4,
+        desired,
+        measured,
+        velocity,
+        tracking[0],
+        sync_error(tracking)[0],
+        command,
+        None,
+    )
+    assert np.array_equal(row[VECTORS_AT:], expected[VECTORS_AT:], equal_nan=True)
 
 
 def _machine() -> Machine:
