@@ -183,6 +183,12 @@ def _finite_positive_vector(name: str, value: object) -> FloatArray:
     return arr
 
 
+def _is_instant(t_s: FloatArray | float) -> bool:
+    """Whether ``t_s`` is one instant (a scalar): a float is asked first, since ``np.ndim`` of a
+    float costs the live loop's one sample per period most of a microsecond."""
+    return isinstance(t_s, float) or np.ndim(t_s) == 0
+
+
 @dataclass(frozen=True)
 class Move:
     """One synchronised point-to-point move of all three axes, starting at ``t0_s``."""
@@ -208,7 +214,7 @@ class Move:
         For scalar ``t_s`` each result has shape ``(3,)``; for ``t_s`` of shape ``(k,)``,
         ``(k, 3)``.  Before the start the move holds its start; after the end, its target.
         """
-        if np.ndim(t_s) == 0:
+        if _is_instant(t_s):
             # The live loop samples one instant per period: the progress in scalar arithmetic,
             # scaled onto the axes in one compiled call (the same operations as the array path's;
             # as numpy calls on 3-element arrays they were most of the sample's cost).
@@ -403,7 +409,7 @@ class StopRamp:
 
     def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Desired position [mm], velocity [mm/s], acceleration [mm/s²], as :meth:`Move.sample`."""
-        if np.ndim(t_s) == 0 and self.duration_s > 0.0:
+        if _is_instant(t_s) and self.duration_s > 0.0:
             # One instant (the live loop, braking): compiled, the same operations as below.
             out = np.empty((3, 3))
             stop_ramp_sample(out, self.start_mm, self.velocity_mm_s, self.duration_s, self.t0_s, self.end_s, float(t_s))

@@ -64,10 +64,14 @@ log = logging.getLogger("arcsync.loop")
 
 LOOP_SWITCH_INTERVAL_S = 2e-4
 """The loop process's GIL switch interval [s] (see loop_main)."""
-REHEARSAL_MIN_S = 2.5e-4
-"""The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`) only when at least
-this long remains to the deadline after the sleep [s] (a cold rehearsal took 50-100 µs here); it
-must never delay the period it prepares, so it also gives up :data:`REHEARSAL_MARGIN_S` before."""
+REHEARSAL_MIN_S = 1e-4
+"""The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`), again and again,
+while at least this long remains to the deadline [s] (a cold rehearsal takes 20-40 µs here, a warm
+one 15-20), so that the last one ends shortly before the period it prepares: the longer the spin
+after it, the more of the period's code and data another core's work evicts meanwhile (rehearsed
+once at the spin's start, the period's busy time p50 was 35 µs; rehearsed to the end, 29 µs, in
+interleaved runs).  A rehearsal must never delay the period, so it also gives up
+:data:`REHEARSAL_MARGIN_S` before the deadline."""
 REHEARSAL_MARGIN_S = 5e-5
 """A rehearsal stops at its next stage boundary once the deadline is this near [s]."""
 
@@ -183,8 +187,9 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
 
     def rehearse(deadline_s: float) -> None:
         # Whatever ran on this core during the sleep evicted the period's code and data: bring
-        # them back in the spin, which would idle anyway (the results are thrown away).
-        if deadline_s - clock() > REHEARSAL_MIN_S:
+        # them back in the spin, which would idle anyway (the results are thrown away), until
+        # the deadline is near.
+        while deadline_s - clock() > REHEARSAL_MIN_S:
             estop.pending()
             pipe.poll(0)
             rehearsal.run(machine, deadline_s - REHEARSAL_MARGIN_S)

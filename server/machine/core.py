@@ -1,11 +1,11 @@
-"""The machine's state and its period: what one cycle does, and how the machine stops, trips and starts a queued move.
+"""The machine's state: how the machine stops, trips and starts a queued move, and the move lifecycle.
 
-:class:`MachineCore` holds every piece of the machine's state (the one place it lives) and advances
-it one period at a time (:meth:`MachineCore.cycle`): read → estimate → step → write, with the
-interlocks (``interlocks``), the braking ramps (``stops``), the jog's reference (``jog``), the
-command-lag predictor (``lag``) and the move lifecycle (queued → running → settling → done).  The
-commands that change the state between periods are :class:`server.machine.machine.Machine`'s,
-which is this class with ``handle`` on top.
+:class:`MachineCore` holds every piece of the machine's state (the one place it lives): the
+braking ramps (``stops``), the trips, the move lifecycle (queued → running → settling → done).
+Its period, read → estimate → step → write with the interlocks (``interlocks``), the jog's
+reference (``jog``) and the command-lag predictor (``lag``), is
+:class:`server.machine.period.MachinePeriod`'s; the commands that change the state between
+periods are :class:`server.machine.machine.Machine`'s, which is that class with ``handle`` on top.
 """
 
 from __future__ import annotations
@@ -13,9 +13,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
-import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -27,41 +25,25 @@ from arcsync_core.controllers import (
     AnyController,
     ControllerKind,
     ControllerState,
-    Measurement,
-    Reference,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
 from arcsync_core.feasibility import WorstPlant, worst_plant
 from arcsync_core.identification import ExcitationMove
-from arcsync_core.kernel.period_kernel import (
-    COMMAND_NOT_FINITE,
-    ESTIMATES_NOT_FINITE,
-    PASSES,
-    REFERENCE_OUTSIDE,
-    screen_period,
-    write_vectors,
-)
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.trajectory import Move, StopRamp
 from server.hal.base import Hal, HalFault
-from server.machine import jog as jogging
 from server.machine.commands import (
     Result,
 )
-from server.machine.interlocks import Trip, all_finite, check_reference, check_tracking
+from server.machine.interlocks import Trip
 from server.machine.jog import Jog
-from server.machine.lag import lag_compensated
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.stops import Braking
 from server.machine.trace import (
-    COMMAND_COLUMNS,
-    ESTIMATES_AT,
     N_COLUMNS,
-    STATE_CODES,
-    VECTORS_AT,
     MachineState,
     write_trace_row,
 )
@@ -370,9 +352,11 @@ class MachineCore:
             event["reason"] = reason
         self.events.append(event)
 
-    def _record(self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float) -> None:
-        """Accumulate move metrics and advance the move lifecycle after this period."""
-        estimates = self._ctrl_state.estimates if isinstance(self._ctrl_state, AdaptiveState) else None
+    def _record(
+        self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float, estimates: FloatArray | None
+    ) -> None:
+        """Accumulate move metrics (``estimates`` the adaptive controller's, (1, 3, 3), or None) and
+        advance the move lifecycle after this period."""
         for active in (self.current, self.settling):
             if active is not None:
                 active.metrics.add(tracking, sync, command, command, estimates)
@@ -394,236 +378,6 @@ class MachineCore:
         if self.settling is not None and t_s >= self.settling.settle_until_s:
             self._finish(self.settling, "done")
             self.settling = None
-
-    # ---- the period --------------------------------------------------------------------------
-
-    def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
-        x, v, a, ended = jogging.advance(jog, self.tick, self.limits, self.dt_s)
-        if ended:
-            self._hold_mm = x.copy()
-            self.jog = None
-            self._set_state(MachineState.ENABLED, "jog released")
-        return x, v, a
-
-    def _timed(self, call: Callable[..., Any], *args: Any) -> Any:
-        """Call a HAL method, adding its duration to :attr:`hal_time_s` (also when it raises)."""
-        t0 = time.perf_counter()
-        try:
-            return call(*args)
-        finally:
-            self.hal_time_s += time.perf_counter() - t0
-
-    def _read(self) -> None:
-        """Read the axes (a failing or non-finite reading trips; the last reading stands)."""
-        try:
-            measured = self._timed(self.hal.read, self.tick)
-        except HalFault as exc:
-            if self.state is not MachineState.FAULT:
-                self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
-            return
-        values = np.asarray(measured, dtype=np.float64)
-        flat = values.ravel().tolist()
-        if not all_finite(flat):
-            self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
-            return
-        self._measured = values.reshape(1, 3)
-        if self._needs_position:
-            # The first reading: the estimator starts where the axes are, not at 0 mm (which
-            # would look like a jump of the whole distance in one period).
-            self._est_state = self.estimator.init(self._measured)
-            self._needs_position = False
-
-    def _reference(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
-        jog or the hold while armed; the axes themselves otherwise."""
-        if not self.armed:
-            return self._measured[0], np.zeros(3), np.zeros(3)
-        if self.braking is not None:
-            return self.braking.ramp.sample(t_s)
-        if self.current is not None:
-            return self.current.move.sample(t_s)
-        if self.jog is not None:
-            return self._jog_reference(self.jog)
-        return self._hold_mm, np.zeros(3), np.zeros(3)
-
-    def cycle(self) -> FloatArray:
-        """One period: read → estimate → step → write, with interlocks; returns the trace row."""
-        row = np.empty(N_COLUMNS)
-        self.cycle_into(row)
-        return row
-
-    def cycle_into(self, row: FloatArray) -> None:
-        """:meth:`cycle`, writing the period's trace row into ``row`` (N_COLUMNS,): the loop
-        process passes its ring row, so that a period allocates no row of its own."""
-        t = self.t_s
-        self.hal_time_s = 0.0
-        self.step_time_s = 0.0
-        self._read()
-        if self.hal.estop_input() and self.state is not MachineState.ESTOP:
-            # The HAL's e-stop input, acted on in the period it is read, with no API in between:
-            # latched like POST /api/estop (same category); while it stays active a reset re-latches.
-            self._estop()
-            self.events.append({"type": "estop", "source": "hal_input", "tick": self.tick})
-        armed = self.armed
-        if armed and self.braking is None and self.current is None and self.queue:
-            self._start_next(t)
-        xd, vd, ad = self._reference(t)
-        # The estimator runs in every state: the velocity reported at rest is the measured one.
-        t_step = time.perf_counter()
-        velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        if not all_finite(velocity.ravel().tolist()):
-            if armed:
-                self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
-                armed = False
-            self._est_state = self.estimator.init(self._measured)
-            velocity = np.zeros((1, 3))
-        self._velocity = velocity
-        if armed:
-            self._close_loop(row, xd, vd, ad, velocity, t, t_step)
-        else:
-            # Not armed: the reference follows the axes, so enabling later is bumpless.
-            self._hold_mm = self._measured[0].copy()
-            self._last_command = np.zeros((1, 3))
-            with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
-                self._timed(self.hal.write, self.tick, np.zeros(3))
-            estimates, _ = self._row_estimates()
-            measured = self._measured
-            write_vectors(
-                row,
-                VECTORS_AT,
-                measured[0],
-                measured,
-                velocity,
-                self._no_errors,
-                self._last_command,
-                estimates,
-                ESTIMATES_AT,
-            )
-        active = self.current or self.settling
-        row[0] = self.tick
-        row[1] = t
-        row[2] = STATE_CODES[self.state]
-        row[3] = active.request.id if active is not None else -1
-        self.tick += 1
-
-    def _row_estimates(self) -> tuple[FloatArray, bool]:
-        """The active controller's estimates (1, 3, 3) for the row and the screens, and whether it
-        has any (else a NaN block, which the row stores and the screens do not check)."""
-        state = self._ctrl_state
-        if isinstance(state, AdaptiveState):
-            return state.estimates, True
-        return self._no_estimates, False
-
-    def _close_loop(
-        self,
-        row: FloatArray,
-        xd: FloatArray,
-        vd: FloatArray,
-        ad: FloatArray,
-        velocity: FloatArray,
-        t_s: float,
-        t_step: float,
-    ) -> None:
-        """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; the row's vectors go into ``row``.
-
-        The errors, the screens, the peak and the row's vectors are one compiled call
-        (:func:`arcsync_core.kernel.period_kernel.screen_period`); only when a screen fails do the
-        numpy checks (:mod:`server.machine.interlocks`) run, to find the axis and word the trip."""
-        measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
-        command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
-        self.step_time_s = time.perf_counter() - t_step
-        errors = np.empty((2, 1, 3))
-        estimates, adaptive = self._row_estimates()
-        bounds = self.limits.bounds
-        verdict = screen_period(
-            xd,
-            vd,
-            self._measured,
-            velocity,
-            command,
-            estimates,
-            adaptive,
-            bounds.packed,
-            bounds.screens,
-            self.peak_following_error_mm,
-            errors,
-            row,
-            VECTORS_AT,
-            ESTIMATES_AT,
-        )
-        tracking, sync = errors[0], errors[1]
-        if verdict != PASSES:
-            self._act_on(verdict, command, estimates, xd, vd, tracking, sync)
-        if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
-            self._last_command = command
-            try:
-                self._timed(self.hal.write, self.tick, command[0])
-            except HalFault as exc:
-                self._trip(Trip(exc.code, exc.message, exc.axis))
-        self._record(command, tracking, sync, t_s)
-        braking = self.braking
-        if braking is not None:
-            if t_s + self.dt_s > braking.ramp.end_s - 1e-12:
-                self._end_braking("at rest")
-            elif self.tick >= braking.deadline_tick:
-                self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
-        if self._last_command is not command:  # zeroed by a trip or the end of a stop
-            row[COMMAND_COLUMNS] = self._last_command[0]
-
-    def _act_on(
-        self,
-        verdict: int,
-        command: FloatArray,
-        estimates: FloatArray,
-        xd: FloatArray,
-        vd: FloatArray,
-        tracking: FloatArray,
-        sync: FloatArray,
-    ) -> None:
-        """Trip on what the period's screens found (``verdict``, a failure code of
-        :func:`screen_period`): the numpy checks name the axis and the limit."""
-        if verdict == COMMAND_NOT_FINITE:
-            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-            return
-        if verdict == ESTIMATES_NOT_FINITE:
-            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates.reshape(-1).tolist()}"))
-            return
-        trip = None
-        if verdict == REFERENCE_OUTSIDE:
-            trip = check_reference(self.limits, xd)
-            if trip is None:
-                # The check passes what its screen refused (they are built to agree): the check
-                # decides, and the period goes on as a passing reference does.
-                peak = self.peak_following_error_mm
-                np.maximum(peak, np.abs(tracking[0]), out=peak)
-        if trip is None:
-            trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
-        if trip is not None:
-            self._trip(trip)
-
-    def _lag_compensated(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
-    ) -> tuple[Measurement, Reference]:
-        """The controller's inputs for a command that acts ``command_lag_s`` from now
-        (:func:`server.machine.lag.lag_compensated` on the model of :meth:`_model_estimates`);
-        with no lag (the sim HAL) the inputs are unchanged."""
-        if self.command_lag_s == 0.0:
-            return Measurement(self._measured, velocity), Reference(xd, vd, ad)
-        return lag_compensated(
-            self.command_lag_s, self._measured, velocity, self._last_command, self._model_estimates(), (xd, vd, ad)
-        )
-
-    def _model_estimates(self) -> FloatArray:
-        """(1, 3, 3) per axis (θ1, θ2, d) for the lag predictor: the adaptive estimates in force,
-        else the initial estimates of an adaptive controller of the config."""
-        if isinstance(self._ctrl_state, AdaptiveState):
-            return self._ctrl_state.estimates
-        for ctrl in self.controllers.values():
-            if isinstance(ctrl, AdaptiveController):
-                return ctrl.theta0[None, ...]
-        raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
 
     # ---- views -------------------------------------------------------------------------------
 

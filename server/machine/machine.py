@@ -10,7 +10,8 @@ measured position, so enabling is bumpless.  Every trip zeroes the command, disa
 aborts the running move and clears the queue.
 
 This module is the commands: :meth:`Machine.handle` matches a command (``commands``) to its
-handler.  The state and the period are :class:`server.machine.core.MachineCore`'s; the modules
+handler.  The state is :class:`server.machine.core.MachineCore`'s and the period
+:class:`server.machine.period.MachinePeriod`'s; the modules
 beside them hold what needs no state: ``jog`` (a jog's bounds and reference), ``interlocks`` (the
 per-period checks), ``moves`` (requests and their plans), ``stops`` (controlled stops), ``lag``
 (the command-lag predictor).
@@ -55,11 +56,11 @@ from server.machine.commands import (
     SetGains,
     Stop,
 )
-from server.machine.core import MachineCore
 from server.machine.gains import gain_names, gains_of
 from server.machine.interlocks import Trip
 from server.machine.jog import Jog
 from server.machine.moves import ExcitationRequest, MoveRequest, QueuedMove
+from server.machine.period import MachinePeriod
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.trace import MachineState
 
@@ -70,7 +71,7 @@ STATUS_QUEUE_IDS = 1000
 not fit the loop's 64 KB status snapshot."""
 
 
-class Machine(MachineCore):
+class Machine(MachinePeriod):
     """One set of three axes under closed-loop control, and the commands it takes; see the module docstring."""
 
     def handle(self, command: Command) -> Result:

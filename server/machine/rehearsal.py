@@ -7,18 +7,19 @@ estimator and controller step 20-40 µs instead of 7, the period's own work 80-1
 15-20): each numpy call and each Python function runs from memory, not from cache.
 
 So after its sleep, in the spin before the deadline that it would otherwise spend idle, the loop
-calls :meth:`Rehearsal.run`: the steps the next period will take on the machine's current state
-(the reference sample, the velocity estimate, the controller step, the compiled errors, screens
-and row, the metrics), every result thrown away.  Nothing of the machine changes:
+calls :meth:`Rehearsal.run`, as often as fits, the last shortly before the deadline: the steps the
+next period will take on the machine's current state (the reading's checks on the last reading,
+the e-stop input, the reference sample, the velocity estimate, the controller step, the compiled
+errors, screens and row, the metrics), every result thrown away.  Nothing of the machine changes:
 the estimator and controller steps are pure (they return new states), the reference is only
-sampled (a jog, whose reference advances as it is read, is not rehearsed), and the row and the
-metrics go to scratch objects of the rehearsal's own.  The HAL is not touched.  The period then
-finds what it needs in the caches.  The real period still does, and checks, everything itself.
+sampled (a jog, whose reference advances as it is read, is not rehearsed), the e-stop input is
+only asked, and the row, the peak and the metrics go to scratch objects of the rehearsal's own.
+The HAL is neither read nor written.  The period then finds what it needs in the caches.  The
+real period still does, and checks, everything itself.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 
@@ -27,8 +28,9 @@ import numpy as np
 from arcsync_core.controllers import AdaptiveState
 from arcsync_core.kernel.period_kernel import screen_period
 from arcsync_core.metrics import MetricsAccumulator
-from server.machine.core import MachineCore
-from server.machine.trace import ESTIMATES_AT, N_COLUMNS, VECTORS_AT
+from server.machine.interlocks import all_finite
+from server.machine.period import MachinePeriod
+from server.machine.trace import ESTIMATES_AT, N_COLUMNS, STATE_CODES, VECTORS_AT, MachineState
 
 
 class Rehearsal:
@@ -41,20 +43,30 @@ class Rehearsal:
         self._metrics: MetricsAccumulator | None = None
         self._metrics_box: object = None
 
-    def run(self, machine: MachineCore, stop_at_s: float = math.inf) -> None:
+    def run(self, machine: MachinePeriod, stop_at_s: float = math.inf) -> bool:
         """Rehearse the next period of ``machine`` (its state unchanged), giving up at its stages'
         boundaries once ``time.perf_counter()`` passes ``stop_at_s``: a rehearsal must not delay the
         period it prepares.  Any error is left for the period itself to meet and act on: a
-        rehearsal has no effect, not even a failing one."""
-        with contextlib.suppress(Exception):  # the real period meets the same error and trips on it
-            self._run(machine, stop_at_s)
+        rehearsal has no effect, not even a failing one.  Returns whether it rehearsed every stage
+        the period will run (False: it gave up at ``stop_at_s``, or met an error)."""
+        try:
+            return self._run(machine, stop_at_s)
+        except Exception:  # the real period meets the same error and trips on it
+            return False
 
-    def _run(self, machine: MachineCore, stop_at_s: float) -> None:
+    def _run(self, machine: MachinePeriod, stop_at_s: float) -> bool:
         # Private members of the machine are read here, never written: the rehearsal is its shadow.
         t_s = machine.t_s
         dt_s = machine.dt_s
+        # The period's first steps: the reading's checks (on the last reading; the HAL is not
+        # read), the e-stop input (a query), the state.
         measured = machine._measured
-        measured.ravel().tolist()
+        all_finite(np.asarray(measured[0], dtype=np.float64).ravel().tolist())
+        machine.hal.estop_input()
+        machine_state = machine.state
+        armed = (
+            machine_state is MachineState.ENABLED or machine_state is MachineState.MOVING or machine.braking is not None
+        )
         if machine.braking is not None:
             xd, vd, ad = machine.braking.ramp.sample(t_s)
         elif machine.current is not None:
@@ -62,15 +74,17 @@ class Rehearsal:
         else:
             xd, vd, ad = machine._hold_mm, np.zeros(3), np.zeros(3)
         velocity, _ = machine.estimator.step(machine._est_state, measured, dt_s, ad)
-        velocity.ravel().tolist()
-        if not machine.armed or time.perf_counter() > stop_at_s:
-            return
-        measurement, reference = machine._lag_compensated(xd, vd, ad, velocity)
-        command, state = machine.controller.step(machine._ctrl_state, measurement, reference, dt_s)
+        all_finite(velocity.ravel().tolist())
+        if not armed:
+            return True  # the period closes no loop
         if time.perf_counter() > stop_at_s:
-            return
-        adaptive = isinstance(state, AdaptiveState)
-        estimates = state.estimates if isinstance(state, AdaptiveState) else machine._no_estimates
+            return False
+        measurement, reference = machine._lag_compensated(xd, vd, ad, velocity)
+        command, ctrl_state = machine.controller.step(machine._ctrl_state, measurement, reference, dt_s)
+        if time.perf_counter() > stop_at_s:
+            return False
+        adaptive = isinstance(ctrl_state, AdaptiveState)
+        estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else machine._no_estimates
         bounds = machine.limits.bounds
         self._peak[:] = machine.peak_following_error_mm  # the machine's own peak is not touched
         errors = self._errors
@@ -97,3 +111,9 @@ class Rehearsal:
                 self._metrics = MetricsAccumulator(1, active.box, machine.controller.command_limit_v)
                 self._metrics_box = active.box
             self._metrics.add(errors[0], errors[1], command, command, estimates if adaptive else None)
+        row = self._row
+        row[0] = machine.tick
+        row[1] = t_s
+        row[2] = STATE_CODES[machine_state]
+        row[3] = active.request.id if active is not None else -1
+        return True

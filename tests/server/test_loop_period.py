@@ -256,7 +256,8 @@ def _script(machine: Machine, rehearsal: Rehearsal | None) -> tuple[np.ndarray, 
         for command in commands.get(tick, []):
             log.append(machine.handle(command))
         if rehearsal is not None:
-            rehearsal.run(machine)
+            # Every stage rehearsed: a rehearsal that raised would warm nothing, silently.
+            assert rehearsal.run(machine), f"the rehearsal before period {tick} did not run through"
         rows.append(machine.cycle())
         log.extend(machine.events)
         machine.events = []

@@ -1,0 +1,276 @@
+"""The machine's period: read → estimate → step → write, with the interlocks screened every period.
+
+:class:`MachinePeriod` is :class:`~server.machine.core.MachineCore` (the state, the stops and
+trips, the move lifecycle) with its period on top; :class:`server.machine.machine.Machine` adds the
+commands.  One period, armed:
+
+1. read the axes (a failing or non-finite reading trips);
+2. the HAL's e-stop input; the next queued move starts when nothing runs;
+3. the reference: the stop ramp, the move, the jog or the hold (the axes themselves when not armed);
+4. the velocity estimate (trips when not finite), the command-lag prediction, the controller step;
+5. in one compiled call (:func:`arcsync_core.kernel.period_kernel.screen_period`) the tracking and
+   synchronisation errors, the screens (command and estimates finite, reference within the soft
+   limits, following and synchronisation error, measured position and speed), the peak following
+   error and the trace row's vectors; only when a screen fails do the numpy checks of
+   :mod:`server.machine.interlocks` run, to name the axis and the limit in the trip;
+6. the command to the HAL while still armed, the move's metrics and lifecycle, the stop ramp's end.
+
+A period's own cost is the loop's budget (``arcsync bench loop``): the hot path keeps to few
+Python calls and fewer numpy calls, each of which costs about a microsecond on 3-element arrays
+before it computes anything.  Time inside the HAL is counted apart (:attr:`hal_time_s`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from arcsync_core.controllers import AdaptiveController, AdaptiveState, Measurement, Reference
+from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.period_kernel import (
+    COMMAND_NOT_FINITE,
+    ESTIMATES_NOT_FINITE,
+    PASSES,
+    REFERENCE_OUTSIDE,
+    screen_period,
+    write_vectors,
+)
+from server.hal.base import HalFault
+from server.machine import jog as jogging
+from server.machine.core import MachineCore
+from server.machine.interlocks import Trip, all_finite, check_reference, check_tracking
+from server.machine.jog import Jog
+from server.machine.lag import lag_compensated
+from server.machine.trace import COMMAND_COLUMNS, ESTIMATES_AT, N_COLUMNS, STATE_CODES, VECTORS_AT, MachineState
+
+FloatArray = NDArray[np.float64]
+
+_ENABLED = MachineState.ENABLED
+_MOVING = MachineState.MOVING
+
+
+class MachinePeriod(MachineCore):
+    """The machine's state (:class:`MachineCore`) and its period; see the module docstring."""
+
+    def cycle(self) -> FloatArray:
+        """One period: read → estimate → step → write, with interlocks; returns the trace row."""
+        row = np.empty(N_COLUMNS)
+        self.cycle_into(row)
+        return row
+
+    def cycle_into(self, row: FloatArray) -> None:
+        """:meth:`cycle`, writing the period's trace row into ``row`` (N_COLUMNS,): the loop
+        process passes its ring row, so that a period allocates no row of its own."""
+        tick = self.tick
+        t = self.t_s
+        self.hal_time_s = 0.0
+        self.step_time_s = 0.0
+        self._read(tick)
+        if self.hal.estop_input() and self.state is not MachineState.ESTOP:
+            # The HAL's e-stop input, acted on in the period it is read, with no API in between:
+            # latched like POST /api/estop (same category); while it stays active a reset re-latches.
+            self._estop()
+            self.events.append({"type": "estop", "source": "hal_input", "tick": tick})
+        state = self.state
+        armed = state is _ENABLED or state is _MOVING or self.braking is not None  # self.armed, inline
+        if armed and self.braking is None and self.current is None and self.queue:
+            self._start_next(t)
+        xd, vd, ad = self._reference(t, armed)
+        # The estimator runs in every state: the velocity reported at rest is the measured one.
+        t_step = time.perf_counter()
+        velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
+        if not all_finite(velocity.ravel().tolist()):
+            if armed:
+                self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
+                armed = False
+            self._est_state = self.estimator.init(self._measured)
+            velocity = np.zeros((1, 3))
+        self._velocity = velocity
+        ctrl_state = self._ctrl_state
+        if armed:
+            self._close_loop(row, xd, vd, ad, velocity, t, t_step)
+        else:
+            # Not armed: the reference follows the axes, so enabling later is bumpless.
+            measured = self._measured
+            self._hold_mm = measured[0].copy()
+            self._last_command = command = np.zeros((1, 3))
+            with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
+                self._timed_write(tick, command[0])
+            estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else self._no_estimates
+            write_vectors(
+                row, VECTORS_AT, measured[0], measured, velocity, self._no_errors, command, estimates, ESTIMATES_AT
+            )
+        active = self.current or self.settling
+        row[0] = tick
+        row[1] = t
+        row[2] = STATE_CODES[self.state]
+        row[3] = active.request.id if active is not None else -1
+        self.tick = tick + 1
+
+    def _read(self, tick: int) -> None:
+        """Read the axes (a failing or non-finite reading trips; the last reading stands)."""
+        fault: HalFault | None = None
+        t0 = time.perf_counter()
+        try:
+            measured = self.hal.read(tick)
+        except HalFault as exc:
+            fault = exc
+        finally:  # the read's duration is the HAL's, also when it raises
+            self.hal_time_s += time.perf_counter() - t0
+        if fault is not None:
+            if self.state is not MachineState.FAULT:
+                self._trip(Trip(fault.code, f"HAL read failed: {fault.message}", fault.axis))
+            return
+        values = np.asarray(measured, dtype=np.float64)
+        if not all_finite(values.ravel().tolist()):
+            self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
+            return
+        self._measured = values.reshape(1, 3)
+        if self._needs_position:
+            # The first reading: the estimator starts where the axes are, not at 0 mm (which
+            # would look like a jump of the whole distance in one period).
+            self._est_state = self.estimator.init(self._measured)
+            self._needs_position = False
+
+    def _timed_write(self, tick: int, command_v: FloatArray) -> None:
+        """Write the command (3,) [V] to the HAL, adding the write's duration to :attr:`hal_time_s`
+        (also when it raises)."""
+        t0 = time.perf_counter()
+        try:
+            self.hal.write(tick, command_v)
+        finally:
+            self.hal_time_s += time.perf_counter() - t0
+
+    def _reference(self, t_s: float, armed: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
+        jog or the hold while armed; the axes themselves otherwise."""
+        if not armed:
+            return self._measured[0], np.zeros(3), np.zeros(3)
+        if self.braking is not None:
+            return self.braking.ramp.sample(t_s)
+        if self.current is not None:
+            return self.current.move.sample(t_s)
+        if self.jog is not None:
+            return self._jog_reference(self.jog)
+        return self._hold_mm, np.zeros(3), np.zeros(3)
+
+    def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
+        x, v, a, ended = jogging.advance(jog, self.tick, self.limits, self.dt_s)
+        if ended:
+            self._hold_mm = x.copy()
+            self.jog = None
+            self._set_state(MachineState.ENABLED, "jog released")
+        return x, v, a
+
+    def _close_loop(
+        self,
+        row: FloatArray,
+        xd: FloatArray,
+        vd: FloatArray,
+        ad: FloatArray,
+        velocity: FloatArray,
+        t_s: float,
+        t_step: float,
+    ) -> None:
+        """Step the controller, screen the period (and trip on what fails), write the command and
+        advance the move lifecycle and the braking; the row's vectors go into ``row``."""
+        measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
+        command, ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
+        self._ctrl_state = ctrl_state
+        self.step_time_s = time.perf_counter() - t_step
+        adaptive = isinstance(ctrl_state, AdaptiveState)
+        estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else self._no_estimates
+        bounds = self.limits.bounds
+        errors = np.empty((2, 1, 3))
+        verdict = screen_period(
+            xd,
+            vd,
+            self._measured,
+            velocity,
+            command,
+            estimates,
+            adaptive,
+            bounds.packed,
+            bounds.screens,
+            self.peak_following_error_mm,
+            errors,
+            row,
+            VECTORS_AT,
+            ESTIMATES_AT,
+        )
+        tracking, sync = errors[0], errors[1]
+        if verdict != PASSES:
+            self._act_on(verdict, command, estimates, xd, vd, tracking, sync)
+        state = self.state
+        if state is _ENABLED or state is _MOVING or self.braking is not None:
+            self._last_command = command
+            try:
+                self._timed_write(self.tick, command[0])
+            except HalFault as exc:
+                self._trip(Trip(exc.code, exc.message, exc.axis))
+        self._record(command, tracking, sync, t_s, estimates if adaptive else None)
+        braking = self.braking
+        if braking is not None:
+            if t_s + self.dt_s > braking.ramp.end_s - 1e-12:
+                self._end_braking("at rest")
+            elif self.tick >= braking.deadline_tick:
+                self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
+        if self._last_command is not command:  # zeroed by a trip or the end of a stop
+            row[COMMAND_COLUMNS] = self._last_command[0]
+
+    def _act_on(
+        self,
+        verdict: int,
+        command: FloatArray,
+        estimates: FloatArray,
+        xd: FloatArray,
+        vd: FloatArray,
+        tracking: FloatArray,
+        sync: FloatArray,
+    ) -> None:
+        """Trip on what the period's screens found (``verdict``, a failure code of
+        :func:`screen_period`): the numpy checks name the axis and the limit."""
+        if verdict == COMMAND_NOT_FINITE:
+            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
+            return
+        if verdict == ESTIMATES_NOT_FINITE:
+            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates.reshape(-1).tolist()}"))
+            return
+        trip = None
+        if verdict == REFERENCE_OUTSIDE:
+            trip = check_reference(self.limits, xd)
+            if trip is None:
+                # The check passes what its screen refused (they are built to agree): the check
+                # decides, and the period goes on as a passing reference does.
+                peak = self.peak_following_error_mm
+                np.maximum(peak, np.abs(tracking[0]), out=peak)
+        if trip is None:
+            trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
+        if trip is not None:
+            self._trip(trip)
+
+    def _lag_compensated(
+        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
+    ) -> tuple[Measurement, Reference]:
+        """The controller's inputs for a command that acts ``command_lag_s`` from now
+        (:func:`server.machine.lag.lag_compensated` on the model of :meth:`_model_estimates`);
+        with no lag (the sim HAL) the inputs are unchanged."""
+        if self.command_lag_s == 0.0:
+            return Measurement(self._measured, velocity), Reference(xd, vd, ad)
+        return lag_compensated(
+            self.command_lag_s, self._measured, velocity, self._last_command, self._model_estimates(), (xd, vd, ad)
+        )
+
+    def _model_estimates(self) -> FloatArray:
+        """(1, 3, 3) per axis (θ1, θ2, d) for the lag predictor: the adaptive estimates in force,
+        else the initial estimates of an adaptive controller of the config."""
+        if isinstance(self._ctrl_state, AdaptiveState):
+            return self._ctrl_state.estimates
+        for ctrl in self.controllers.values():
+            if isinstance(ctrl, AdaptiveController):
+                return ctrl.theta0[None, ...]
+        raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
