@@ -11,8 +11,10 @@ Why compiled: a period is a few hundred floating-point operations on 3-element a
 calls that is ~100 calls of ~1 µs of overhead each, as compiled code well under 10 µs.
 
 Modules: ``jit`` (the typed decorator and the compile switch), ``plant_kernel``,
-``estimator_kernel``, ``controller_kernel``, ``metrics_kernel``, ``closed_loop`` (the batch
-over trials), ``warmup`` (compile or load every function before a loop's first period, and say
-how long that took).  Numbers in, numbers out: no I/O, no clock, no randomness (noise is drawn
-by the caller with numpy, so the streams stay those of the numpy code).
+``estimator_kernel``, ``controller_kernel``, ``metrics_kernel``, ``period_kernel`` (the live
+loop's own per-period work: reference samples, errors, interlock screens, trace row),
+``closed_loop`` (the batch over trials), ``warmup`` (compile or load every function before a
+loop's first period, and say how long that took).  Numbers in, numbers out: no I/O, no clock,
+no randomness (noise is drawn by the caller with numpy, so the streams stay those of the numpy
+code).
 """

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from arcsync_core.errors import ParameterError
-from arcsync_core.trajectory import PROFILES, MoveSequence, back_and_forth, plan_move
+from arcsync_core.trajectory import PROFILES, MoveSequence, back_and_forth, plan_move, plan_stop
 
 START = np.array([0.0, 5.0, -2.0])
 TARGET = np.array([30.0, 10.0, -12.0])
@@ -102,3 +102,15 @@ def test_scalar_sampling_equals_the_array_path(profile: str) -> None:
         np.testing.assert_allclose(x, xs[k], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(v, vs[k], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(a, accs[k], rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("velocity_mm_s", [[60.0, -30.0, 5.0], [0.0, 0.0, 0.0], [1e-3, 0.0, -250.0]])
+def test_a_stop_ramp_sampled_at_one_instant_is_its_array_path_exactly(velocity_mm_s: list[float]) -> None:
+    # The live loop brakes on a compiled one-instant path: the same operations, so the very numbers.
+    ramp = plan_stop([1.0, -2.0, 30.0], velocity_mm_s, [200.0, 150.0, 300.0], 0.7)
+    times = np.array([0.0, 0.7, 0.7001, 0.75, ramp.end_s - 1e-9, ramp.end_s, ramp.end_s + 0.1])
+    xs, vs, accs = ramp.sample(times)
+    for k, t in enumerate(times):
+        x, v, a = ramp.sample(float(t))
+        assert x.shape == v.shape == a.shape == (3,)
+        assert np.array_equal(x, xs[k]) and np.array_equal(v, vs[k]) and np.array_equal(a, accs[k])
