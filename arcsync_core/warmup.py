@@ -117,41 +117,36 @@ def warm_up(*, batch: bool = True) -> WarmUp:
     return WarmUp(time.perf_counter() - t0, _misses() - before, str(cache_dir()))
 
 
-def _strided(shape: tuple[int, ...]) -> np.ndarray:
-    """Zeros of ``shape`` as a non-contiguous view (numba's layout "A")."""
+def _strided(shape: tuple[int, ...], *, writeable: bool = True) -> np.ndarray:
+    """Zeros of ``shape`` as a non-contiguous view (numba's layout "A"), read-only unless ``writeable``."""
     wide = np.zeros((*shape[:-1], 2 * shape[-1]))
-    return wide[..., ::2]
+    view = wide[..., ::2]
+    view.flags.writeable = writeable
+    return view
+
+
+def _strided_input(shape: tuple[int, ...]) -> np.ndarray:
+    return _strided(shape, writeable=False)
 
 
 def _warm_period() -> None:
     """The live loop's own per-period calls (:mod:`arcsync_core.kernel.period_kernel`): the
     reference samples through ``Move.sample`` and ``StopRamp.sample``, and the screens and row
-    with the machine's array layouts (contiguous) and, for any other layout an array might
-    arrive in, once more with non-contiguous ones, which a frozen kernel then runs instead."""
+    with the machine's arrays (contiguous, writeable) and once more with the most general kind,
+    non-contiguous and (the inputs) read-only, which a frozen kernel runs for an array of any
+    other layout or a read-only one, rather than refuse it."""
     move = plan_move([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], "cycloidal", duration_s=0.01)
     move.sample(0.005)
     plan_stop(np.zeros(3), np.ones(3), np.ones(3), 0.0).sample(0.1)
-    for layout in (np.zeros, _strided):
-        vector, matrix, row = layout((3,)), layout((3, 3)), layout((31,))
+    for given, out in ((np.zeros, np.zeros), (_strided_input, _strided)):
+        vector, matrix, row = given((3,)), out((3, 3)), out((31,))
         period_kernel.scale_path(matrix, vector, vector, 0.5, 1.0, 1.0)
         period_kernel.stop_ramp_sample(matrix, vector, vector, 1.0, 0.0, 1.0, 0.5)
-        one, estimates, errors = layout((1, 3)), layout((1, 3, 3)), layout((2, 1, 3))
-        period_kernel.write_vectors(row, 4, vector, one, one, errors, one, estimates, 22)
+        one, estimates, errors = given((1, 3)), given((1, 3, 3)), out((2, 1, 3))
+        bounds, peak = given((period_kernel.N_BOUNDS, 3)), out((3,))
+        period_kernel.write_vectors(row, 4, vector, one, one, given((2, 1, 3)), one, estimates, 22)
         period_kernel.screen_period(
-            vector,
-            vector,
-            one,
-            one,
-            one,
-            estimates,
-            True,
-            layout((period_kernel.N_BOUNDS, 3)),
-            True,
-            vector,
-            errors,
-            row,
-            4,
-            22,
+            vector, vector, one, one, one, estimates, True, bounds, True, peak, errors, row, 4, 22
         )
 
 
