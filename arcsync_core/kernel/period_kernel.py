@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 from arcsync_core.kernel.jit import compiled
-from arcsync_core.kernel.metrics_kernel import nan_max
 from arcsync_core.kernel.types import FloatArray
 
 # Rows of the screens' bounds (see server.machine.safety.PeriodBounds, which packs them).
@@ -35,6 +34,14 @@ REFERENCE_OUTSIDE = 3
 TRACKING_OUTSIDE = 4
 """Following error, synchronisation error, measured position or speed out of bounds (or the screens
 may not run: ``screens`` False); the peak is updated."""
+
+
+@compiled
+def _widen_peak(peak: float, x: float) -> float:
+    """The peak after ``x``, as numpy's ``maximum``: NaN if either is NaN, else the larger."""
+    if peak != peak or x != x:
+        return peak + x
+    return x if x > peak else peak
 
 
 @compiled
@@ -177,7 +184,7 @@ def screen_period(
     if not _reference_inside(bounds, desired_mm):
         return REFERENCE_OUTSIDE
     for a in range(3):
-        peak_mm[a] = nan_max(peak_mm[a], abs(errors_mm[0, 0, a]))
+        peak_mm[a] = _widen_peak(peak_mm[a], abs(errors_mm[0, 0, a]))
     if not screens or not _tracking_inside(bounds, errors_mm, desired_velocity_mm_s, measured_mm, velocity_mm_s):
         return TRACKING_OUTSIDE
     return PASSES
