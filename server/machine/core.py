@@ -1,11 +1,11 @@
-"""The machine's state and its period: what one cycle does, and how the machine stops, trips and starts a queued move.
+"""The machine's state: how the machine stops, trips and starts a queued move, and the move lifecycle.
 
-:class:`MachineCore` holds every piece of the machine's state (the one place it lives) and advances
-it one period at a time (:meth:`MachineCore.cycle`): read → estimate → step → write, with the
-interlocks (``interlocks``), the braking ramps (``stops``), the jog's reference (``jog``), the
-command-lag predictor (``lag``) and the move lifecycle (queued → running → settling → done).  The
-commands that change the state between periods are :class:`server.machine.machine.Machine`'s,
-which is this class with ``handle`` on top.
+:class:`MachineCore` holds every piece of the machine's state (the one place it lives): the
+braking ramps (``stops``), the trips, the move lifecycle (queued → running → settling → done).
+Its period, read → estimate → step → write with the interlocks (``interlocks``), the jog's
+reference (``jog``) and the command-lag predictor (``lag``), is
+:class:`server.machine.period.MachinePeriod`'s; the commands that change the state between
+periods are :class:`server.machine.machine.Machine`'s, which is that class with ``handle`` on top.
 """
 
 from __future__ import annotations
@@ -13,9 +13,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
-import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -27,9 +25,6 @@ from arcsync_core.controllers import (
     AnyController,
     ControllerKind,
     ControllerState,
-    Measurement,
-    Reference,
-    sync_error,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
@@ -38,25 +33,20 @@ from arcsync_core.identification import ExcitationMove
 from arcsync_core.metrics import MetricsAccumulator
 from arcsync_core.trajectory import Move, StopRamp
 from server.hal.base import Hal, HalFault
-from server.machine import jog as jogging
 from server.machine.commands import (
     Result,
 )
-from server.machine.interlocks import (
-    Trip,
-    all_finite,
-    check_reference,
-    check_tracking,
-    reference_passes,
-    tracking_passes,
-)
+from server.machine.interlocks import Trip
 from server.machine.jog import Jog
-from server.machine.lag import lag_compensated
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
 from server.machine.stops import Braking
-from server.machine.trace import N_COLUMNS, MachineState, write_trace_floats, write_trace_row
+from server.machine.trace import (
+    N_COLUMNS,
+    MachineState,
+    write_trace_row,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -99,8 +89,10 @@ class MachineCore:
         self.gains_tick = 0
         self._hold_mm = np.zeros(3)
         self._measured = np.zeros((1, 3))
-        self._measured_list = [0.0, 0.0, 0.0]
-        """``_measured`` as floats, set with it: the period's checks and row use floats."""
+        self._no_errors = np.zeros((2, 1, 3))
+        """The row's tracking and synchronisation errors while not armed (the kernel only reads it)."""
+        self._no_estimates = np.full((1, 3, 3), np.nan)
+        """The row's estimates under a controller without any (the kernel only reads it)."""
         self._velocity = np.zeros((1, 3))
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
@@ -360,9 +352,11 @@ class MachineCore:
             event["reason"] = reason
         self.events.append(event)
 
-    def _record(self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float) -> None:
-        """Accumulate move metrics and advance the move lifecycle after this period."""
-        estimates = self._ctrl_state.estimates if isinstance(self._ctrl_state, AdaptiveState) else None
+    def _record(
+        self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float, estimates: FloatArray | None
+    ) -> None:
+        """Accumulate move metrics (``estimates`` the adaptive controller's, (1, 3, 3), or None) and
+        advance the move lifecycle after this period."""
         for active in (self.current, self.settling):
             if active is not None:
                 active.metrics.add(tracking, sync, command, command, estimates)
@@ -384,207 +378,6 @@ class MachineCore:
         if self.settling is not None and t_s >= self.settling.settle_until_s:
             self._finish(self.settling, "done")
             self.settling = None
-
-    # ---- the period --------------------------------------------------------------------------
-
-    def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
-        x, v, a, ended = jogging.advance(jog, self.tick, self.limits, self.dt_s)
-        if ended:
-            self._hold_mm = x.copy()
-            self.jog = None
-            self._set_state(MachineState.ENABLED, "jog released")
-        return x, v, a
-
-    def _timed(self, call: Callable[..., Any], *args: Any) -> Any:
-        """Call a HAL method, adding its duration to :attr:`hal_time_s` (also when it raises)."""
-        t0 = time.perf_counter()
-        try:
-            return call(*args)
-        finally:
-            self.hal_time_s += time.perf_counter() - t0
-
-    def _read(self) -> None:
-        """Read the axes (a failing or non-finite reading trips; the last reading stands)."""
-        try:
-            measured = self._timed(self.hal.read, self.tick)
-        except HalFault as exc:
-            if self.state is not MachineState.FAULT:
-                self._trip(Trip(exc.code, f"HAL read failed: {exc.message}", exc.axis))
-            return
-        values = np.asarray(measured, dtype=np.float64)
-        flat = values.ravel().tolist()
-        if not all_finite(flat):
-            self._trip(Trip("nan", f"measured position is not finite: {measured.tolist()}"))
-            return
-        self._measured = values.reshape(1, 3)
-        self._measured_list = flat
-        if self._needs_position:
-            # The first reading: the estimator starts where the axes are, not at 0 mm (which
-            # would look like a jump of the whole distance in one period).
-            self._est_state = self.estimator.init(self._measured)
-            self._needs_position = False
-
-    def _reference(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
-        jog or the hold while armed; the axes themselves otherwise."""
-        if not self.armed:
-            return self._measured[0], np.zeros(3), np.zeros(3)
-        if self.braking is not None:
-            return self.braking.ramp.sample(t_s)
-        if self.current is not None:
-            return self.current.move.sample(t_s)
-        if self.jog is not None:
-            return self._jog_reference(self.jog)
-        return self._hold_mm, np.zeros(3), np.zeros(3)
-
-    def cycle(self) -> FloatArray:
-        """One period: read → estimate → step → write, with interlocks; returns the trace row."""
-        row = np.empty(N_COLUMNS)
-        self.cycle_into(row)
-        return row
-
-    def cycle_into(self, row: FloatArray) -> None:
-        """:meth:`cycle`, writing the period's trace row into ``row`` (N_COLUMNS,): the loop
-        process passes its ring row, so that a period allocates no row of its own."""
-        t = self.t_s
-        self.hal_time_s = 0.0
-        self.step_time_s = 0.0
-        self._read()
-        if self.hal.estop_input() and self.state is not MachineState.ESTOP:
-            # The HAL's e-stop input, acted on in the period it is read, with no API in between:
-            # latched like POST /api/estop (same category); while it stays active a reset re-latches.
-            self._estop()
-            self.events.append({"type": "estop", "source": "hal_input", "tick": self.tick})
-        armed = self.armed
-        if armed and self.braking is None and self.current is None and self.queue:
-            self._start_next(t)
-        xd, vd, ad = self._reference(t)
-        # The estimator runs in every state: the velocity reported at rest is the measured one.
-        t_step = time.perf_counter()
-        velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        velocity_list = velocity.ravel().tolist()
-        if not all_finite(velocity_list):
-            if armed:
-                self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
-                armed = False
-            self._est_state = self.estimator.init(self._measured)
-            velocity = np.zeros((1, 3))
-            velocity_list = [0.0, 0.0, 0.0]
-        self._velocity = velocity
-        if armed:
-            vectors = self._close_loop(xd, vd, ad, velocity, velocity_list, t, t_step)
-        else:
-            # Not armed: the reference follows the axes, so enabling later is bumpless.
-            self._hold_mm = self._measured[0].copy()
-            self._last_command = np.zeros((1, 3))
-            with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
-                self._timed(self.hal.write, self.tick, np.zeros(3))
-            measured = self._measured_list
-            vectors = [*measured, *measured, *velocity_list, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        active = self.current or self.settling
-        move_id = active.request.id if active is not None else -1
-        state = self._ctrl_state
-        theta = state.estimates[0] if isinstance(state, AdaptiveState) else None
-        write_trace_floats(row, self.tick, self.t_s, self.state, move_id, vectors, theta)
-        self.tick += 1
-
-    def _close_loop(
-        self,
-        xd: FloatArray,
-        vd: FloatArray,
-        ad: FloatArray,
-        velocity: FloatArray,
-        velocity_list: list[float],
-        t_s: float,
-        t_step: float,
-    ) -> list[float]:
-        """Step the controller, check the interlocks, write the command and advance the move
-        lifecycle and the braking; returns the trace row's 18 per-axis values as floats (desired,
-        measured, velocity, tracking and synchronisation errors, command: see ``write_trace_floats``).
-
-        ``velocity_list`` is ``velocity`` as floats: the interlocks screen plain floats first
-        (:mod:`server.machine.interlocks`), and run their numpy checks only when a screen fails."""
-        measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
-        command, self._ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
-        self.step_time_s = time.perf_counter() - t_step
-        tracking = xd - self._measured
-        sync = sync_error(tracking)
-        desired_list = xd.ravel().tolist()
-        tracking_list = tracking.ravel().tolist()
-        sync_list = sync.ravel().tolist()
-        state = self._ctrl_state
-        if not all_finite(command.ravel().tolist()):
-            self._trip(Trip("nan", f"controller command is not finite: {command.tolist()}"))
-        elif isinstance(state, AdaptiveState) and not all_finite(state.estimates.ravel().tolist()):
-            estimates = state.estimates.reshape(-1).tolist()
-            self._trip(Trip("nan", f"adaptive estimates are not finite: {estimates}"))
-        else:
-            bounds = self.limits.bounds
-            trip = None
-            if not reference_passes(bounds, desired_list):
-                trip = check_reference(self.limits, xd)
-            if trip is None:
-                self._update_peak(tracking_list, tracking)
-                if not tracking_passes(
-                    bounds, tracking_list, sync_list, vd.ravel().tolist(), self._measured_list, velocity_list
-                ):
-                    trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
-            if trip is not None:
-                self._trip(trip)
-        if self.state in (MachineState.ENABLED, MachineState.MOVING) or self.braking is not None:
-            self._last_command = command
-            try:
-                self._timed(self.hal.write, self.tick, command[0])
-            except HalFault as exc:
-                self._trip(Trip(exc.code, exc.message, exc.axis))
-        self._record(command, tracking, sync, t_s)
-        braking = self.braking
-        if braking is not None:
-            if t_s + self.dt_s > braking.ramp.end_s - 1e-12:
-                self._end_braking("at rest")
-            elif self.tick >= braking.deadline_tick:
-                self._end_braking(f"time bound {self.limits.brake_timeout_s:g} s reached")
-        vectors = [
-            *desired_list,
-            *self._measured_list,
-            *velocity_list,
-            *tracking_list,
-            *sync_list,
-            *self._last_command.ravel().tolist(),
-        ]
-        return vectors
-
-    def _update_peak(self, tracking_list: list[float], tracking: FloatArray) -> None:
-        """Count this period's |tracking error| into the peak per axis: ``np.maximum`` into the
-        peak's array, called only when some axis is not already within its peak (NaN included)."""
-        peak = self.peak_following_error_mm
-        p0, p1, p2 = peak.tolist()
-        e0, e1, e2 = tracking_list
-        if not (abs(e0) <= p0 and abs(e1) <= p1 and abs(e2) <= p2):
-            np.maximum(peak, np.abs(tracking[0]), out=peak)
-
-    def _lag_compensated(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
-    ) -> tuple[Measurement, Reference]:
-        """The controller's inputs for a command that acts ``command_lag_s`` from now
-        (:func:`server.machine.lag.lag_compensated` on the model of :meth:`_model_estimates`);
-        with no lag (the sim HAL) the inputs are unchanged."""
-        if self.command_lag_s == 0.0:
-            return Measurement(self._measured, velocity), Reference(xd, vd, ad)
-        return lag_compensated(
-            self.command_lag_s, self._measured, velocity, self._last_command, self._model_estimates(), (xd, vd, ad)
-        )
-
-    def _model_estimates(self) -> FloatArray:
-        """(1, 3, 3) per axis (θ1, θ2, d) for the lag predictor: the adaptive estimates in force,
-        else the initial estimates of an adaptive controller of the config."""
-        if isinstance(self._ctrl_state, AdaptiveState):
-            return self._ctrl_state.estimates
-        for ctrl in self.controllers.values():
-            if isinstance(ctrl, AdaptiveController):
-                return ctrl.theta0[None, ...]
-        raise ParameterError("command lag: no adaptive controller configured to give the predictor a model")
 
     # ---- views -------------------------------------------------------------------------------
 
