@@ -6,6 +6,7 @@ upward), which ``tests/server/test_layers.py`` checks:
 - ``arcsync_core``: numerics (plant, trajectories, controllers, estimators, identification); no I/O.
 - ``server.config``: the YAML config, validated (pydantic), and the core objects it builds.  A leaf.
 - ``server.auth``: the write token and the bind check.  A leaf.
+- ``server.client``: the Python client of the REST API (httpx and the standard library only).  A leaf.
 - ``server.hal``: the hardware layers behind one protocol: ``sim`` and ``canopen/``.
 - ``server.machine``: the state machine, safety limits, commands and the trace format; no clock, no process.
 - ``server.estop``: the e-stop's shared-memory channel and its own listener process.

@@ -15,7 +15,8 @@ from tests.paths import ROOT
 # Lowest first; a module may import from its own layer and those before it.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("arcsync_core",),
-    ("server.config", "server.auth"),
+    # server.client is a leaf too: it imports httpx and the standard library only.
+    ("server.config", "server.auth", "server.client"),
     ("server.hal",),
     ("server.machine",),
     ("server.estop",),
