@@ -213,6 +213,13 @@ class ArcsyncClient:
         out: Json = self._json("GET", "/api/estimates")
         return out
 
+    def save_config(self, file_name: str | None = None) -> Json:
+        """``POST /api/config/save``: write the gains, limits and estimator in force to a new YAML
+        file beside the start-up config (``file_name``: a plain ``.yaml`` name; None: the server
+        picks one); answers its ``path`` and what it could not hold (``not_saved``)."""
+        out: Json = self._json("POST", "/api/config/save", _drop_none({"file_name": file_name}))
+        return out
+
     # ---- telemetry ---------------------------------------------------------------------------
     def telemetry(self, seconds: float = 1.0, every: int = 10, since_tick: int | None = None) -> Json:
         """``GET /api/telemetry``: the last ``seconds`` of rows, every ``every``-th, by column."""

@@ -113,3 +113,12 @@ class IdentifyRequest(Strict):
     n_strokes: Annotated[int, Field(ge=2, le=12, multiple_of=2)] = 4
     command_fraction: Annotated[float, Field(ge=0.2, le=0.9, allow_inf_nan=False)] = 0.7
     apply: bool = False
+
+
+class ConfigSave(Strict):
+    """``POST /api/config/save``: write the gains, limits and estimator in force to a new YAML file
+    beside the start-up config; ``file_name`` a plain ``.yaml`` name (none: one with the time)."""
+
+    file_name: (
+        Annotated[str, Field(min_length=6, max_length=105, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*\.yaml$")] | None
+    ) = None

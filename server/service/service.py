@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from arcsync_core.errors import ArcsyncError
-from arcsync_core.registry import gain_ranges
+from arcsync_core.registry import REGISTRY, gain_ranges
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
@@ -44,13 +44,14 @@ from server.machine.commands import (
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
 from server.service.audit import RefusalAudit
+from server.service.config_save import save_config
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
 from server.service.recorder import Recorder, state_of
-from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from server.service.requests import ConfigSave, ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.service.retention import RetentionPolicy, disk_check, enforce
 from server.service.storage import NotFound, Storage
 
@@ -309,6 +310,17 @@ class Service:
         with self.audited("controller", actor, {"controller": kind}):
             result = self.call(SetController(kind))
         self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
+        return result
+
+    def save_config(self, body: ConfigSave, actor: str = "api") -> dict[str, Any]:
+        """Write the configuration in force beside the start-up file (:mod:`server.service.config_save`)."""
+        with self.audited("save config", actor, body.model_dump()):
+            answers = {spec.name: self.call(GetGains(spec.name)) for spec in REGISTRY}
+            active = str(next(iter(answers.values()))["active"])
+            tick = max(int(str(a["applied_tick"])) for a in answers.values())
+            gains = {name: _gains(a) for name, a in answers.items()}
+            result = save_config(self.config_path, gains, active, body.file_name, tick)
+        self.audit(f"save config {result['file_name']}", None, result, actor)
         return result
 
     def machine_status(self) -> dict[str, Any]:
