@@ -32,6 +32,8 @@ MOVE_FINAL = frozenset({"done", "aborted", "failed"})
 """States a move does not leave."""
 IDENTIFY_FINAL = frozenset({"done", "aborted", "failed"})
 """States an identification does not leave."""
+PROGRAM_FINAL = frozenset({"done", "stopped", "aborted", "failed"})
+"""States a program does not leave (``stopped``: ended at a cycle's end as asked)."""
 DEFAULT_POLL_S = 0.05
 """How often a wait helper asks [s]: a move's state moves on the recorder's 0.1 s drain."""
 
@@ -193,6 +195,43 @@ class ArcsyncClient:
         if move["state"] != "done":
             raise Ended(f"move {move_id}", move["state"], str(move.get("reason") or move["state"]), move)
         return move
+
+    # ---- programs ------------------------------------------------------------------------------
+    def start_program(self, segments: Sequence[Mapping[str, Any]], cycles: int = 1, name: str | None = None) -> Json:
+        """``POST /api/programs``: ``segments`` of ``{"kind": "move", "targets_mm": [3], "duration_s",
+        "profile"?}`` and ``{"kind": "dwell", "duration_s"}``, run ``cycles`` times; checked whole
+        first (:class:`Invalid` names the segment).  Answers the program (its ``id``)."""
+        body = _drop_none({"segments": [dict(s) for s in segments], "cycles": cycles, "name": name})
+        out: Json = self._json("POST", "/api/programs", body)
+        return out
+
+    def programs(self, limit: int = 50) -> list[Json]:
+        out: list[Json] = self._json("GET", "/api/programs", params={"limit": limit})
+        return out
+
+    def get_program(self, program_id: int) -> Json:
+        """A program: state, progress, and ``per_cycle`` (max tracking and sync error per cycle)."""
+        out: Json = self._json("GET", f"/api/programs/{program_id}")
+        return out
+
+    def stop_program(self, program_id: int) -> Json:
+        """End the program at the end of the cycle under way."""
+        out: Json = self._json("POST", f"/api/programs/{program_id}/stop")
+        return out
+
+    def abort_program(self, program_id: int) -> Json:
+        """End the program now, with a controlled stop of the machine."""
+        out: Json = self._json("POST", f"/api/programs/{program_id}/abort")
+        return out
+
+    def wait_program(self, program_id: int, timeout_s: float = 3600.0, poll_s: float = 0.2) -> Json:
+        """Wait for program ``program_id`` to end; the program (``done`` or ``stopped``) with its
+        per-cycle rows.  Raises :class:`Ended` if aborted or failed, :class:`WaitTimeout` after ``timeout_s``."""
+        what = f"program {program_id}"
+        record = self._poll(what, lambda: self.get_program(program_id), PROGRAM_FINAL, timeout_s, poll_s)
+        if record["state"] not in ("done", "stopped"):
+            raise Ended(what, record["state"], str(record.get("message") or record["state"]), record)
+        return record
 
     # ---- gains, controller, estimates --------------------------------------------------------
     def gains(self, controller: str | None = None) -> Json:

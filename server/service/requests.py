@@ -122,3 +122,36 @@ class ConfigSave(Strict):
     file_name: (
         Annotated[str, Field(min_length=6, max_length=105, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*\.yaml$")] | None
     ) = None
+
+
+SegmentDuration = Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)]
+
+
+class ProgramMove(Strict):
+    kind: Literal["move"]
+    targets_mm: PerAxis
+    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
+    duration_s: SegmentDuration
+
+
+class ProgramDwell(Strict):
+    kind: Literal["dwell"]
+    duration_s: SegmentDuration
+
+
+MAX_PROGRAM_SEGMENTS = 1000
+"""Most segments in one cycle of a program."""
+MAX_PROGRAM_CYCLES = 100_000
+"""Most cycles of one program (the reference move there and back, 100,000 times, is ~2.5 days)."""
+
+
+class ProgramCreate(Strict):
+    """``POST /api/programs``: ``segments`` (moves to absolute targets and dwells, each with its
+    duration [s]) run ``cycles`` times through the move queue; checked whole before anything moves."""
+
+    segments: Annotated[
+        list[Annotated[ProgramMove | ProgramDwell, Field(discriminator="kind")]],
+        Field(min_length=1, max_length=MAX_PROGRAM_SEGMENTS),
+    ]
+    cycles: Annotated[int, Field(ge=1, le=MAX_PROGRAM_CYCLES)] = 1
+    name: Annotated[str, Field(max_length=100)] | None = None

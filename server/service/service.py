@@ -50,6 +50,7 @@ from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
+from server.service.programs import ProgramRunner
 from server.service.recorder import Recorder, state_of
 from server.service.requests import ConfigSave, ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
 from server.service.retention import RetentionPolicy, disk_check, enforce
@@ -109,6 +110,7 @@ class Service:
         self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
+        self.programs = ProgramRunner(self)
         self.storage.add_event(
             "state",
             "server started; machine disabled",
@@ -222,9 +224,12 @@ class Service:
             self.recorder.clear_fault()
         return result
 
-    def queue_move(self, body: MoveCreate, actor: str = "api") -> dict[str, Any]:
+    def queue_move(
+        self, body: MoveCreate, actor: str = "api", program: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """Queue a move; its id is taken only if the loop accepts it (the next accepted move's id
-        follows the last accepted one, whatever was refused in between)."""
+        follows the last accepted one, whatever was refused in between).  ``program``: the program
+        segment it is (``{id, cycle, segment}``), kept in its record."""
         with self.audited("queue move", actor, body.model_dump()):
             if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
                 raise ServiceError(
@@ -232,7 +237,8 @@ class Service:
                 )
             self.refuse_on_low_disk()
             # Entered in the book before the loop can start it: the recorder may see it run first.
-            with self.moves.opening([body.model_dump()]) as (move_id,):
+            ask = {**body.model_dump(), **({"program": dict(program)} if program else {})}
+            with self.moves.opening([ask]) as (move_id,):
                 request = MoveRequest(
                     move_id,
                     (body.targets_mm[0], body.targets_mm[1], body.targets_mm[2]),

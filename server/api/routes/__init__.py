@@ -11,6 +11,7 @@ what they share (the service, the writer's token, the registry) from :mod:`serve
 - ``telemetry``: the last seconds of trace rows, and the telemetry WebSocket;
 - ``runs``: recorded runs, their trace as CSV, the event log;
 - ``experiments``, ``identify``: batch experiments and identification on the live machine;
+- ``programs``: motion programs (moves and dwells repeated), their per-cycle metrics;
 - ``config``: the configuration in force saved to a new file;
 - ``metrics``: Prometheus text of the loop's counters and histograms;
 - ``faults``: fault injection into the sim (or emulated CANopen) HAL.
@@ -20,7 +21,19 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.api.routes import config, experiments, gains, identify, machine, metrics, moves, pages, runs, telemetry
+from server.api.routes import (
+    config,
+    experiments,
+    gains,
+    identify,
+    machine,
+    metrics,
+    moves,
+    pages,
+    programs,
+    runs,
+    telemetry,
+)
 
 ROUTERS: tuple[APIRouter, ...] = (
     pages.router,
@@ -31,6 +44,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     runs.router,
     experiments.router,
     identify.router,
+    programs.router,
     config.router,
     metrics.router,
 )
