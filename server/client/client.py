@@ -233,6 +233,70 @@ class ArcsyncClient:
             raise Ended(what, record["state"], str(record.get("message") or record["state"]), record)
         return record
 
+    # ---- scope and captures --------------------------------------------------------------------
+    def arm_scope(
+        self,
+        channel: str | None = None,
+        level: float | None = None,
+        *,
+        edge: Literal["rising", "falling", "either"] = "rising",
+        trigger: Literal["level", "move_start", "trip", "estop"] = "level",
+        pre_trigger_s: float = 0.05,
+        post_trigger_s: float = 0.2,
+        mode: Literal["single", "repeat"] = "single",
+    ) -> Json:
+        """``POST /api/scope``: arm on ``channel`` (a trace column, e.g. ``tracking_error_mm_0``)
+        crossing ``level`` on ``edge``, or on an event ``trigger``; answers the scope's state."""
+        body = _drop_none(
+            {
+                "trigger": trigger,
+                "channel": channel,
+                "level": level,
+                "edge": edge,
+                "pre_trigger_s": pre_trigger_s,
+                "post_trigger_s": post_trigger_s,
+                "mode": mode,
+            }
+        )
+        out: Json = self._json("POST", "/api/scope", body)
+        return out
+
+    def scope(self) -> Json:
+        """``GET /api/scope``: ``idle``, ``armed`` or ``capturing``, the settings, this arm's captures."""
+        out: Json = self._json("GET", "/api/scope")
+        return out
+
+    def disarm_scope(self) -> Json:
+        out: Json = self._json("DELETE", "/api/scope")
+        return out
+
+    def captures(self, limit: int = 50) -> list[Json]:
+        out: list[Json] = self._json("GET", "/api/captures", params={"limit": limit})
+        return out
+
+    def get_capture(self, capture_id: int) -> Json:
+        """A capture: its run, with the trigger in ``params`` and the row counts in ``metrics``."""
+        out: Json = self._json("GET", f"/api/captures/{capture_id}")
+        return out
+
+    def capture_csv(self, capture_id: int) -> str:
+        """A capture's rows, full rate, as CSV text (the run's trace columns)."""
+        return self.request("GET", f"/api/captures/{capture_id}.csv").text
+
+    def wait_capture(self, timeout_s: float = 60.0, poll_s: float = 0.1) -> Json:
+        """Wait until the armed scope has stored a capture; that capture.  :class:`WaitTimeout`
+        after ``timeout_s`` (the trigger never came), :class:`Ended` if it was disarmed meanwhile."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            state = self.scope()
+            if state["captures"]:
+                return self.get_capture(int(state["captures"][-1]))
+            if state["state"] == "idle":
+                raise Ended("scope", "idle", "disarmed before a capture was stored", state)
+            if time.monotonic() >= deadline:
+                raise WaitTimeout("scope", timeout_s, state)
+            time.sleep(poll_s)
+
     # ---- gains, controller, estimates --------------------------------------------------------
     def gains(self, controller: str | None = None) -> Json:
         """The gains in force (of ``controller``, default the active one) and their ranges."""

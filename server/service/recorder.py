@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -49,6 +50,7 @@ class Recorder:
         self._index = loop.ring.count
         self._stop = threading.Event()
         self._listeners: list[Any] = []
+        self._row_listeners: list[Callable[[FloatArray], None]] = []
         self._thread = threading.Thread(target=self._run, name="arcsync-recorder", daemon=True)
 
     def start(self) -> None:
@@ -63,6 +65,11 @@ class Recorder:
     def add_listener(self, callback: Any) -> None:
         """``callback(event)`` for every loop event (notifications to consoles)."""
         self._listeners.append(callback)
+
+    def add_row_listener(self, callback: Callable[[FloatArray], None]) -> None:
+        """``callback(rows)`` with every drain's new trace rows (k, N_COLUMNS), oldest first, before
+        that drain's events go to the event listeners (the scope's triggers)."""
+        self._row_listeners.append(callback)
 
     def _run(self) -> None:
         while not self._stop.wait(INTERVAL_S):
@@ -86,6 +93,11 @@ class Recorder:
             if event["type"] == "move" and event["state"] == "running":
                 self._start_run(event)
         self._route(trace)
+        for row_callback in self._row_listeners:
+            try:
+                row_callback(trace)
+            except Exception:  # a listener must not stop the recording
+                log.exception("recorder: a row listener failed")
         for event in events:
             self._log_event(event)
             for callback in self._listeners:

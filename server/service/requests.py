@@ -9,13 +9,14 @@ unknown fields are refused.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.registry import ControllerName as ControllerName  # re-exported: the registered names
 from server.machine.moves import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
+from server.machine.trace import TRACE_COLUMNS
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -155,3 +156,30 @@ class ProgramCreate(Strict):
     ]
     cycles: Annotated[int, Field(ge=1, le=MAX_PROGRAM_CYCLES)] = 1
     name: Annotated[str, Field(max_length=100)] | None = None
+
+
+if TYPE_CHECKING:
+    TraceColumnName = str
+else:
+    TraceColumnName = Literal[TRACE_COLUMNS]  # every trace column, by name (an enum in the schema)
+
+MAX_PRE_TRIGGER_S = 2.0
+"""Longest pre-trigger time [s] (the trip record keeps as much)."""
+MAX_POST_TRIGGER_S = 10.0
+"""Longest post-trigger time [s]."""
+
+
+class ScopeArm(Strict):
+    """``POST /api/scope``: arm a capture.  ``trigger`` ``level``: ``channel`` (a trace column)
+    crossing ``level`` (in the column's unit) on ``edge``; or ``move_start``, ``trip``, ``estop``
+    (no channel, no level: checked by the scope, which names the field).  ``pre_trigger_s`` and
+    ``post_trigger_s``: rows kept before and after the trigger's row; ``mode`` ``single`` disarms
+    after one capture, ``repeat`` arms again."""
+
+    trigger: Literal["level", "move_start", "trip", "estop"] = "level"
+    channel: TraceColumnName | None = None
+    level: Finite | None = None
+    edge: Literal["rising", "falling", "either"] = "rising"
+    pre_trigger_s: Annotated[float, Field(ge=0, le=MAX_PRE_TRIGGER_S, allow_inf_nan=False)] = 0.05
+    post_trigger_s: Annotated[float, Field(ge=0, le=MAX_POST_TRIGGER_S, allow_inf_nan=False)] = 0.2
+    mode: Literal["single", "repeat"] = "single"

@@ -52,8 +52,17 @@ from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
 from server.service.programs import ProgramRunner
 from server.service.recorder import Recorder, state_of
-from server.service.requests import ConfigSave, ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from server.service.requests import (
+    ConfigSave,
+    ExperimentCreate,
+    FaultInject,
+    GainsPatch,
+    JogCommand,
+    MoveCreate,
+    ScopeArm,
+)
 from server.service.retention import RetentionPolicy, disk_check, enforce
+from server.service.scope import Scope
 from server.service.storage import NotFound, Storage
 
 STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
@@ -111,6 +120,9 @@ class Service:
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
         self.programs = ProgramRunner(self)
+        self.scope = Scope(self.storage, self.dt_s)
+        self.recorder.add_row_listener(self.scope.on_rows)
+        self.recorder.add_listener(self.scope.on_event)
         self.storage.add_event(
             "state",
             "server started; machine disabled",
@@ -316,6 +328,20 @@ class Service:
         with self.audited("controller", actor, {"controller": kind}):
             result = self.call(SetController(kind))
         self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
+        return result
+
+    def arm_scope(self, body: ScopeArm, actor: str = "api") -> dict[str, Any]:
+        """Arm the scope (:mod:`server.service.scope`), replacing an idle arm."""
+        with self.audited("arm scope", actor, body.model_dump()):
+            before = self.scope.state()["settings"]
+            result = self.scope.arm(body)
+        self.audit("arm scope", before, body.model_dump(), actor)
+        return result
+
+    def disarm_scope(self, actor: str = "api") -> dict[str, Any]:
+        before = self.scope.state()["settings"]
+        result = self.scope.disarm()
+        self.audit("disarm scope", before, None, actor)
         return result
 
     def save_config(self, body: ConfigSave, actor: str = "api") -> dict[str, Any]:

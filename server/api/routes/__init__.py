@@ -12,6 +12,7 @@ what they share (the service, the writer's token, the registry) from :mod:`serve
 - ``runs``: recorded runs, their trace as CSV, the event log;
 - ``experiments``, ``identify``: batch experiments and identification on the live machine;
 - ``programs``: motion programs (moves and dwells repeated), their per-cycle metrics;
+- ``scope``: the triggered scope and its captures;
 - ``config``: the configuration in force saved to a new file;
 - ``metrics``: Prometheus text of the loop's counters and histograms;
 - ``faults``: fault injection into the sim (or emulated CANopen) HAL.
@@ -32,6 +33,7 @@ from server.api.routes import (
     pages,
     programs,
     runs,
+    scope,
     telemetry,
 )
 
@@ -45,6 +47,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     experiments.router,
     identify.router,
     programs.router,
+    scope.router,
     config.router,
     metrics.router,
 )
