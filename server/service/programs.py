@@ -146,6 +146,7 @@ class ProgramHost(Protocol):
 
     def call(self, command: Command) -> Result: ...
     def command(self, op: str, actor: str = "api") -> dict[str, Any]: ...
+    def cancel_move(self, move_id: int, actor: str = "api") -> dict[str, Any]: ...
     def queue_move(
         self, body: MoveCreate, actor: str = "api", program: Mapping[str, Any] | None = None
     ) -> dict[str, Any]: ...
@@ -308,9 +309,16 @@ class ProgramRunner:
         last_target = (float(start_mm[0]), float(start_mm[1]), float(start_mm[2]))
         cycle_moves: list[int] = []
         actor = f"{program.actor} (program {program.id})"
+        stop_after: int | None = None  # after a stop: the last cycle that runs
         while program.state not in PROGRAM_FINAL:
+            if program.stop_requested and stop_after is None:
+                stop_after = self._cut(program, queued, n_seg, actor)
+                queued = [(step, i) for step, i in queued if step // n_seg < stop_after]
+                if len(program.cycles) >= stop_after:
+                    self._end(program, "stopped", f"stopped after cycle {len(program.cycles)}")
+                    return
             # Queue up to LOOKAHEAD beyond the running one, never past the cycle a stop ends.
-            last_step = total if not program.stop_requested else (len(program.cycles) + 1) * n_seg
+            last_step = total if stop_after is None else stop_after * n_seg
             while len(queued) <= LOOKAHEAD and next_step < min(total, last_step):
                 seg = program.segments[next_step % n_seg]
                 targets = seg.targets_mm if seg.targets_mm is not None else last_target
@@ -321,7 +329,8 @@ class ProgramRunner:
                 try:
                     answer = svc.queue_move(body, actor=actor, program=tag)
                 except ServiceError as exc:
-                    self._end(program, "aborted", f"cycle {tag['cycle']} segment {seg.index}: {exc.detail}")
+                    where = f"cycle {tag['cycle']} segment {seg.index}"
+                    self._end(program, "aborted", f"{where}: {exc.detail}{self._cause('; ')}")
                     return
                 queued.append((next_step, int(answer["id"])))
                 last_target = targets
@@ -348,7 +357,7 @@ class ProgramRunner:
                     if len(program.cycles) == program.request.cycles:
                         self._end(program, "done", None)
                         return
-                    if program.stop_requested:
+                    if stop_after is not None and len(program.cycles) >= stop_after:
                         self._end(program, "stopped", f"stopped after cycle {len(program.cycles)}")
                         return
                     program.cycle = len(program.cycles) + 1
@@ -358,6 +367,27 @@ class ProgramRunner:
                 self._end(program, "aborted", f"in cycle {program.cycle}: the machine is {state}{self._cause('; ')}")
                 return
             time.sleep(POLL_S)
+
+    def _cut(self, program: Program, queued: list[tuple[int, int]], n_seg: int, actor: str) -> int:
+        """After a stop: the cycle under way (that of the newest move of the program that has
+        started; moves run back to back, so the next cycle's first move starts while the last one
+        of this cycle settles), whose end ends the program.  The later cycles' queued moves are
+        cancelled, newest first; one that starts meanwhile makes its cycle the one under way."""
+        started = [step for step, i in queued if (self.svc.moves.get(i) or {}).get("state") != "queued"]
+        if started:
+            cycle = max(started) // n_seg + 1
+        elif queued:
+            cycle = queued[0][0] // n_seg + 1
+        else:
+            return len(program.cycles)
+        for step, move_id in reversed(queued):
+            if step // n_seg + 1 <= cycle:
+                break
+            try:
+                self.svc.cancel_move(move_id, actor=actor)
+            except ServiceError:  # it started before the cancel reached the loop
+                return step // n_seg + 1
+        return cycle
 
     def _cause(self, prefix: str) -> str:
         """The machine's fault, if it is in one: ``<prefix>fault <code>: <message>``, else ''.  The

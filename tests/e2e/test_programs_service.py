@@ -188,7 +188,11 @@ def test_stop_ends_the_program_at_the_end_of_its_cycle(arc: ArcsyncClient, serve
     done = program["cycles_done"]
     assert 1 <= done < 50
     moves = program_moves(arc, started["id"])
-    assert len(moves) == done * len(SHORT) and all(m["state"] == "done" for m in moves)
+    ran = [m for m in moves if m["program"]["cycle"] <= done]
+    assert len(ran) == done * len(SHORT) and all(m["state"] == "done" for m in ran)
+    # A later cycle's moves queued ahead were taken back before they started.
+    later = [m for m in moves if m["program"]["cycle"] > done]
+    assert all(m["state"] == "aborted" and m.get("reason") == "cancelled" and "run_id" not in m for m in later)
     state = arc.state()
     assert state["queue_length"] == 0 and state["desired_mm"] == HOME
     with pytest.raises(Conflict):
