@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from arcsync_core.errors import ArcsyncError
-from arcsync_core.registry import gain_ranges
+from arcsync_core.registry import REGISTRY, gain_ranges
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
@@ -44,14 +44,25 @@ from server.machine.commands import (
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
 from server.service.audit import RefusalAudit
+from server.service.config_save import save_config
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
+from server.service.programs import ProgramRunner
 from server.service.recorder import Recorder, state_of
-from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from server.service.requests import (
+    ConfigSave,
+    ExperimentCreate,
+    FaultInject,
+    GainsPatch,
+    JogCommand,
+    MoveCreate,
+    ScopeArm,
+)
 from server.service.retention import RetentionPolicy, disk_check, enforce
+from server.service.scope import Scope
 from server.service.storage import NotFound, Storage
 
 STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
@@ -108,6 +119,10 @@ class Service:
         self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
         self.identify = IdentifyRunner(self)
+        self.programs = ProgramRunner(self)
+        self.scope = Scope(self.storage, self.dt_s)
+        self.recorder.add_row_listener(self.scope.on_rows)
+        self.recorder.add_listener(self.scope.on_event)
         self.storage.add_event(
             "state",
             "server started; machine disabled",
@@ -221,9 +236,12 @@ class Service:
             self.recorder.clear_fault()
         return result
 
-    def queue_move(self, body: MoveCreate, actor: str = "api") -> dict[str, Any]:
+    def queue_move(
+        self, body: MoveCreate, actor: str = "api", program: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """Queue a move; its id is taken only if the loop accepts it (the next accepted move's id
-        follows the last accepted one, whatever was refused in between)."""
+        follows the last accepted one, whatever was refused in between).  ``program``: the program
+        segment it is (``{id, cycle, segment}``), kept in its record."""
         with self.audited("queue move", actor, body.model_dump()):
             if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
                 raise ServiceError(
@@ -231,7 +249,8 @@ class Service:
                 )
             self.refuse_on_low_disk()
             # Entered in the book before the loop can start it: the recorder may see it run first.
-            with self.moves.opening([body.model_dump()]) as (move_id,):
+            ask = {**body.model_dump(), **({"program": dict(program)} if program else {})}
+            with self.moves.opening([ask]) as (move_id,):
                 request = MoveRequest(
                     move_id,
                     (body.targets_mm[0], body.targets_mm[1], body.targets_mm[2]),
@@ -309,6 +328,31 @@ class Service:
         with self.audited("controller", actor, {"controller": kind}):
             result = self.call(SetController(kind))
         self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
+        return result
+
+    def arm_scope(self, body: ScopeArm, actor: str = "api") -> dict[str, Any]:
+        """Arm the scope (:mod:`server.service.scope`), replacing an idle arm."""
+        with self.audited("arm scope", actor, body.model_dump()):
+            before = self.scope.state()["settings"]
+            result = self.scope.arm(body)
+        self.audit("arm scope", before, body.model_dump(), actor)
+        return result
+
+    def disarm_scope(self, actor: str = "api") -> dict[str, Any]:
+        before = self.scope.state()["settings"]
+        result = self.scope.disarm()
+        self.audit("disarm scope", before, None, actor)
+        return result
+
+    def save_config(self, body: ConfigSave, actor: str = "api") -> dict[str, Any]:
+        """Write the configuration in force beside the start-up file (:mod:`server.service.config_save`)."""
+        with self.audited("save config", actor, body.model_dump()):
+            answers = {spec.name: self.call(GetGains(spec.name)) for spec in REGISTRY}
+            active = str(next(iter(answers.values()))["active"])
+            tick = max(int(str(a["applied_tick"])) for a in answers.values())
+            gains = {name: _gains(a) for name, a in answers.items()}
+            result = save_config(self.config_path, gains, active, body.file_name, tick)
+        self.audit(f"save config {result['file_name']}", None, result, actor)
         return result
 
     def machine_status(self) -> dict[str, Any]:
