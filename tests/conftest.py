@@ -4,10 +4,15 @@ The tests are in folders by layer: ``core/`` (numerics, no I/O), ``server/`` (th
 in-process: config, HALs, machine, storage, CLI), ``e2e/`` (a real uvicorn server on 127.0.0.1,
 real SQLite, real Chromium).  Every test under ``e2e/`` is marked ``e2e``, so the fast lane is
 ``bash scripts/test.sh -m "not e2e"``; the whole suite stays the README's test command.
+
+Tests marked ``slow`` run minutes of real-time motion (the 200-cycle program: ~7 min) and would
+push the suite past its 15-minute budget: they are skipped, saying so, unless ``ARCSYNC_SLOW=1``
+(``ARCSYNC_SLOW=1 bash scripts/test.sh -m slow`` runs just them).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -18,9 +23,12 @@ E2E_DIR = Path(__file__).resolve().parent / "e2e"
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    run_slow = os.environ.get("ARCSYNC_SLOW") == "1"
     for item in items:
         if E2E_DIR in Path(str(item.path)).parents:
             item.add_marker(pytest.mark.e2e)
+        if not run_slow and item.get_closest_marker("slow") is not None:
+            item.add_marker(pytest.mark.skip(reason="slow (minutes of real-time motion): run with ARCSYNC_SLOW=1"))
 
 
 @pytest.fixture(scope="session")
