@@ -403,10 +403,14 @@ def _run_serve(args: argparse.Namespace) -> int:
     if args.no_state_server:
         run(uvicorn.Config(create_app(args.config, estop_port), host=host, port=port, **options))
         return 0
-    from server.api.state_server import PublicAddress
+    from server.api.state_server import BACKEND_KEEP_ALIVE_MARGIN_S, PublicAddress
 
     # The state server takes host:port and answers GET /api/state there itself; uvicorn listens
-    # behind it on a Unix socket in a folder only this user can enter.
+    # behind it on a Unix socket in a folder only this user can enter.  Its connections there are
+    # the state server's, which closes the clients' idle ones itself and reuses its own at most
+    # keep_alive_timeout_s: uvicorn keeps them a margin longer, so that it never closes one as a
+    # request is passed on through it.
+    options["timeout_keep_alive"] = limits.keep_alive_timeout_s + BACKEND_KEEP_ALIVE_MARGIN_S
     with tempfile.TemporaryDirectory(prefix="arcsync-api-") as private:
         os.chmod(private, 0o700)
         backend = str(Path(private) / "api.sock")

@@ -35,13 +35,14 @@ if it had come straight in.  Only the state server can connect there (a folder o
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import socket
 from dataclasses import dataclass
 from typing import Any
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+from server.api.http_wire import refusal
 
 log = logging.getLogger("arcsync.edge")
 
@@ -61,27 +62,9 @@ class EdgeLimits:
 PEER_LINE_MAX_BYTES = 256
 """The ``ARCSYNC-PEER`` line of a Unix-socket connection is at most this long [bytes]."""
 
-_REASONS = {
-    408: "Request Timeout",
-    413: "Content Too Large",
-    431: "Request Header Fields Too Large",
-    503: "Service Unavailable",
-}
-
-
 REFUSAL_LINGER_S = 1.0
 """How long a refused connection from the state server stays open, reading and dropping, after
 the refusal [s] (see ``BoundedHttpToolsProtocol._refuse``)."""
-
-
-def refusal(status: int, detail: str) -> bytes:
-    """A complete HTTP/1.1 response that closes the connection, with the service's JSON error body."""
-    body = json.dumps({"detail": detail}).encode()
-    head = (
-        f"HTTP/1.1 {status} {_REASONS[status]}\r\ncontent-type: application/json\r\n"
-        f"content-length: {len(body)}\r\nconnection: close\r\n\r\n"
-    )
-    return head.encode("latin-1") + body
 
 
 class BoundedHttpToolsProtocol(HttpToolsProtocol):

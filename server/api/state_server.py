@@ -20,7 +20,12 @@ It stays out of the way of everything else:
   (``ARCSYNC-PEER``), so the audit log names the client as before;
 - the connection count and the head timeout are enforced here with the edge's own answers (a
   connection that never sends a request never reaches the API); bodies and their limits are the
-  API's.
+  API's;
+- no request is dropped by a timer: the head timeout runs only while a head is incomplete (never
+  while the API answers), an idle client connection is closed only with no byte of a next
+  request received (and :data:`IDLE_GRACE_S` after the keep-alive time, so a client that keeps it
+  that long never sends as it closes), and uvicorn keeps this process's idle connections
+  :data:`BACKEND_KEEP_ALIVE_MARGIN_S` longer than this process reuses them.
 
 The process exits when its parent (the API process) is gone.
 """
@@ -43,7 +48,7 @@ from pathlib import Path
 import httptools
 
 from arcsync_core.errors import ArcsyncError
-from server.api.edge import refusal
+from server.api.http_wire import CountingReader, RequestHead, parse_head, refusal
 from server.api.render_cache import json_bytes
 from server.api.security_headers import DEFAULT_HEADERS
 from server.api.state_doc import state_document
@@ -79,6 +84,15 @@ LINGER_MAX_BYTES = 64 << 20
 """... up to this much [bytes]: a client that keeps sending past it (a flood) is cut off.  Not
 less: over loopback a client streams a MiB in a millisecond, and a close while it still sends
 is a reset that discards the answer it has not read yet (seen with 1 MiB under load)."""
+IDLE_GRACE_S = 1.0
+"""An idle client connection is closed this long after the keep-alive time, not at it [s].  A
+client that keeps connections for the keep-alive time (httpx's default expiry is uvicorn's
+default 5 s) then never sends on one the same moment it is closed here: the request would be
+lost, as the client has no answer to say whether it was seen."""
+BACKEND_KEEP_ALIVE_MARGIN_S = 10.0
+"""Behind the state server uvicorn keeps an idle connection this much longer than the state
+server ever reuses one (``keep_alive_timeout_s``) [s]: a request passed on the moment uvicorn
+closes for idleness would get no answer (``serve`` sets uvicorn's ``timeout_keep_alive``)."""
 SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
@@ -111,44 +125,6 @@ def pid_alive(pid: int) -> bool:
     return bool(fields) and fields[0] not in ("Z", "X")
 
 
-@dataclass
-class _Request:
-    method: str
-    path: str
-    keep_alive: bool
-    content_length: int
-    simple: bool
-    """Read to its end by its head and Content-Length alone (no chunks, upgrade, expect, HEAD)."""
-
-
-def parse_head(head: bytes) -> _Request | None:
-    """A request head (request line and headers, ending in a blank line); None if it is not one
-    this process can frame (the API then sees it unchanged and answers it as before)."""
-    try:
-        lines = head.decode("latin-1").split("\r\n")
-        method, target, version = lines[0].split(" ")
-    except ValueError:
-        return None
-    if version not in ("HTTP/1.1", "HTTP/1.0") or not target.startswith("/"):
-        return None
-    fields: dict[str, str] = {}
-    for line in lines[1:]:
-        if not line:
-            continue
-        name, sep, value = line.partition(":")
-        name = name.strip().lower()
-        if not sep or not name or name in fields:
-            return None  # a repeated field (two Content-Lengths, say) is the API's to refuse
-        fields[name] = value.strip()
-    connection = fields.get("connection", "").lower()
-    keep_alive = "close" not in connection and (version == "HTTP/1.1" or "keep-alive" in connection)
-    length_text = fields.get("content-length", "0")
-    if not length_text.isdigit():
-        return None
-    simple = not ({"transfer-encoding", "upgrade", "expect"} & fields.keys()) and method not in ("HEAD", "CONNECT")
-    return _Request(method, target.split("?", 1)[0], keep_alive, int(length_text), simple)
-
-
 class _Responses:
     """Counts the API's complete answers on one backend connection (httptools' callbacks)."""
 
@@ -167,7 +143,7 @@ class _Responses:
 class _Link:
     """One client connection: its own stream, and a connection to the API opened when needed."""
 
-    def __init__(self, server: StateServer, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    def __init__(self, server: StateServer, reader: CountingReader, writer: asyncio.StreamWriter) -> None:
         self.server = server
         self.reader = reader
         self.writer = writer
@@ -183,10 +159,13 @@ class _Link:
         self.done = asyncio.Event()
 
     async def _backend(self) -> asyncio.StreamWriter:
-        """The connection to the API, (re)opened if there is none or it may have timed out idle."""
+        """The connection to the API, (re)opened if there is none or it has been idle too long."""
         idle_s = time.monotonic() - self.backend_used
-        if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s - 1.0:
-            self._drop_backend()  # uvicorn closes an idle connection after keep_alive_s: do not race it
+        if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s:
+            # uvicorn closes an idle connection BACKEND_KEEP_ALIVE_MARGIN_S later than this: a
+            # request passed on as it closes would get no answer.  (Asked before a new request is
+            # counted in ``outstanding``, or this check could never hold.)
+            self._drop_backend()
         if self.backend is None:
             deadline = time.monotonic() + CONNECT_ATTEMPTS_S
             while True:
@@ -286,24 +265,53 @@ class _Link:
                         break
                     dropped += len(data)
 
-    async def _read(self, timeout_s: float | None) -> bytes:
-        if timeout_s is None:
-            return await self.reader.read(READ_BYTES)
-        return await asyncio.wait_for(self.reader.read(READ_BYTES), max(0.0, timeout_s))
+    async def _read_head(self, deadline: float) -> bytes:
+        """The next bytes of a request's head; TimeoutError at ``deadline`` (monotonic [s]).  A
+        read cut off by the deadline leaves what it had not taken in the reader."""
+        return await asyncio.wait_for(self.reader.read(READ_BYTES), max(0.0, deadline - time.monotonic()))
+
+    async def _read_idle(self) -> bytes | None:
+        """The first bytes of the next request on a connection that owes and is owed nothing, or
+        None once it has been idle ``keep_alive_s + IDLE_GRACE_S``: then it is closed here.
+
+        A byte that has arrived always wins over the timer: the read is never cancelled with
+        bytes received (they would be dropped with the connection, a request sent and never
+        answered), and the close is decided and done in one step, with no wait in between.
+        """
+        reading = asyncio.ensure_future(self.reader.read(READ_BYTES))
+        try:
+            await asyncio.wait({reading}, timeout=self.server.keep_alive_s + IDLE_GRACE_S)
+        except asyncio.CancelledError:
+            reading.cancel()
+            raise
+        if reading.done() or self.reader.unread > 0 or self.reader.at_eof():
+            return await reading
+        reading.cancel()
+        self.writer.close()
+        return None
 
     async def _forward(self, data: bytes, *, fresh: bool = True) -> None:
-        """Pass ``data`` to the API; ``fresh``: a request's head, which may open a connection to it
-        (the rest of a request, a body or a pipe, must go where its head went)."""
+        """Pass ``data`` to the API; ``fresh``: not part of a request already begun there, so it may
+        open a connection to it (the rest of a request, a body or a pipe, must go where its head went)."""
         if not fresh and self.backend is None:
             raise ConnectionResetError("the API closed the connection in the middle of a request")
         backend = await self._backend()
         backend.write(data)
         await backend.drain()
 
+    async def _forward_head(self, head: bytes) -> None:
+        """Pass a request's head to the API, which then owes one more answer."""
+        backend = await self._backend()  # before the count: an idle connection may be replaced
+        self.outstanding += 1
+        backend.write(head)
+        await backend.drain()
+
     async def _requests(self) -> None:
         """Read requests: answer ``GET /api/state`` here when the API owes no answer, pass the rest on."""
         limits = self.server
         buf = bytearray()
+        # When the head now being read must be complete: from the connection's opening, or from
+        # the first byte of a next request; None between requests (no byte of the next one yet).
         head_deadline: float | None = time.monotonic() + limits.header_timeout_s
         while True:
             if self.raw:
@@ -333,33 +341,42 @@ class _Link:
                         return
                     self.raw = True  # behind an answer still owed: the API's edge answers 431
                     continue
-                try:
-                    if head_deadline is None:
-                        # Idle between requests: closed quietly after the keep-alive time, as uvicorn does.
-                        data = await self._read(None if self.outstanding else limits.keep_alive_s)
+                if head_deadline is None:
+                    # Between requests: the API's answers take as long as they take; with none
+                    # owed, closed quietly after the keep-alive time, as uvicorn does.
+                    if self.outstanding:
+                        data = await self.reader.read(READ_BYTES)
                     else:
-                        data = await self._read(head_deadline - time.monotonic())
-                except TimeoutError:
-                    if head_deadline is not None and self.outstanding == 0:
+                        idle = await self._read_idle()
+                        if idle is None:
+                            return
+                        data = idle
+                    head_deadline = time.monotonic() + limits.header_timeout_s
+                else:
+                    try:
+                        data = await self._read_head(head_deadline)
+                    except TimeoutError:
+                        if self.outstanding:
+                            # Behind an answer still owed: the API's edge times this head out, after it.
+                            self.raw = True
+                            continue
                         detail = f"headers: not complete within {limits.header_timeout_s:g} s, the limit"
                         self.writer.write(refusal(408, detail))
-                    return
+                        return
                 if not data:
                     if buf:
                         await self._forward(bytes(buf))
                     await self._end_of_client()
                     return
-                if head_deadline is None:
-                    head_deadline = time.monotonic() + limits.header_timeout_s
                 buf += data
                 continue
             head = bytes(buf[: end + 4])
             del buf[: end + 4]
             request = parse_head(head)
-            head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
             if request is not None and await self._answer_here(request, head):
                 if not request.keep_alive:
                     return
+                head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
                 continue
             if (
                 request is not None
@@ -375,12 +392,15 @@ class _Link:
                 await self.writer.drain()
                 self.done.set()  # the client is still sending its body: linger, then close
                 return
-            self.outstanding += 1
-            await self._forward(head)
+            await self._forward_head(head)
             if request is None or not request.simple or len(head) > limits.max_header_bytes:
                 self.raw = self.piping = True  # the rest goes where this head went
                 continue
             await self._pass_body(request.content_length, buf)
+            # Only now does what is left begin the next request: a deadline set at the end of the
+            # head ran while the API answered, and cut off every answer slower than the head
+            # timeout whose body had come in the head's read (an 18 s identify, under load).
+            head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
             if not request.keep_alive:
                 await self._end_of_client()  # the API answers, then closes; the client's connection too
                 return
@@ -399,7 +419,7 @@ class _Link:
             await self._forward(data, fresh=False)
             left -= len(data)
 
-    async def _answer_here(self, request: _Request, head: bytes) -> bool:
+    async def _answer_here(self, request: RequestHead, head: bytes) -> bool:
         """Answer ``GET /api/state`` from shared memory if nothing of the API's is still to come."""
         if not (
             request.simple
@@ -477,7 +497,13 @@ class StateServer:
         return b"\r\n".join(head) + b"\r\n\r\n" + body
 
     async def serve(self, sock: socket.socket) -> None:
-        server = await asyncio.start_server(self._accept, sock=sock, limit=READ_BYTES)
+        loop = asyncio.get_running_loop()
+
+        def connection() -> asyncio.StreamReaderProtocol:
+            # What asyncio.start_server builds, with a reader that counts what it has received.
+            return asyncio.StreamReaderProtocol(CountingReader(READ_BYTES), self._accept)
+
+        server = await loop.create_server(connection, sock=sock)
         async with server:
             while pid_alive(self.spec.parent_pid) and os.getppid() == self.spec.parent_pid:
                 await asyncio.sleep(PARENT_CHECK_S)
@@ -494,6 +520,7 @@ class StateServer:
             writer.write(refusal(503, detail))
             writer.close()
             return
+        assert isinstance(reader, CountingReader)
         link = _Link(self, reader, writer)
         self.links.add(link)
         try:
