@@ -15,13 +15,17 @@ import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
 from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.simulate import SimResult, simulate
 from arcsync_core.simulate_compiled import available_workers
+
+if TYPE_CHECKING:
+    from server.api.state_process import PublicAddress
+    from server.config import ArcsyncConfig
 
 MAX_TRIALS = 100_000
 MIN_PERIOD_MS = 0.05
@@ -128,12 +132,13 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify", "loop", "latency"),
+        choices=("core", "service", "canopen", "identify", "loop", "latency", "startup"),
         help="what to measure: core (simulator, controller step), service (the running server), "
         "loop (the control loop's own cost per period, in process and in the loop process), "
         "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
         "identify (live identification against the sim plant's truth) or latency (the loop's "
-        "own timing on this host with no work: what the platform alone does to the loop)",
+        "own timing on this host with no work: what the platform alone does to the loop) or "
+        "startup (serve's time to its first 200 of GET /api/state, with and without the state server)",
     )
     bench.add_argument(
         "--config",
@@ -178,6 +183,12 @@ def _parser() -> argparse.ArgumentParser:
         type=_seed_list,
         default=[0, 3, 7, 11, 19],
         help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)",
+    )
+    bench.add_argument(
+        "--runs",
+        type=_bounded_int("--runs", 1, 50),
+        default=5,
+        help="startup: starts of serve in each mode (default 5; the figure is their median)",
     )
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -306,6 +317,10 @@ def _run_bench(args: argparse.Namespace) -> int:
         from server.bench.loop import format_loop_bench, run_loop_bench
 
         return _emit(run_loop_bench(args.config, seconds=args.seconds), args.json, format_loop_bench)
+    if args.target == "startup":
+        from server.bench.startup import format_startup_bench, run_startup_bench
+
+        return _emit(run_startup_bench(args.config, args.runs), args.json, format_startup_bench)
     if args.target == "service":
         from server.bench.service import format_service_bench, run_service_bench
 
@@ -346,8 +361,34 @@ def _run_serve(args: argparse.Namespace) -> int:
     # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
     from server.loop.client import start_early
 
-    start_early(args.config, cfg.sample_period_s)
+    loop = start_early(args.config, cfg.sample_period_s)
+    private: tempfile.TemporaryDirectory[str] | None = None
+    public = None
+    if not args.no_state_server:
+        from server.api import state_process
 
+        # The state server takes host:port and answers GET /api/state there itself, from the
+        # loop's shared memory: started now, beside the loop, it answers as soon as the loop has
+        # a row, while this process still imports the web stack; the app's lifespan adopts it.
+        # uvicorn listens behind it on a Unix socket in a folder only this user can enter.
+        private = tempfile.TemporaryDirectory(prefix="arcsync-api-")
+        os.chmod(private.name, 0o700)
+        public = state_process.PublicAddress(host, port, str(Path(private.name) / "api.sock"))
+        data_dir = Path(cfg.server.data_dir)
+        if not data_dir.is_absolute():
+            data_dir = Path(args.config).resolve().parent / data_dir  # as the service resolves it
+        data_dir.mkdir(parents=True, exist_ok=True)  # (the service makes it too; the disk figures need it now)
+        state_process.start_early(state_process.state_server_spec(public, cfg, data_dir, loop, os.getpid()))
+    try:
+        return _serve_web(args, cfg, host, port, public)
+    finally:
+        if private is not None:
+            private.cleanup()
+
+
+def _serve_web(args: argparse.Namespace, cfg: ArcsyncConfig, host: str, port: int, public: PublicAddress | None) -> int:
+    """``serve``'s web stack: uvicorn with the app, on ``host:port`` itself or behind the state
+    server at ``public`` (already started)."""
     import uvicorn
     from uvicorn.config import STARTUP_FAILURE
 
@@ -400,22 +441,16 @@ def _run_serve(args: argparse.Namespace) -> int:
         if not server.started:
             sys.exit(STARTUP_FAILURE)
 
-    if args.no_state_server:
+    if public is None:
         run(uvicorn.Config(create_app(args.config, estop_port), host=host, port=port, **options))
         return 0
-    from server.api.state_server import BACKEND_KEEP_ALIVE_MARGIN_S, PublicAddress
+    from server.api.state_process import BACKEND_KEEP_ALIVE_MARGIN_S
 
-    # The state server takes host:port and answers GET /api/state there itself; uvicorn listens
-    # behind it on a Unix socket in a folder only this user can enter.  Its connections there are
-    # the state server's, which closes the clients' idle ones itself and reuses its own at most
-    # keep_alive_timeout_s: uvicorn keeps them a margin longer, so that it never closes one as a
-    # request is passed on through it.
+    # uvicorn's connections on the Unix socket are the state server's, which closes the clients'
+    # idle ones itself and reuses its own at most keep_alive_timeout_s: uvicorn keeps them a
+    # margin longer, so that it never closes one as a request is passed on through it.
     options["timeout_keep_alive"] = limits.keep_alive_timeout_s + BACKEND_KEEP_ALIVE_MARGIN_S
-    with tempfile.TemporaryDirectory(prefix="arcsync-api-") as private:
-        os.chmod(private, 0o700)
-        backend = str(Path(private) / "api.sock")
-        app = create_app(args.config, estop_port, PublicAddress(host, port, backend))
-        run(uvicorn.Config(app, uds=backend, **options))
+    run(uvicorn.Config(create_app(args.config, estop_port, public), uds=public.backend_path, **options))
     return 0
 
 

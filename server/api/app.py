@@ -10,6 +10,7 @@ one changes nothing (the loop validates again before it applies anything).  The 
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -30,7 +31,7 @@ from server.api.routes import ROUTERS, faults
 from server.api.routes.pages import DOCS_ASSETS, WEB_ASSETS
 from server.api.schemas import ERRORS
 from server.api.security_headers import SecurityHeaders
-from server.api.state_server import PublicAddress, StateServerProcess
+from server.api.state_process import PublicAddress, StateServerProcess, adopt_or_start, state_server_spec
 from server.config import load_config
 from server.console import proxy, session
 from server.console.console import Console
@@ -71,7 +72,9 @@ def create_app(config_path: Path | str, estop_port: int | None = None, public: P
         state_server: StateServerProcess | None = None
         try:
             if public is not None:
-                state_server = StateServerProcess(public, svc)
+                # ``serve`` started it beside the loop (server.api.state_process): adopted here.
+                spec = state_server_spec(public, svc.cfg, svc.data_dir, svc.loop.blocks, os.getpid())
+                state_server = adopt_or_start(spec)
             if svc.cfg.server.console.enabled:
                 app.state.console = Console(svc, svc.cfg.server.console)
                 app.state.console.start()

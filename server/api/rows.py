@@ -14,13 +14,11 @@ from typing import Any
 import numpy as np
 
 from server.api.schemas import TELEMETRY_FIELDS
-from server.machine.trace import COL, row_vector
+from server.api.state_doc import vec
+from server.machine.trace import COL
 from server.service.recorder import state_of
 
-
-def vec(row: np.ndarray, name: str) -> list[float]:
-    """One per-axis field of ``row`` (``measured_mm``, ...) as three floats."""
-    return [float(x) for x in row_vector(row, name)]
+__all__ = ["estimates", "sample", "vec"]
 
 
 def estimates(row: np.ndarray) -> list[list[float]] | None:

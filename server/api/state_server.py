@@ -25,7 +25,7 @@ It stays out of the way of everything else:
   while the API answers), an idle client connection is closed only with no byte of a next
   request received (and :data:`IDLE_GRACE_S` after the keep-alive time, so a client that keeps it
   that long never sends as it closes), and uvicorn keeps this process's idle connections
-  :data:`BACKEND_KEEP_ALIVE_MARGIN_S` longer than this process reuses them.
+  :data:`~server.api.state_process.BACKEND_KEEP_ALIVE_MARGIN_S` longer than this process reuses them.
 
 The process exits when its parent (the API process) is gone.
 """
@@ -36,27 +36,24 @@ import asyncio
 import contextlib
 import email.utils
 import logging
-import multiprocessing as mp
 import os
 import signal
 import socket
+import sys
 import time
-from dataclasses import dataclass
-from multiprocessing.connection import Connection
+from collections.abc import Iterator
+from multiprocessing import resource_tracker
 from pathlib import Path
 
 import httptools
 
-from arcsync_core.errors import ArcsyncError
 from server.api.http_wire import CountingReader, RequestHead, parse_head, refusal
-from server.api.render_cache import json_bytes
 from server.api.security_headers import DEFAULT_HEADERS
-from server.api.state_doc import state_document
-from server.config import load_config
+from server.api.state_doc import render_json, state_document
+from server.api.state_process import StateServerSpec
 from server.loop.shared import SharedSnapshot, StatusBlock, attach_ring
 from server.service.loop_view import LoopView
 from server.service.retention import RetentionPolicy
-from server.service.service import Service
 
 log = logging.getLogger("arcsync.state_server")
 
@@ -68,16 +65,14 @@ def _backend_gone(task: asyncio.Task[None]) -> bool:
     return isinstance(task.exception(), ConnectionError | BrokenPipeError)
 
 
-class StateServerError(ArcsyncError):
-    """The state server could not start (its port taken, say)."""
-
-
 PEER_PREFIX = b"ARCSYNC-PEER "
 """The first line of every connection this process opens to the API: ``ARCSYNC-PEER host port``."""
 READ_BYTES = 65536
 """Bytes read from a socket at a time."""
-CONNECT_ATTEMPTS_S = 5.0
-"""How long a connection to the API is retried while the API starts listening [s]."""
+CONNECT_ATTEMPTS_S = 60.0
+"""How long a connection to the API is retried while the API starts listening [s]: the state
+server listens from ``serve``'s start, and a request for the API waits for it (the harness's
+``STARTUP_TIMEOUT_S``), not refused, while it imports and starts."""
 LINGER_S = 1.0
 """After the API closed a connection, what the client still sends is read and dropped this long [s] ..."""
 LINGER_MAX_BYTES = 64 << 20
@@ -89,31 +84,10 @@ IDLE_GRACE_S = 1.0
 client that keeps connections for the keep-alive time (httpx's default expiry is uvicorn's
 default 5 s) then never sends on one the same moment it is closed here: the request would be
 lost, as the client has no answer to say whether it was seen."""
-BACKEND_KEEP_ALIVE_MARGIN_S = 10.0
-"""Behind the state server uvicorn keeps an idle connection this much longer than the state
-server ever reuses one (``keep_alive_timeout_s``) [s]: a request passed on the moment uvicorn
-closes for idleness would get no answer (``serve`` sets uvicorn's ``timeout_keep_alive``)."""
 SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
 """How often the process checks that its parent is still there [s]."""
-
-
-@dataclass(frozen=True)
-class StateServerSpec:
-    """Everything the state server needs, picklable (it starts by ``spawn``)."""
-
-    host: str
-    port: int
-    backend_path: str
-    """The API's Unix socket."""
-    config_path: str
-    data_dir: str
-    ring_name: str
-    status_name: str
-    snapshot_name: str
-    loop_pid: int
-    parent_pid: int
 
 
 def pid_alive(pid: int) -> bool:
@@ -162,7 +136,7 @@ class _Link:
         """The connection to the API, (re)opened if there is none or it has been idle too long."""
         idle_s = time.monotonic() - self.backend_used
         if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s:
-            # uvicorn closes an idle connection BACKEND_KEEP_ALIVE_MARGIN_S later than this: a
+            # uvicorn closes an idle connection BACKEND_KEEP_ALIVE_MARGIN_S (state_process) later than this: a
             # request passed on as it closes would get no answer.  (Asked before a new request is
             # counted in ``outstanding``, or this check could never hold.)
             self._drop_backend()
@@ -432,7 +406,7 @@ class _Link:
         ):
             return False
         try:
-            body = json_bytes(state_document(self.server.view))
+            body = render_json(state_document(self.server.view))
         except Exception:  # before the first row, say: the API answers it (503) as it always has
             return False
         self.writer.write(self.server.response(body, request.keep_alive))
@@ -457,25 +431,24 @@ class StateServer:
 
     def __init__(self, spec: StateServerSpec) -> None:
         self.spec = spec
-        cfg = load_config(spec.config_path)
-        limits = cfg.server.limits
-        self.max_header_bytes = limits.max_header_bytes
-        self.max_header_count = limits.max_header_count
-        self.max_body_bytes = limits.max_body_bytes
-        self.header_timeout_s = limits.header_timeout_s
-        self.keep_alive_s = float(limits.keep_alive_timeout_s)
-        self.max_connections = limits.max_connections
-        st = cfg.storage
-        self.view = LoopView(
-            cfg,
-            cfg.sample_period_s,
-            Path(spec.data_dir),
-            RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb),
-            attach_ring(spec.ring_name),
-            StatusBlock(spec.status_name),
-            SharedSnapshot(spec.snapshot_name),
-            lambda: pid_alive(spec.loop_pid),
-        )
+        self.max_header_bytes = spec.max_header_bytes
+        self.max_header_count = spec.max_header_count
+        self.max_body_bytes = spec.max_body_bytes
+        self.header_timeout_s = spec.header_timeout_s
+        self.keep_alive_s = spec.keep_alive_s
+        self.max_connections = spec.max_connections
+        with _untracked_shared_memory():
+            self.view = LoopView(
+                spec.hal_kind,
+                spec.stall_timeout_s,
+                spec.sample_period_s,
+                Path(spec.data_dir),
+                RetentionPolicy(spec.retention_days, spec.max_trace_mb, spec.min_free_disk_mb),
+                attach_ring(spec.ring_name),
+                StatusBlock(spec.status_name),
+                SharedSnapshot(spec.snapshot_name),
+                lambda: pid_alive(spec.loop_pid),
+            )
         self.links: set[_Link] = set()
         self._date = (0, b"")
 
@@ -542,64 +515,37 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def state_server_main(spec: StateServerSpec, ready: Connection) -> None:
-    """The process: bind the port, say so (``"ok"`` or why not), serve until the parent goes."""
+@contextlib.contextmanager
+def _untracked_shared_memory() -> Iterator[None]:
+    """Attach shared memory without registering it with a resource tracker.  Python 3.11 registers
+    every attach, and this process's own tracker (it is no multiprocessing child, so it has one of
+    its own) would unlink the loop's blocks when this process exits, under the loop and the API
+    that own them.  (3.13's ``track=False``, by hand.)"""
+    register = resource_tracker.register
+    resource_tracker.register = lambda name, rtype: None
+    try:
+        yield
+    finally:
+        resource_tracker.register = register
+
+
+def state_server_main(spec: StateServerSpec, ready_fd: int) -> None:
+    """The process: bind the port, say so on ``ready_fd`` (``ok`` or why not, one line), serve
+    until the parent goes."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal's Ctrl-C is the API's to handle; it stops us
-    try:
-        sock = bind(spec.host, spec.port)
-        server = StateServer(spec)
-    except Exception as exc:
-        ready.send(f"{type(exc).__name__}: {exc}")
-        return
-    ready.send("ok")
-    ready.close()
+    with os.fdopen(ready_fd, "w", encoding="utf-8") as ready:
+        try:
+            sock = bind(spec.host, spec.port)
+            server = StateServer(spec)
+        except Exception as exc:
+            why = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+            ready.write(why + "\n")
+            return
+        ready.write("ok\n")
     asyncio.run(server.serve(sock))
 
 
-@dataclass(frozen=True)
-class PublicAddress:
-    """Where the state server listens (the API's public address) and where the API listens behind it."""
-
-    host: str
-    port: int
-    backend_path: str
-
-
-class StateServerProcess:
-    """The API process's handle on the state server: started once the loop's blocks exist, stopped last."""
-
-    START_TIMEOUT_S = 30.0
-
-    def __init__(self, address: PublicAddress, svc: Service) -> None:
-        loop = svc.loop
-        spec = StateServerSpec(
-            address.host,
-            address.port,
-            address.backend_path,
-            str(svc.config_path),
-            str(svc.data_dir),
-            loop.ring.name,
-            loop.status.name,
-            loop.snapshot.name,
-            int(loop.process.pid or 0),
-            os.getpid(),
-        )
-        ctx = mp.get_context("spawn")
-        ours, theirs = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(target=state_server_main, args=(spec, theirs), name="arcsync-state", daemon=True)
-        self.process.start()
-        theirs.close()
-        answer = ours.recv() if ours.poll(self.START_TIMEOUT_S) else "no answer within 30 s"
-        ours.close()
-        if answer != "ok":
-            self.stop()
-            raise StateServerError(f"state server: cannot serve {address.host}:{address.port}: {answer}")
-
-    def stop(self) -> None:
-        if self.process.is_alive():
-            self.process.terminate()
-            self.process.join(5.0)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join(2.0)
+if __name__ == "__main__":
+    # python -m server.api.state_server SPEC_JSON READY_FD (started by server.api.state_process)
+    state_server_main(StateServerSpec.from_json(sys.argv[1]), int(sys.argv[2]))

@@ -102,8 +102,11 @@ class ServerProcess:
         return f"http://{HOST}:{self.port}"
 
 
-def start_server(config: Path, token: str, *, log_path: Path | None = None) -> ServerProcess:
-    """Start ``arcsync serve --config config`` with ``ARCSYNC_TOKEN=token``; do not wait for it.
+def start_server(
+    config: Path, token: str, *, log_path: Path | None = None, extra_args: tuple[str, ...] = ()
+) -> ServerProcess:
+    """Start ``arcsync serve --config config`` with ``ARCSYNC_TOKEN=token`` (and ``extra_args``,
+    ``--no-state-server`` say); do not wait for it.
 
     The API listens on a free port of 127.0.0.1 and the e-stop listener on any free port (the
     default, the API's port + 1, could be taken).  The output goes to ``log_path`` (default:
@@ -114,7 +117,7 @@ def start_server(config: Path, token: str, *, log_path: Path | None = None) -> S
     log_path = log_path if log_path is not None else config.parent / f"server-{port}.log"
     env = dict(os.environ, ARCSYNC_TOKEN=token)
     command = [sys.executable, "-m", "server.cli", "serve", "--config", str(config)]
-    command += ["--host", HOST, "--port", str(port), "--estop-port", "0"]
+    command += ["--host", HOST, "--port", str(port), "--estop-port", "0", *extra_args]
     with log_path.open("wb") as log:
         # The child has its own copy of the file descriptor: closing ours does not close its output.
         proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)

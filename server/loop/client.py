@@ -26,7 +26,18 @@ from server.loop.shared import LoopError, SharedSnapshot, StatusBlock, Telemetry
 from server.machine.commands import Answer, Command, Refusal, Request, Result
 from server.machine.refusal import CommandRefused
 
-__all__ = ["LoopClient", "LoopError", "start_early"]
+__all__ = ["LoopBlocks", "LoopClient", "LoopError", "start_early"]
+
+
+@dataclass(frozen=True)
+class LoopBlocks:
+    """A loop process's shared memory by name, and its pid: what another process needs to read it
+    (the state server, :mod:`server.api.state_server`)."""
+
+    ring_name: str
+    status_name: str
+    snapshot_name: str
+    pid: int
 
 
 @dataclass
@@ -41,6 +52,10 @@ class _Launch:
     commands: Connection
     events: Connection
     process: BaseProcess
+
+    @property
+    def blocks(self) -> LoopBlocks:
+        return LoopBlocks(self.ring.name, self.status.name, self.snapshot.name, int(self.process.pid or 0))
 
     def abandon(self) -> None:
         """Stop the process and release the shared memory (an early start nobody adopted)."""
@@ -80,9 +95,9 @@ def _launch(config_path: Path | str, ring_seconds: float, sample_period_s: float
 _early: _Launch | None = None
 
 
-def start_early(config_path: Path | str, sample_period_s: float, ring_seconds: float = 10.0) -> None:
+def start_early(config_path: Path | str, sample_period_s: float, ring_seconds: float = 10.0) -> LoopBlocks:
     """Start the loop process now, for the :class:`LoopClient` that will be made later for the
-    same config, period and ring (it adopts this process instead of starting one).
+    same config, period and ring (it adopts this process instead of starting one); its blocks.
 
     ``serve`` calls this before importing the web stack: the loop process's own start (its
     imports, loading the compiled kernel, building the machine) then runs beside the API
@@ -92,6 +107,7 @@ def start_early(config_path: Path | str, sample_period_s: float, ring_seconds: f
     if _early is not None:
         _early.abandon()
     _early = _launch(config_path, ring_seconds, sample_period_s)
+    return _early.blocks
 
 
 def _adopt(key: tuple[str, float, float]) -> _Launch | None:
@@ -130,6 +146,11 @@ class LoopClient:
             self.stop()
             raise LoopError(f"loop: start-up refused: {hello.error}")
         self.realtime = hello.realtime
+
+    @property
+    def blocks(self) -> LoopBlocks:
+        """The loop's shared memory by name, and its pid."""
+        return LoopBlocks(self.ring.name, self.status.name, self.snapshot.name, int(self.process.pid or 0))
 
     @property
     def events(self) -> Connection:

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from server.config import ArcsyncConfig
 from server.loop.shared import BUSY_COL, COMPUTE_COL, HAL_COL, PERIOD_COL, SharedSnapshot, StatusBlock, TelemetryRing
 from server.machine.refusal import Reason
 from server.service.errors import ServiceError
@@ -31,14 +30,17 @@ summarise 5 s of periods, and at 200 requests/s recomputing them per request cos
 class LoopView:
     """The loop's figures and the machine's status as its shared memory holds them.
 
-    ``loop_alive`` says whether the loop process runs (its parent asks the process object; another
-    process looks it up by pid).  Not thread-safe for writers, but every method only reads shared
-    memory and replaces its caches whole, so concurrent readers are fine.
+    ``hal_kind`` is the config's ``hal.kind``, ``stall_timeout_s`` its ``loop.stall_timeout_s`` [s]
+    (values, not the config: the state server reads no config).  ``loop_alive`` says whether the
+    loop process runs (its parent asks the process object; another process looks it up by pid).
+    Not thread-safe for writers, but every method only reads shared memory and replaces its caches
+    whole, so concurrent readers are fine.
     """
 
     def __init__(
         self,
-        cfg: ArcsyncConfig,
+        hal_kind: str,
+        stall_timeout_s: float,
         dt_s: float,
         data_dir: Path,
         retention: RetentionPolicy,
@@ -47,7 +49,8 @@ class LoopView:
         snapshot: SharedSnapshot,
         loop_alive: Callable[[], bool],
     ) -> None:
-        self.cfg = cfg
+        self.hal_kind = hal_kind
+        self.stall_timeout_s = stall_timeout_s
         self.dt_s = dt_s
         self.data_dir = data_dir
         self.retention = retention
@@ -85,7 +88,7 @@ class LoopView:
         (the loop stopped, hung or died), else None.  Not latched here: the API cannot disable a
         HAL that only the loop drives, so it reports what it sees and refuses writes meanwhile."""
         age_s = time.time() - self.status.alive
-        limit_s = self.cfg.loop.stall_timeout_s
+        limit_s = self.stall_timeout_s
         alive = self.loop_alive()
         if age_s <= limit_s and alive:
             return None

@@ -96,7 +96,15 @@ class Service:
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         loop = self.loop
         self.view = LoopView(
-            self.cfg, self.dt_s, data_dir, self.retention, loop.ring, loop.status, loop.snapshot, loop.process.is_alive
+            self.cfg.hal.kind,
+            self.cfg.loop.stall_timeout_s,
+            self.dt_s,
+            data_dir,
+            self.retention,
+            loop.ring,
+            loop.status,
+            loop.snapshot,
+            loop.process.is_alive,
         )
         self.estop_port: EstopPort | None = None
         try:

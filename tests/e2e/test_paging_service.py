@@ -203,7 +203,20 @@ def _api_socket(server: Server) -> str:
     return found.group(1)
 
 
+def _at_rest(server: Server) -> None:
+    """Wait until no move runs or waits: the fields compared below then stay as they are."""
+
+    def resting() -> bool:
+        s = server.state()
+        return s["state"] == "enabled" and s["running_move"] is None and not s["queue"] and not s["braking"]
+
+    server.wait_for(resting, what="at rest")
+
+
 def test_the_state_server_answers_the_document_the_api_renders(server: Server) -> None:
+    # Compared at rest: two documents read a moment apart differ while a move ends (CI: 'moving'
+    # here, 'enabled' there), and the point is that they are the same document, not the same tick.
+    _at_rest(server)
     public = socket.create_connection(("127.0.0.1", server.port), timeout=10)
     behind = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     behind.settimeout(10)

@@ -13,8 +13,8 @@ from fastapi.responses import JSONResponse, Response
 
 from server.api.deps import Actor, Stopper, Svc
 from server.api.refusals import http_status
-from server.api.render_cache import json_bytes, json_response
-from server.api.state_doc import state_document
+from server.api.render_cache import json_response
+from server.api.state_doc import render_json, state_document
 from server.machine.refusal import Reason
 from server.service.requests import JogCommand
 
@@ -46,7 +46,7 @@ def healthz(svc: Svc) -> JSONResponse:
 # process does not run (another ASGI server, a test client) and on connections it passes on.
 @router.get("/api/state", response_model=dict[str, Any])
 async def get_state(svc: Svc) -> Response:
-    return json_response(json_bytes(state_document(svc.view)))
+    return json_response(render_json(state_document(svc.view)))
 
 
 # ---- machine commands -------------------------------------------------------------------
