@@ -35,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import email.utils
+import json
 import logging
 import os
 import signal
@@ -42,16 +43,19 @@ import socket
 import sys
 import time
 from collections.abc import Iterator
+from http import HTTPStatus
 from multiprocessing import resource_tracker
 from pathlib import Path
 
 import httptools
 
 from server.api.http_wire import CountingReader, RequestHead, parse_head, refusal
+from server.api.refusals import http_status
 from server.api.security_headers import DEFAULT_HEADERS
 from server.api.state_doc import render_json, state_document
 from server.api.state_process import StateServerSpec
 from server.loop.shared import SharedSnapshot, StatusBlock, attach_ring
+from server.service.errors import ServiceError
 from server.service.loop_view import LoopView
 from server.service.retention import RetentionPolicy
 
@@ -405,11 +409,18 @@ class _Link:
             and head.count(b"\r\n") - 2 <= self.server.max_header_count
         ):
             return False
+        status = 200
         try:
             body = render_json(state_document(self.server.view))
-        except Exception:  # before the first row, say: the API answers it (503) as it always has
+        except ServiceError as exc:
+            # Before the loop's first row: the API's own refusal (503), answered here too.  Passed
+            # on, it waited for the API to listen, which at serve's start is seconds after the
+            # loop has a row (this process starts beside the loop, before the API's imports).
+            status = http_status(exc.reason)
+            body = json.dumps({"detail": exc.detail}, ensure_ascii=False, separators=(",", ":")).encode()
+        except Exception:  # anything else is the API's to answer, as it always has been
             return False
-        self.writer.write(self.server.response(body, request.keep_alive))
+        self.writer.write(self.server.response(body, request.keep_alive, status))
         await self.writer.drain()
         return True
 
@@ -452,13 +463,13 @@ class StateServer:
         self.links: set[_Link] = set()
         self._date = (0, b"")
 
-    def response(self, body: bytes, keep_alive: bool) -> bytes:
-        """A 200 of ``body`` with the headers the API sends (uvicorn's, then the app's)."""
+    def response(self, body: bytes, keep_alive: bool, status: int = 200) -> bytes:
+        """An answer of ``body`` (JSON) with the headers the API sends (uvicorn's, then the app's)."""
         now = int(time.time())
         if self._date[0] != now:
             self._date = (now, email.utils.formatdate(now, usegmt=True).encode("ascii"))
         head = [
-            b"HTTP/1.1 200 OK",
+            f"HTTP/1.1 {status} {HTTPStatus(status).phrase}".encode("ascii"),
             b"date: " + self._date[1],
             b"server: uvicorn",
             b"content-length: " + str(len(body)).encode("ascii"),
