@@ -17,5 +17,8 @@ What lives where:
   request bodies the service acts on are :mod:`server.service.requests`;
 - ``rows``: trace rows as JSON; ``prometheus``: the collector behind ``/metrics``;
 - ``body_limit``, ``security_headers``: ASGI middleware; ``edge``: uvicorn's HTTP protocol with
-  bounds on headers, bodies, timeouts and connections.
+  bounds on headers, bodies, timeouts and connections;
+- ``state_server``: the process in front of uvicorn that answers ``GET /api/state`` (rendered by
+  ``state_doc``) and passes the rest on; ``state_process``: the API process's handle on it
+  (started early by ``serve``); ``http_wire``: HTTP framing both it and the edge use.
 """

@@ -73,10 +73,15 @@ PEER_PREFIX = b"ARCSYNC-PEER "
 """The first line of every connection this process opens to the API: ``ARCSYNC-PEER host port``."""
 READ_BYTES = 65536
 """Bytes read from a socket at a time."""
-CONNECT_ATTEMPTS_S = 60.0
-"""How long a connection to the API is retried while the API starts listening [s]: the state
-server listens from ``serve``'s start, and a request for the API waits for it (the harness's
-``STARTUP_TIMEOUT_S``), not refused, while it imports and starts."""
+API_START_S = 60.0
+"""How long a request for the API waits for it to listen [s]: the state server listens from
+``serve``'s start, and a request for the API waits (as long as the harness's
+``STARTUP_TIMEOUT_S``), not refused, while the API imports and starts."""
+API_POLL_S = 0.02
+"""How often, until the API listens, one task looks whether its socket is there [s]."""
+CONNECT_ATTEMPTS_S = 5.0
+"""How long a connection to the API is retried once its socket is there [s] (between bind and
+listen it refuses)."""
 LINGER_S = 1.0
 """After the API closed a connection, what the client still sends is read and dropped this long [s] ..."""
 LINGER_MAX_BYTES = 64 << 20
@@ -145,6 +150,7 @@ class _Link:
             # counted in ``outstanding``, or this check could never hold.)
             self._drop_backend()
         if self.backend is None:
+            await asyncio.wait_for(self.server.api_listening.wait(), API_START_S)
             deadline = time.monotonic() + CONNECT_ATTEMPTS_S
             while True:
                 try:
@@ -462,6 +468,8 @@ class StateServer:
             )
         self.links: set[_Link] = set()
         self._date = (0, b"")
+        self.api_listening = asyncio.Event()
+        """Set once the API's socket is there (one watcher, not a retry loop per waiting request)."""
 
     def response(self, body: bytes, keep_alive: bool, status: int = 200) -> bytes:
         """An answer of ``body`` (JSON) with the headers the API sends (uvicorn's, then the app's)."""
@@ -488,9 +496,18 @@ class StateServer:
             return asyncio.StreamReaderProtocol(CountingReader(READ_BYTES), self._accept)
 
         server = await loop.create_server(connection, sock=sock)
+        watcher = asyncio.create_task(self._watch_api())
         async with server:
             while pid_alive(self.spec.parent_pid) and os.getppid() == self.spec.parent_pid:
                 await asyncio.sleep(PARENT_CHECK_S)
+        watcher.cancel()
+
+    async def _watch_api(self) -> None:
+        """Set :attr:`api_listening` once the API's Unix socket exists."""
+        path = Path(self.spec.backend_path)
+        while not path.exists():
+            await asyncio.sleep(API_POLL_S)
+        self.api_listening.set()
 
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         sock = writer.get_extra_info("socket")
