@@ -35,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import email.utils
+import errno
 import json
 import logging
 import os
@@ -97,6 +98,10 @@ SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
 """How often the process checks that its parent is still there [s]."""
+BIND_RETRY_S = 3.0
+"""How long a port in use is retried at the start [s]: after a ``kill -9`` of the API, the old
+state server holds the port until it sees its parent gone (within :data:`PARENT_CHECK_S`), and
+this one now binds within a second of ``serve``'s start."""
 
 
 def pid_alive(pid: int) -> bool:
@@ -543,6 +548,18 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+def _bind_when_free(host: str, port: int) -> socket.socket:
+    """:func:`bind`, retried while the port is in use for up to :data:`BIND_RETRY_S`."""
+    deadline = time.monotonic() + BIND_RETRY_S
+    while True:
+        try:
+            return bind(host, port)
+        except OSError as exc:
+            if exc.errno != errno.EADDRINUSE or time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
 @contextlib.contextmanager
 def _untracked_shared_memory() -> Iterator[None]:
     """Attach shared memory without registering it with a resource tracker.  Python 3.11 registers
@@ -564,7 +581,7 @@ def state_server_main(spec: StateServerSpec, ready_fd: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal's Ctrl-C is the API's to handle; it stops us
     with os.fdopen(ready_fd, "w", encoding="utf-8") as ready:
         try:
-            sock = bind(spec.host, spec.port)
+            sock = _bind_when_free(spec.host, spec.port)
             server = StateServer(spec)
         except Exception as exc:
             why = f"{type(exc).__name__}: {exc}".replace("\n", " ")
