@@ -10,6 +10,7 @@ upward), which ``tests/server/test_layers.py`` checks:
 - ``server.machine``: the state machine, safety limits, commands and the trace format; no clock, no process.
 - ``server.estop``: the e-stop's shared-memory channel and its own listener process.
 - ``server.loop``: the loop process that runs the machine every period, and the API's handle on it.
+- ``server.tuning``: tuning campaigns (Optuna, Dask, SQLite) on simulated plants; never the live loop.
 - ``server.service``: every action on the machine (REST and console share it), the move book,
   recording into SQLite, audit, retention, identification runs, experiments.
 - ``server.api`` and ``server.console``: FastAPI routes over the service; the viser console.

@@ -1,4 +1,4 @@
-"""The ``arcsync`` command line: ``simulate``, ``serve``, ``bench`` and ``identify``.
+"""The ``arcsync`` command line: ``simulate``, ``serve``, ``bench``, ``identify`` and ``tune``.
 
 Bad flags and bad configs print one clear message on stderr and exit 2; a run that completes
 exits 0 whatever its figures (they are data, not errors).
@@ -24,6 +24,8 @@ from arcsync_core.simulate import SimResult, simulate
 from arcsync_core.simulate_compiled import available_workers
 
 MAX_TRIALS = 100_000
+MAX_BUDGET = 100_000
+MAX_TUNE_WORKERS = 256
 MIN_PERIOD_MS = 0.05
 """``bench latency --period-ms`` bounds [ms] (as :data:`server.bench.latency.MIN_PERIOD_S` and ``MAX_PERIOD_S``)."""
 MAX_PERIOD_MS = 100.0
@@ -180,6 +182,31 @@ def _parser() -> argparse.ArgumentParser:
         help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)",
     )
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+    tune = sub.add_parser("tune", help="search ARC's gains for the worst plant of the box (Optuna, Dask)")
+    tune.add_argument("--config", required=True, type=Path, help="YAML config whose gains are tuned")
+    tune.add_argument("--space", required=True, type=Path, help="YAML space file, e.g. configs/tune-reference.yaml")
+    tune.add_argument("--budget", required=True, type=_bounded_int("--budget", 1, MAX_BUDGET), help="evaluations")
+    tune.add_argument(
+        "--trials",
+        required=True,
+        type=_bounded_int("--trials", 1, MAX_TRIALS),
+        help="trials per family and evaluation (a family may fix its own)",
+    )
+    tune.add_argument("--seed", required=True, type=_bounded_int("--seed", 0, 2**32 - 1), help="campaign seed")
+    where = tune.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=_bounded_int("--workers", 1, MAX_TUNE_WORKERS),
+        default=None,
+        help=f"processes of the local Dask cluster, one thread each (default {available_workers()})",
+    )
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    tune.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    tune.add_argument(
+        "--write-config", action="store_true", help="write the best point into a new config beside --config"
+    )
+    tune.add_argument("--no-progress", action="store_true", help="never show a progress bar")
 
     ident = sub.add_parser("identify", help="fit θ1, θ2 and Coulomb friction per axis to a recorded trace")
     ident.add_argument(
@@ -518,6 +545,59 @@ def _run_identify(args: argparse.Namespace) -> int:
     return _emit(result.summary(), args.json, format_identification)
 
 
+def _run_tune(args: argparse.Namespace) -> int:
+    from server.config import load_config
+    from server.tuning.cluster import check_scheduler, dask_client, describe
+    from server.tuning.space import load_space
+
+    cfg = load_config(args.config)
+    space = load_space(args.space, args.config)
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    workers = args.workers or available_workers()
+    data_dir = Path(cfg.server.data_dir)
+    if not data_dir.is_absolute():
+        data_dir = args.config.parent / data_dir
+    from server.tuning.campaign import CampaignRequest, run_campaign
+    from server.tuning.report import format_campaign
+    from server.tuning.store import TuningStore
+
+    request = CampaignRequest(
+        args.config, space, args.budget, args.trials, args.seed, holdout=True, figure_dir=data_dir / "tuning"
+    )
+    bar: Any = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.budget, desc="tune", unit="eval", file=sys.stderr)
+
+    def tick(done: int, budget: int) -> None:
+        if bar is not None:
+            bar.n = done
+            bar.refresh()
+
+    store = TuningStore(data_dir / "tuning.sqlite3")
+    try:
+        with dask_client(workers, args.scheduler) as client:
+            summary = run_campaign(client, request, store, describe(workers, args.scheduler), tick)
+    finally:
+        if bar is not None:
+            bar.close()
+        store.close()
+    if args.write_config:
+        from server.tuning.write_config import write_beside
+
+        header = (
+            f"Tuned by `arcsync tune` campaign {summary['campaign_id']} (space {args.space}, seed {args.seed}, "
+            f"budget {args.budget}, {args.trials} trials):\n{', '.join(summary['best']['point'])} set from its best "
+            f"point; everything else as in {args.config.name}."
+        )
+        summary["written_config"] = str(
+            write_beside(args.config, summary["best"]["point"], summary["campaign_id"], header)
+        )
+    return _emit(summary, args.json, format_campaign)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``arcsync`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -528,6 +608,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_serve(args)
         if args.command == "identify":
             return _run_identify(args)
+        if args.command == "tune":
+            return _run_tune(args)
         return _run_bench(args)
     except ArcsyncError as exc:
         print(f"arcsync: error: {exc}", file=sys.stderr)

@@ -20,6 +20,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("server.machine",),
     ("server.estop",),
     ("server.loop",),
+    ("server.tuning",),
     ("server.service",),
     ("server.console",),
     ("server.api",),
