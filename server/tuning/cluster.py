@@ -48,6 +48,9 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
         processes=True,
         host="127.0.0.1",
         dashboard_address=None,
+        # The scheduler's HTTP server (health, metrics) still starts: on a free loopback port,
+        # not on 8787 of every interface.
+        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
         silence_logs=logging.ERROR,
         # numba would start a thread per core in each worker that the worker never uses.
         env={"NUMBA_NUM_THREADS": "1"},
