@@ -36,6 +36,8 @@ from server.config import build  # noqa: E402
 
 FIXTURES = ROOT / "tests" / "core" / "fixtures"
 CONFIGS = ("reference", "load-change", "drift")
+FROZEN_CONFIGS = FIXTURES / "configs"
+"""The configs the fixtures were recorded from, frozen before issue 14 tuned the shipped gains."""
 SEEDS = (0, 5)
 N_TRIALS = 3
 RECORDED = 1
@@ -60,13 +62,13 @@ def closed_loop() -> dict[str, np.ndarray]:
             out[f"{key}/metrics/{name}"] = getattr(m, name)
 
     for name in CONFIGS:
-        _, scenario, controllers = build(ROOT / "configs" / f"{name}.yaml")
+        _, scenario, controllers = build(FROZEN_CONFIGS / f"{name}.yaml")
         scenario = dataclasses.replace(scenario, observe_s=OBSERVE_S)
         for kind, ctrl in controllers.items():
             for seed in SEEDS:
                 result = simulate(scenario, ctrl, N_TRIALS, seed, record_trials=RECORDED)
                 record(f"{name}/{kind}/{seed}", result)
-    _, scenario, controllers = build(ROOT / "configs" / "reference.yaml")
+    _, scenario, controllers = build(FROZEN_CONFIGS / "reference.yaml")
     scenario = dataclasses.replace(scenario, observe_s=OBSERVE_S)
     for kind in ESTIMATORS:
         for feed in (True, False):
@@ -80,7 +82,7 @@ def steps() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(20261215)
     n = 200
     out: dict[str, np.ndarray] = {}
-    _, scenario, controllers = build(ROOT / "configs" / "load-change.yaml")
+    _, scenario, controllers = build(FROZEN_CONFIGS / "load-change.yaml")
     plant = dataclasses.replace(scenario.plant, position_noise_mm=0.01, disturbance_amplitude_v=0.2)
     plant = dataclasses.replace(plant, disturbance_frequency_hz=3.0)
     truth = draw_plants(plant, n, rng)

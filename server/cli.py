@@ -130,12 +130,13 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify", "loop", "latency"),
+        choices=("core", "service", "canopen", "identify", "loop", "latency", "tune"),
         help="what to measure: core (simulator, controller step), service (the running server), "
         "loop (the control loop's own cost per period, in process and in the loop process), "
         "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
         "identify (live identification against the sim plant's truth) or latency (the loop's "
-        "own timing on this host with no work: what the platform alone does to the loop)",
+        "own timing on this host with no work: what the platform alone does to the loop) or tune (a "
+        "tuning campaign on 1 and on 2 local workers: speed-up and the same best point)",
     )
     bench.add_argument(
         "--config",
@@ -147,7 +148,8 @@ def _parser() -> argparse.ArgumentParser:
         "--trials",
         type=_bounded_int("--trials", 1, MAX_TRIALS),
         default=None,
-        help="core: batch size (default 1000); identify: ARC trials per seed (default 100)",
+        help="core: batch size (default 1000); identify: ARC trials per seed (default 100); tune: trials per "
+        "family and evaluation (default 20)",
     )
     bench.add_argument(
         "--seconds",
@@ -180,6 +182,12 @@ def _parser() -> argparse.ArgumentParser:
         type=_seed_list,
         default=[0, 3, 7, 11, 19],
         help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)",
+    )
+    bench.add_argument(
+        "--space", type=Path, default=None, help="tune: the space file (default configs/tune-reference.yaml)"
+    )
+    bench.add_argument(
+        "--budget", type=_bounded_int("--budget", 1, MAX_BUDGET), default=None, help="tune: evaluations (default 200)"
     )
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -320,6 +328,14 @@ def _run_bench(args: argparse.Namespace) -> int:
 
         period_s = None if args.period_ms is None else args.period_ms * 1e-3
         return _emit(run_latency_bench(args.config, args.seconds, period_s), args.json, format_latency)
+    if args.target != "tune" and (args.space is not None or args.budget is not None):
+        raise ParameterError(f"--space, --budget: are for bench tune only, not bench {args.target}")
+    if args.target == "tune":
+        from server.bench.tune import DEFAULT_BUDGET, DEFAULT_TRIALS, format_tune_bench, run_tune_bench
+
+        space = args.space or Path("configs/tune-reference.yaml")
+        figures = run_tune_bench(args.config, space, args.budget or DEFAULT_BUDGET, args.trials or DEFAULT_TRIALS)
+        return _emit(figures, args.json, format_tune_bench)
     if args.target == "canopen":
         from server.bench.canopen import format_canopen_bench, run_canopen_bench
 

@@ -21,9 +21,10 @@ from arcsync_core.estimators import ESTIMATORS, EstimatorState, VelocityEstimato
 from arcsync_core.plant import PlantState, dac_output, draw_plants, encoder_read, plant_step
 from arcsync_core.simulate import SimResult, simulate, simulate_stepped
 from server.config import build
-from tests.paths import CONFIGS
 
 FIXTURES = Path(__file__).parent / "fixtures"
+CONFIGS = FIXTURES / "configs"
+"""The configs as the fixtures were recorded (frozen: the shipped ones carry tuned gains since issue 14)."""
 TOLERANCE = 1e-9
 OBSERVE_S = 1.2  # as recorded
 TRACES = {
