@@ -27,9 +27,9 @@ from server.machine.safety import safety_limits
 from server.service.audit import REFUSALS_BURST, UNAUTHORIZED_WINDOW_S, RefusalAudit
 from server.service.retention import MB, RetentionPolicy, enforce
 from server.service.storage import Storage
-from tests.paths import CONFIGS as CONFIG_DIR
+from tests.paths import shipped_configs
 
-CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
+CONFIGS = shipped_configs()
 
 
 # ---- gain ranges ------------------------------------------------------------------------

@@ -31,7 +31,7 @@ from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, MachineState, row_vector
-from tests.paths import CONFIGS, REFERENCE
+from tests.paths import REFERENCE, shipped_configs
 
 REF = REFERENCE
 CFG, SCENARIO, CONTROLLERS = build(REF)
@@ -257,7 +257,7 @@ def test_a_move_the_plant_cannot_follow_is_refused_naming_axis_volts_limit_and_s
         move(machine, 104.0, shortest * 0.99, "trapezoidal")
 
 
-@pytest.mark.parametrize("config", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize("config", shipped_configs(), ids=lambda p: p.stem)
 def test_every_shipped_configs_reference_move_passes_the_plant_check(config: Path) -> None:
     cfg, scenario, controllers = build(config)
     hal = SimHal.from_seed(scenario.plant, scenario.sample_period_s, 0)
