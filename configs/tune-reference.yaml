@@ -1,8 +1,9 @@
 # The tune space of the reference scenario: `arcsync tune --config configs/reference.yaml
-# --space configs/tune-reference.yaml --budget 400 --trials 40 --seed 0 --workers 2`.
+# --space configs/tune-reference.yaml --budget 800 --trials 40 --seed 2 --workers 2`.
 # ARC's gains are searched so that it stays accurate on every plant its box allows, not only on
-# the reference draw: the families below are the plants and moves it is judged on, the
-# objective is its score relative to the PID baseline on the same draws (below 1: it beats PID).
+# the reference draw: the families below are the plants and moves it is judged on, each scored
+# relative to the PID baseline on the same draws (below 1: it beats PID).  The objective pushes
+# the reference (its weight in the mean) and charges every family what it loses to PID (excess).
 # Units as in reference.yaml: mm, s, V.
 generation: 16                     # candidates asked from the optimiser at a time (never the worker count)
 sampler: tpe                       # tpe (Optuna's TPE, multivariate) | random
@@ -10,17 +11,19 @@ sampler: tpe                       # tpe (Optuna's TPE, multivariate) | random
 gains:                             # every axis gets the same value; bounds inside the registry's ranges
   k_v_s_mm: {low: 0.1, high: 1.5, scale: log}           # V·s/mm (shipped 0.3)
   gamma_theta1: {low: 4.0e-6, high: 4.0e-4, scale: log} # (shipped 4e-5)
-  gamma_theta2: {low: 4.0e-5, high: 4.0e-3, scale: log} # (shipped 4e-4)
+  gamma_theta2: {low: 4.0e-5, high: 2.0e-2, scale: log} # (shipped 4e-4)
   gamma_d: {low: 0.2, high: 20.0, scale: log}           # V per (mm/s · s) (shipped 2)
   epsilon_theta1: {low: 0.1, high: 40.0, scale: log}    # V·mm/s (shipped 2)
   epsilon_theta2: {low: 4.0, high: 1600.0, scale: log}  # V·mm/s (shipped 80)
-  epsilon_d: {low: 0.4, high: 160.0, scale: log}        # V·mm/s (shipped 8)
+  epsilon_d: {low: 0.4, high: 400.0, scale: log}        # V·mm/s (shipped 8)
   observer_bandwidth_hz: {low: 30.0, high: 120.0, scale: log}  # Hz (shipped 60; 2ωTs < 2 at 1 kHz)
   kp_1_s: {low: 10.0, high: 120.0, scale: log}          # 1/s (shipped 40, 35, 35)
   ks_1_s: {low: 0.0, high: 80.0, scale: linear}         # 1/s (shipped 30, 25, 25)
 
 families:                          # overrides are config keys (dotted) on the family's config
   - name: reference                # the config's own draw: θ 0.7-1.4 × nominal, Coulomb 0.1-0.4 V
+    weight: 6.0                    # the family the headline figures are measured on
+    trials: 100                    # the max over 100 trials is near the held-out 1,000's
   - name: issue-draw               # issue 14's draw, where the shipped gains lost to PID
     overrides:
       plant.theta_draw_range: [1.0, 2.2]
@@ -55,7 +58,7 @@ objective:                         # per family: weighted 95 % quantile and max 
   saturation_mm: 1.0               # mm per unit share of saturated samples
   at_bound_mm: 0.1                 # mm per unit share of estimates that reached their box's bound
   relative_to: pid                 # each family's score / PID's on the same draws
-  aggregate: {mean: 1.0, worst: 1.0}   # the families' weighted mean + the worst family
+  aggregate: {mean: 1.0, worst: 0.0, excess: 10.0}  # weighted mean + 10 × what any family loses to PID
 
 holdout:
   trials: 1000                     # trials per family of the held-out check of the best point

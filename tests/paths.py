@@ -17,4 +17,6 @@ TUNE_SPACE_PREFIX = "tune-"
 def shipped_configs() -> list[Path]:
     """Every config in ``configs/`` (the tune space files left out)."""
     return sorted(p for p in CONFIGS.glob("*.yaml") if not p.name.startswith(TUNE_SPACE_PREFIX))
+
+
 ARTIFACTS = ROOT / "artifacts"

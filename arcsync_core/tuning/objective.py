@@ -56,18 +56,23 @@ class ObjectiveWeights:
 @dataclass(frozen=True)
 class Aggregate:
     """How family scores combine: ``mean`` × their weighted mean + ``worst`` × the largest
-    weighted score [-] (both >= 0, not both 0)."""
+    weighted score + ``excess`` × Σ wᵢ max(0, sᵢ − 1) [-] (each >= 0, not all 0).
+
+    ``excess`` is for relative scores: it charges only what a family loses to the baseline, so
+    that a campaign can push one family (by its weight in the mean) while every other only has to
+    stay no worse than PID."""
 
     mean: float = 1.0
     worst: float = 1.0
+    excess: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("mean", "worst"):
+        for name in ("mean", "worst", "excess"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ParameterError(f"objective.aggregate.{name}: {value} must be finite and >= 0")
-        if self.mean + self.worst == 0.0:
-            raise ParameterError("objective.aggregate: mean and worst are both 0")
+        if self.mean + self.worst + self.excess == 0.0:
+            raise ParameterError("objective.aggregate: mean, worst and excess are all 0")
 
 
 @dataclass(frozen=True)
@@ -148,7 +153,8 @@ def family_score(
 
 def aggregate_score(scores: list[float], family_weights: list[float], how: Aggregate) -> float:
     """The campaign's objective over families: ``how.mean`` × Σ wᵢ sᵢ / Σ wᵢ + ``how.worst`` ×
-    max wᵢ sᵢ; ``scores``, ``family_weights``: one per family (weights > 0)."""
+    max wᵢ sᵢ + ``how.excess`` × Σ wᵢ max(0, sᵢ − 1); ``scores``, ``family_weights``: one per
+    family (weights > 0)."""
     if not scores or len(scores) != len(family_weights):
         raise ParameterError(f"aggregate: {len(scores)} scores for {len(family_weights)} family weights")
     w = np.asarray(family_weights, dtype=np.float64)
@@ -156,4 +162,5 @@ def aggregate_score(scores: list[float], family_weights: list[float], how: Aggre
     if not np.all(np.isfinite(w) & (w > 0)):
         raise ParameterError(f"family weights: {family_weights} must be finite and > 0")
     weighted = w * s
-    return float(how.mean * np.sum(weighted) / np.sum(w) + how.worst * np.max(weighted))
+    excess = np.sum(w * np.maximum(0.0, s - 1.0))
+    return float(how.mean * np.sum(weighted) / np.sum(w) + how.worst * np.max(weighted) + how.excess * excess)

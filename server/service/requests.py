@@ -66,6 +66,21 @@ class ExperimentCreate(Strict):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 
+MAX_TUNING_BUDGET = 5000
+MAX_TUNING_WORKERS = 64
+
+
+class TuningCreate(Strict):
+    """``POST /api/tuning``: a campaign on a space file of the config's folder (``tune-*.yaml``, by
+    name only: no path from outside reaches the file system), on a local cluster of ``workers``."""
+
+    space: Annotated[str, Field(min_length=10, max_length=128, pattern=r"^tune-[A-Za-z0-9_.-]+\.yaml$")]
+    budget: Annotated[int, Field(ge=1, le=MAX_TUNING_BUDGET)] = 100
+    trials: Annotated[int, Field(ge=1, le=1000)] = 20
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    workers: Annotated[int, Field(ge=1, le=MAX_TUNING_WORKERS)] = 1
+
+
 class FaultInject(Strict):
     """``POST /api/sim/faults``: the sim HAL's kinds, and the emulated CANopen drives' (drive_fault
     with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles); on both,

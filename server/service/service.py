@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from arcsync_core.errors import ArcsyncError
+from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.registry import gain_ranges
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
@@ -50,9 +50,10 @@ from server.service.identify import IdentifyRunner
 from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
 from server.service.recorder import Recorder, state_of
-from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate, TuningCreate
 from server.service.retention import RetentionPolicy, disk_check, enforce
 from server.service.storage import NotFound, Storage
+from server.service.tuning import TuningRunner
 
 STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
     "enable": Enable,
@@ -107,6 +108,7 @@ class Service:
             raise
         self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
+        self.tuning = TuningRunner(config_path, data_dir, self.storage)
         self.identify = IdentifyRunner(self)
         self.storage.add_event(
             "state",
@@ -161,6 +163,8 @@ class Service:
         return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
 
     def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.tuning.close()
         with contextlib.suppress(Exception):
             self.loop.call(Disable())
         self._housekeeping_stop.set()
@@ -285,6 +289,28 @@ class Service:
             exp = self.experiments.start(list(body.controllers), body.trials, body.seed)
         self.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
         return exp.public()
+
+    def start_tuning(self, body: TuningCreate, actor: str = "api") -> dict[str, Any]:
+        """Start a tuning campaign offline; one at a time (409).  The space file is validated
+        against the config here, before anything starts: a bad one is refused (422) naming its key."""
+        with self.audited("start tuning", actor, body.model_dump()):
+            space_path = self.config_path.parent / body.space
+            if not space_path.is_file():
+                raise ServiceError(
+                    Reason.INVALID, f"space: {body.space!r}: no such space file beside the config ({space_path.parent})"
+                )
+            cores = os.cpu_count() or 1
+            if body.workers > cores:
+                raise ServiceError(Reason.INVALID, f"workers: {body.workers} is above the {cores} cores of this host")
+            from server.tuning.space import load_space
+
+            try:
+                load_space(space_path, self.config_path)
+            except ConfigError as exc:
+                raise ServiceError(Reason.INVALID, f"space: {exc}") from None
+            tuning = self.tuning.start(space_path, body.budget, body.trials, body.seed, body.workers)
+        self.audit(f"start tuning {tuning.id}", None, body.model_dump(), actor)
+        return tuning.public()
 
     def gains(self, controller: str | None = None) -> dict[str, Any]:
         """The gains in force and their declared ranges (unit, min, max), which every write must meet."""

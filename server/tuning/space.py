@@ -48,6 +48,7 @@ class FamilyModel(Strict):
 class AggregateModel(Strict):
     mean: NonNegative = 1.0
     worst: NonNegative = 1.0
+    excess: NonNegative = 0.0
 
 
 class ObjectiveModel(Strict):
@@ -197,7 +198,7 @@ def load_space(space_path: Path | str, config_path: Path | str) -> TuneSpace:
         weights = ObjectiveWeights(
             o.quantile, o.tracking_quantile, o.tracking_max, o.sync_quantile, o.sync_max, o.saturation_mm, o.at_bound_mm
         )
-        aggregate = Aggregate(o.aggregate.mean, o.aggregate.worst)
+        aggregate = Aggregate(o.aggregate.mean, o.aggregate.worst, o.aggregate.excess)
     except ArcsyncError as exc:
         raise ConfigError(f"{sp}: {exc}") from None
     gains = tuple(GainAxis(n, b.low, b.high, b.scale == "log") for n, b in model.gains.items())

@@ -81,6 +81,9 @@ def test_a_non_finite_run_gets_the_failed_score() -> None:
 def test_aggregate_is_weighted_mean_plus_worst() -> None:
     got = aggregate_score([1.0, 3.0], [1.0, 3.0], Aggregate(mean=0.5, worst=2.0))
     assert got == pytest.approx(0.5 * (1 + 9) / 4 + 2.0 * 9)
+    # excess charges only what a family loses beyond 1 (the baseline), by its weight.
+    got = aggregate_score([0.5, 1.2, 0.9], [4.0, 1.0, 2.0], Aggregate(mean=1.0, worst=0.0, excess=10.0))
+    assert got == pytest.approx((2.0 + 1.2 + 1.8) / 7 + 10.0 * 0.2)
 
 
 @pytest.mark.parametrize(
@@ -91,6 +94,7 @@ def test_aggregate_is_weighted_mean_plus_worst() -> None:
         (lambda: ObjectiveWeights(sync_max=-1.0), "objective.sync_max"),
         (lambda: ObjectiveWeights(tracking_quantile=0, tracking_max=0, sync_quantile=0, sync_max=0), "objective"),
         (lambda: Aggregate(mean=0.0, worst=0.0), "objective.aggregate"),
+        (lambda: Aggregate(excess=-1.0), "objective.aggregate.excess"),
         (lambda: Aggregate(worst=math.inf), "objective.aggregate.worst"),
     ],
 )

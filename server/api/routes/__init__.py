@@ -11,6 +11,7 @@ what they share (the service, the writer's token, the registry) from :mod:`serve
 - ``telemetry``: the last seconds of trace rows, and the telemetry WebSocket;
 - ``runs``: recorded runs, their trace as CSV, the event log;
 - ``experiments``, ``identify``: batch experiments and identification on the live machine;
+- ``tuning``: tuning campaigns, offline in a worker (progress, results, the Pareto figure);
 - ``metrics``: Prometheus text of the loop's counters and histograms;
 - ``faults``: fault injection into the sim (or emulated CANopen) HAL.
 """
@@ -19,7 +20,18 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from server.api.routes import experiments, gains, identify, machine, metrics, moves, pages, runs, telemetry
+from server.api.routes import (
+    experiments,
+    gains,
+    identify,
+    machine,
+    metrics,
+    moves,
+    pages,
+    runs,
+    telemetry,
+    tuning,
+)
 
 ROUTERS: tuple[APIRouter, ...] = (
     pages.router,
@@ -30,6 +42,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     runs.router,
     experiments.router,
     identify.router,
+    tuning.router,
     metrics.router,
 )
 """Every router but ``faults``, in the order they are included."""
