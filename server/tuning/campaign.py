@@ -5,7 +5,8 @@ Determinism on 1 or N workers: candidates are asked in generations of a fixed si
 ``generation``, not the worker count), a whole generation is evaluated, and the results are told
 to the optimiser in index order; each candidate's seeds derive from the campaign seed and its
 index alone.  What the optimiser sees is then the same whatever ran where and finished when, and
-so is the best point.  Candidate 0 is the config's own gains when they are a point of the space.
+so is the best point.  Candidate 0 is the config's own gains when they are a point of the space,
+then the space's ``start_points`` (an earlier campaign's best, say), then what the optimiser asks.
 """
 
 from __future__ import annotations
@@ -105,6 +106,8 @@ def search(
     baseline = baseline_point(space)
     if baseline is not None:
         study.enqueue_trial(baseline)
+    for point in space.start_points:  # e.g. an earlier campaign's best, to refine from
+        study.enqueue_trial(point)
     distributions: dict[str, optuna.distributions.BaseDistribution] = {
         g.name: optuna.distributions.FloatDistribution(g.low, g.high, log=g.log) for g in space.gains
     }

@@ -74,6 +74,7 @@ class SpaceModel(Strict):
     families: Annotated[list[FamilyModel], Field(min_length=1, max_length=64)]
     objective: ObjectiveModel = ObjectiveModel()
     holdout: HoldoutModel = HoldoutModel()
+    start_points: Annotated[list[dict[str, Finite]], Field(max_length=64)] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _unique_names(self) -> SpaceModel:
@@ -122,6 +123,7 @@ class TuneSpace:
     aggregate: Aggregate
     relative_to_pid: bool
     holdout_trials: int
+    start_points: tuple[dict[str, float], ...] = ()
 
     @property
     def gain_names(self) -> list[str]:
@@ -159,6 +161,21 @@ def _check_gains(sp: Path, gains: dict[str, GainBoundsModel]) -> None:
             raise ConfigError(f"{where}.low: {b.low:g} must be > 0 on scale log")
 
 
+def _check_start_points(sp: Path, points: list[dict[str, float]], gains: dict[str, GainBoundsModel]) -> None:
+    """Each start point names every gain of the space, no other, each inside its bounds."""
+    for i, point in enumerate(points):
+        where = f"{sp}: start_points[{i}]"
+        if set(point) != set(gains):
+            missing, extra = sorted(set(gains) - set(point)), sorted(set(point) - set(gains))
+            raise ConfigError(
+                f"{where}: must name exactly the space's gains (missing {missing}, not in the space {extra})"
+            )
+        for name, value in point.items():
+            b = gains[name]
+            if not b.low <= value <= b.high:
+                raise ConfigError(f"{where}.{name}: {value:g} is outside the space's [{b.low:g}, {b.high:g}]")
+
+
 def _family(model: FamilyModel, index: int, space_path: Path, base_path: Path, base: dict[str, Any]) -> Family:
     where = f"{space_path}: families[{index}] ({model.name})"
     if model.config is None:
@@ -190,6 +207,7 @@ def load_space(space_path: Path | str, config_path: Path | str) -> TuneSpace:
     except ValidationError as exc:
         raise ConfigError(_describe(exc, str(sp))) from None
     _check_gains(sp, model.gains)
+    _check_start_points(sp, model.start_points, model.gains)
     base = _read_yaml(cp, "config")
     parse_config(base, str(cp))
     families = tuple(_family(f, i, sp, cp, base) for i, f in enumerate(model.families))
@@ -212,4 +230,5 @@ def load_space(space_path: Path | str, config_path: Path | str) -> TuneSpace:
         aggregate,
         o.relative_to == "pid",
         model.holdout.trials,
+        tuple(dict(p) for p in model.start_points),
     )

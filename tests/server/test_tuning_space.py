@@ -48,8 +48,9 @@ def test_a_good_space_loads_with_its_families_validated(tmp_path: Path) -> None:
 
 def test_the_shipped_spaces_load() -> None:
     load_space(CONFIGS / "tune-reference.yaml", REFERENCE)
-    space = load_space(CONFIGS / "tune-canopen.yaml", CONFIGS / "canopen-virtual.yaml")
-    assert all(f.command_lag_cycles == 1 for f in space.families)
+    for name in ("tune-canopen.yaml", "tune-canopen-250.yaml"):
+        space = load_space(CONFIGS / name, CONFIGS / "canopen-virtual.yaml")
+        assert all(f.command_lag_cycles == 1 for f in space.families)
 
 
 def test_unknown_gain_is_refused_naming_it(tmp_path: Path) -> None:
@@ -93,6 +94,15 @@ def test_unknown_keys_and_bad_overrides_are_refused_naming_the_path(tmp_path: Pa
     assert "plant.coulomb_range_v[1]" in refused(tmp_path, nan)
     dup = {**GOOD, "families": [{"name": "x"}, {"name": "x"}]}
     assert "appear more than once" in refused(tmp_path, dup)
+
+
+def test_start_points_must_name_the_spaces_gains_inside_their_bounds(tmp_path: Path) -> None:
+    ok = {**GOOD, "start_points": [{"k_v_s_mm": 0.5, "ks_1_s": 10.0}]}
+    assert load_space(write(tmp_path, ok), REFERENCE).start_points == ({"k_v_s_mm": 0.5, "ks_1_s": 10.0},)
+    missing = {**GOOD, "start_points": [{"k_v_s_mm": 0.5}]}
+    assert "start_points[0]: must name exactly the space's gains (missing ['ks_1_s']" in refused(tmp_path, missing)
+    outside = {**GOOD, "start_points": [{"k_v_s_mm": 5.0, "ks_1_s": 10.0}]}
+    assert "start_points[0].k_v_s_mm: 5 is outside the space's [0.1, 1]" in refused(tmp_path, outside)
 
 
 def test_write_config_never_overwrites_and_loads_back(tmp_path: Path) -> None:
