@@ -62,3 +62,9 @@ objective:                         # per family: weighted 95 % quantile and max 
 
 holdout:
   trials: 1000                     # trials per family of the held-out check of the best point
+
+# Refined from: the best point of a first campaign on this space (seed 1, budget 600, the
+# objective then the weighted mean + the worst family), held out on 1,000 trials per family.
+start_points:
+  - {k_v_s_mm: 0.2238, gamma_theta1: 8.577e-06, gamma_theta2: 0.003985, gamma_d: 6.924, epsilon_theta1: 8.156,
+     epsilon_theta2: 63.59, epsilon_d: 113.9, observer_bandwidth_hz: 62.75, kp_1_s: 47.89, ks_1_s: 29.0}

@@ -312,6 +312,56 @@ class Service:
         self.audit(f"start tuning {tuning.id}", None, body.model_dump(), actor)
         return tuning.public()
 
+    def apply_tuning(self, tuning_id: int, actor: str = "api") -> dict[str, Any]:
+        """Apply a finished campaign's best point to ARC through the gains API (validated whole,
+        applied at one cycle boundary, audited), at standstill only, and save it as a new config
+        beside the one in use (never over it).  The observer bandwidth is not a live gain: it is
+        in the saved config and takes effect when the service starts on it."""
+        with self.audited(f"apply tuning {tuning_id}", actor, {"tuning": tuning_id}):
+            found = self.tuning.get(tuning_id)
+            if found is None:
+                raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no such campaign")
+            if found.state != "done" or not found.results:
+                raise ServiceError(
+                    Reason.CONFLICT, f"tuning/{tuning_id}: is {found.state}; only a finished one applies"
+                )
+            status = self.machine_status()
+            if status.get("state") == "moving" or status.get("braking"):
+                raise ServiceError(
+                    Reason.CONFLICT, "apply tuned gains: the axes are moving; apply at standstill (after the move)"
+                )
+            from server.tuning.gains import live_gains
+            from server.tuning.write_config import write_beside
+
+            point = {str(k): float(v) for k, v in found.results["best"]["point"].items()}
+            current = self.gains("arc")["gains"]
+            changes, not_live = live_gains(point, current)
+            header = (
+                f"{self.config_path.name} with the best point of tuning campaign {tuning_id} "
+                f"(arcsync tune: space {found.space}, seed {found.seed}, budget {found.budget}), applied by {actor}."
+            )
+            # The config first (written and loaded back), then the gains: a refusal of either
+            # leaves nothing half-applied.
+            try:
+                path = write_beside(self.config_path, point, tuning_id, header)
+            except ConfigError as exc:
+                raise ServiceError(Reason.INVALID, f"apply tuned gains: {exc}") from None
+            try:
+                result = self.patch_gains(GainsPatch(controller="arc", gains=changes), actor) if changes else {}
+            except BaseException:
+                path.unlink(missing_ok=True)
+                raise
+        out = {
+            "tuning": tuning_id,
+            "controller": "arc",
+            "applied": sorted(changes),
+            "applied_tick": result.get("applied_tick"),
+            "not_live": not_live,
+            "config_path": str(path),
+        }
+        self.audit(f"apply tuning {tuning_id}", None, out, actor)
+        return out
+
     def gains(self, controller: str | None = None) -> dict[str, Any]:
         """The gains in force and their declared ranges (unit, min, max), which every write must meet."""
         result = self.call(GetGains(controller))

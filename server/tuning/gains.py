@@ -63,6 +63,29 @@ TUNABLE: dict[str, TunableGain] = {
 """Every searchable gain by the name a space file uses."""
 
 
+PARAMETER_COLUMN = {"theta1": 0, "theta2": 1, "d": 2}
+
+
+def live_gains(point: dict[str, float], current: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """The gains API's changes (``PATCH /api/gains`` names: per-axis lists, the γ and ε matrices as
+    (3 axes, 3 parameters) lists with the point's columns replaced) that apply ``point`` to ARC
+    with ``current`` gains in force; and the point's names that are no live gain (the observer)."""
+    changes: dict[str, Any] = {}
+    not_live: list[str] = []
+    for name, value in point.items():
+        if name in ("k_v_s_mm", "kp_1_s", "ks_1_s"):
+            changes[name] = [float(value)] * 3
+        elif name.startswith(("gamma_", "epsilon_")):
+            matrix_name, _, parameter = name.partition("_")
+            matrix = changes.get(matrix_name) or [list(map(float, row)) for row in current[matrix_name]]
+            for row in matrix:
+                row[PARAMETER_COLUMN[parameter]] = float(value)
+            changes[matrix_name] = matrix
+        else:
+            not_live.append(name)
+    return changes, not_live
+
+
 def get_path(data: dict[str, Any], dotted: str) -> Any:
     """The value at ``dotted`` in a loaded YAML mapping (KeyError if absent)."""
     node: Any = data

@@ -28,12 +28,20 @@ def _number(x: float) -> str:
 
 def edit_text(text: str, point: dict[str, float]) -> str:
     """``text`` (a config's YAML) with each gain of ``point`` set on every axis; ConfigError when a
-    gain's key is not in the text as a one-line value."""
+    gain's key is not in the text.  A value on the key's line (``k: [0.3, 0.3, 0.3]  # unit``) keeps
+    its comment; a block list under the key (``- 0.3`` lines, as ``yaml.safe_dump`` writes) becomes
+    one line."""
     wanted = {TUNABLE[name].path: name for name in point}
     done: set[str] = set()
     stack: list[tuple[int, str]] = []
     out = []
+    skip_items_at: int | None = None  # the indentation of a replaced block list's key
     for line in text.splitlines(keepends=True):
+        if skip_items_at is not None:
+            stripped = line.lstrip(" ")
+            if stripped.startswith("- ") and len(line) - len(stripped) >= skip_items_at:
+                continue
+            skip_items_at = None
         m = _KEY.match(line.rstrip("\n"))
         if m is None or line.lstrip().startswith("#"):
             out.append(line)
@@ -43,6 +51,14 @@ def edit_text(text: str, point: dict[str, float]) -> str:
             stack.pop()
         path = ".".join([k for _, k in stack] + [m["key"]])
         value = _VALUE.match(m["rest"])
+        if value is None and path in wanted:  # a block list follows: one line replaces it
+            name = wanted[path]
+            v = _number(point[name])
+            new = f"[{v}, {v}, {v}]" if TUNABLE[name].per_axis else v
+            out.append(f"{m['indent']}{m['key']}: {new}\n")
+            done.add(path)
+            skip_items_at = indent
+            continue
         if value is None:  # a section: its keys follow, indented
             stack.append((indent, m["key"]))
             out.append(line)

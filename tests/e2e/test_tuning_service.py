@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from server.config import load_config
 from tests.service_harness import AUTH, Server, write_config
 from tests.tuning_helpers import SMALL_SPACE
 
@@ -76,6 +77,19 @@ def test_a_campaign_runs_offline_with_progress_and_results(server: Server) -> No
     # Offline: the machine is as it was, gains and state.
     assert {k: v for k, v in server.get("/api/gains").json().items() if k != "tick"} == gains_before
     assert server.state()["state"] == "disabled"
+    # Applied through the gains API at standstill, and saved as a new config beside the old one.
+    applied = server.post(f"/api/tuning/{tuning_id}/apply")
+    assert applied.status_code == 200, applied.text
+    point = results["best"]["point"]
+    arc = server.get("/api/gains", params={"controller": "arc"}).json()["gains"]
+    assert arc["k_v_s_mm"] == [point["k_v_s_mm"]] * 3
+    assert [row[2] for row in arc["epsilon"]] == [point["epsilon_d"]] * 3
+    assert [row[2] for row in arc["gamma"]] == [point["gamma_d"]] * 3
+    saved = Path(applied.json()["config_path"])
+    assert saved.parent == server.config.parent and saved != server.config
+    assert load_config(saved).controllers.arc.k_v_s_mm == [point["k_v_s_mm"]] * 3  # type: ignore[attr-defined]
+    assert server.post(f"/api/tuning/{tuning_id}/apply", auth=False).status_code == 401
+    assert server.post("/api/tuning/999999/apply").status_code == 404
     # The record survives in the run store (kind tuning).
     runs = server.get("/api/runs", params={"kind": "tuning"}).json()
     assert any(run["id"] == tuning_id for run in (runs["runs"] if isinstance(runs, dict) else runs))

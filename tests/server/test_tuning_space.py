@@ -133,6 +133,20 @@ def test_write_config_never_overwrites_and_loads_back(tmp_path: Path) -> None:
     ]
 
 
+def test_edit_replaces_a_block_list_as_safe_dump_writes_it() -> None:
+    original = yaml.safe_load(REFERENCE.read_text(encoding="utf-8"))
+    edited = edit_text(yaml.safe_dump(original), {"k_v_s_mm": 0.5, "ks_1_s": 12.0})
+    data = yaml.safe_load(edited)
+    assert data["controllers"]["arc"]["k_v_s_mm"] == [0.5] * 3
+    assert data["controllers"]["sync"]["ks_1_s"] == [12.0] * 3
+    # Everything else as it was: AC's own K, kp, the plant.
+    for section in ("ac", "sync"):
+        for key, value in original["controllers"][section].items():
+            if (section, key) != ("sync", "ks_1_s"):
+                assert data["controllers"][section][key] == value
+    assert data["plant"] == original["plant"]
+
+
 def test_edit_refuses_a_config_without_the_key() -> None:
     with pytest.raises(ConfigError, match=r"velocity_estimator\.bandwidth_hz"):
         edit_text("sample_period_s: 0.001\n", {"observer_bandwidth_hz": 50.0})

@@ -30,6 +30,12 @@ def get_tuning(tuning_id: Id, svc: Svc) -> dict[str, Any]:
     return found.public()
 
 
+@router.post("/api/tuning/{tuning_id}/apply")
+def post_tuning_apply(tuning_id: Id, svc: Svc, actor: Actor) -> dict[str, Any]:
+    """Apply the best point to ARC (at standstill, through the gains API) and save it as a new config."""
+    return svc.apply_tuning(tuning_id, actor)
+
+
 @router.get("/api/tuning/{tuning_id}/pareto.png", response_class=FileResponse)
 def get_tuning_pareto(tuning_id: Id, svc: Svc) -> FileResponse:
     found = svc.tuning.get(tuning_id)
