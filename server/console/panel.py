@@ -23,6 +23,7 @@ from pydantic import ValidationError
 from arcsync_core.registry import CONTROLLER_NAMES, REGISTRY, controller_spec
 from arcsync_core.registry.spec import Gain
 from server.config import ConsoleConfig
+from server.console.tuning_panel import TuningPanel
 from server.machine.refusal import Reason
 from server.service.errors import ServiceError
 from server.service.requests import GainsPatch, IdentifyRequest, JogCommand, MoveCreate, describe_errors
@@ -197,6 +198,8 @@ class Panel:
             )
         self._identify_shown: tuple[Any, ...] | None = None
 
+        self.tuning = TuningPanel(gui, svc, self._act)
+
         with gui.add_folder("Runs"):
             self.runs = gui.add_markdown("No runs yet.")
         with gui.add_folder("Loop", expand_by_default=False):
@@ -363,6 +366,10 @@ class Panel:
         self.badge.content = state_badge_html(state, fault, controller)
 
     def refresh_slow(self, loop_stats: dict[str, Any]) -> None:
+        self.tuning.refresh()
+        self._refresh_loop(loop_stats)
+
+    def _refresh_loop(self, loop_stats: dict[str, Any]) -> None:
         """Runs and loop figures: once a second is plenty."""
         runs = self.svc.storage.list_runs(limit=6, kind="move")
         key = tuple((r["id"], r["state"]) for r in runs)
