@@ -38,13 +38,13 @@ velocity_estimator:
   # ARC's robust term amplifies; the observer is what makes the 0.06 mm goal reachable.
   kind: observer                   # backward | filtered | observer
   cutoff_hz: 150.0                 # Hz, low-pass of the filtered difference (kind: filtered)
-  bandwidth_hz: 60.0               # Hz, tracking observer bandwidth (kind: observer)
+  bandwidth_hz: 71.49               # Hz, tracking observer bandwidth (kind: observer)
   use_reference_acceleration: true # feed the desired acceleration to the observer so it does not lag
 
 controllers:
-  sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (the paper's values)
-    kp_1_s: [40.0, 35.0, 35.0]     # 1/s, tracking error weight
-    ks_1_s: [30.0, 25.0, 25.0]     # 1/s, synchronisation error weight
+  sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (tuned with ARC's gains below)
+    kp_1_s: [66.74, 66.74, 66.74]     # 1/s, tracking error weight
+    ks_1_s: [6.663, 6.663, 6.663]     # 1/s, synchronisation error weight
   pid:                             # independent PID per axis, no coupling: the baseline
     kp_v_mm: [30.0, 30.0, 30.0]    # V/mm
     ki_v_mm_s: [300.0, 300.0, 300.0]  # V/(mm·s)
@@ -61,17 +61,20 @@ controllers:
     gamma_theta2: [4.0e-4, 4.0e-4, 4.0e-4]   # V·s/mm per (mm/s · mm/s · s)
     gamma_d: [2.0, 2.0, 2.0]                 # V per (mm/s · s)
   arc:                             # adaptive robust control, paper eq. (13)-(20)
-    k_v_s_mm: [0.3, 0.3, 0.3]
-    gamma_theta1: [4.0e-5, 4.0e-5, 4.0e-5]
-    gamma_theta2: [4.0e-4, 4.0e-4, 4.0e-4]
-    gamma_d: [2.0, 2.0, 2.0]
+    # K, γ, ε, kp/ks and the observer bandwidth: the best point of `arcsync tune --space configs/tune-reference.yaml
+    # --budget 480 --trials 40 --seed 3` (issue 14), held out against the old gains and PID
+    # on every family of the space (README, Tuning campaigns). AC keeps its own K and γ.
+    k_v_s_mm: [0.2944, 0.2944, 0.2944]
+    gamma_theta1: [1.136e-05, 1.136e-05, 1.136e-05]
+    gamma_theta2: [0.007427, 0.007427, 0.007427]
+    gamma_d: [2.467, 2.467, 2.467]
     # ε in V·mm/s (Z·vs has those units). The paper's 0.005 is in its own unstated units; here it
     # would make h/4 ≈ 2000 V·s/mm and amplify velocity noise into saturation. These values keep
     # each term of h/4 at peak near 0.05-0.12 V·s/mm, comparable to K, so the robust term shapes
     # the error rather than the noise; steady |Z| is bounded by √(ε/K) with ε = ε1+ε2+ε3.
-    epsilon_theta1: [2.0, 2.0, 2.0]
-    epsilon_theta2: [80.0, 80.0, 80.0]
-    epsilon_d: [8.0, 8.0, 8.0]
+    epsilon_theta1: [17.91, 17.91, 17.91]
+    epsilon_theta2: [167.9, 167.9, 167.9]
+    epsilon_d: [34.1, 34.1, 34.1]
   estimates:                       # initial estimates (the nominal plant) and the known boxes
     theta1_v_s2_mm:                # V·s²/mm, box 0.4-2.5 × nominal
       initial: [0.0025, 0.003125, 0.002]
