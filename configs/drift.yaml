@@ -42,9 +42,9 @@ velocity_estimator:
   use_reference_acceleration: true # feed the desired acceleration to the observer so it does not lag
 
 controllers:
-  sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (tuned with ARC's gains below)
-    kp_1_s: [66.74, 66.74, 66.74]     # 1/s, tracking error weight
-    ks_1_s: [6.663, 6.663, 6.663]     # 1/s, synchronisation error weight
+  sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (the paper's values)
+    kp_1_s: [40.0, 35.0, 35.0]     # 1/s, tracking error weight
+    ks_1_s: [30.0, 25.0, 25.0]     # 1/s, synchronisation error weight
   pid:                             # independent PID per axis, no coupling: the baseline
     kp_v_mm: [30.0, 30.0, 30.0]    # V/mm
     ki_v_mm_s: [300.0, 300.0, 300.0]  # V/(mm·s)
@@ -61,9 +61,10 @@ controllers:
     gamma_theta2: [4.0e-4, 4.0e-4, 4.0e-4]   # V·s/mm per (mm/s · mm/s · s)
     gamma_d: [2.0, 2.0, 2.0]                 # V per (mm/s · s)
   arc:                             # adaptive robust control, paper eq. (13)-(20)
-    # K, γ, ε, kp/ks and the observer bandwidth: the best point of `arcsync tune --space configs/tune-reference.yaml
-    # --budget 480 --trials 40 --seed 3` (issue 14), held out against the old gains and PID
-    # on every family of the space (README, Tuning campaigns). AC keeps its own K and γ.
+    # K, γ, ε and the observer bandwidth: from the best point of `arcsync tune --space
+    # configs/tune-reference.yaml --budget 480 --trials 40 --seed 3` (issue 14), with the paper's
+    # kp/ks kept; held out against the old gains and PID on every family of the space
+    # (README, Tuning campaigns). AC keeps its own K and γ.
     k_v_s_mm: [0.2944, 0.2944, 0.2944]
     gamma_theta1: [1.136e-05, 1.136e-05, 1.136e-05]
     gamma_theta2: [0.007427, 0.007427, 0.007427]
