@@ -76,6 +76,8 @@ controllers:
     # would make h/4 ≈ 2000 V·s/mm and amplify velocity noise into saturation. These values keep
     # each term of h/4 at peak near 0.05-0.12 V·s/mm, comparable to K, so the robust term shapes
     # the error rather than the noise; steady |Z| is bounded by √(ε/K) with ε = ε1+ε2+ε3.
+    # (That is the hand sweep's reasoning for its 2, 80, 8 at 1 kHz. The tuned ε below are larger:
+    # a gentler robust term, leaving more to the adaptation, whose γ are larger too.)
     # CANOPEN: ε × 16 of reference.yaml. The robust gain h/4 grows with α², and α carries the
     # velocity estimate's noise × (kp + ks); with a period of command lag in the loop the
     # reference ε made it ring (0.4 mm against 0.04 mm on the sim HAL at 500 Hz).

@@ -73,6 +73,8 @@ controllers:
     # would make h/4 ≈ 2000 V·s/mm and amplify velocity noise into saturation. These values keep
     # each term of h/4 at peak near 0.05-0.12 V·s/mm, comparable to K, so the robust term shapes
     # the error rather than the noise; steady |Z| is bounded by √(ε/K) with ε = ε1+ε2+ε3.
+    # (That is the hand sweep's reasoning for its 2, 80, 8 at 1 kHz. The tuned ε below are larger:
+    # a gentler robust term, leaving more to the adaptation, whose γ are larger too.)
     epsilon_theta1: [17.91, 17.91, 17.91]
     epsilon_theta2: [167.9, 167.9, 167.9]
     epsilon_d: [34.1, 34.1, 34.1]
