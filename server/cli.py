@@ -184,7 +184,7 @@ def _parser() -> argparse.ArgumentParser:
         help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)",
     )
     bench.add_argument(
-        "--space", type=Path, default=None, help="tune: the space file (default configs/tune-reference.yaml)"
+        "--space", type=Path, default=None, help="tune: the space file (default configs/tune-bench.yaml)"
     )
     bench.add_argument(
         "--budget", type=_bounded_int("--budget", 1, MAX_BUDGET), default=None, help="tune: evaluations (default 200)"
@@ -333,7 +333,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     if args.target == "tune":
         from server.bench.tune import DEFAULT_BUDGET, DEFAULT_TRIALS, format_tune_bench, run_tune_bench
 
-        space = args.space or Path("configs/tune-reference.yaml")
+        space = args.space or Path("configs/tune-bench.yaml")
         figures = run_tune_bench(args.config, space, args.budget or DEFAULT_BUDGET, args.trials or DEFAULT_TRIALS)
         return _emit(figures, args.json, format_tune_bench)
     if args.target == "canopen":

@@ -66,15 +66,19 @@ def run_tune_bench(
                 }
             finally:
                 store.close()
-    one, two = (figures["runs"].get(str(w)) for w in WORKER_COUNTS)
-    complete = bool(one and two and one["evaluated"] == budget and two["evaluated"] == budget)
-    speedup = one["seconds"] / two["seconds"] if complete and one and two else math.nan
-    same = bool(complete and one and two and one["best_point"] == two["best_point"])
-    figures["speedup"] = speedup
-    figures["same_best"] = same
-    figures["meets"] = {"speedup": bool(speedup >= TARGET_SPEEDUP), "same_best": same, "complete": complete}
-    figures["passed"] = all(figures["meets"].values())
+    figures.update(tune_verdict(figures["runs"], budget))
     return figures
+
+
+def tune_verdict(runs: dict[str, Any], budget: int) -> dict[str, Any]:
+    """Speed-up, same best point and the verdict from the runs by worker count; a missing run, or
+    one that did not evaluate the whole budget, gives no speed-up (NaN) and fails."""
+    one, two = (runs.get(str(w)) for w in WORKER_COUNTS)
+    complete = bool(one and two and one.get("evaluated") == budget and two.get("evaluated") == budget)
+    speedup = one["seconds"] / two["seconds"] if complete and one and two and two["seconds"] > 0 else math.nan
+    same = bool(complete and one and two and one["best_point"] == two["best_point"])
+    meets = {"speedup": bool(speedup >= TARGET_SPEEDUP), "same_best": same, "complete": complete}
+    return {"speedup": speedup, "same_best": same, "meets": meets, "passed": all(meets.values())}
 
 
 def format_tune_bench(figures: dict[str, Any]) -> str:

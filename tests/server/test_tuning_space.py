@@ -150,3 +150,19 @@ def test_edit_replaces_a_block_list_as_safe_dump_writes_it() -> None:
 def test_edit_refuses_a_config_without_the_key() -> None:
     with pytest.raises(ConfigError, match=r"velocity_estimator\.bandwidth_hz"):
         edit_text("sample_period_s: 0.001\n", {"observer_bandwidth_hz": 50.0})
+
+
+def test_bench_tune_verdict_fails_on_missing_or_incomplete_runs() -> None:
+    from server.bench.tune import tune_verdict
+
+    run = {"seconds": 10.0, "evaluated": 200, "best_point": {"k_v_s_mm": 0.3}}
+    good = tune_verdict({"1": run, "2": {**run, "seconds": 5.0}}, 200)
+    assert good["passed"] and good["speedup"] == 2.0
+    slow = tune_verdict({"1": run, "2": {**run, "seconds": 8.0}}, 200)
+    assert not slow["passed"] and slow["meets"]["same_best"]
+    other = tune_verdict({"1": run, "2": {**run, "seconds": 5.0, "best_point": {"k_v_s_mm": 0.4}}}, 200)
+    assert not other["passed"] and not other["same_best"]
+    missing = tune_verdict({"1": run}, 200)
+    assert not missing["passed"] and missing["speedup"] != missing["speedup"]  # NaN: no figure
+    short = tune_verdict({"1": run, "2": {**run, "seconds": 5.0, "evaluated": 150}}, 200)
+    assert not short["passed"] and not short["meets"]["complete"]
