@@ -166,3 +166,30 @@ def test_bench_tune_verdict_fails_on_missing_or_incomplete_runs() -> None:
     assert not missing["passed"] and missing["speedup"] != missing["speedup"]  # NaN: no figure
     short = tune_verdict({"1": run, "2": {**run, "seconds": 5.0, "evaluated": 150}}, 200)
     assert not short["passed"] and not short["meets"]["complete"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--budget", "0"], "--budget: 0 must be in [1, 100000]"),
+        (["--trials", "nan"], "--trials: 'nan' is not an integer"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "not allowed with argument"),
+        (["--scheduler", "http://127.0.0.1:8786"], "--scheduler: 'http://127.0.0.1:8786' must be tcp://HOST:PORT"),
+        (["--space", "configs/reference.yaml"], "gains"),
+    ],
+)
+def test_tune_flags_and_space_are_refused_before_any_cluster_starts(args: list[str], message: str) -> None:
+    import subprocess
+    import sys
+
+    from tests.paths import ROOT
+
+    base = {"--config": str(REFERENCE), "--space": str(CONFIGS / "tune-bench.yaml"), "--budget": "2"}
+    base.update({"--trials": "1", "--seed": "0"})
+    flags = dict(zip(args[::2], args[1::2], strict=True))
+    merged = [x for k, v in {**base, **flags}.items() for x in (k, v)]
+    out = subprocess.run(
+        [sys.executable, "-m", "server.cli", "tune", *merged], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr
