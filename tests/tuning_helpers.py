@@ -7,7 +7,11 @@ from pathlib import Path
 
 import yaml
 
-from tests.paths import REFERENCE
+from tests.paths import ROOT
+
+FROZEN_REFERENCE = ROOT / "tests" / "core" / "fixtures" / "configs" / "reference.yaml"
+"""The reference config with the gains before issue 14 (K 0.3, ε_d 8, γ_d 2): a point of SMALL_SPACE
+whatever the shipped config's gains become."""
 
 SMALL_SPACE = {
     "generation": 4,
@@ -25,8 +29,8 @@ SMALL_SPACE = {
 
 
 def campaign_files(folder: Path, space: dict[str, object] | None = None) -> tuple[Path, Path]:
-    """(config, space) in ``folder``: the reference config with ``server.data_dir: data``."""
-    data = yaml.safe_load(REFERENCE.read_text(encoding="utf-8"))
+    """(config, space) in ``folder``: the frozen reference config with ``server.data_dir: data``."""
+    data = yaml.safe_load(FROZEN_REFERENCE.read_text(encoding="utf-8"))
     data["server"]["data_dir"] = "data"
     config = folder / "reference.yaml"
     config.write_text(yaml.safe_dump(data), encoding="utf-8")
