@@ -47,13 +47,13 @@ velocity_estimator:
   # its stability edge (2): the estimate rings at Nyquist, which the drives' one-period command
   # lag turns into an oscillation. 50 Hz keeps 2ωTs at 1.26. (Chosen with ε below by a sweep of a
   # one-period-delayed sim HAL against the undelayed one over four 30 mm moves.)
-  bandwidth_hz: 56.47               # Hz, tracking observer bandwidth (kind: observer)
+  bandwidth_hz: 50.0               # Hz, tracking observer bandwidth (kind: observer)
   use_reference_acceleration: true # feed the desired acceleration to the observer so it does not lag
 
 controllers:
-  sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (tuned with ARC's gains below)
-    kp_1_s: [77.79, 77.79, 77.79]     # 1/s, tracking error weight
-    ks_1_s: [4.603, 4.603, 4.603]     # 1/s, synchronisation error weight
+  sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (the paper's values)
+    kp_1_s: [40.0, 35.0, 35.0]     # 1/s, tracking error weight
+    ks_1_s: [30.0, 25.0, 25.0]     # 1/s, synchronisation error weight
   pid:                             # independent PID per axis, no coupling: the baseline
     kp_v_mm: [30.0, 30.0, 30.0]    # V/mm
     ki_v_mm_s: [300.0, 300.0, 300.0]  # V/(mm·s)
@@ -70,25 +70,20 @@ controllers:
     gamma_theta2: [4.0e-4, 4.0e-4, 4.0e-4]   # V·s/mm per (mm/s · mm/s · s)
     gamma_d: [2.0, 2.0, 2.0]                 # V per (mm/s · s)
   arc:                             # adaptive robust control, paper eq. (13)-(20)
-    # K, γ, ε, kp/ks and the observer bandwidth: the best point of `arcsync tune --space configs/tune-canopen.yaml
-    # --budget 240 --trials 24 --seed 0` (issue 14), held out against the old gains and PID
-    # on every family of the space (README, Tuning campaigns). AC keeps its own K and γ.
-    k_v_s_mm: [0.1094, 0.1094, 0.1094]
-    gamma_theta1: [0.0002243, 0.0002243, 0.0002243]
-    gamma_theta2: [0.003459, 0.003459, 0.003459]
-    gamma_d: [2.768, 2.768, 2.768]
+    k_v_s_mm: [0.3, 0.3, 0.3]
+    gamma_theta1: [4.0e-5, 4.0e-5, 4.0e-5]
+    gamma_theta2: [4.0e-4, 4.0e-4, 4.0e-4]
+    gamma_d: [2.0, 2.0, 2.0]
     # ε in V·mm/s (Z·vs has those units). The paper's 0.005 is in its own unstated units; here it
     # would make h/4 ≈ 2000 V·s/mm and amplify velocity noise into saturation. These values keep
     # each term of h/4 at peak near 0.05-0.12 V·s/mm, comparable to K, so the robust term shapes
     # the error rather than the noise; steady |Z| is bounded by √(ε/K) with ε = ε1+ε2+ε3.
-    # (That is the hand sweep's reasoning for its 2, 80, 8 at 1 kHz. The tuned ε below are larger:
-    # a gentler robust term, leaving more to the adaptation, whose γ are larger too.)
     # CANOPEN: ε × 16 of reference.yaml. The robust gain h/4 grows with α², and α carries the
     # velocity estimate's noise × (kp + ks); with a period of command lag in the loop the
     # reference ε made it ring (0.4 mm against 0.04 mm on the sim HAL at 500 Hz).
-    epsilon_theta1: [24.64, 24.64, 24.64]
-    epsilon_theta2: [8835.0, 8835.0, 8835.0]
-    epsilon_d: [70.34, 70.34, 70.34]
+    epsilon_theta1: [32.0, 32.0, 32.0]
+    epsilon_theta2: [1280.0, 1280.0, 1280.0]
+    epsilon_d: [128.0, 128.0, 128.0]
   estimates:                       # initial estimates (the nominal plant) and the known boxes
     theta1_v_s2_mm:                # V·s²/mm, box 0.4-2.5 × nominal
       initial: [0.0025, 0.003125, 0.002]

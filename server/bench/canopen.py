@@ -59,14 +59,6 @@ RATE_TUNING: dict[float, dict[str, Any]] = {
         "controllers.arc.epsilon_theta1": [128.0] * 3,
         "controllers.arc.epsilon_theta2": [5120.0] * 3,
         "controllers.arc.epsilon_d": [512.0] * 3,
-        # Issue 14 tuned the config's ARC gains and sliding surface at 500 Hz (tune-canopen.yaml);
-        # 250 Hz keeps the values this sweep was made with until tune-canopen-250.yaml's campaign
-        # replaces the whole set.
-        "controllers.arc.gamma_theta1": [4.0e-5] * 3,
-        "controllers.arc.gamma_theta2": [4.0e-4] * 3,
-        "controllers.arc.gamma_d": [2.0] * 3,
-        "controllers.sync.kp_1_s": [40.0, 35.0, 35.0],
-        "controllers.sync.ks_1_s": [30.0, 25.0, 25.0],
     },
 }
 """Config changes per rate on top of the rate itself (dotted paths)."""
