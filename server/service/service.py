@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from arcsync_core.errors import ArcsyncError
+from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.registry import REGISTRY, gain_ranges
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
@@ -60,10 +60,12 @@ from server.service.requests import (
     JogCommand,
     MoveCreate,
     ScopeArm,
+    TuningCreate,
 )
 from server.service.retention import RetentionPolicy, disk_check, enforce
 from server.service.scope import Scope
 from server.service.storage import NotFound, Storage
+from server.service.tuning import TuningRunner
 
 STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
     "enable": Enable,
@@ -126,6 +128,7 @@ class Service:
             raise
         self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
+        self.tuning = TuningRunner(config_path, data_dir, self.storage)
         self.identify = IdentifyRunner(self)
         self.programs = ProgramRunner(self)
         self.scope = Scope(self.storage, self.dt_s)
@@ -184,6 +187,8 @@ class Service:
         return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
 
     def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.tuning.close()
         with contextlib.suppress(Exception):
             self.loop.call(Disable())
         self._housekeeping_stop.set()
@@ -312,6 +317,78 @@ class Service:
             exp = self.experiments.start(list(body.controllers), body.trials, body.seed)
         self.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
         return exp.public()
+
+    def start_tuning(self, body: TuningCreate, actor: str = "api") -> dict[str, Any]:
+        """Start a tuning campaign offline; one at a time (409).  The space file is validated
+        against the config here, before anything starts: a bad one is refused (422) naming its key."""
+        with self.audited("start tuning", actor, body.model_dump()):
+            space_path = self.config_path.parent / body.space
+            if not space_path.is_file():
+                raise ServiceError(
+                    Reason.INVALID, f"space: {body.space!r}: no such space file beside the config ({space_path.parent})"
+                )
+            cores = os.cpu_count() or 1
+            if body.workers > cores:
+                raise ServiceError(Reason.INVALID, f"workers: {body.workers} is above the {cores} cores of this host")
+            from server.tuning.space import load_space
+
+            try:
+                load_space(space_path, self.config_path)
+            except ConfigError as exc:
+                raise ServiceError(Reason.INVALID, f"space: {exc}") from None
+            tuning = self.tuning.start(space_path, body.budget, body.trials, body.seed, body.workers)
+        self.audit(f"start tuning {tuning.id}", None, body.model_dump(), actor)
+        return tuning.public()
+
+    def apply_tuning(self, tuning_id: int, actor: str = "api") -> dict[str, Any]:
+        """Apply a finished campaign's best point to ARC through the gains API (validated whole,
+        applied at one cycle boundary, audited), at standstill only, and save it as a new config
+        beside the one in use (never over it).  The observer bandwidth is not a live gain: it is
+        in the saved config and takes effect when the service starts on it."""
+        with self.audited(f"apply tuning {tuning_id}", actor, {"tuning": tuning_id}):
+            found = self.tuning.get(tuning_id)
+            if found is None:
+                raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no such campaign")
+            if found.state != "done" or not found.results:
+                raise ServiceError(
+                    Reason.CONFLICT, f"tuning/{tuning_id}: is {found.state}; only a finished one applies"
+                )
+            status = self.machine_status()
+            if status.get("state") == "moving" or status.get("braking"):
+                raise ServiceError(
+                    Reason.CONFLICT, "apply tuned gains: the axes are moving; apply at standstill (after the move)"
+                )
+            from server.tuning.gains import live_gains
+            from server.tuning.write_config import write_beside
+
+            point = {str(k): float(v) for k, v in found.results["best"]["point"].items()}
+            current = self.gains("arc")["gains"]
+            changes, not_live = live_gains(point, current)
+            header = (
+                f"{self.config_path.name} with the best point of tuning campaign {tuning_id} "
+                f"(arcsync tune: space {found.space}, seed {found.seed}, budget {found.budget}), applied by {actor}."
+            )
+            # The config first (written and loaded back), then the gains: a refusal of either
+            # leaves nothing half-applied.
+            try:
+                path = write_beside(self.config_path, point, tuning_id, header)
+            except ConfigError as exc:
+                raise ServiceError(Reason.INVALID, f"apply tuned gains: {exc}") from None
+            try:
+                result = self.patch_gains(GainsPatch(controller="arc", gains=changes), actor) if changes else {}
+            except BaseException:
+                path.unlink(missing_ok=True)
+                raise
+        out = {
+            "tuning": tuning_id,
+            "controller": "arc",
+            "applied": sorted(changes),
+            "applied_tick": result.get("applied_tick"),
+            "not_live": not_live,
+            "config_path": str(path),
+        }
+        self.audit(f"apply tuning {tuning_id}", None, out, actor)
+        return out
 
     def gains(self, controller: str | None = None) -> dict[str, Any]:
         """The gains in force and their declared ranges (unit, min, max), which every write must meet."""

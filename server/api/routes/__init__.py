@@ -14,6 +14,7 @@ what they share (the service, the writer's token, the registry) from :mod:`serve
 - ``programs``: motion programs (moves and dwells repeated), their per-cycle metrics;
 - ``scope``: the triggered scope and its captures;
 - ``config``: the configuration in force saved to a new file;
+- ``tuning``: tuning campaigns, offline in a worker (progress, results, the Pareto figure);
 - ``metrics``: Prometheus text of the loop's counters and histograms;
 - ``faults``: fault injection into the sim (or emulated CANopen) HAL.
 """
@@ -35,6 +36,7 @@ from server.api.routes import (
     runs,
     scope,
     telemetry,
+    tuning,
 )
 
 ROUTERS: tuple[APIRouter, ...] = (
@@ -49,6 +51,7 @@ ROUTERS: tuple[APIRouter, ...] = (
     programs.router,
     scope.router,
     config.router,
+    tuning.router,
     metrics.router,
 )
 """Every router but ``faults``, in the order they are included."""
