@@ -43,8 +43,8 @@ velocity_estimator:
 
 controllers:
   sync:                            # Z = ė + kp·e + ks·es, shared by AC and ARC (the paper's values)
-    kp_1_s: [40.0, 35.0, 35.0]     # 1/s, tracking error weight
-    ks_1_s: [30.0, 25.0, 25.0]     # 1/s, synchronisation error weight
+    kp_1_s: [66.74, 66.74, 66.74]  # 1/s, tracking error weight (tuned: tune-reference.yaml, campaign 4; the paper: 40, 35, 35)
+    ks_1_s: [6.663, 6.663, 6.663]  # 1/s, synchronisation error weight (tuned, as kp; the paper: 30, 25, 25)
   pid:                             # independent PID per axis, no coupling: the baseline
     kp_v_mm: [30.0, 30.0, 30.0]    # V/mm
     ki_v_mm_s: [300.0, 300.0, 300.0]  # V/(mm·s)

@@ -14,7 +14,7 @@ gains:                             # a factor 1.6 either side of the full space'
   epsilon_theta2: {low: 104.9, high: 268.6, scale: log}
   epsilon_d: {low: 21.31, high: 54.56, scale: log}
   observer_bandwidth_hz: {low: 44.68, high: 114.4, scale: log}
-  # kp_1_s, ks_1_s: the paper's (tests/server/test_config.py holds the reference to them).
+  # kp_1_s, ks_1_s: not searched here: the config's own (campaign 4's, from tune-reference.yaml).
 
 families:                          # overrides are config keys (dotted) on the family's config
   - name: reference                # the config's own draw: θ 0.7-1.4 × nominal, Coulomb 0.1-0.4 V

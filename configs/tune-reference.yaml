@@ -17,8 +17,8 @@ gains:                             # every axis gets the same value; bounds insi
   epsilon_theta2: {low: 4.0, high: 1600.0, scale: log}  # V·mm/s (shipped 80)
   epsilon_d: {low: 0.4, high: 400.0, scale: log}        # V·mm/s (shipped 8)
   observer_bandwidth_hz: {low: 30.0, high: 120.0, scale: log}  # Hz (shipped 60; 2ωTs < 2 at 1 kHz)
-  # kp_1_s, ks_1_s: not searched here: the reference keeps the paper's sliding surface (40, 35, 35 and
-  # 30, 25, 25 1/s; tests/server/test_config.py holds it to them).  tune-canopen.yaml searches them.
+  kp_1_s: {low: 10.0, high: 120.0, scale: log}          # 1/s (the paper 40, 35, 35; shipped 66.74: this campaign, seed 3)
+  ks_1_s: {low: 0.0, high: 80.0, scale: linear}         # 1/s (the paper 30, 25, 25; shipped 6.663)
 
 families:                          # overrides are config keys (dotted) on the family's config
   - name: reference                # the config's own draw: θ 0.7-1.4 × nominal, Coulomb 0.1-0.4 V
@@ -63,11 +63,8 @@ objective:                         # per family: weighted 95 % quantile and max 
 holdout:
   trials: 1000                     # trials per family of the held-out check of the best point
 
-# Refined from: the best points of the campaigns before (seed 1, budget 600, the objective then
-# the weighted mean + the worst family; seed 3, budget 480, this objective), held out on 1,000
-# trials per family; both searched kp/ks too, which are left out here.
+# Refined from: the best point of a first campaign on this space (seed 1, budget 600, the
+# objective then the weighted mean + the worst family), held out on 1,000 trials per family.
 start_points:
   - {k_v_s_mm: 0.2238, gamma_theta1: 8.577e-06, gamma_theta2: 0.003985, gamma_d: 6.924, epsilon_theta1: 8.156,
-     epsilon_theta2: 63.59, epsilon_d: 113.9, observer_bandwidth_hz: 62.75}
-  - {k_v_s_mm: 0.2944, gamma_theta1: 1.136e-05, gamma_theta2: 0.007427, gamma_d: 2.467, epsilon_theta1: 17.91,
-     epsilon_theta2: 167.9, epsilon_d: 34.1, observer_bandwidth_hz: 71.49}
+     epsilon_theta2: 63.59, epsilon_d: 113.9, observer_bandwidth_hz: 62.75, kp_1_s: 47.89, ks_1_s: 29.0}

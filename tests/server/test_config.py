@@ -12,6 +12,7 @@ import yaml
 from arcsync_core.errors import ConfigError
 from arcsync_core.registry import CONTROLLER_NAMES
 from server.config import build, load_config, parse_config
+from tests.paths import CONFIGS
 from tests.paths import REFERENCE as REFERENCE_PATH
 
 REFERENCE = yaml.safe_load(REFERENCE_PATH.read_text())
@@ -88,6 +89,11 @@ def test_shipped_configs_load(name: str, configs_dir: Path) -> None:
     assert scenario.sample_period_s == cfg.sample_period_s
 
 
-def test_reference_keeps_the_papers_gains() -> None:
-    sync = REFERENCE["controllers"]["sync"]
-    assert sync["kp_1_s"] == [40.0, 35.0, 35.0] and sync["ks_1_s"] == [30.0, 25.0, 25.0]
+def test_the_sim_configs_ship_the_tuned_gains_of_the_reference() -> None:
+    """The reference's gains came from a tuning campaign (configs/tune-reference.yaml, whose
+    families include the drift and load-change scenarios; issue 14), not the paper's kp 40/35,
+    ks 30/25: the drift and load-change configs carry the same controllers, so that a figure on
+    any of them is a figure of the gains the README states."""
+    for name in ("drift.yaml", "load-change.yaml"):
+        other = yaml.safe_load((CONFIGS / name).read_text())
+        assert other["controllers"] == REFERENCE["controllers"], name
