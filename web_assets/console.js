@@ -19,19 +19,50 @@ async function session() {
   return r.ok && (await r.json()).authenticated;
 }
 
+// The console shows for everyone: with the token as an operator's, without it read-only (the
+// relay decides which by the cookie its WebSocket brings, so the frame is reloaded on a change).
+function loadFrame() {
+  frame.hidden = false;
+  frame.src = softwareGl() ? `/viser/?fixedDpr=${SOFTWARE_GL_DPR}` : "/viser/";
+}
+
+// Without a GPU (SwiftShader, llvmpipe: WebGL drawn by the CPU) the cost of a frame is its pixels:
+// measured in headless Chromium on the 2-core test host, the console drew 14 frames/s at
+// 1280x800 and 55 at 640x400. There the frame is drawn at SOFTWARE_GL_DPR of the device's pixel
+// ratio (viser's own fixedDpr setting; the browser scales it up), which a screen without a GPU
+// pays for in sharpness only.
+const SOFTWARE_GL_DPR = 0.5;
+const SOFTWARE_RENDERERS = /swiftshader|llvmpipe|softpipe|software|microsoft basic render/i;
+let softwareGlSeen = null;
+function softwareGl() {
+  if (softwareGlSeen !== null) return softwareGlSeen;
+  softwareGlSeen = false;
+  try {
+    const gl = document.createElement("canvas").getContext("webgl");
+    if (gl) {
+      const info = gl.getExtension("WEBGL_debug_renderer_info");
+      const renderer = info ? gl.getParameter(info.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER);
+      softwareGlSeen = SOFTWARE_RENDERERS.test(String(renderer));
+      const lose = gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();  // one probe context, given back at once
+    }
+  } catch (err) {
+    softwareGlSeen = false;
+  }
+  return softwareGlSeen;
+}
+
 function showConsole() {
   login.hidden = true;
   lock.hidden = false;
-  frame.hidden = false;
-  if (!frame.src) frame.src = "/viser/";
+  loadFrame();
 }
 
 function showLogin(message) {
-  frame.hidden = true;
-  frame.removeAttribute("src");
   lock.hidden = true;
   login.hidden = false;
   loginError.textContent = message || "";
+  loadFrame();
   // No autofocus on the token field: the first Tab stop of every page is the E-STOP.
 }
 
@@ -47,7 +78,8 @@ document.getElementById("login-form").addEventListener("submit", async (event) =
     showConsole();
   } else {
     const body = await r.json().catch(() => ({}));
-    showLogin(typeof body.detail === "string" ? body.detail : `refused (${r.status})`);
+    // Refused: the read-only console stays as it is; only the message changes.
+    loginError.textContent = typeof body.detail === "string" ? body.detail : `refused (${r.status})`;
   }
 });
 
@@ -92,10 +124,37 @@ document.addEventListener("keydown", estopOnEscape, true);
 frame.addEventListener("load", () => {
   try {
     frame.contentWindow.addEventListener("keydown", estopOnEscape, true);
+    watchLabels(frame.contentDocument);
   } catch (err) {
     // A frame of another origin cannot be watched; ours is same-origin.
   }
 });
+
+// viser's text inputs are drawn beside a <label for=uuid> that points at nothing (the input gets
+// Mantine's own id), so neither a screen reader nor a click on the label finds the field. Name
+// each such input after its label (aria-label, which the frame's React never writes), in
+// passes at most every LABEL_PASS_MS while the panel changes.
+const LABEL_PASS_MS = 250;
+function labelInputs(doc) {
+  for (const label of doc.querySelectorAll("label[for]")) {
+    if (doc.getElementById(label.htmlFor)) continue;
+    const row = label.closest(".mantine-Flex-root") || label.parentElement.parentElement.parentElement;
+    const input = row && row.querySelector("input, textarea");
+    if (input && input.getAttribute("aria-label") !== label.textContent) {
+      input.setAttribute("aria-label", label.textContent);
+    }
+  }
+}
+function watchLabels(doc) {
+  let pending = false;
+  const observer = new MutationObserver(() => {
+    if (pending) return;
+    pending = true;
+    setTimeout(() => { pending = false; labelInputs(doc); }, LABEL_PASS_MS);
+  });
+  observer.observe(doc.body, { childList: true, subtree: true });
+  labelInputs(doc);
+}
 
 // Telemetry at 10 Hz for the header; reconnects by itself, and says when it is not connected.
 function connect() {
@@ -118,6 +177,44 @@ function connect() {
     setTimeout(connect, 1000);
   };
 }
+
+// Is the console below live? Its freshness line carries the server's time of its last update
+// with new loop data (data-updated-ms); the page times how long since that last changed on its
+// own clock (so the two clocks need not agree), and past STALE_MS says so in red. Only the
+// page can tell: a server that stopped sending cannot say that it stopped.
+const STALE_MS = 1000;
+const FRESHNESS_POLL_MS = 200;
+const freshness = document.getElementById("freshness");
+let lastStamp = null;
+let lastChangeMs = performance.now();
+function checkFreshness() {
+  let stamp = null;
+  try {
+    const line = frame.contentDocument && frame.contentDocument.querySelector("[data-testid=freshness]");
+    stamp = line ? line.dataset.updatedMs : null;
+  } catch (err) {
+    stamp = null;
+  }
+  const now = performance.now();
+  if (stamp !== null && stamp !== lastStamp) {
+    lastStamp = stamp;
+    lastChangeMs = now;
+  }
+  const age = now - lastChangeMs;
+  if (stamp === null && lastStamp === null) {
+    freshness.dataset.stale = "unknown";
+    freshness.textContent = "console: connecting…";
+  } else if (age > STALE_MS) {
+    freshness.dataset.stale = "true";
+    freshness.textContent = `STALE: console not updated for ${(age / 1000).toFixed(1)} s`;
+  } else {
+    freshness.dataset.stale = "false";
+    const at = new Date(Number(lastStamp));
+    freshness.textContent = `console live · ${at.toISOString().slice(11, 21)} UTC`;
+  }
+}
+setInterval(checkFreshness, FRESHNESS_POLL_MS);
+frame.addEventListener("load", () => { lastStamp = null; lastChangeMs = performance.now(); });
 
 connect();
 session().then((ok) => (ok ? showConsole() : showLogin()));

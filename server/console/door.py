@@ -49,6 +49,11 @@ VISER_VERSION = "1.1.1"
 """The viser release whose internals this module relies on (see the module docstring)."""
 DOOR_HEADER = "x-arcsync-door"
 """Request header carrying the secret from the relay to viser's own listener."""
+ROLE_HEADER = "x-arcsync-role"
+"""Request header by which the relay tells viser who a browser is: :data:`OPERATOR` (it showed the
+token cookie) or :data:`WATCHER`.  Trusted only because it arrives with the door's secret."""
+OPERATOR = "operator"
+WATCHER = "watcher"
 SECRET_BYTES = 32
 """Random bytes in each start's secret (``secrets.token_urlsafe``: 43 characters)."""
 PROBE_TIMEOUT_S = 5.0
@@ -74,9 +79,24 @@ class ViserUpstream:
     port: int
     secret: str
 
-    def headers(self) -> dict[str, str]:
-        """The headers of every relay request to viser's port."""
-        return {DOOR_HEADER: self.secret}
+    def headers(self, role: str = WATCHER) -> dict[str, str]:
+        """The headers of every relay request to viser's port, for a browser of ``role``."""
+        return {DOOR_HEADER: self.secret, ROLE_HEADER: role}
+
+
+def client_role(server: viser.ViserServer, client_id: int) -> str:
+    """:data:`OPERATOR` or :data:`WATCHER`: what the relay said of client ``client_id`` at its handshake.
+
+    viser keeps each client's websockets connection (with the handshake's request) in its
+    server's ``_live_connections`` (viser 1.1.1, set before the connect callbacks run).  Anything
+    unexpected there (viser changed, the client already gone, no header) reads as a watcher: a
+    console that cannot tell who it is talking to draws no controls.
+    """
+    live = getattr(getattr(server, "_websock_server", None), "_live_connections", None)
+    connection = live.get(client_id) if isinstance(live, dict) else None
+    request = getattr(connection, "request", None)
+    role = request.headers.get(ROLE_HEADER) if request is not None else None
+    return OPERATOR if role == OPERATOR else WATCHER
 
 
 def secret_matches(expected: str, given: str | None) -> bool:

@@ -3,41 +3,53 @@
 ``GET /viser/`` returns viser's client page and the WebSocket at ``/viser`` is relayed both ways
 to viser's own server.  viser checks neither Origin nor Host, so anyone who reaches its port
 drives its GUI: its listener refuses every request without the secret of this start
-(:mod:`server.console.door`), which only this relay sends, so the two routes here, both behind
-the session cookie, are the only way in.  The WebSocket also refuses a browser whose ``Origin``
-is not this server's own (see :func:`origin_is_own`).  The viser client opens its WebSocket at
-its page's URL without the trailing slash, and refuses a server that does not select its
-``viser-v<version>`` subprotocol, so the relay offers the browser's subprotocol upstream and
-accepts the browser with the same one.
+(:mod:`server.console.door`), which only this relay sends, so the two routes here are the only
+way in.  A browser with the session cookie comes in as an operator; one without it as a watcher
+(every read is open over REST too): the relay tells viser which (the console then draws no
+control for a watcher), and itself lets through from a watcher only the messages that change
+nothing but its own view (:data:`WATCHER_MESSAGES`), closing its socket on any other.
+
+The WebSocket also refuses a browser whose ``Origin`` is not this server's own (see
+:func:`origin_is_own`).  The viser client opens its WebSocket at its page's URL without the
+trailing slash, and refuses a server that does not select its ``viser-v<version>``
+subprotocol, so the relay offers the browser's subprotocol upstream and accepts the browser
+with the same one.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
+import msgspec
 from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import ConnectionClosed, WebSocketException
 
-from server.console.door import ViserUpstream
+from server.console.door import OPERATOR, WATCHER, ViserUpstream
 from server.console.session import cookie_matches
 from server.console.state import viser_upstream, write_token
 
-UNAUTHORISED_CLOSE = 4401
-"""WebSocket close code for a browser without the session cookie (4000-4999 are the application's).
-Closed before the handshake is accepted, uvicorn answers it as HTTP 403 and no socket opens."""
+log = logging.getLogger("arcsync.console")
 FOREIGN_ORIGIN_CLOSE = 4403
 """WebSocket close code for a browser whose page is not this server's (closed before accept: HTTP 403)."""
 UPSTREAM_UNAVAILABLE_CLOSE = 1013
 """WebSocket close code when viser does not answer ("try again later")."""
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024
 """Largest relayed message: viser's own limit."""
+WATCHER_WRITE_CLOSE = 4405
+"""WebSocket close code for a watcher that sent anything but a view message (a GUI update, a click)."""
+WATCHER_MESSAGES = frozenset({"ViewerCameraMessage", "GetRenderResponseMessage", "LocalStorageGetItemResponseMessage"})
+"""What a watcher's browser may send viser: its own camera (viser counts a client as connected
+only after its first one) and answers to viser's own requests.  Everything else a viser client
+can send (GUI updates and button holds, form submits, scene clicks, drags and pointer events,
+file uploads, commands, share requests) is a write, and refused."""
 
 
 NO_FOREIGN_FRAMES = {"content-security-policy": "frame-ancestors 'self'", "x-frame-options": "SAMEORIGIN"}
@@ -95,9 +107,8 @@ def viser_bare() -> RedirectResponse:
 
 @router.get("/viser/", include_in_schema=False)
 async def viser_page(request: Request) -> Response:
-    if not cookie_matches(write_token(request), request):
-        # The landing page asks for the token and then shows the console.
-        return RedirectResponse("/?login=1", status_code=303)
+    # The page itself is the same for operators and watchers: who may act is decided per
+    # WebSocket, by the cookie it brings.
     viser: ViserUpstream | None = viser_upstream(request)
     if viser is None:
         return Response("console: not running (server.console.enabled is false)", 503)
@@ -124,9 +135,7 @@ async def viser_socket(ws: WebSocket) -> None:
     if not origin_is_own(ws):
         await ws.close(code=FOREIGN_ORIGIN_CLOSE, reason="console: open it from this server's own page")
         return
-    if not cookie_matches(write_token(ws), ws):
-        await ws.close(code=UNAUTHORISED_CLOSE, reason="console: give the token first")
-        return
+    role = OPERATOR if cookie_matches(write_token(ws), ws) else WATCHER
     viser: ViserUpstream | None = viser_upstream(ws)
     offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
     viser_protocols = [p for p in offered if p.startswith("viser-v")]
@@ -137,7 +146,7 @@ async def viser_socket(ws: WebSocket) -> None:
         upstream = await ws_connect(
             f"ws://127.0.0.1:{viser.port}",
             subprotocols=viser_protocols,  # type: ignore[arg-type]
-            additional_headers=viser.headers(),
+            additional_headers=viser.headers(role),
             max_size=MAX_MESSAGE_BYTES,
             compression=None,
             open_timeout=10.0,
@@ -147,7 +156,7 @@ async def viser_socket(ws: WebSocket) -> None:
         return
     await ws.accept(subprotocol=upstream.subprotocol)
     try:
-        await _relay(ws, upstream)
+        await _relay(ws, upstream, watcher=role == WATCHER)
     finally:
         await upstream.close()
         # A browser that went away first: closing our side then raises WebSocketDisconnect
@@ -160,8 +169,20 @@ async def viser_socket(ws: WebSocket) -> None:
                 await ws.close()
 
 
-async def _relay(ws: WebSocket, upstream: Any) -> None:
-    """Copy messages both ways until either side closes."""
+def watcher_may_send(data: bytes | str | None) -> bool:
+    """Whether a watcher's browser→viser message is one of :data:`WATCHER_MESSAGES` (viser's client
+    sends one msgpack map per message, its ``type`` naming the message class)."""
+    if not isinstance(data, bytes):
+        return False
+    try:
+        decoded = msgspec.msgpack.decode(data)
+    except msgspec.DecodeError:
+        return False
+    return isinstance(decoded, dict) and decoded.get("type") in WATCHER_MESSAGES
+
+
+async def _relay(ws: WebSocket, upstream: Any, *, watcher: bool) -> None:
+    """Copy messages both ways until either side closes; a watcher's writes close its socket."""
 
     async def browser_to_viser() -> None:
         while True:
@@ -169,7 +190,14 @@ async def _relay(ws: WebSocket, upstream: Any) -> None:
             if message["type"] == "websocket.disconnect":
                 return
             data = message.get("bytes")
-            await upstream.send(data if data is not None else message.get("text", ""))
+            payload = data if data is not None else message.get("text", "")
+            if watcher and not watcher_may_send(payload):
+                # Never forwarded: viser would not act on it either (a watcher has no controls, and
+                # a client's GUI updates reach only its own), but the relay does not rely on that.
+                log.warning("console: a watcher sent a write; its connection is closed")
+                await ws.close(code=WATCHER_WRITE_CLOSE, reason="console: a watcher cannot act; give the token")
+                return
+            await upstream.send(payload)
 
     async def viser_to_browser() -> None:
         async for data in upstream:

@@ -537,11 +537,20 @@ class Storage:
         return event_id
 
     def list_events(
-        self, *, since_id: int = 0, limit: int = 200, kind: str | None = None, before_id: int | None = None
+        self,
+        *,
+        since_id: int = 0,
+        limit: int = 200,
+        kind: str | None = None,
+        before_id: int | None = None,
+        newest_first: bool = False,
     ) -> list[dict[str, Any]]:
         """Events with ``id > since_id`` in ascending id order (the order they were written): the
         oldest ``limit`` of them, or with ``before_id`` the newest ``limit`` with ``id < before_id``
-        (paging back from the newest: the next page's ``before_id`` is this page's first id)."""
+        (paging back from the newest: the next page's ``before_id`` is this page's first id).
+
+        ``newest_first``: the newest ``limit`` (below ``before_id`` if given), newest first: what
+        someone asking "what just happened" reads (the next page's ``before_id`` is its last id)."""
         check_int("since_id", since_id, 0)
         check_int("limit", limit, 1, MAX_LIMIT)
         sql = "SELECT * FROM events WHERE id > ?"
@@ -552,9 +561,9 @@ class Storage:
         if kind is not None:
             sql += " AND kind = ?"
             args.append(check_text("kind", kind))
-        order = "id" if before_id is None else "id DESC"
+        order = "id" if before_id is None and not newest_first else "id DESC"
         with self._transaction(write=False) as conn:
             rows = conn.execute(sql + f" ORDER BY {order} LIMIT ?", (*args, limit)).fetchall()
-        if before_id is not None:
+        if before_id is not None and not newest_first:
             rows.reverse()
         return [event_dict(r) for r in rows]

@@ -5,14 +5,14 @@ service layer.  Every effect is checked over REST, never through the console's o
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from collections.abc import Iterator
 from datetime import datetime
 from typing import Any
 
 import pytest
-from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.sync.client import connect as ws_connect
 
 from tests.browser import console_frame, launch_or_fail, unlock
 from tests.paths import ARTIFACTS
@@ -214,37 +214,140 @@ def test_a_good_gain_applies_and_reports_its_tick(machine: Server, open_console:
     assert machine.http.patch("/api/gains", json=patch, headers={"Authorization": f"Bearer {TOKEN}"}).is_success
 
 
-def test_without_the_token_no_control_acts(machine: Server, browser: Any) -> None:
-    assert machine.post("/api/enable").status_code == 200
-    context = browser.new_context()
-    page = context.new_page()
-    page.goto(machine.url + "/")
-    page.get_by_label("Write token").wait_for()
-    assert page.locator("#viser").is_hidden()
-    # A wrong token is refused with the server's message and unlocks nothing.
-    page.get_by_label("Write token").fill("not-the-token-at-all")
-    page.get_by_role("button", name="Unlock console").click()
-    page.get_by_text("not the write token", exact=False).wait_for()
-    assert page.locator("#viser").is_hidden()
-    # The header's E-STOP needs no token: whoever sees the machine may stop it (test below).
-    # The console page and its WebSocket are closed to a browser without the token.
-    response = page.request.get(machine.url + "/viser/", max_redirects=0)
-    assert response.status == 303
-    assert _viser_socket_refused(machine.url) == 403  # the handshake itself is refused
-    context.close()
+OPERATOR_CONTROLS = ("E-STOP", "Enable", "Disable", "Reset", "Go", "Stop", "Apply gains", "Switch controller")
 
 
-def _viser_socket_refused(url: str) -> int | None:
-    """How the relay answers a viser client without the cookie: a close code, or the HTTP status
-    of a refused handshake (sync client: Playwright's sync API runs an event loop in this thread)."""
+def _gain_field(frame: Any, name: str) -> Any:
+    field = frame.get_by_label(name, exact=True)
+    field.wait_for(timeout=30_000)
+    return field
+
+
+def test_two_operators_type_apart_apply_together_and_a_watcher_only_watches(
+    machine: Server, open_console: Any, browser: Any
+) -> None:
+    """Two browsers with the token each type in their own fields; what one applies is shown in
+    force on both.  A third without the token sees the console read-only: the move live, no control."""
+    before = machine.get("/api/gains").json()
+    old = before["gains"]["kp_1_s"][2]
+    new = old + 1.5
+    first, second = open_console(), open_console()
+    one, two = console_frame(first), console_frame(second)
+    field_one, field_two = _gain_field(one, "kp_1_s[2]"), _gain_field(two, "kp_1_s[2]")
+    wait_for(lambda: field_two.input_value() == f"{old:g}", 10.0)
+    field_one.fill(f"{new:g}")
+    time.sleep(1.0)  # long enough for a shared field to have carried the typing over
+    assert field_two.input_value() == f"{old:g}"
+    assert field_one.input_value() == f"{new:g}"
+    one.get_by_role("button", name="Apply gains").click()
+    wait_for(lambda: machine.get("/api/gains").json()["gains"]["kp_1_s"][2] == pytest.approx(new), 10.0)
+    wait_for(lambda: field_two.input_value() == f"{new:g}", 10.0)  # in force on the other console too
+    assert field_one.input_value() == f"{new:g}"
+
+    watcher_context = browser.new_context()
     try:
-        with ws_connect(url.replace("http://", "ws://") + "/viser", subprotocols=["viser-v1.1.1"]) as ws:  # type: ignore[list-item]
-            ws.recv(timeout=5.0)
-    except ConnectionClosed as exc:
-        return exc.rcvd.code if exc.rcvd is not None else None
-    except InvalidStatus as exc:
-        return int(exc.response.status_code)
-    return None
+        watcher = watcher_context.new_page()
+        watcher.goto(machine.url + "/")
+        # A wrong token is refused with the server's message and the console stays read-only.
+        watcher.get_by_label("Write token").fill("not-the-token-at-all")
+        watcher.get_by_role("button", name="Unlock console").click()
+        watcher.get_by_text("not the write token", exact=False).wait_for()
+        frame = console_frame(watcher)
+        frame.get_by_text("no control acts from here", exact=False).wait_for(timeout=60_000)
+        for page in (first, second, watcher):
+            who = console_frame(page).get_by_text("3 consoles connected", exact=False).first
+            who.wait_for(timeout=10_000)
+        who_text = console_frame(first).get_by_text("operators (token)", exact=False).first.inner_text()
+        assert who_text.count("#") == 3 and "watchers: none" not in who_text
+        # Nothing to act with: no operator button, no field, no checkbox.
+        for name in OPERATOR_CONTROLS:
+            assert frame.get_by_role("button", name=name, exact=True).count() == 0, name
+        assert frame.get_by_role("textbox").count() == 0
+        assert frame.get_by_role("checkbox").count() == 0
+        # The move is seen live: the badge turns to moving and the freshness line's tick advances.
+        badge = frame.locator("[data-testid=state-badge]")
+        move = _move_running(machine)
+        wait_for(lambda: badge.get_attribute("data-state") == "moving", 10.0)
+        tick = int(frame.locator("[data-testid=freshness]").get_attribute("data-tick") or 0)
+        wait_for(lambda: int(frame.locator("[data-testid=freshness]").get_attribute("data-tick") or 0) > tick, 5.0)
+        assert watcher.locator("#freshness").get_attribute("data-stale") == "false"
+        assert machine.post("/api/stop").status_code == 200
+        wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] in ("done", "aborted"), 10.0)
+    finally:
+        watcher_context.close()
+        patch = {"gains": {"kp_1_s": before["gains"]["kp_1_s"]}}
+        assert machine.http.patch("/api/gains", json=patch, headers={"Authorization": f"Bearer {TOKEN}"}).is_success
+
+
+def test_typed_targets_are_applied_as_typed_or_refused_with_the_servers_message(
+    machine: Server, open_console: Any
+) -> None:
+    page = open_console()
+    frame = console_frame(page)
+    frame.get_by_role("button", name="Enable").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)
+    moves_before = len(machine.get("/api/moves").json())
+    start = machine.get("/api/state").json()["positions_mm"]
+    fields = [frame.get_by_label(f"target axis {axis} [mm]", exact=True) for axis in range(3)]
+    message = frame.locator("[data-testid=message]")
+
+    def go(values: tuple[str, str, str]) -> str:
+        for field, value in zip(fields, values, strict=True):
+            field.fill(value)
+            field.press("Tab")
+        for field, value in zip(fields, values, strict=True):
+            assert field.input_value() == value  # never rewritten (viser's number field clamped 120 to 105)
+        shown = message.inner_text()
+        frame.get_by_role("button", name="Go").click()
+        wait_for(lambda: message.inner_text() != shown, 10.0)
+        return str(message.inner_text())
+
+    # Above the soft max: REST's own refusal, word for word, and nothing moves.
+    rest = machine.post("/api/moves", {"targets_mm": [120, 10, 10], "duration_s": 1.0})
+    assert rest.status_code in (409, 422) and "105" in rest.json()["detail"]  # the soft max, as in the issue
+    said = go(("120", "10", "10"))
+    assert "Go refused" in said and rest.json()["detail"] in said, (said, rest.json())
+    # Blank and non-numbers: refused by name, never "the last value".
+    said = go(("", "10", "10"))
+    assert "Go refused" in said and "target axis 0 [mm]: blank" in said, said
+    said = go(("10", "1e3x", "10"))
+    assert "Go refused" in said and "target axis 1 [mm]" in said and "not a number" in said, said
+    time.sleep(0.5)
+    assert len(machine.get("/api/moves").json()) == moves_before
+    assert machine.get("/api/state").json()["positions_mm"] == pytest.approx(start, abs=1e-3)
+    # Scientific notation is read as typed: what is applied is what was typed.
+    said = go(("4e-5", "1e1", "2.5e0"))
+    assert "queued" in said, said
+    move = machine.get("/api/moves").json()[0]
+    assert move["targets_mm"] == [4e-5, 10.0, 2.5]
+    wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "done", 15.0)
+
+
+def test_a_console_whose_updates_stop_says_it_is_stale(machine: Server, open_console: Any) -> None:
+    page = open_console()
+    freshness = page.locator("#freshness")
+    wait_for(lambda: freshness.get_attribute("data-stale") == "false", 10.0)
+    # Stop the API process (the console's publisher and relay): the page must say so by itself.
+    os.kill(machine.proc.pid, signal.SIGSTOP)
+    try:
+        # Polled in the page (its own clock), not over this process's Playwright round trips.
+        stale = page.evaluate(
+            """() => new Promise((resolve) => {
+                 const t0 = performance.now();
+                 const poll = () => {
+                   const el = document.getElementById("freshness");
+                   if (el.dataset.stale === "true") resolve({ms: performance.now() - t0, text: el.textContent});
+                   else if (performance.now() - t0 > 5000) resolve({ms: null, text: el.textContent});
+                   else setTimeout(poll, 20);
+                 };
+                 poll();
+               })"""
+        )
+    finally:
+        os.kill(machine.proc.pid, signal.SIGCONT)
+    assert stale["ms"] is not None and stale["ms"] <= 2000.0, stale
+    assert "STALE" in stale["text"]
+    wait_for(lambda: freshness.get_attribute("data-stale") == "false", 15.0)  # and live again after
 
 
 def test_hold_to_jog_moves_all_axes_and_stops_when_released(machine: Server, open_console: Any) -> None:

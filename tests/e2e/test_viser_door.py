@@ -28,12 +28,12 @@ import zstandard
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from starlette.websockets import WebSocket
 from viser._messages import GuiUpdateMessage, ViewerCameraMessage
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection
 from websockets.sync.client import connect as ws_connect
 
 from server.console.door import DOOR_HEADER, VISER_VERSION, DoorError, knock, start_viser
-from server.console.proxy import origin_is_own
+from server.console.proxy import WATCHER_WRITE_CLOSE, origin_is_own
 from server.console.session import COOKIE
 from tests.browser import launch_or_fail
 from tests.service_harness import TOKEN, Server, write_config
@@ -253,7 +253,7 @@ def test_the_relay_refuses_a_foreign_origin_even_with_the_cookie(machine: Server
     ):
         assert _refusal(url, additional_headers={**_cookie(), "Origin": origin}) == 403, origin
     assert _refusal(url, additional_headers=_cookie()) == 403  # no Origin: no browser leaves it out
-    assert _refusal(url, origin=machine.url) == 403  # right Origin, no cookie
+    # (The right Origin without the cookie opens as a watcher: see the watcher test below.)
     time.sleep(STATE_SETTLE_S)
     assert machine.state()["state"] == "disabled"
 
@@ -268,6 +268,69 @@ def test_the_relay_with_the_right_origin_and_cookie_drives_the_console(machine: 
         assert ws.subprotocol == SUBPROTOCOL
         _press(ws, "Enable")
         machine.wait_for(lambda: machine.state()["state"] == "enabled", 10.0, "the relayed Enable to act")
+
+
+def _read_until(ws: ClientConnection, found: Any) -> list[dict[str, Any]]:
+    """Send a camera message (viser counts the client as connected after it), then read viser's
+    messages until ``found(message)``; every message read."""
+    camera = ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(0.0, 0.0, 1.0),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        image_height=480,
+        image_width=640,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
+    )
+    ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+    seen: list[dict[str, Any]] = []
+    deadline = time.monotonic() + FIND_BUTTON_TIMEOUT_S
+    while time.monotonic() < deadline:
+        frame = ws.recv(timeout=FIND_BUTTON_TIMEOUT_S)
+        assert isinstance(frame, bytes)
+        for message in _gui_messages(frame):
+            seen.append(message)
+            if found(message):
+                return seen
+    raise AssertionError(f"not found in {FIND_BUTTON_TIMEOUT_S:g} s of viser's messages")
+
+
+def _is_button(label: str) -> Any:
+    return lambda m: m.get("type") == "GuiButtonMessage" and m["props"]["label"] == label
+
+
+def test_a_watchers_socket_shows_no_control_and_its_writes_are_refused(machine: Server) -> None:
+    """Without the cookie (right Origin) the relay opens the console as a watcher's: viser sends it
+    no control, and the relay closes it on the first write: here the click an operator's Enable
+    button sends, with that button's real uuid (taken from an operator's socket, open meanwhile,
+    where the same click then enables the machine: the write was refused, not misaddressed)."""
+    url = machine.url.replace("http://", "ws://") + "/viser"
+    kw: dict[str, Any] = {"subprotocols": [SUBPROTOCOL], "origin": machine.url, "open_timeout": OPEN_TIMEOUT_S}
+    with ws_connect(url, additional_headers=_cookie(), **kw) as operator:
+        enable = _read_until(operator, _is_button("Enable"))[-1]["uuid"]
+        with ws_connect(url, **kw) as watcher:
+
+            def watching(m: dict[str, Any]) -> bool:
+                return m.get("type") == "GuiMarkdownMessage" and "Watching" in m["props"]["_markdown"]
+
+            seen = _read_until(watcher, watching)
+            assert not [m for m in seen if m.get("type") == "GuiButtonMessage"], "a watcher was sent a button"
+            assert not [m for m in seen if m.get("type") in ("GuiTextMessage", "GuiNumberMessage")]
+            watcher.send(
+                msgspec.msgpack.encode(GuiUpdateMessage(uuid=enable, updates={"value": True}).as_serializable_dict())
+            )
+            with pytest.raises(ConnectionClosed) as closed:
+                while True:
+                    watcher.recv(timeout=10.0)
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == WATCHER_WRITE_CLOSE
+        time.sleep(STATE_SETTLE_S)
+        assert machine.state()["state"] == "disabled"
+        operator.send(
+            msgspec.msgpack.encode(GuiUpdateMessage(uuid=enable, updates={"value": True}).as_serializable_dict())
+        )
+        machine.wait_for(lambda: machine.state()["state"] == "enabled", 10.0, "the operator's Enable to act")
 
 
 @contextlib.contextmanager

@@ -16,7 +16,7 @@ poll that finds nothing written since the last one is served the bytes rendered 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
@@ -76,11 +76,17 @@ def list_events(
     limit: Annotated[int, Query(ge=1, le=MAX_EVENTS_PAGE)] = 200,
     kind: Annotated[str | None, Query(max_length=32)] = None,
     before_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
+    order: Annotated[Literal["asc", "desc"], Query(description="desc: the newest first")] = "asc",
 ) -> Response:
     version = svc.storage.writes
+    newest_first = order == "desc"
     body = caches.events.get(
-        (since_id, limit, kind, before_id),
+        (since_id, limit, kind, before_id, newest_first),
         version,
-        lambda: json_bytes(svc.storage.list_events(since_id=since_id, limit=limit, kind=kind, before_id=before_id)),
+        lambda: json_bytes(
+            svc.storage.list_events(
+                since_id=since_id, limit=limit, kind=kind, before_id=before_id, newest_first=newest_first
+            )
+        ),
     )
     return json_response(body)
