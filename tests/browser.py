@@ -15,7 +15,7 @@ from playwright.sync_api import Browser, FrameLocator, Page, sync_playwright
 
 from server.bench.browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
 
-__all__ = ["CHROMIUM", "console_frame", "launch", "unlock"]
+__all__ = ["CHROMIUM", "console_frame", "launch", "settle", "unlock"]
 
 
 @contextlib.contextmanager
@@ -47,6 +47,14 @@ def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
     context.on("request", note)
     page = context.new_page()
     page.goto(url + "/")
+    # The read-only console loads first; let it settle (its first seconds compile shaders in
+    # software and hold the page's main thread), or the unlock click waits behind them.
+    page.locator("#viser").wait_for(state="visible")
+    for _ in range(600):  # the frame's navigation to /viser/ starts once the page asked for its session
+        if any("/viser" in frame.url for frame in page.frames):
+            break
+        page.wait_for_timeout(50)
+    settle(page)
     page.get_by_label("Write token").fill(token)
     page.get_by_role("button", name="Unlock console").click()
     page.locator("#viser").wait_for(state="visible")

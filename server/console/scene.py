@@ -47,12 +47,28 @@ def following_colour(share_of_limit: float, armed: bool) -> tuple[int, int, int]
     return r, g, b
 
 
+POSITION_RESOLUTION_MM = 1e-3
+"""A carriage or ghost is moved only when its position changed by this much [mm] (1 µm, far below a
+pixel): viser's client renders on demand, so a scene at rest sends nothing and draws nothing."""
+
+
 @dataclass
 class StageNodes:
     carriage: Any
     ghost: Any
     label: Any
     colour: tuple[int, int, int] = (0, 0, 0)
+    shown_mm: float = float("nan")
+    """The carriage position last sent [mm]."""
+    ghost_mm: float = float("nan")
+    """The ghost position last sent [mm]."""
+    text: str = ""
+    """The readout last sent."""
+
+
+def moved(last_mm: float, now_mm: float) -> bool:
+    """Whether ``now_mm`` differs from ``last_mm`` (NaN: never sent) by :data:`POSITION_RESOLUTION_MM`."""
+    return not abs(now_mm - last_mm) < POSITION_RESOLUTION_MM
 
 
 class Scene:
@@ -140,22 +156,29 @@ class Scene:
             y = float(self._y_mm[axis]) * MM
             x = float(measured_mm[axis])
             xd = float(desired_mm[axis])
-            if np.isfinite(x):
+            # Unchanged positions, colours and texts are not resent: each message makes every
+            # client draw a frame, and a frame costs tens of ms without a GPU.
+            if np.isfinite(x) and moved(nodes.shown_mm, x):
                 nodes.carriage.position = (x * MM, y, 0.0)
                 nodes.label.position = (x * MM, y, 14.0 * MM)
-            if np.isfinite(xd):
+                nodes.shown_mm = x
+            if np.isfinite(xd) and moved(nodes.ghost_mm, xd):
                 nodes.ghost.position = (xd * MM, y, 0.0)
+                nodes.ghost_mm = xd
             colour = following_colour(float(share_of_limit[axis]), armed)
             if colour != nodes.colour:  # unchanged props are not resent
                 nodes.carriage.color = colour
                 nodes.colour = colour
             if not readouts:
                 continue
-            nodes.label.text = (
+            text = (
                 f"axis {axis}  x {x:8.3f} mm\n"
                 f"e {1e3 * float(tracking_mm[axis]):+7.1f} µm  "
                 f"es {1e3 * float(sync_mm[axis]):+6.1f} µm"
             )
+            if text != nodes.text:
+                nodes.label.text = text
+                nodes.text = text
 
 
 def _carriage_dims(scale: float) -> tuple[float, float, float]:

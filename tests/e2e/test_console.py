@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser import console_frame, launch_or_fail, unlock
+from tests.browser import console_frame, launch_or_fail, settle, unlock
 from tests.paths import ARTIFACTS
 from tests.service_harness import TOKEN, Server, write_config
 
@@ -248,6 +248,8 @@ def test_two_operators_type_apart_apply_together_and_a_watcher_only_watches(
     try:
         watcher = watcher_context.new_page()
         watcher.goto(machine.url + "/")
+        console_frame(watcher).get_by_text("no control acts from here", exact=False).wait_for(timeout=60_000)
+        settle(watcher)
         # A wrong token is refused with the server's message and the console stays read-only.
         watcher.get_by_label("Write token").fill("not-the-token-at-all")
         watcher.get_by_role("button", name="Unlock console").click()
