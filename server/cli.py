@@ -1,4 +1,4 @@
-"""The ``arcsync`` command line: ``simulate``, ``serve``, ``bench`` and ``identify``.
+"""The ``arcsync`` command line: ``simulate``, ``serve``, ``bench``, ``identify`` and ``tune``.
 
 Bad flags and bad configs print one clear message on stderr and exit 2; a run that completes
 exits 0 whatever its figures (they are data, not errors).
@@ -15,7 +15,7 @@ import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
@@ -23,7 +23,13 @@ from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.simulate import SimResult, simulate
 from arcsync_core.simulate_compiled import available_workers
 
+if TYPE_CHECKING:
+    from server.api.state_process import PublicAddress
+    from server.config import ArcsyncConfig
+
 MAX_TRIALS = 100_000
+MAX_BUDGET = 100_000
+MAX_TUNE_WORKERS = 256
 MIN_PERIOD_MS = 0.05
 """``bench latency --period-ms`` bounds [ms] (as :data:`server.bench.latency.MIN_PERIOD_S` and ``MAX_PERIOD_S``)."""
 MAX_PERIOD_MS = 100.0
@@ -128,12 +134,14 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify", "loop", "latency"),
+        choices=("core", "service", "canopen", "identify", "loop", "latency", "startup", "tune"),
         help="what to measure: core (simulator, controller step), service (the running server), "
         "loop (the control loop's own cost per period, in process and in the loop process), "
         "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
         "identify (live identification against the sim plant's truth) or latency (the loop's "
-        "own timing on this host with no work: what the platform alone does to the loop)",
+        "own timing on this host with no work: what the platform alone does to the loop), "
+        "startup (serve's time to its first 200 of GET /api/state, with and without the state server) "
+        "or tune (a tuning campaign on 1 and on 2 local workers: speed-up and the same best point)",
     )
     bench.add_argument(
         "--config",
@@ -145,7 +153,8 @@ def _parser() -> argparse.ArgumentParser:
         "--trials",
         type=_bounded_int("--trials", 1, MAX_TRIALS),
         default=None,
-        help="core: batch size (default 1000); identify: ARC trials per seed (default 100)",
+        help="core: batch size (default 1000); identify: ARC trials per seed (default 100); tune: trials per "
+        "family and evaluation (default 20)",
     )
     bench.add_argument(
         "--seconds",
@@ -179,7 +188,44 @@ def _parser() -> argparse.ArgumentParser:
         default=[0, 3, 7, 11, 19],
         help="identify: comma-separated sim plant seeds (default 0,3,7,11,19)",
     )
+    bench.add_argument(
+        "--runs",
+        type=_bounded_int("--runs", 1, 50),
+        default=5,
+        help="startup: starts of serve in each mode (default 5; the figure is their median)",
+    )
+    bench.add_argument(
+        "--space", type=Path, default=None, help="tune: the space file (default configs/tune-bench.yaml)"
+    )
+    bench.add_argument(
+        "--budget", type=_bounded_int("--budget", 1, MAX_BUDGET), default=None, help="tune: evaluations (default 200)"
+    )
     bench.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+    tune = sub.add_parser("tune", help="search ARC's gains for the worst plant of the box (Optuna, Dask)")
+    tune.add_argument("--config", required=True, type=Path, help="YAML config whose gains are tuned")
+    tune.add_argument("--space", required=True, type=Path, help="YAML space file, e.g. configs/tune-reference.yaml")
+    tune.add_argument("--budget", required=True, type=_bounded_int("--budget", 1, MAX_BUDGET), help="evaluations")
+    tune.add_argument(
+        "--trials",
+        required=True,
+        type=_bounded_int("--trials", 1, MAX_TRIALS),
+        help="trials per family and evaluation (a family may fix its own)",
+    )
+    tune.add_argument("--seed", required=True, type=_bounded_int("--seed", 0, 2**32 - 1), help="campaign seed")
+    where = tune.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=_bounded_int("--workers", 1, MAX_TUNE_WORKERS),
+        default=None,
+        help=f"processes of the local Dask cluster, one thread each (default {available_workers()})",
+    )
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    tune.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    tune.add_argument(
+        "--write-config", action="store_true", help="write the best point into a new config beside --config"
+    )
+    tune.add_argument("--no-progress", action="store_true", help="never show a progress bar")
 
     ident = sub.add_parser("identify", help="fit θ1, θ2 and Coulomb friction per axis to a recorded trace")
     ident.add_argument(
@@ -293,6 +339,14 @@ def _run_bench(args: argparse.Namespace) -> int:
 
         period_s = None if args.period_ms is None else args.period_ms * 1e-3
         return _emit(run_latency_bench(args.config, args.seconds, period_s), args.json, format_latency)
+    if args.target != "tune" and (args.space is not None or args.budget is not None):
+        raise ParameterError(f"--space, --budget: are for bench tune only, not bench {args.target}")
+    if args.target == "tune":
+        from server.bench.tune import DEFAULT_BUDGET, DEFAULT_TRIALS, format_tune_bench, run_tune_bench
+
+        space = args.space or Path("configs/tune-bench.yaml")
+        figures = run_tune_bench(args.config, space, args.budget or DEFAULT_BUDGET, args.trials or DEFAULT_TRIALS)
+        return _emit(figures, args.json, format_tune_bench)
     if args.target == "canopen":
         from server.bench.canopen import format_canopen_bench, run_canopen_bench
 
@@ -306,6 +360,10 @@ def _run_bench(args: argparse.Namespace) -> int:
         from server.bench.loop import format_loop_bench, run_loop_bench
 
         return _emit(run_loop_bench(args.config, seconds=args.seconds), args.json, format_loop_bench)
+    if args.target == "startup":
+        from server.bench.startup import format_startup_bench, run_startup_bench
+
+        return _emit(run_startup_bench(args.config, args.runs), args.json, format_startup_bench)
     if args.target == "service":
         from server.bench.service import format_service_bench, run_service_bench
 
@@ -346,8 +404,34 @@ def _run_serve(args: argparse.Namespace) -> int:
     # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
     from server.loop.client import start_early
 
-    start_early(args.config, cfg.sample_period_s)
+    loop = start_early(args.config, cfg.sample_period_s)
+    private: tempfile.TemporaryDirectory[str] | None = None
+    public = None
+    if not args.no_state_server:
+        from server.api import state_process
 
+        # The state server takes host:port and answers GET /api/state there itself, from the
+        # loop's shared memory: started now, beside the loop, it answers as soon as the loop has
+        # a row, while this process still imports the web stack; the app's lifespan adopts it.
+        # uvicorn listens behind it on a Unix socket in a folder only this user can enter.
+        private = tempfile.TemporaryDirectory(prefix="arcsync-api-")
+        os.chmod(private.name, 0o700)
+        public = state_process.PublicAddress(host, port, str(Path(private.name) / "api.sock"))
+        data_dir = Path(cfg.server.data_dir)
+        if not data_dir.is_absolute():
+            data_dir = Path(args.config).resolve().parent / data_dir  # as the service resolves it
+        data_dir.mkdir(parents=True, exist_ok=True)  # (the service makes it too; the disk figures need it now)
+        state_process.start_early(state_process.state_server_spec(public, cfg, data_dir, loop, os.getpid()))
+    try:
+        return _serve_web(args, cfg, host, port, public)
+    finally:
+        if private is not None:
+            private.cleanup()
+
+
+def _serve_web(args: argparse.Namespace, cfg: ArcsyncConfig, host: str, port: int, public: PublicAddress | None) -> int:
+    """``serve``'s web stack: uvicorn with the app, on ``host:port`` itself or behind the state
+    server at ``public`` (already started)."""
     import uvicorn
     from uvicorn.config import STARTUP_FAILURE
 
@@ -400,18 +484,16 @@ def _run_serve(args: argparse.Namespace) -> int:
         if not server.started:
             sys.exit(STARTUP_FAILURE)
 
-    if args.no_state_server:
+    if public is None:
         run(uvicorn.Config(create_app(args.config, estop_port), host=host, port=port, **options))
         return 0
-    from server.api.state_server import PublicAddress
+    from server.api.state_process import BACKEND_KEEP_ALIVE_MARGIN_S
 
-    # The state server takes host:port and answers GET /api/state there itself; uvicorn listens
-    # behind it on a Unix socket in a folder only this user can enter.
-    with tempfile.TemporaryDirectory(prefix="arcsync-api-") as private:
-        os.chmod(private, 0o700)
-        backend = str(Path(private) / "api.sock")
-        app = create_app(args.config, estop_port, PublicAddress(host, port, backend))
-        run(uvicorn.Config(app, uds=backend, **options))
+    # uvicorn's connections on the Unix socket are the state server's, which closes the clients'
+    # idle ones itself and reuses its own at most keep_alive_timeout_s: uvicorn keeps them a
+    # margin longer, so that it never closes one as a request is passed on through it.
+    options["timeout_keep_alive"] = limits.keep_alive_timeout_s + BACKEND_KEEP_ALIVE_MARGIN_S
+    run(uvicorn.Config(create_app(args.config, estop_port, public), uds=public.backend_path, **options))
     return 0
 
 
@@ -518,6 +600,59 @@ def _run_identify(args: argparse.Namespace) -> int:
     return _emit(result.summary(), args.json, format_identification)
 
 
+def _run_tune(args: argparse.Namespace) -> int:
+    from server.config import load_config
+    from server.tuning.cluster import check_scheduler, dask_client, describe
+    from server.tuning.space import load_space
+
+    cfg = load_config(args.config)
+    space = load_space(args.space, args.config)
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    workers = args.workers or available_workers()
+    data_dir = Path(cfg.server.data_dir)
+    if not data_dir.is_absolute():
+        data_dir = args.config.parent / data_dir
+    from server.tuning.campaign import CampaignRequest, run_campaign
+    from server.tuning.report import format_campaign
+    from server.tuning.store import TuningStore
+
+    request = CampaignRequest(
+        args.config, space, args.budget, args.trials, args.seed, holdout=True, figure_dir=data_dir / "tuning"
+    )
+    bar: Any = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.budget, desc="tune", unit="eval", file=sys.stderr)
+
+    def tick(done: int, budget: int) -> None:
+        if bar is not None:
+            bar.n = done
+            bar.refresh()
+
+    store = TuningStore(data_dir / "tuning.sqlite3")
+    try:
+        with dask_client(workers, args.scheduler) as client:
+            summary = run_campaign(client, request, store, describe(workers, args.scheduler), tick)
+    finally:
+        if bar is not None:
+            bar.close()
+        store.close()
+    if args.write_config:
+        from server.tuning.write_config import write_beside
+
+        header = (
+            f"Tuned by `arcsync tune` campaign {summary['campaign_id']} (space {args.space}, seed {args.seed}, "
+            f"budget {args.budget}, {args.trials} trials):\n{', '.join(summary['best']['point'])} set from its best "
+            f"point; everything else as in {args.config.name}."
+        )
+        summary["written_config"] = str(
+            write_beside(args.config, summary["best"]["point"], summary["campaign_id"], header)
+        )
+    return _emit(summary, args.json, format_campaign)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``arcsync`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -528,6 +663,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run_serve(args)
         if args.command == "identify":
             return _run_identify(args)
+        if args.command == "tune":
+            return _run_tune(args)
         return _run_bench(args)
     except ArcsyncError as exc:
         print(f"arcsync: error: {exc}", file=sys.stderr)

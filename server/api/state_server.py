@@ -20,7 +20,12 @@ It stays out of the way of everything else:
   (``ARCSYNC-PEER``), so the audit log names the client as before;
 - the connection count and the head timeout are enforced here with the edge's own answers (a
   connection that never sends a request never reaches the API); bodies and their limits are the
-  API's.
+  API's;
+- no request is dropped by a timer: the head timeout runs only while a head is incomplete (never
+  while the API answers), an idle client connection is closed only with no byte of a next
+  request received (and :data:`IDLE_GRACE_S` after the keep-alive time, so a client that keeps it
+  that long never sends as it closes), and uvicorn keeps this process's idle connections
+  :data:`~server.api.state_process.BACKEND_KEEP_ALIVE_MARGIN_S` longer than this process reuses them.
 
 The process exits when its parent (the API process) is gone.
 """
@@ -30,28 +35,30 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import email.utils
+import errno
+import json
 import logging
-import multiprocessing as mp
 import os
 import signal
 import socket
+import sys
 import time
-from dataclasses import dataclass
-from multiprocessing.connection import Connection
+from collections.abc import Iterator
+from http import HTTPStatus
+from multiprocessing import resource_tracker
 from pathlib import Path
 
 import httptools
 
-from arcsync_core.errors import ArcsyncError
-from server.api.edge import refusal
-from server.api.render_cache import json_bytes
+from server.api.http_wire import CountingReader, RequestHead, parse_head, refusal
+from server.api.refusals import http_status
 from server.api.security_headers import DEFAULT_HEADERS
-from server.api.state_doc import state_document
-from server.config import load_config
+from server.api.state_doc import render_json, state_document
+from server.api.state_process import StateServerSpec
 from server.loop.shared import SharedSnapshot, StatusBlock, attach_ring
+from server.service.errors import ServiceError
 from server.service.loop_view import LoopView
 from server.service.retention import RetentionPolicy
-from server.service.service import Service
 
 log = logging.getLogger("arcsync.state_server")
 
@@ -63,43 +70,38 @@ def _backend_gone(task: asyncio.Task[None]) -> bool:
     return isinstance(task.exception(), ConnectionError | BrokenPipeError)
 
 
-class StateServerError(ArcsyncError):
-    """The state server could not start (its port taken, say)."""
-
-
 PEER_PREFIX = b"ARCSYNC-PEER "
 """The first line of every connection this process opens to the API: ``ARCSYNC-PEER host port``."""
 READ_BYTES = 65536
 """Bytes read from a socket at a time."""
+API_START_S = 60.0
+"""How long a request for the API waits for it to listen [s]: the state server listens from
+``serve``'s start, and a request for the API waits (as long as the harness's
+``STARTUP_TIMEOUT_S``), not refused, while the API imports and starts."""
+API_POLL_S = 0.02
+"""How often, until the API listens, one task looks whether its socket is there [s]."""
 CONNECT_ATTEMPTS_S = 5.0
-"""How long a connection to the API is retried while the API starts listening [s]."""
+"""How long a connection to the API is retried once its socket is there [s] (between bind and
+listen it refuses)."""
 LINGER_S = 1.0
 """After the API closed a connection, what the client still sends is read and dropped this long [s] ..."""
 LINGER_MAX_BYTES = 64 << 20
 """... up to this much [bytes]: a client that keeps sending past it (a flood) is cut off.  Not
 less: over loopback a client streams a MiB in a millisecond, and a close while it still sends
 is a reset that discards the answer it has not read yet (seen with 1 MiB under load)."""
+IDLE_GRACE_S = 1.0
+"""An idle client connection is closed this long after the keep-alive time, not at it [s].  A
+client that keeps connections for the keep-alive time (httpx's default expiry is uvicorn's
+default 5 s) then never sends on one the same moment it is closed here: the request would be
+lost, as the client has no answer to say whether it was seen."""
 SETTLE_POLL_S = 0.005
 """How often a closing connection checks whether the API has finished its last answer [s]."""
 PARENT_CHECK_S = 1.0
 """How often the process checks that its parent is still there [s]."""
-
-
-@dataclass(frozen=True)
-class StateServerSpec:
-    """Everything the state server needs, picklable (it starts by ``spawn``)."""
-
-    host: str
-    port: int
-    backend_path: str
-    """The API's Unix socket."""
-    config_path: str
-    data_dir: str
-    ring_name: str
-    status_name: str
-    snapshot_name: str
-    loop_pid: int
-    parent_pid: int
+BIND_RETRY_S = 3.0
+"""How long a port in use is retried at the start [s]: after a ``kill -9`` of the API, the old
+state server holds the port until it sees its parent gone (within :data:`PARENT_CHECK_S`), and
+this one now binds within a second of ``serve``'s start."""
 
 
 def pid_alive(pid: int) -> bool:
@@ -109,44 +111,6 @@ def pid_alive(pid: int) -> bool:
     except (OSError, IndexError):
         return False
     return bool(fields) and fields[0] not in ("Z", "X")
-
-
-@dataclass
-class _Request:
-    method: str
-    path: str
-    keep_alive: bool
-    content_length: int
-    simple: bool
-    """Read to its end by its head and Content-Length alone (no chunks, upgrade, expect, HEAD)."""
-
-
-def parse_head(head: bytes) -> _Request | None:
-    """A request head (request line and headers, ending in a blank line); None if it is not one
-    this process can frame (the API then sees it unchanged and answers it as before)."""
-    try:
-        lines = head.decode("latin-1").split("\r\n")
-        method, target, version = lines[0].split(" ")
-    except ValueError:
-        return None
-    if version not in ("HTTP/1.1", "HTTP/1.0") or not target.startswith("/"):
-        return None
-    fields: dict[str, str] = {}
-    for line in lines[1:]:
-        if not line:
-            continue
-        name, sep, value = line.partition(":")
-        name = name.strip().lower()
-        if not sep or not name or name in fields:
-            return None  # a repeated field (two Content-Lengths, say) is the API's to refuse
-        fields[name] = value.strip()
-    connection = fields.get("connection", "").lower()
-    keep_alive = "close" not in connection and (version == "HTTP/1.1" or "keep-alive" in connection)
-    length_text = fields.get("content-length", "0")
-    if not length_text.isdigit():
-        return None
-    simple = not ({"transfer-encoding", "upgrade", "expect"} & fields.keys()) and method not in ("HEAD", "CONNECT")
-    return _Request(method, target.split("?", 1)[0], keep_alive, int(length_text), simple)
 
 
 class _Responses:
@@ -167,7 +131,7 @@ class _Responses:
 class _Link:
     """One client connection: its own stream, and a connection to the API opened when needed."""
 
-    def __init__(self, server: StateServer, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    def __init__(self, server: StateServer, reader: CountingReader, writer: asyncio.StreamWriter) -> None:
         self.server = server
         self.reader = reader
         self.writer = writer
@@ -183,11 +147,15 @@ class _Link:
         self.done = asyncio.Event()
 
     async def _backend(self) -> asyncio.StreamWriter:
-        """The connection to the API, (re)opened if there is none or it may have timed out idle."""
+        """The connection to the API, (re)opened if there is none or it has been idle too long."""
         idle_s = time.monotonic() - self.backend_used
-        if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s - 1.0:
-            self._drop_backend()  # uvicorn closes an idle connection after keep_alive_s: do not race it
+        if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s:
+            # uvicorn closes an idle connection BACKEND_KEEP_ALIVE_MARGIN_S (state_process) later than this: a
+            # request passed on as it closes would get no answer.  (Asked before a new request is
+            # counted in ``outstanding``, or this check could never hold.)
+            self._drop_backend()
         if self.backend is None:
+            await asyncio.wait_for(self.server.api_listening.wait(), API_START_S)
             deadline = time.monotonic() + CONNECT_ATTEMPTS_S
             while True:
                 try:
@@ -286,24 +254,53 @@ class _Link:
                         break
                     dropped += len(data)
 
-    async def _read(self, timeout_s: float | None) -> bytes:
-        if timeout_s is None:
-            return await self.reader.read(READ_BYTES)
-        return await asyncio.wait_for(self.reader.read(READ_BYTES), max(0.0, timeout_s))
+    async def _read_head(self, deadline: float) -> bytes:
+        """The next bytes of a request's head; TimeoutError at ``deadline`` (monotonic [s]).  A
+        read cut off by the deadline leaves what it had not taken in the reader."""
+        return await asyncio.wait_for(self.reader.read(READ_BYTES), max(0.0, deadline - time.monotonic()))
+
+    async def _read_idle(self) -> bytes | None:
+        """The first bytes of the next request on a connection that owes and is owed nothing, or
+        None once it has been idle ``keep_alive_s + IDLE_GRACE_S``: then it is closed here.
+
+        A byte that has arrived always wins over the timer: the read is never cancelled with
+        bytes received (they would be dropped with the connection, a request sent and never
+        answered), and the close is decided and done in one step, with no wait in between.
+        """
+        reading = asyncio.ensure_future(self.reader.read(READ_BYTES))
+        try:
+            await asyncio.wait({reading}, timeout=self.server.keep_alive_s + IDLE_GRACE_S)
+        except asyncio.CancelledError:
+            reading.cancel()
+            raise
+        if reading.done() or self.reader.unread > 0 or self.reader.at_eof():
+            return await reading
+        reading.cancel()
+        self.writer.close()
+        return None
 
     async def _forward(self, data: bytes, *, fresh: bool = True) -> None:
-        """Pass ``data`` to the API; ``fresh``: a request's head, which may open a connection to it
-        (the rest of a request, a body or a pipe, must go where its head went)."""
+        """Pass ``data`` to the API; ``fresh``: not part of a request already begun there, so it may
+        open a connection to it (the rest of a request, a body or a pipe, must go where its head went)."""
         if not fresh and self.backend is None:
             raise ConnectionResetError("the API closed the connection in the middle of a request")
         backend = await self._backend()
         backend.write(data)
         await backend.drain()
 
+    async def _forward_head(self, head: bytes) -> None:
+        """Pass a request's head to the API, which then owes one more answer."""
+        backend = await self._backend()  # before the count: an idle connection may be replaced
+        self.outstanding += 1
+        backend.write(head)
+        await backend.drain()
+
     async def _requests(self) -> None:
         """Read requests: answer ``GET /api/state`` here when the API owes no answer, pass the rest on."""
         limits = self.server
         buf = bytearray()
+        # When the head now being read must be complete: from the connection's opening, or from
+        # the first byte of a next request; None between requests (no byte of the next one yet).
         head_deadline: float | None = time.monotonic() + limits.header_timeout_s
         while True:
             if self.raw:
@@ -333,33 +330,42 @@ class _Link:
                         return
                     self.raw = True  # behind an answer still owed: the API's edge answers 431
                     continue
-                try:
-                    if head_deadline is None:
-                        # Idle between requests: closed quietly after the keep-alive time, as uvicorn does.
-                        data = await self._read(None if self.outstanding else limits.keep_alive_s)
+                if head_deadline is None:
+                    # Between requests: the API's answers take as long as they take; with none
+                    # owed, closed quietly after the keep-alive time, as uvicorn does.
+                    if self.outstanding:
+                        data = await self.reader.read(READ_BYTES)
                     else:
-                        data = await self._read(head_deadline - time.monotonic())
-                except TimeoutError:
-                    if head_deadline is not None and self.outstanding == 0:
+                        idle = await self._read_idle()
+                        if idle is None:
+                            return
+                        data = idle
+                    head_deadline = time.monotonic() + limits.header_timeout_s
+                else:
+                    try:
+                        data = await self._read_head(head_deadline)
+                    except TimeoutError:
+                        if self.outstanding:
+                            # Behind an answer still owed: the API's edge times this head out, after it.
+                            self.raw = True
+                            continue
                         detail = f"headers: not complete within {limits.header_timeout_s:g} s, the limit"
                         self.writer.write(refusal(408, detail))
-                    return
+                        return
                 if not data:
                     if buf:
                         await self._forward(bytes(buf))
                     await self._end_of_client()
                     return
-                if head_deadline is None:
-                    head_deadline = time.monotonic() + limits.header_timeout_s
                 buf += data
                 continue
             head = bytes(buf[: end + 4])
             del buf[: end + 4]
             request = parse_head(head)
-            head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
             if request is not None and await self._answer_here(request, head):
                 if not request.keep_alive:
                     return
+                head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
                 continue
             if (
                 request is not None
@@ -375,12 +381,15 @@ class _Link:
                 await self.writer.drain()
                 self.done.set()  # the client is still sending its body: linger, then close
                 return
-            self.outstanding += 1
-            await self._forward(head)
+            await self._forward_head(head)
             if request is None or not request.simple or len(head) > limits.max_header_bytes:
                 self.raw = self.piping = True  # the rest goes where this head went
                 continue
             await self._pass_body(request.content_length, buf)
+            # Only now does what is left begin the next request: a deadline set at the end of the
+            # head ran while the API answered, and cut off every answer slower than the head
+            # timeout whose body had come in the head's read (an 18 s identify, under load).
+            head_deadline = time.monotonic() + limits.header_timeout_s if buf else None
             if not request.keep_alive:
                 await self._end_of_client()  # the API answers, then closes; the client's connection too
                 return
@@ -399,7 +408,7 @@ class _Link:
             await self._forward(data, fresh=False)
             left -= len(data)
 
-    async def _answer_here(self, request: _Request, head: bytes) -> bool:
+    async def _answer_here(self, request: RequestHead, head: bytes) -> bool:
         """Answer ``GET /api/state`` from shared memory if nothing of the API's is still to come."""
         if not (
             request.simple
@@ -411,11 +420,18 @@ class _Link:
             and head.count(b"\r\n") - 2 <= self.server.max_header_count
         ):
             return False
+        status = 200
         try:
-            body = json_bytes(state_document(self.server.view))
-        except Exception:  # before the first row, say: the API answers it (503) as it always has
+            body = render_json(state_document(self.server.view))
+        except ServiceError as exc:
+            # Before the loop's first row: the API's own refusal (503), answered here too.  Passed
+            # on, it waited for the API to listen, which at serve's start is seconds after the
+            # loop has a row (this process starts beside the loop, before the API's imports).
+            status = http_status(exc.reason)
+            body = json.dumps({"detail": exc.detail}, ensure_ascii=False, separators=(",", ":")).encode()
+        except Exception:  # anything else is the API's to answer, as it always has been
             return False
-        self.writer.write(self.server.response(body, request.keep_alive))
+        self.writer.write(self.server.response(body, request.keep_alive, status))
         await self.writer.drain()
         return True
 
@@ -437,35 +453,36 @@ class StateServer:
 
     def __init__(self, spec: StateServerSpec) -> None:
         self.spec = spec
-        cfg = load_config(spec.config_path)
-        limits = cfg.server.limits
-        self.max_header_bytes = limits.max_header_bytes
-        self.max_header_count = limits.max_header_count
-        self.max_body_bytes = limits.max_body_bytes
-        self.header_timeout_s = limits.header_timeout_s
-        self.keep_alive_s = float(limits.keep_alive_timeout_s)
-        self.max_connections = limits.max_connections
-        st = cfg.storage
-        self.view = LoopView(
-            cfg,
-            cfg.sample_period_s,
-            Path(spec.data_dir),
-            RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb),
-            attach_ring(spec.ring_name),
-            StatusBlock(spec.status_name),
-            SharedSnapshot(spec.snapshot_name),
-            lambda: pid_alive(spec.loop_pid),
-        )
+        self.max_header_bytes = spec.max_header_bytes
+        self.max_header_count = spec.max_header_count
+        self.max_body_bytes = spec.max_body_bytes
+        self.header_timeout_s = spec.header_timeout_s
+        self.keep_alive_s = spec.keep_alive_s
+        self.max_connections = spec.max_connections
+        with _untracked_shared_memory():
+            self.view = LoopView(
+                spec.hal_kind,
+                spec.stall_timeout_s,
+                spec.sample_period_s,
+                Path(spec.data_dir),
+                RetentionPolicy(spec.retention_days, spec.max_trace_mb, spec.min_free_disk_mb),
+                attach_ring(spec.ring_name),
+                StatusBlock(spec.status_name),
+                SharedSnapshot(spec.snapshot_name),
+                lambda: pid_alive(spec.loop_pid),
+            )
         self.links: set[_Link] = set()
         self._date = (0, b"")
+        self.api_listening = asyncio.Event()
+        """Set once the API's socket is there (one watcher, not a retry loop per waiting request)."""
 
-    def response(self, body: bytes, keep_alive: bool) -> bytes:
-        """A 200 of ``body`` with the headers the API sends (uvicorn's, then the app's)."""
+    def response(self, body: bytes, keep_alive: bool, status: int = 200) -> bytes:
+        """An answer of ``body`` (JSON) with the headers the API sends (uvicorn's, then the app's)."""
         now = int(time.time())
         if self._date[0] != now:
             self._date = (now, email.utils.formatdate(now, usegmt=True).encode("ascii"))
         head = [
-            b"HTTP/1.1 200 OK",
+            f"HTTP/1.1 {status} {HTTPStatus(status).phrase}".encode("ascii"),
             b"date: " + self._date[1],
             b"server: uvicorn",
             b"content-length: " + str(len(body)).encode("ascii"),
@@ -477,10 +494,25 @@ class StateServer:
         return b"\r\n".join(head) + b"\r\n\r\n" + body
 
     async def serve(self, sock: socket.socket) -> None:
-        server = await asyncio.start_server(self._accept, sock=sock, limit=READ_BYTES)
+        loop = asyncio.get_running_loop()
+
+        def connection() -> asyncio.StreamReaderProtocol:
+            # What asyncio.start_server builds, with a reader that counts what it has received.
+            return asyncio.StreamReaderProtocol(CountingReader(READ_BYTES), self._accept)
+
+        server = await loop.create_server(connection, sock=sock)
+        watcher = asyncio.create_task(self._watch_api())
         async with server:
             while pid_alive(self.spec.parent_pid) and os.getppid() == self.spec.parent_pid:
                 await asyncio.sleep(PARENT_CHECK_S)
+        watcher.cancel()
+
+    async def _watch_api(self) -> None:
+        """Set :attr:`api_listening` once the API's Unix socket exists."""
+        path = Path(self.spec.backend_path)
+        while not path.exists():
+            await asyncio.sleep(API_POLL_S)
+        self.api_listening.set()
 
     async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         sock = writer.get_extra_info("socket")
@@ -494,6 +526,7 @@ class StateServer:
             writer.write(refusal(503, detail))
             writer.close()
             return
+        assert isinstance(reader, CountingReader)
         link = _Link(self, reader, writer)
         self.links.add(link)
         try:
@@ -515,64 +548,49 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def state_server_main(spec: StateServerSpec, ready: Connection) -> None:
-    """The process: bind the port, say so (``"ok"`` or why not), serve until the parent goes."""
+def _bind_when_free(host: str, port: int) -> socket.socket:
+    """:func:`bind`, retried while the port is in use for up to :data:`BIND_RETRY_S`."""
+    deadline = time.monotonic() + BIND_RETRY_S
+    while True:
+        try:
+            return bind(host, port)
+        except OSError as exc:
+            if exc.errno != errno.EADDRINUSE or time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
+@contextlib.contextmanager
+def _untracked_shared_memory() -> Iterator[None]:
+    """Attach shared memory without registering it with a resource tracker.  Python 3.11 registers
+    every attach, and this process's own tracker (it is no multiprocessing child, so it has one of
+    its own) would unlink the loop's blocks when this process exits, under the loop and the API
+    that own them.  (3.13's ``track=False``, by hand.)"""
+    register = resource_tracker.register
+    resource_tracker.register = lambda name, rtype: None
+    try:
+        yield
+    finally:
+        resource_tracker.register = register
+
+
+def state_server_main(spec: StateServerSpec, ready_fd: int) -> None:
+    """The process: bind the port, say so on ``ready_fd`` (``ok`` or why not, one line), serve
+    until the parent goes."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the terminal's Ctrl-C is the API's to handle; it stops us
-    try:
-        sock = bind(spec.host, spec.port)
-        server = StateServer(spec)
-    except Exception as exc:
-        ready.send(f"{type(exc).__name__}: {exc}")
-        return
-    ready.send("ok")
-    ready.close()
+    with os.fdopen(ready_fd, "w", encoding="utf-8") as ready:
+        try:
+            sock = _bind_when_free(spec.host, spec.port)
+            server = StateServer(spec)
+        except Exception as exc:
+            why = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+            ready.write(why + "\n")
+            return
+        ready.write("ok\n")
     asyncio.run(server.serve(sock))
 
 
-@dataclass(frozen=True)
-class PublicAddress:
-    """Where the state server listens (the API's public address) and where the API listens behind it."""
-
-    host: str
-    port: int
-    backend_path: str
-
-
-class StateServerProcess:
-    """The API process's handle on the state server: started once the loop's blocks exist, stopped last."""
-
-    START_TIMEOUT_S = 30.0
-
-    def __init__(self, address: PublicAddress, svc: Service) -> None:
-        loop = svc.loop
-        spec = StateServerSpec(
-            address.host,
-            address.port,
-            address.backend_path,
-            str(svc.config_path),
-            str(svc.data_dir),
-            loop.ring.name,
-            loop.status.name,
-            loop.snapshot.name,
-            int(loop.process.pid or 0),
-            os.getpid(),
-        )
-        ctx = mp.get_context("spawn")
-        ours, theirs = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(target=state_server_main, args=(spec, theirs), name="arcsync-state", daemon=True)
-        self.process.start()
-        theirs.close()
-        answer = ours.recv() if ours.poll(self.START_TIMEOUT_S) else "no answer within 30 s"
-        ours.close()
-        if answer != "ok":
-            self.stop()
-            raise StateServerError(f"state server: cannot serve {address.host}:{address.port}: {answer}")
-
-    def stop(self) -> None:
-        if self.process.is_alive():
-            self.process.terminate()
-            self.process.join(5.0)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join(2.0)
+if __name__ == "__main__":
+    # python -m server.api.state_server SPEC_JSON READY_FD (started by server.api.state_process)
+    state_server_main(StateServerSpec.from_json(sys.argv[1]), int(sys.argv[2]))

@@ -29,6 +29,7 @@ from server.config import ConsoleConfig
 from server.console.gains import GainFields, console_gain_groups, family_of
 from server.console.identify_view import IdentifyView
 from server.console.inputs import format_number, parse_number
+from server.console.tuning_panel import TuningPanel
 from server.service.errors import ServiceError
 from server.service.requests import JogCommand, MoveCreate, describe_errors
 from server.service.service import Service
@@ -132,6 +133,8 @@ class Panel:
 
         with gui.add_folder("Identification", expand_by_default=False, order=ORDER["identify"]):
             self.identify = IdentifyView(gui, svc, self._act, self.load_gains)
+        # The tuning helper's folder (merged from main as it is): per operator, a campaign is a write.
+        self.tuning = TuningPanel(gui, svc, self._act)
         self.load_gains()
 
     def add_freeze(self, gui: Any) -> None:
@@ -296,6 +299,7 @@ class Panel:
     def refresh(self, now_s: float) -> None:
         """What changes on its own: the identification's progress, the message's age."""
         self.identify.refresh()
+        self.tuning.refresh()
         self.expire_message(now_s)
 
 

@@ -9,13 +9,14 @@ unknown fields are refused.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from arcsync_core.registry import CONTROLLER_NAMES
 from arcsync_core.registry import ControllerName as ControllerName  # re-exported: the registered names
 from server.machine.moves import MIN_SPEED_LIMIT_MM_S  # the machine's floor, checked here first
+from server.machine.trace import TRACE_COLUMNS
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -66,6 +67,21 @@ class ExperimentCreate(Strict):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
 
 
+MAX_TUNING_BUDGET = 5000
+MAX_TUNING_WORKERS = 64
+
+
+class TuningCreate(Strict):
+    """``POST /api/tuning``: a campaign on a space file of the config's folder (``tune-*.yaml``, by
+    name only: no path from outside reaches the file system), on a local cluster of ``workers``."""
+
+    space: Annotated[str, Field(min_length=10, max_length=128, pattern=r"^tune-[A-Za-z0-9_.-]+\.yaml$")]
+    budget: Annotated[int, Field(ge=1, le=MAX_TUNING_BUDGET)] = 100
+    trials: Annotated[int, Field(ge=1, le=1000)] = 20
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    workers: Annotated[int, Field(ge=1, le=MAX_TUNING_WORKERS)] = 1
+
+
 class FaultInject(Strict):
     """``POST /api/sim/faults``: the sim HAL's kinds, and the emulated CANopen drives' (drive_fault
     with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles); on both,
@@ -113,3 +129,72 @@ class IdentifyRequest(Strict):
     n_strokes: Annotated[int, Field(ge=2, le=12, multiple_of=2)] = 4
     command_fraction: Annotated[float, Field(ge=0.2, le=0.9, allow_inf_nan=False)] = 0.7
     apply: bool = False
+
+
+class ConfigSave(Strict):
+    """``POST /api/config/save``: write the gains, limits and estimator in force to a new YAML file
+    beside the start-up config; ``file_name`` a plain ``.yaml`` name (none: one with the time)."""
+
+    file_name: (
+        Annotated[str, Field(min_length=6, max_length=105, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*\.yaml$")] | None
+    ) = None
+
+
+SegmentDuration = Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)]
+
+
+class ProgramMove(Strict):
+    kind: Literal["move"]
+    targets_mm: PerAxis
+    profile: Literal["cycloidal", "trapezoidal", "scurve"] = "cycloidal"
+    duration_s: SegmentDuration
+
+
+class ProgramDwell(Strict):
+    kind: Literal["dwell"]
+    duration_s: SegmentDuration
+
+
+MAX_PROGRAM_SEGMENTS = 1000
+"""Most segments in one cycle of a program."""
+MAX_PROGRAM_CYCLES = 100_000
+"""Most cycles of one program (the reference move there and back, 100,000 times, is ~2.5 days)."""
+
+
+class ProgramCreate(Strict):
+    """``POST /api/programs``: ``segments`` (moves to absolute targets and dwells, each with its
+    duration [s]) run ``cycles`` times through the move queue; checked whole before anything moves."""
+
+    segments: Annotated[
+        list[Annotated[ProgramMove | ProgramDwell, Field(discriminator="kind")]],
+        Field(min_length=1, max_length=MAX_PROGRAM_SEGMENTS),
+    ]
+    cycles: Annotated[int, Field(ge=1, le=MAX_PROGRAM_CYCLES)] = 1
+    name: Annotated[str, Field(max_length=100)] | None = None
+
+
+if TYPE_CHECKING:
+    TraceColumnName = str
+else:
+    TraceColumnName = Literal[TRACE_COLUMNS]  # every trace column, by name (an enum in the schema)
+
+MAX_PRE_TRIGGER_S = 2.0
+"""Longest pre-trigger time [s] (the trip record keeps as much)."""
+MAX_POST_TRIGGER_S = 10.0
+"""Longest post-trigger time [s]."""
+
+
+class ScopeArm(Strict):
+    """``POST /api/scope``: arm a capture.  ``trigger`` ``level``: ``channel`` (a trace column)
+    crossing ``level`` (in the column's unit) on ``edge``; or ``move_start``, ``trip``, ``estop``
+    (no channel, no level: checked by the scope, which names the field).  ``pre_trigger_s`` and
+    ``post_trigger_s``: rows kept before and after the trigger's row; ``mode`` ``single`` disarms
+    after one capture, ``repeat`` arms again."""
+
+    trigger: Literal["level", "move_start", "trip", "estop"] = "level"
+    channel: TraceColumnName | None = None
+    level: Finite | None = None
+    edge: Literal["rising", "falling", "either"] = "rising"
+    pre_trigger_s: Annotated[float, Field(ge=0, le=MAX_PRE_TRIGGER_S, allow_inf_nan=False)] = 0.05
+    post_trigger_s: Annotated[float, Field(ge=0, le=MAX_POST_TRIGGER_S, allow_inf_nan=False)] = 0.2
+    mode: Literal["single", "repeat"] = "single"

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from arcsync_core.errors import ArcsyncError
-from arcsync_core.registry import gain_ranges
+from arcsync_core.errors import ArcsyncError, ConfigError
+from arcsync_core.registry import REGISTRY, gain_ranges
 from server.auth import load_or_create_token
 from server.config import ArcsyncConfig, build, load_config
 from server.estop.port import EstopPort, EstopPortSettings
@@ -44,15 +44,28 @@ from server.machine.commands import (
 from server.machine.moves import MoveRequest
 from server.machine.refusal import CommandRefused, Reason
 from server.service.audit import RefusalAudit
+from server.service.config_save import save_config
 from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.loop_view import LoopView
 from server.service.move_book import MoveBook
+from server.service.programs import ProgramRunner
 from server.service.recorder import Recorder, state_of
-from server.service.requests import ExperimentCreate, FaultInject, GainsPatch, JogCommand, MoveCreate
+from server.service.requests import (
+    ConfigSave,
+    ExperimentCreate,
+    FaultInject,
+    GainsPatch,
+    JogCommand,
+    MoveCreate,
+    ScopeArm,
+    TuningCreate,
+)
 from server.service.retention import RetentionPolicy, disk_check, enforce
+from server.service.scope import Scope
 from server.service.storage import NotFound, Storage
+from server.service.tuning import TuningRunner
 
 STATE_COMMANDS: dict[str, type[Enable | Disable | Estop | Reset | Stop]] = {
     "enable": Enable,
@@ -96,7 +109,15 @@ class Service:
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         loop = self.loop
         self.view = LoopView(
-            self.cfg, self.dt_s, data_dir, self.retention, loop.ring, loop.status, loop.snapshot, loop.process.is_alive
+            self.cfg.hal.kind,
+            self.cfg.loop.stall_timeout_s,
+            self.dt_s,
+            data_dir,
+            self.retention,
+            loop.ring,
+            loop.status,
+            loop.snapshot,
+            loop.process.is_alive,
         )
         self.estop_port: EstopPort | None = None
         try:
@@ -107,7 +128,12 @@ class Service:
             raise
         self.recorder = Recorder(self.loop, self.storage, self.moves, self.dt_s)
         self.experiments = ExperimentRunner(config_path, self.storage)
+        self.tuning = TuningRunner(config_path, data_dir, self.storage)
         self.identify = IdentifyRunner(self)
+        self.programs = ProgramRunner(self)
+        self.scope = Scope(self.storage, self.dt_s)
+        self.recorder.add_row_listener(self.scope.on_rows)
+        self.recorder.add_listener(self.scope.on_event)
         self.storage.add_event(
             "state",
             "server started; machine disabled",
@@ -161,6 +187,8 @@ class Service:
         return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
 
     def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.tuning.close()
         with contextlib.suppress(Exception):
             self.loop.call(Disable())
         self._housekeeping_stop.set()
@@ -221,9 +249,12 @@ class Service:
             self.recorder.clear_fault()
         return result
 
-    def queue_move(self, body: MoveCreate, actor: str = "api") -> dict[str, Any]:
+    def queue_move(
+        self, body: MoveCreate, actor: str = "api", program: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
         """Queue a move; its id is taken only if the loop accepts it (the next accepted move's id
-        follows the last accepted one, whatever was refused in between)."""
+        follows the last accepted one, whatever was refused in between).  ``program``: the program
+        segment it is (``{id, cycle, segment}``), kept in its record."""
         with self.audited("queue move", actor, body.model_dump()):
             if body.duration_s is None and (body.max_velocity_mm_s is None or body.max_acceleration_mm_s2 is None):
                 raise ServiceError(
@@ -231,7 +262,8 @@ class Service:
                 )
             self.refuse_on_low_disk()
             # Entered in the book before the loop can start it: the recorder may see it run first.
-            with self.moves.opening([body.model_dump()]) as (move_id,):
+            ask = {**body.model_dump(), **({"program": dict(program)} if program else {})}
+            with self.moves.opening([ask]) as (move_id,):
                 request = MoveRequest(
                     move_id,
                     (body.targets_mm[0], body.targets_mm[1], body.targets_mm[2]),
@@ -286,6 +318,78 @@ class Service:
         self.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
         return exp.public()
 
+    def start_tuning(self, body: TuningCreate, actor: str = "api") -> dict[str, Any]:
+        """Start a tuning campaign offline; one at a time (409).  The space file is validated
+        against the config here, before anything starts: a bad one is refused (422) naming its key."""
+        with self.audited("start tuning", actor, body.model_dump()):
+            space_path = self.config_path.parent / body.space
+            if not space_path.is_file():
+                raise ServiceError(
+                    Reason.INVALID, f"space: {body.space!r}: no such space file beside the config ({space_path.parent})"
+                )
+            cores = os.cpu_count() or 1
+            if body.workers > cores:
+                raise ServiceError(Reason.INVALID, f"workers: {body.workers} is above the {cores} cores of this host")
+            from server.tuning.space import load_space
+
+            try:
+                load_space(space_path, self.config_path)
+            except ConfigError as exc:
+                raise ServiceError(Reason.INVALID, f"space: {exc}") from None
+            tuning = self.tuning.start(space_path, body.budget, body.trials, body.seed, body.workers)
+        self.audit(f"start tuning {tuning.id}", None, body.model_dump(), actor)
+        return tuning.public()
+
+    def apply_tuning(self, tuning_id: int, actor: str = "api") -> dict[str, Any]:
+        """Apply a finished campaign's best point to ARC through the gains API (validated whole,
+        applied at one cycle boundary, audited), at standstill only, and save it as a new config
+        beside the one in use (never over it).  The observer bandwidth is not a live gain: it is
+        in the saved config and takes effect when the service starts on it."""
+        with self.audited(f"apply tuning {tuning_id}", actor, {"tuning": tuning_id}):
+            found = self.tuning.get(tuning_id)
+            if found is None:
+                raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no such campaign")
+            if found.state != "done" or not found.results:
+                raise ServiceError(
+                    Reason.CONFLICT, f"tuning/{tuning_id}: is {found.state}; only a finished one applies"
+                )
+            status = self.machine_status()
+            if status.get("state") == "moving" or status.get("braking"):
+                raise ServiceError(
+                    Reason.CONFLICT, "apply tuned gains: the axes are moving; apply at standstill (after the move)"
+                )
+            from server.tuning.gains import live_gains
+            from server.tuning.write_config import write_beside
+
+            point = {str(k): float(v) for k, v in found.results["best"]["point"].items()}
+            current = self.gains("arc")["gains"]
+            changes, not_live = live_gains(point, current)
+            header = (
+                f"{self.config_path.name} with the best point of tuning campaign {tuning_id} "
+                f"(arcsync tune: space {found.space}, seed {found.seed}, budget {found.budget}), applied by {actor}."
+            )
+            # The config first (written and loaded back), then the gains: a refusal of either
+            # leaves nothing half-applied.
+            try:
+                path = write_beside(self.config_path, point, tuning_id, header)
+            except ConfigError as exc:
+                raise ServiceError(Reason.INVALID, f"apply tuned gains: {exc}") from None
+            try:
+                result = self.patch_gains(GainsPatch(controller="arc", gains=changes), actor) if changes else {}
+            except BaseException:
+                path.unlink(missing_ok=True)
+                raise
+        out = {
+            "tuning": tuning_id,
+            "controller": "arc",
+            "applied": sorted(changes),
+            "applied_tick": result.get("applied_tick"),
+            "not_live": not_live,
+            "config_path": str(path),
+        }
+        self.audit(f"apply tuning {tuning_id}", None, out, actor)
+        return out
+
     def gains(self, controller: str | None = None) -> dict[str, Any]:
         """The gains in force and their declared ranges (unit, min, max), which every write must meet."""
         result = self.call(GetGains(controller))
@@ -309,6 +413,31 @@ class Service:
         with self.audited("controller", actor, {"controller": kind}):
             result = self.call(SetController(kind))
         self.audit("controller", {"controller": result["before"]}, {"controller": result["controller"]}, actor)
+        return result
+
+    def arm_scope(self, body: ScopeArm, actor: str = "api") -> dict[str, Any]:
+        """Arm the scope (:mod:`server.service.scope`), replacing an idle arm."""
+        with self.audited("arm scope", actor, body.model_dump()):
+            before = self.scope.state()["settings"]
+            result = self.scope.arm(body)
+        self.audit("arm scope", before, body.model_dump(), actor)
+        return result
+
+    def disarm_scope(self, actor: str = "api") -> dict[str, Any]:
+        before = self.scope.state()["settings"]
+        result = self.scope.disarm()
+        self.audit("disarm scope", before, None, actor)
+        return result
+
+    def save_config(self, body: ConfigSave, actor: str = "api") -> dict[str, Any]:
+        """Write the configuration in force beside the start-up file (:mod:`server.service.config_save`)."""
+        with self.audited("save config", actor, body.model_dump()):
+            answers = {spec.name: self.call(GetGains(spec.name)) for spec in REGISTRY}
+            active = str(next(iter(answers.values()))["active"])
+            tick = max(int(str(a["applied_tick"])) for a in answers.values())
+            gains = {name: _gains(a) for name, a in answers.items()}
+            result = save_config(self.config_path, gains, active, body.file_name, tick)
+        self.audit(f"save config {result['file_name']}", None, result, actor)
         return result
 
     def machine_status(self) -> dict[str, Any]:

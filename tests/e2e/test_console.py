@@ -317,12 +317,16 @@ def test_typed_targets_are_applied_as_typed_or_refused_with_the_servers_message(
     time.sleep(0.5)
     assert len(machine.get("/api/moves").json()) == moves_before
     assert machine.get("/api/state").json()["positions_mm"] == pytest.approx(start, abs=1e-3)
-    # Scientific notation is read as typed: what is applied is what was typed.
+    # Scientific notation is read as typed: what is applied is what was typed (slowly enough
+    # from wherever an earlier test left the axes).
+    duration = frame.get_by_label("duration [s]", exact=True)
+    duration.fill("5e0")
+    duration.press("Tab")
     said = go(("4e-5", "1e1", "2.5e0"))
     assert "queued" in said, said
     move = machine.get("/api/moves").json()[0]
-    assert move["targets_mm"] == [4e-5, 10.0, 2.5]
-    wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "done", 15.0)
+    assert move["targets_mm"] == [4e-5, 10.0, 2.5] and move["duration_s"] == 5.0
+    wait_for(lambda: machine.get(f"/api/moves/{move['id']}").json()["state"] == "done", 20.0)
 
 
 def test_a_console_whose_updates_stop_says_it_is_stale(machine: Server, open_console: Any) -> None:
