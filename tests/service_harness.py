@@ -8,10 +8,11 @@ use too.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -115,3 +116,16 @@ class Server:
     def stop(self) -> None:
         self.http.close()
         stop_server(self.server)
+
+
+@contextlib.contextmanager
+def rest_server(folder: Path, **overrides: Any) -> Iterator[Server]:
+    """A :class:`Server` on a copy of the reference config in ``folder`` for a module of REST
+    tests: its database in ``folder/data``, the console off, top-level sections updated by
+    ``overrides`` (as :func:`write_config`); stopped at the end, whatever happened."""
+    server_section = {"data_dir": "data", "console": {"enabled": False}, **overrides.pop("server", {})}
+    srv = Server(write_config(folder, server=server_section, **overrides))
+    try:
+        yield srv
+    finally:
+        srv.stop()

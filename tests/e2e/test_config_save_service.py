@@ -11,17 +11,13 @@ import pytest
 
 from server.client import ArcsyncClient, Conflict, Invalid, Unauthorized
 from server.config import build, load_config
-from tests.service_harness import TOKEN, Server, write_config
+from tests.service_harness import TOKEN, Server, rest_server
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    folder = tmp_path_factory.mktemp("config-save")
-    srv = Server(write_config(folder, server={"data_dir": "data", "console": {"enabled": False}}))
-    try:
+    with rest_server(tmp_path_factory.mktemp("config-save")) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture

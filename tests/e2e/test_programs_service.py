@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from server.client import ArcsyncClient, Conflict, Ended, Invalid, Unauthorized
-from tests.service_harness import TOKEN, Server, write_config
+from tests.service_harness import TOKEN, Server, rest_server, write_config
 
 THERE = [10.0, 10.0, 10.0]
 HOME = [0.0, 0.0, 0.0]
@@ -28,14 +28,8 @@ CYCLE_COLUMNS = ["cycle", "max_tracking_error_mm", "max_sync_error_mm", "first_m
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    folder = tmp_path_factory.mktemp("programs")
-    srv = Server(
-        write_config(folder, sim={"fault_endpoint": True}, server={"data_dir": "data", "console": {"enabled": False}})
-    )
-    try:
+    with rest_server(tmp_path_factory.mktemp("programs"), sim={"fault_endpoint": True}) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import pytest
 
 from server.client import ArcsyncClient, Conflict, Invalid, NotFound, Unauthorized
-from tests.service_harness import TOKEN, Server, write_config
+from tests.service_harness import TOKEN, Server, rest_server
 
 LEVEL_MM = 0.010  # 10 µm
 PRE_S = 0.05
@@ -20,14 +20,8 @@ DT_S = 0.001  # the reference config's period
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    folder = tmp_path_factory.mktemp("scope")
-    srv = Server(
-        write_config(folder, sim={"fault_endpoint": True}, server={"data_dir": "data", "console": {"enabled": False}})
-    )
-    try:
+    with rest_server(tmp_path_factory.mktemp("scope"), sim={"fault_endpoint": True}) as srv:
         yield srv
-    finally:
-        srv.stop()
 
 
 @pytest.fixture
