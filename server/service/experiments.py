@@ -9,16 +9,12 @@ the result (one metrics summary per controller, on the same trials) is stored as
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
-import threading
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from server.machine.refusal import Reason
-from server.service.errors import ServiceError
+from server.service.offline import OfflineJob, OfflineRunner
 from server.service.storage import Storage
 
 
@@ -47,34 +43,19 @@ def _worker(config_path: str, controllers: list[str], trials: int, seed: int, ou
         out.put(("failed", f"{type(exc).__name__}: {exc}"))
 
 
-@dataclass
-class Experiment:
-    """One experiment as the API reports it."""
+@dataclass(kw_only=True)
+class Experiment(OfflineJob):
+    """One experiment as the API reports it: its controllers compared on the same trials."""
 
-    id: int
     controllers: list[str]
     trials: int
     seed: int
-    state: str = "running"
-    progress: float = 0.0
-    created_at: float = field(default_factory=time.time)
-    ended_at: float | None = None
-    results: dict[str, Any] | None = None
-    message: str | None = None
+
+    def params(self) -> dict[str, Any]:
+        return {"controllers": self.controllers, "trials": self.trials, "seed": self.seed}
 
     def public(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "id": self.id,
-            "state": self.state,
-            "progress": round(self.progress, 4),
-            "controllers": self.controllers,
-            "trials": self.trials,
-            "seed": self.seed,
-            "created_at": self.created_at,
-            "ended_at": self.ended_at,
-            "message": self.message,
-            "results": self.results,
-        }
+        out = super().public()
         if self.results:
             keys = (
                 "max_tracking_error_mm",
@@ -89,102 +70,22 @@ class Experiment:
         return out
 
 
-class ExperimentRunner:
-    """Starts experiments in worker processes and follows them."""
+def _restore(run_id: int, params: dict[str, Any]) -> Experiment:
+    return Experiment(run_id, controllers=params["controllers"], trials=params["trials"], seed=params["seed"])
+
+
+class ExperimentRunner(OfflineRunner[Experiment]):
+    """Starts experiments in worker processes and follows them (:class:`OfflineRunner`)."""
 
     def __init__(self, config_path: Path, storage: Storage) -> None:
+        super().__init__(storage, "experiment", "experiments", "experiment", _restore)
         self.config_path = config_path
-        self.storage = storage
-        self.lock = threading.Lock()
-        self._starting = threading.Lock()
-        self.experiments: dict[int, Experiment] = {}
-        self._ctx = mp.get_context("spawn")
 
-    def busy(self) -> bool:
-        return self.running() is not None
-
-    def running(self) -> int | None:
-        """The id of the experiment running, or None."""
-        with self.lock:
-            return next((e.id for e in self.experiments.values() if e.state == "running"), None)
-
-    def start(self, controllers: list[str], trials: int, seed: int) -> Experiment:
-        """Start one; refused (409) while another runs.  The check and the registration are under
-        one lock: checked apart, two requests at once both saw none running and both started."""
-        params = {"controllers": controllers, "trials": trials, "seed": seed}
-        with self._starting:
-            running = self.running()
-            if running is not None:
-                raise ServiceError(
-                    Reason.CONFLICT,
-                    f"experiments: experiment {running} is already running (one at a time); wait for it to finish",
-                )
-            run_id = self.storage.create_run("experiment", params, ["none"])
-            exp = Experiment(run_id, controllers, trials, seed)
-            with self.lock:
-                self.experiments[run_id] = exp
-        queue = self._ctx.Queue()
-        proc = self._ctx.Process(
-            target=_worker,
-            args=(str(self.config_path), controllers, trials, seed, queue),
-            name=f"arcsync-experiment-{run_id}",
-            daemon=True,
+    def start_experiment(self, controllers: list[str], trials: int, seed: int) -> Experiment:
+        """Start one; refused (409) while another runs."""
+        return self.start(
+            {"controllers": controllers, "trials": trials, "seed": seed},
+            lambda run_id: Experiment(run_id, controllers=controllers, trials=trials, seed=seed),
+            _worker,
+            (str(self.config_path), controllers, trials, seed),
         )
-        try:
-            proc.start()
-        except Exception as exc:  # else it would count as running for ever and refuse every other
-            with self.lock:
-                exp.state, exp.message, exp.ended_at = "failed", f"the worker did not start: {exc}", time.time()
-            self.storage.finish_run(run_id, "failed", None, exp.message)
-            raise
-        threading.Thread(target=self._follow, args=(exp, proc, queue), daemon=True).start()
-        return exp
-
-    def _follow(self, exp: Experiment, proc: Any, queue: Any) -> None:
-        while True:
-            try:
-                kind, value = queue.get(timeout=1.0)
-            except Exception:
-                if not proc.is_alive():
-                    kind, value = "failed", f"the worker exited (code {proc.exitcode})"
-                else:
-                    continue
-            with self.lock:
-                if kind == "progress":
-                    exp.progress = float(value)
-                    continue
-                exp.ended_at = time.time()
-                if kind == "done":
-                    exp.state, exp.progress, exp.results = "done", 1.0, value
-                else:
-                    exp.state, exp.message = "failed", str(value)
-            self.storage.finish_run(
-                exp.id,
-                "done" if kind == "done" else "failed",
-                exp.public().get("comparison") and {"results": exp.results},
-                exp.message,
-            )
-            proc.join(5.0)
-            return
-
-    def get(self, exp_id: int) -> Experiment | None:
-        with self.lock:
-            exp = self.experiments.get(exp_id)
-        if exp is not None:
-            return exp
-        with contextlib.suppress(Exception):
-            run = self.storage.get_run(exp_id)
-            if run["kind"] == "experiment":
-                p = run["params"]
-                done = Experiment(
-                    exp_id,
-                    p["controllers"],
-                    p["trials"],
-                    p["seed"],
-                    state="interrupted" if run["state"] == "interrupted" else run["state"],
-                    progress=1.0 if run["state"] == "done" else 0.0,
-                    results=(run["metrics"] or {}).get("results"),
-                    message=run["message"],
-                )
-                return done
-        return None

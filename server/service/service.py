@@ -187,8 +187,9 @@ class Service:
         return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
 
     def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self.tuning.close()
+        for runner in (self.tuning, self.experiments):
+            with contextlib.suppress(Exception):
+                runner.close()
         with contextlib.suppress(Exception):
             self.loop.call(Disable())
         self._housekeeping_stop.set()
@@ -314,7 +315,7 @@ class Service:
         with self.audited("start experiment", actor, body.model_dump()):
             if len(set(body.controllers)) != len(body.controllers):
                 raise ServiceError(Reason.INVALID, f"controllers: {body.controllers} lists a controller twice")
-            exp = self.experiments.start(list(body.controllers), body.trials, body.seed)
+            exp = self.experiments.start_experiment(list(body.controllers), body.trials, body.seed)
         self.audit(f"start experiment {exp.id}", None, body.model_dump(), actor)
         return exp.public()
 
@@ -336,7 +337,7 @@ class Service:
                 load_space(space_path, self.config_path)
             except ConfigError as exc:
                 raise ServiceError(Reason.INVALID, f"space: {exc}") from None
-            tuning = self.tuning.start(space_path, body.budget, body.trials, body.seed, body.workers)
+            tuning = self.tuning.start_campaign(space_path, body.budget, body.trials, body.seed, body.workers)
         self.audit(f"start tuning {tuning.id}", None, body.model_dump(), actor)
         return tuning.public()
 
@@ -346,9 +347,7 @@ class Service:
         beside the one in use (never over it).  The observer bandwidth is not a live gain: it is
         in the saved config and takes effect when the service starts on it."""
         with self.audited(f"apply tuning {tuning_id}", actor, {"tuning": tuning_id}):
-            found = self.tuning.get(tuning_id)
-            if found is None:
-                raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no such campaign")
+            found = self.tuning.require(tuning_id)
             if found.state != "done" or not found.results:
                 raise ServiceError(
                     Reason.CONFLICT, f"tuning/{tuning_id}: is {found.state}; only a finished one applies"

@@ -8,8 +8,6 @@ from fastapi import APIRouter
 
 from server.api.deps import Actor, Svc
 from server.api.schemas import Id
-from server.machine.refusal import Reason
-from server.service.errors import ServiceError
 from server.service.requests import ExperimentCreate
 
 router = APIRouter()
@@ -22,7 +20,4 @@ def post_experiment(body: ExperimentCreate, svc: Svc, actor: Actor) -> dict[str,
 
 @router.get("/api/experiments/{exp_id}")
 def get_experiment(exp_id: Id, svc: Svc) -> dict[str, Any]:
-    exp = svc.experiments.get(exp_id)
-    if exp is None:
-        raise ServiceError(Reason.NOT_FOUND, f"experiments/{exp_id}: no such experiment")
-    return exp.public()
+    return svc.experiments.require(exp_id).public()

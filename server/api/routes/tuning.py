@@ -24,10 +24,7 @@ def post_tuning(body: TuningCreate, svc: Svc, actor: Actor) -> dict[str, Any]:
 
 @router.get("/api/tuning/{tuning_id}")
 def get_tuning(tuning_id: Id, svc: Svc) -> dict[str, Any]:
-    found = svc.tuning.get(tuning_id)
-    if found is None:
-        raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no such campaign")
-    return found.public()
+    return svc.tuning.require(tuning_id).public()
 
 
 @router.post("/api/tuning/{tuning_id}/apply")
@@ -38,9 +35,7 @@ def post_tuning_apply(tuning_id: Id, svc: Svc, actor: Actor) -> dict[str, Any]:
 
 @router.get("/api/tuning/{tuning_id}/pareto.png", response_class=FileResponse)
 def get_tuning_pareto(tuning_id: Id, svc: Svc) -> FileResponse:
-    found = svc.tuning.get(tuning_id)
-    if found is None:
-        raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no such campaign")
+    found = svc.tuning.require(tuning_id)
     figure = (found.results or {}).get("figure")
     if not figure or not Path(figure).is_file():
         raise ServiceError(Reason.NOT_FOUND, f"tuning/{tuning_id}: no Pareto figure yet (state {found.state})")
