@@ -20,6 +20,7 @@ import httpx
 import yaml
 
 from server.bench.launcher import ServiceBenchError, start_server, stop_server, wait_healthy, wait_start_probe
+from server.client import ArcsyncClient
 from tests.paths import REFERENCE
 
 TOKEN = "test-token-0123456789abcdef"
@@ -129,3 +130,16 @@ def rest_server(folder: Path, **overrides: Any) -> Iterator[Server]:
         yield srv
     finally:
         srv.stop()
+
+
+@contextlib.contextmanager
+def operator(server: Server, *, enable: bool = True, home_duration_s: float | None = None) -> Iterator[ArcsyncClient]:
+    """A client of ``server`` holding the token, for one test: the machine enabled first
+    (``enable``), and moved back to 0 mm over ``home_duration_s`` [s] when an earlier test left
+    the axes elsewhere (None: left where they are); closed at the end."""
+    with ArcsyncClient(server.url, TOKEN) as client:
+        if enable:
+            server.enable()
+        if home_duration_s is not None and any(abs(p) > 1e-3 for p in client.state()["desired_mm"]):
+            client.move([0.0, 0.0, 0.0], duration_s=home_duration_s)
+        yield client

@@ -13,7 +13,7 @@ import pytest
 
 from server.client import ArcsyncClient, Conflict, Ended, Invalid, NotFound, Unauthorized, WaitTimeout
 from tests.paths import ROOT
-from tests.service_harness import TOKEN, Server, rest_server
+from tests.service_harness import Server, operator, rest_server
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +24,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture
 def arc(server: Server) -> Iterator[ArcsyncClient]:
-    with ArcsyncClient(server.url, TOKEN) as client:
-        server.enable()
+    with operator(server) as client:
         yield client
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from server.client import ArcsyncClient, Conflict, Invalid, Unauthorized
 from server.config import build, load_config
-from tests.service_harness import TOKEN, Server, rest_server
+from tests.service_harness import Server, operator, rest_server
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +22,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture
 def arc(server: Server) -> Iterator[ArcsyncClient]:
-    with ArcsyncClient(server.url, TOKEN) as client:
+    with operator(server, enable=False) as client:
         yield client
 
 

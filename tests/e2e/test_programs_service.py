@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from server.client import ArcsyncClient, Conflict, Ended, Invalid, Unauthorized
-from tests.service_harness import TOKEN, Server, rest_server, write_config
+from tests.service_harness import TOKEN, Server, operator, rest_server, write_config
 
 THERE = [10.0, 10.0, 10.0]
 HOME = [0.0, 0.0, 0.0]
@@ -34,10 +34,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture
 def arc(server: Server) -> Iterator[ArcsyncClient]:
-    with ArcsyncClient(server.url, TOKEN) as client:
-        server.enable()
-        if any(abs(p) > 1e-3 for p in client.state()["desired_mm"]):
-            client.move(HOME, duration_s=0.5)
+    with operator(server, home_duration_s=0.5) as client:
         yield client
 
 

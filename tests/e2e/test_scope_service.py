@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import pytest
 
 from server.client import ArcsyncClient, Conflict, Invalid, NotFound, Unauthorized
-from tests.service_harness import TOKEN, Server, rest_server
+from tests.service_harness import Server, operator, rest_server
 
 LEVEL_MM = 0.010  # 10 µm
 PRE_S = 0.05
@@ -26,10 +26,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture
 def arc(server: Server) -> Iterator[ArcsyncClient]:
-    with ArcsyncClient(server.url, TOKEN) as client:
-        server.enable()
-        if any(abs(p) > 1e-3 for p in client.state()["desired_mm"]):
-            client.move([0.0, 0.0, 0.0], duration_s=1.0)
+    with operator(server, home_duration_s=1.0) as client:
         client.disarm_scope()
         yield client
         client.disarm_scope()
