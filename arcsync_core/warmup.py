@@ -13,6 +13,7 @@ to report; nothing is hidden.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 
@@ -25,9 +26,11 @@ from arcsync_core.kernel import (
     closed_loop,
     controller_kernel,
     estimator_kernel,
+    live_kernel,
     metrics_kernel,
     period_kernel,
     plant_kernel,
+    sim_kernel,
 )
 from arcsync_core.kernel.jit import cache_dir
 from arcsync_core.metrics import MetricsAccumulator
@@ -42,6 +45,8 @@ _MODULES: tuple[ModuleType, ...] = (
     controller_kernel,
     metrics_kernel,
     period_kernel,
+    live_kernel,
+    sim_kernel,
     closed_loop,
 )
 
@@ -148,6 +153,30 @@ def _warm_period() -> None:
         period_kernel.screen_period(
             vector, vector, one, one, one, estimates, True, bounds, True, peak, errors, row, 4, 22
         )
+        _warm_live(given, out)
+
+
+def _warm_live(given: Callable[[tuple[int, ...]], np.ndarray], out: Callable[[tuple[int, ...]], np.ndarray]) -> None:
+    """The live loop's compiled period (:mod:`arcsync_core.kernel.live_kernel`), armed and idle,
+    with inputs made by ``given`` and the arrays it writes by ``out`` (see :func:`_warm_period`)."""
+    setup = given((live_kernel.N_SETUP,))
+    vector, one, estimates, theta = given((3,)), given((1, 3)), given((1, 3, 3)), out((1, 3, 3))
+    state_position, state_velocity, integral, command = out((1, 3)), out((1, 3)), out((1, 3)), out((1, 3))
+    params, bounds = given((controller_kernel.N_PARAMS, 3)), given((period_kernel.N_BOUNDS, 3))
+    scratch, peak, errors, row = out((5, 3)), out((3,)), out((2, 1, 3)), out((31,))
+    live_kernel.live_period(
+        setup, state_position, state_velocity, one, vector, vector, vector, 1e-3, params, one, estimates,
+        integral, theta, command, scratch, bounds, True, peak, errors, row, 4, 22,
+    )  # fmt: skip
+    live_kernel.idle_period(setup, state_position, state_velocity, one, vector, 1e-3, estimates, row, 4, 22)
+    # The sim HAL's write: its own arrays, and the command as given.
+    drive, next_drive, x, v = out((1, 3)), out((1, 3)), out((1, 3)), out((1, 3))
+    truth = given((1, 4, 3))
+    constants = np.array([10.0, 1.0, -1.0])
+    sim_kernel.sim_write(
+        vector, True, True, 10.0, 0.0, drive, next_drive, x, v, truth, vector, vector, vector, constants, 1e-3,
+        out((3,)), out((3, 4)), out((sim_kernel.N_WORK, 3)), out((3,)),
+    )  # fmt: skip
 
 
 def freeze() -> None:

@@ -13,6 +13,8 @@ calls that is ~100 calls of ~1 µs of overhead each, as compiled code well under
 Modules: ``jit`` (the typed decorator and the compile switch), ``plant_kernel``,
 ``estimator_kernel``, ``controller_kernel``, ``metrics_kernel``, ``period_kernel`` (the live
 loop's own per-period work: reference samples, errors, interlock screens, trace row),
+``live_kernel`` (the live loop's armed period in one call: estimate, command-lag prediction,
+controller step and screens on the machine's state arrays, in place),
 ``closed_loop`` (the batch over trials), ``warmup`` (compile or load every function before a
 loop's first period, and say how long that took).  Numbers in, numbers out: no I/O, no clock,
 no randomness (noise is drawn by the caller with numpy, so the streams stay those of the numpy

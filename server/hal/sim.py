@@ -34,15 +34,16 @@ from typing import Literal, get_args
 import numpy as np
 
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.sim_kernel import N_WORK, sim_write
 from arcsync_core.plant import (
     N_AXES,
     FloatArray,
     PlantParams,
     PlantState,
     PlantTruth,
-    dac_output,
+    disturbance_v,
     encoder_read,
-    plant_step,
+    load_scales,
     trial_truth,
 )
 from server.config import ArcsyncConfig
@@ -107,6 +108,10 @@ class FaultSpec:
         return f"{self.kind}:axis{self.axis}"
 
 
+_NO_DISTURBANCE = np.zeros(N_AXES)
+"""The disturbance of a plant without one [V] (the compiled write only reads it)."""
+
+
 def _check_tick(tick: int) -> None:
     if tick < 0:
         raise ParameterError(f"tick: {tick} must be >= 0")
@@ -167,6 +172,12 @@ class SimHal(HalBase):
         self._active: list[FaultSpec] = []
         self._enabled = False
         self._closed = False
+        self._dac_step_v = plant.dac_step_v
+        # The compiled write's scratch, and which axes are seized (1.0), all of this HAL's own.
+        self._stuck = np.zeros(N_AXES)
+        self._lag = np.zeros((N_AXES, 4))
+        self._work = np.zeros((N_WORK, N_AXES))
+        self._slow = np.zeros(N_AXES)
 
     @classmethod
     def from_seed(
@@ -245,33 +256,49 @@ class SimHal(HalBase):
         Disabled or faulted, 0 V is applied instead (the plant still advances: time passes and
         the axes coast).  With a drive fault active this then raises :class:`HalFault`
         ``drive_fault`` naming the axis.  A stuck axis keeps its position whatever the drive.
+        The DAC, the lag and the plant are one compiled call
+        (:func:`arcsync_core.kernel.sim_kernel.sim_write`) on this HAL's own arrays.
         """
         self._check_open()
         _check_tick(tick)
         command = np.asarray(command_v, dtype=np.float64)
-        # Refuse before touching the drive: a NaN through the DAC model would poison the state.
-        # (Per element in Python: three floats check faster than numpy's isfinite and all.)
-        if command.shape != (N_AXES,) or not all(map(math.isfinite, command.tolist())):
+        if command.shape != (N_AXES,):
             raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
-        self._trigger(tick)
+        if self._pending:
+            # Refuse before a timed fault triggers (the compiled write refuses only after it).
+            # (Per element in Python: three floats check faster than numpy's isfinite and all.)
+            if not all(map(math.isfinite, command.tolist())):
+                raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
+            self._trigger(tick)
         fault = self._drive_fault() if self._active else None
-        if self._enabled and fault is None:
-            drive = dac_output(self._plant, command.reshape(1, N_AXES))
-        else:
-            # Disabled means no torque now, lag or not, and nothing left queued to apply later.
-            drive = self._next_drive = np.zeros((1, N_AXES))
-        if self.command_lag_cycles:
-            self._drive, self._next_drive = self._next_drive, drive
-        else:
-            self._drive = drive
-        held = self._state
-        new = plant_step(self._plant, self._truth, held, self._drive, tick * self._dt, self._dt)
-        stuck = self._stuck_axes() if self._active else ()
-        for axis in stuck:
-            # plant_step returns fresh arrays: holding a seized axis in them changes nothing else.
-            new.position_mm[0, axis] = held.position_mm[0, axis]
-            new.velocity_mm_s[0, axis] = 0.0
-        self._state = new
+        s1, s2 = load_scales(self._plant, tick * self._dt)
+        disturbance = disturbance_v(self._plant, tick * self._dt)
+        state = self._state
+        # DAC, lag and plant in one compiled call, in place on this HAL's arrays; a NaN is
+        # refused before it touches the drive (through the DAC model it would poison the state).
+        written = sim_write(
+            command,
+            self._enabled and fault is None,
+            self.command_lag_cycles != 0,
+            self._plant.command_limit_v,
+            self._dac_step_v,
+            self._drive,
+            self._next_drive,
+            state.position_mm,
+            state.velocity_mm_s,
+            self._truth.packed,
+            s1,
+            s2,
+            _NO_DISTURBANCE if isinstance(disturbance, float) else disturbance,
+            self._plant.kernel_constants,
+            self._dt,
+            self._stuck,
+            self._lag,
+            self._work,
+            self._slow,
+        )
+        if not written:
+            raise ParameterError(f"command_v: {command.tolist()} must be {N_AXES} finite values")
         if fault is not None:
             raise HalFault("drive_fault", f"axis {fault.axis}: drive fault, output held at 0 V", fault.axis)
 
@@ -397,12 +424,10 @@ class SimHal(HalBase):
             velocity = self._state.velocity_mm_s.copy()
             velocity[0, fault.axis] = 0.0
             self._state = PlantState(self._state.position_mm.copy(), velocity)
+            self._stuck[fault.axis] = 1.0
 
     def _drive_fault(self) -> FaultSpec | None:
         return next((f for f in self._active if f.kind == "drive_fault"), None)
-
-    def _stuck_axes(self) -> list[int]:
-        return [f.axis for f in self._active if f.kind == "stuck_axis" and f.axis is not None]
 
 
 def open_sim_hal(cfg: ArcsyncConfig, config_path: str, plant: PlantParams, start_mm: FloatArray) -> SimHal:

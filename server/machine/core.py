@@ -25,6 +25,7 @@ from arcsync_core.controllers import (
     AnyController,
     ControllerKind,
     ControllerState,
+    PidState,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
@@ -41,6 +42,7 @@ from server.machine.jog import Jog
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
+from server.machine.step import PeriodStep
 from server.machine.stops import Braking
 from server.machine.trace import (
     N_COLUMNS,
@@ -110,6 +112,8 @@ class MachineCore:
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
         measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
+        self._period_step = PeriodStep(sample_period_s, self.command_lag_s)
+        """The packed scalars and scratch space of the period's compiled call."""
 
     @property
     def controller(self) -> AnyController:
@@ -123,7 +127,18 @@ class MachineCore:
 
     @controller_state.setter
     def controller_state(self, state: ControllerState) -> None:
-        self._ctrl_state = state
+        # The period updates the state's arrays in place: the machine keeps copies of its own, of
+        # the one shape the compiled period takes (it does not check shapes itself).
+        if isinstance(state, AdaptiveState):
+            estimates = np.array(state.estimates, dtype=np.float64, order="C")
+            if estimates.shape != (1, 3, 3):
+                raise ParameterError(f"controller_state.estimates: shape {estimates.shape} must be (1, 3, 3)")
+            self._ctrl_state = AdaptiveState(estimates)
+        else:
+            integral = np.array(state.integral_mm_s, dtype=np.float64, order="C")
+            if integral.shape != (1, 3):
+                raise ParameterError(f"controller_state.integral_mm_s: shape {integral.shape} must be (1, 3)")
+            self._ctrl_state = PidState(integral)
 
     @property
     def armed(self) -> bool:

@@ -7,17 +7,19 @@ commands.  One period, armed:
 1. read the axes (a failing or non-finite reading trips);
 2. the HAL's e-stop input; the next queued move starts when nothing runs;
 3. the reference: the stop ramp, the move, the jog or the hold (the axes themselves when not armed);
-4. the velocity estimate (trips when not finite), the command-lag prediction, the controller step;
-5. in one compiled call (:func:`arcsync_core.kernel.period_kernel.screen_period`) the tracking and
-   synchronisation errors, the screens (command and estimates finite, reference within the soft
-   limits, following and synchronisation error, measured position and speed), the peak following
-   error and the trace row's vectors; only when a screen fails do the numpy checks of
+4.-5. in one compiled call (:func:`arcsync_core.kernel.live_kernel.live_period`, on state arrays
+   the machine owns and which it updates in place) the velocity estimate (trips when not
+   finite), the command-lag prediction, the controller step, the tracking and synchronisation
+   errors, the screens (command and estimates finite, reference within the soft limits,
+   following and synchronisation error, measured position and speed), the peak following error
+   and the trace row's vectors; only when a screen fails do the numpy checks of
    :mod:`server.machine.interlocks` run, to name the axis and the limit in the trip;
 6. the command to the HAL while still armed, the move's metrics and lifecycle, the stop ramp's end.
 
 A period's own cost is the loop's budget (``arcsync bench loop``): the hot path keeps to few
 Python calls and fewer numpy calls, each of which costs about a microsecond on 3-element arrays
-before it computes anything.  Time inside the HAL is counted apart (:attr:`hal_time_s`).
+before it computes anything.  Time inside the HAL is counted apart (:attr:`hal_time_s`); the
+compiled call's is the period's compute (:attr:`step_time_s`).
 """
 
 from __future__ import annotations
@@ -28,14 +30,14 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from arcsync_core.controllers import AdaptiveController, AdaptiveState, Measurement, Reference
+from arcsync_core.controllers import AdaptiveController, AdaptiveState, PidState
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.live_kernel import VELOCITY_NOT_FINITE, idle_period, live_period
 from arcsync_core.kernel.period_kernel import (
     COMMAND_NOT_FINITE,
     ESTIMATES_NOT_FINITE,
     PASSES,
     REFERENCE_OUTSIDE,
-    screen_period,
     write_vectors,
 )
 from server.hal.base import HalFault
@@ -43,7 +45,6 @@ from server.machine import jog as jogging
 from server.machine.core import MachineCore
 from server.machine.interlocks import Trip, all_finite, check_reference, check_tracking
 from server.machine.jog import Jog
-from server.machine.lag import lag_compensated
 from server.machine.trace import COMMAND_COLUMNS, ESTIMATES_AT, N_COLUMNS, STATE_CODES, VECTORS_AT, MachineState
 
 FloatArray = NDArray[np.float64]
@@ -79,36 +80,103 @@ class MachinePeriod(MachineCore):
         if armed and self.braking is None and self.current is None and self.queue:
             self._start_next(t)
         xd, vd, ad = self._reference(t, armed)
-        # The estimator runs in every state: the velocity reported at rest is the measured one.
-        t_step = time.perf_counter()
-        velocity, self._est_state = self.estimator.step(self._est_state, self._measured, self.dt_s, ad)
-        if not all_finite(velocity.ravel().tolist()):
-            if armed:
-                self._trip(Trip("nan", f"velocity estimate is not finite: {velocity.tolist()}"))
-                armed = False
-            self._est_state = self.estimator.init(self._measured)
-            velocity = np.zeros((1, 3))
-        self._velocity = velocity
+        # The estimator runs in every state (the velocity reported at rest is the measured one);
+        # armed, the whole period's arithmetic is one compiled call on the machine's state arrays.
+        est = self._est_state
         ctrl_state = self._ctrl_state
+        estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else self._no_estimates
+        step = self._period_step
+        setup = step.prepare(self.controller, self.estimator)
         if armed:
-            self._close_loop(row, xd, vd, ad, velocity, t, t_step)
+            integral = ctrl_state.integral_mm_s if isinstance(ctrl_state, PidState) else step.no_integral
+            model = self._model_estimates() if self.command_lag_s != 0.0 else estimates
+            command = np.empty((1, 3))
+            errors = np.empty((2, 1, 3))
+            bounds = self.limits.bounds
+            t_step = time.perf_counter()
+            verdict = live_period(
+                setup,
+                est.position_mm,
+                est.velocity_mm_s,
+                self._measured,
+                xd,
+                vd,
+                ad,
+                self.dt_s,
+                self.controller.kernel_params(),
+                self._last_command,
+                model,
+                integral,
+                estimates,
+                command,
+                step.scratch,
+                bounds.packed,
+                bounds.screens,
+                self.peak_following_error_mm,
+                errors,
+                row,
+                VECTORS_AT,
+                ESTIMATES_AT,
+            )
+            if verdict != VELOCITY_NOT_FINITE:
+                self.step_time_s = time.perf_counter() - t_step
+                self._velocity = est.velocity_mm_s
+                self._close_loop(row, verdict, command, estimates, errors, xd, vd, t)
+            else:
+                self._trip(Trip("nan", f"velocity estimate is not finite: {est.velocity_mm_s.tolist()}"))
+                self._restart_estimator()
+                self._idle(row, tick, estimates, rewrite=True)
         else:
             # Not armed: the reference follows the axes, so enabling later is bumpless.
-            measured = self._measured
-            self._hold_mm = measured[0].copy()
-            self._last_command = command = np.zeros((1, 3))
-            with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
-                self._timed_write(tick, command[0])
-            estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else self._no_estimates
-            write_vectors(
-                row, VECTORS_AT, measured[0], measured, velocity, self._no_errors, command, estimates, ESTIMATES_AT
+            verdict = idle_period(
+                setup,
+                est.position_mm,
+                est.velocity_mm_s,
+                self._measured,
+                step.zero_reference,
+                self.dt_s,
+                estimates,
+                row,
+                VECTORS_AT,
+                ESTIMATES_AT,
             )
+            if verdict == VELOCITY_NOT_FINITE:
+                self._restart_estimator()
+            else:
+                self._velocity = est.velocity_mm_s
+            self._idle(row, tick, estimates, rewrite=verdict == VELOCITY_NOT_FINITE)
         active = self.current or self.settling
         row[0] = tick
         row[1] = t
         row[2] = STATE_CODES[self.state]
         row[3] = active.request.id if active is not None else -1
         self.tick = tick + 1
+
+    def _restart_estimator(self) -> None:
+        """The estimate was not finite: the estimator starts afresh at the axes, the velocity 0."""
+        self._est_state = self.estimator.init(self._measured)
+        self._velocity = np.zeros((1, 3))
+
+    def _idle(self, row: FloatArray, tick: int, estimates: FloatArray, *, rewrite: bool) -> None:
+        """A period that closes no loop, after its estimate: hold where the axes are, 0 V to the
+        HAL; with ``rewrite`` the row's vectors written here (the kernel's are not usable)."""
+        measured = self._measured
+        self._hold_mm = measured[0].copy()
+        self._last_command = command = np.zeros((1, 3))
+        with contextlib.suppress(HalFault):  # already faulted or disabled; nothing is driven
+            self._timed_write(tick, command[0])
+        if rewrite:
+            write_vectors(
+                row,
+                VECTORS_AT,
+                measured[0],
+                measured,
+                self._velocity,
+                self._no_errors,
+                command,
+                estimates,
+                ESTIMATES_AT,
+            )
 
     def _read(self, tick: int) -> None:
         """Read the axes (a failing or non-finite reading trips; the last reading stands)."""
@@ -169,39 +237,17 @@ class MachinePeriod(MachineCore):
     def _close_loop(
         self,
         row: FloatArray,
+        verdict: int,
+        command: FloatArray,
+        estimates: FloatArray,
+        errors: FloatArray,
         xd: FloatArray,
         vd: FloatArray,
-        ad: FloatArray,
-        velocity: FloatArray,
         t_s: float,
-        t_step: float,
     ) -> None:
-        """Step the controller, screen the period (and trip on what fails), write the command and
-        advance the move lifecycle and the braking; the row's vectors go into ``row``."""
-        measurement, ref = self._lag_compensated(xd, vd, ad, velocity)
-        command, ctrl_state = self.controller.step(self._ctrl_state, measurement, ref, self.dt_s)
-        self._ctrl_state = ctrl_state
-        self.step_time_s = time.perf_counter() - t_step
-        adaptive = isinstance(ctrl_state, AdaptiveState)
-        estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else self._no_estimates
-        bounds = self.limits.bounds
-        errors = np.empty((2, 1, 3))
-        verdict = screen_period(
-            xd,
-            vd,
-            self._measured,
-            velocity,
-            command,
-            estimates,
-            adaptive,
-            bounds.packed,
-            bounds.screens,
-            self.peak_following_error_mm,
-            errors,
-            row,
-            VECTORS_AT,
-            ESTIMATES_AT,
-        )
+        """After the period's compiled call (``verdict`` its screens', ``command`` (1, 3) [V],
+        ``errors`` (2, 1, 3) [mm]): trip on what failed, write the command and advance the move
+        lifecycle and the braking; the row's vectors are in ``row`` already."""
         tracking, sync = errors[0], errors[1]
         if verdict != PASSES:
             self._act_on(verdict, command, estimates, xd, vd, tracking, sync)
@@ -212,7 +258,7 @@ class MachinePeriod(MachineCore):
                 self._timed_write(self.tick, command[0])
             except HalFault as exc:
                 self._trip(Trip(exc.code, exc.message, exc.axis))
-        self._record(command, tracking, sync, t_s, estimates if adaptive else None)
+        self._record(command, tracking, sync, t_s, estimates if estimates is not self._no_estimates else None)
         braking = self.braking
         if braking is not None:
             if t_s + self.dt_s > braking.ramp.end_s - 1e-12:
@@ -252,18 +298,6 @@ class MachinePeriod(MachineCore):
             trip = check_tracking(self.limits, tracking[0], sync[0], vd, self._measured[0], self._velocity[0])
         if trip is not None:
             self._trip(trip)
-
-    def _lag_compensated(
-        self, xd: FloatArray, vd: FloatArray, ad: FloatArray, velocity: FloatArray
-    ) -> tuple[Measurement, Reference]:
-        """The controller's inputs for a command that acts ``command_lag_s`` from now
-        (:func:`server.machine.lag.lag_compensated` on the model of :meth:`_model_estimates`);
-        with no lag (the sim HAL) the inputs are unchanged."""
-        if self.command_lag_s == 0.0:
-            return Measurement(self._measured, velocity), Reference(xd, vd, ad)
-        return lag_compensated(
-            self.command_lag_s, self._measured, velocity, self._last_command, self._model_estimates(), (xd, vd, ad)
-        )
 
     def _model_estimates(self) -> FloatArray:
         """(1, 3, 3) per axis (θ1, θ2, d) for the lag predictor: the adaptive estimates in force,

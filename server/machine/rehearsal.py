@@ -9,9 +9,10 @@ estimator and controller step 20-40 µs instead of 7, the period's own work 80-1
 So after its sleep, in the spin before the deadline that it would otherwise spend idle, the loop
 calls :meth:`Rehearsal.run`, as often as fits, the last shortly before the deadline: the steps the
 next period will take on the machine's current state (the reading's checks on the last reading,
-the e-stop input, the reference sample, the velocity estimate, the controller step, the compiled
-errors, screens and row, the metrics), every result thrown away.  Nothing of the machine changes:
-the estimator and controller steps are pure (they return new states), the reference is only
+the e-stop input, the reference sample, the compiled call of estimate, controller step, errors,
+screens and row, the metrics), every result thrown away.  Nothing of the machine changes: the
+compiled call, which updates the states it is given in place, is given copies of the estimator's
+and the controller's states and the rehearsal's own scratch arrays, the reference is only
 sampled (a jog, whose reference advances as it is read, is not rehearsed), the e-stop input is
 only asked, and the row, the peak and the metrics go to scratch objects of the rehearsal's own.
 The HAL is neither read nor written.  The period then finds what it needs in the caches.  The
@@ -26,7 +27,7 @@ import time
 import numpy as np
 
 from arcsync_core.controllers import AdaptiveState
-from arcsync_core.kernel.period_kernel import screen_period
+from arcsync_core.kernel.live_kernel import idle_period, live_period
 from arcsync_core.metrics import MetricsAccumulator
 from server.machine.interlocks import all_finite
 from server.machine.period import MachinePeriod
@@ -40,6 +41,14 @@ class Rehearsal:
         self._row = np.empty(N_COLUMNS)
         self._errors = np.empty((2, 1, 3))
         self._peak = np.zeros(3)
+        self._command = np.zeros((1, 3))
+        self._scratch = np.zeros((5, 3))
+        # Copies of the machine's estimator and controller states: the compiled period updates
+        # the states it is given in place, so the rehearsal gives it these.
+        self._est_position = np.zeros((1, 3))
+        self._est_velocity = np.zeros((1, 3))
+        self._integral = np.zeros((1, 3))
+        self._theta = np.zeros((1, 3, 3))
         self._metrics: MetricsAccumulator | None = None
         self._metrics_box: object = None
 
@@ -55,7 +64,9 @@ class Rehearsal:
             return False
 
     def _run(self, machine: MachinePeriod, stop_at_s: float) -> bool:
-        # Private members of the machine are read here, never written: the rehearsal is its shadow.
+        # Private members of the machine are read here, never written (the period step's packed
+        # scalars are a cache of the controller's, which the period packs alike): the rehearsal
+        # is its shadow.
         t_s = machine.t_s
         dt_s = machine.dt_s
         # The period's first steps: the reading's checks (on the last reading; the HAL is not
@@ -73,37 +84,55 @@ class Rehearsal:
             xd, vd, ad = machine.current.move.sample(t_s)
         else:
             xd, vd, ad = machine._hold_mm, np.zeros(3), np.zeros(3)
-        velocity, _ = machine.estimator.step(machine._est_state, measured, dt_s, ad)
-        all_finite(velocity.ravel().tolist())
+        est = machine._est_state
+        position, velocity = self._est_position, self._est_velocity
+        np.copyto(position, est.position_mm)
+        np.copyto(velocity, est.velocity_mm_s)
+        ctrl_state = machine._ctrl_state
+        adaptive = isinstance(ctrl_state, AdaptiveState)
+        if isinstance(ctrl_state, AdaptiveState):
+            np.copyto(self._theta, ctrl_state.estimates)
+            estimates = self._theta
+        else:
+            np.copyto(self._integral, ctrl_state.integral_mm_s)
+            estimates = machine._no_estimates
+        step = machine._period_step
+        setup = step.prepare(machine.controller, machine.estimator)
         if not armed:
+            idle_period(setup, position, velocity, measured, step.zero_reference, dt_s, estimates, self._row, *_AT)
             return True  # the period closes no loop
         if time.perf_counter() > stop_at_s:
             return False
-        measurement, reference = machine._lag_compensated(xd, vd, ad, velocity)
-        command, ctrl_state = machine.controller.step(machine._ctrl_state, measurement, reference, dt_s)
-        if time.perf_counter() > stop_at_s:
-            return False
-        adaptive = isinstance(ctrl_state, AdaptiveState)
-        estimates = ctrl_state.estimates if isinstance(ctrl_state, AdaptiveState) else machine._no_estimates
+        model = machine._model_estimates() if machine.command_lag_s != 0.0 else estimates
         bounds = machine.limits.bounds
         self._peak[:] = machine.peak_following_error_mm  # the machine's own peak is not touched
         errors = self._errors
-        screen_period(
+        command = self._command
+        live_period(
+            setup,
+            position,
+            velocity,
+            measured,
             xd,
             vd,
-            measured,
-            velocity,
-            command,
+            ad,
+            dt_s,
+            machine.controller.kernel_params(),
+            machine._last_command,
+            model,
+            self._integral,
             estimates,
-            adaptive,
+            command,
+            self._scratch,
             bounds.packed,
             bounds.screens,
             self._peak,
             errors,
             self._row,
-            VECTORS_AT,
-            ESTIMATES_AT,
+            *_AT,
         )
+        if time.perf_counter() > stop_at_s:
+            return False
         active = machine.current or machine.settling
         if active is not None:
             if self._metrics is None or self._metrics_box is not active.box:
@@ -117,3 +146,6 @@ class Rehearsal:
         row[2] = STATE_CODES[machine_state]
         row[3] = active.request.id if active is not None else -1
         return True
+
+
+_AT = (VECTORS_AT, ESTIMATES_AT)
