@@ -45,17 +45,20 @@ from numpy.typing import NDArray
 
 from arcsync_core.controllers import (
     AdaptiveController,
-    AdaptiveState,
     Measurement,
     Reference,
     project_update,
 )
 from arcsync_core.errors import ParameterError
+from arcsync_core.kernel.live_kernel import live_period
+from arcsync_core.kernel.period_kernel import MEASURED_LOW, N_BOUNDS, REFERENCE_LOW
 from arcsync_core.plant import N_AXES, PlantTruth, disturbance_v, load_scales
 from arcsync_core.simulate import Scenario, simulate
 from arcsync_core.simulate_compiled import available_workers
 from arcsync_core.warmup import warm_up
 from server.hal.sim import SimHal
+from server.machine.step import PeriodStep
+from server.machine.trace import ESTIMATES_AT, N_COLUMNS, VECTORS_AT
 
 FloatArray = NDArray[np.float64]
 
@@ -264,13 +267,16 @@ def realtime(priority: int) -> Iterator[bool]:
 def time_controller_step(
     scenario: Scenario, controller: AdaptiveController, repetitions: int = DEFAULT_STEP_REPETITIONS
 ) -> tuple[float, float]:
-    """p50 and p99 [µs] of one period's maths for a single trial: the 3-axis velocity estimate
-    and ``controller.step``, as the live loop calls them.
+    """p50 and p99 [µs] of one period's maths for a single trial, as the live loop computes it:
+    its one compiled call (:func:`arcsync_core.kernel.live_kernel.live_period`, what the loop
+    reports as compute), which makes the 3-axis velocity estimate, the controller step with its
+    state updated in place, and the period's screens (all passing here, as in a healthy run);
+    with the sim HAL's command lag, 0, there is no prediction.
 
     The inputs cycle through the scenario's reference with a small tracking error (0.05 mm
-    behind, 0.5 mm/s slow) so the step sees the values it sees in a run, and the states are fed
-    forward as in the live loop.  Each call pair is timed alone with ``perf_counter_ns``; the
-    timer's own cost is left in, as the live loop pays it too.
+    behind) so the step sees the values it sees in a run, and the states are fed forward as in
+    the live loop.  Each call is timed alone with ``perf_counter_ns``; the timer's own cost is
+    left in, as the live loop pays it too.
     """
     if repetitions < 1:
         raise ParameterError(f"step_repetitions: {repetitions} must be >= 1")
@@ -278,26 +284,40 @@ def time_controller_step(
     times: FloatArray = np.arange(scenario.n_samples, dtype=np.float64) * dt
     xd, vd, ad = scenario.trajectory.sample(times)
     # Built before timing: constructing the inputs is the caller's cost, not the step's.
-    refs = [Reference(xd[k], vd[k], ad[k]) for k in range(len(times))]
-    positions = [xd[k][None, :] - 0.05 for k in range(len(times))]
+    inputs = [(xd[k][None, :] - 0.05, np.array(xd[k]), np.array(vd[k]), np.array(ad[k])) for k in range(len(times))]
     estimator = scenario.estimator
-    est_state = estimator.init(positions[0])
-    state: AdaptiveState = controller.init(positions[0])
-    n = len(refs)
+    est_state = estimator.init(inputs[0][0])
+    estimates = controller.init(inputs[0][0]).estimates
+    step = PeriodStep(dt, 0.0)
+    setup = step.prepare(controller, estimator)
+    params = controller.kernel_params()
+    last_command, command = np.zeros((1, N_AXES)), np.zeros((1, N_AXES))
+    errors, row, peak = np.empty((2, 1, N_AXES)), np.empty(N_COLUMNS), np.zeros(N_AXES)
+    bounds = _open_bounds()
+    n = len(inputs)
     clock = time.perf_counter_ns
-    step = controller.step
-    estimate = estimator.step
     samples = np.empty(repetitions, dtype=np.int64)
+    position, velocity = est_state.position_mm, est_state.velocity_mm_s
     for k in range(-_STEP_WARMUP, repetitions):
-        x, r = positions[k % n], refs[k % n]
+        x, xd_k, vd_k, ad_k = inputs[k % n]
         t0 = clock()
-        velocity, est_state = estimate(est_state, x, dt, r.acceleration_mm_s2)
-        _, state = step(state, Measurement(x, velocity), r, dt)
+        live_period(
+            setup, position, velocity, x, xd_k, vd_k, ad_k, dt, params, last_command, estimates,
+            step.no_integral, estimates, command, step.scratch, bounds, True, peak, errors, row,
+            VECTORS_AT, ESTIMATES_AT,
+        )  # fmt: skip
         t1 = clock()
         if k >= 0:
             samples[k] = t1 - t0
     p50, p99 = np.percentile(samples, [50.0, 99.0])
     return float(p50) / 1e3, float(p99) / 1e3
+
+
+def _open_bounds() -> FloatArray:
+    """Screens' bounds (N_BOUNDS, 3) that every finite period passes, so that each screen runs."""
+    bounds = np.full((N_BOUNDS, N_AXES), 1e12)
+    bounds[REFERENCE_LOW] = bounds[MEASURED_LOW] = -1e12
+    return bounds
 
 
 def time_sim_hal(
