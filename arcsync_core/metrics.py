@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from arcsync_core.kernel.live_kernel import add_period_metrics
 from arcsync_core.kernel.metrics_kernel import (
     MAX_E,
     MAX_ES,
@@ -86,6 +87,10 @@ class RunMetrics:
         }
 
 
+_NO_ESTIMATES = np.zeros((1, 3, 3))
+"""The estimates of a period without any (:meth:`MetricsAccumulator.add_period` never reads it)."""
+
+
 class MetricsAccumulator:
     """Accumulates :class:`RunMetrics` one sample at a time for ``n_trials`` trials.
 
@@ -127,6 +132,32 @@ class MetricsAccumulator:
                 self._est_min = np.empty(estimates.shape)
                 self._est_max = np.empty(estimates.shape)
             add_estimates_batch(self._est_min, self._est_max, np.asarray(estimates, dtype=np.float64), first)
+        self._n += 1
+
+    def add_period(self, errors_mm: FloatArray, command_v: FloatArray, estimates: FloatArray | None) -> None:
+        """:meth:`add` for one trial of the live loop in one compiled call: ``errors_mm`` (2, 1, 3)
+        tracking and synchronisation error, ``command_v`` (1, 3) (also the drive), ``estimates``
+        (1, 3, 3) or None, each float64, contiguous and writeable as the machine makes them."""
+        first = False
+        if estimates is None:
+            estimates = est_min = est_max = _NO_ESTIMATES
+        else:
+            first = self._est_min is None or self._est_max is None
+            if self._est_min is None or self._est_max is None:
+                self._est_min = np.empty(estimates.shape)
+                self._est_max = np.empty(estimates.shape)
+            est_min, est_max = self._est_min, self._est_max
+        add_period_metrics(
+            self._acc,
+            est_min,
+            est_max,
+            errors_mm,
+            command_v,
+            self._limit_v,
+            estimates,
+            estimates is not _NO_ESTIMATES,
+            first,
+        )
         self._n += 1
 
     def load(self, acc: FloatArray, est_min: FloatArray | None, est_max: FloatArray | None, n_samples: int) -> None:

@@ -169,6 +169,9 @@ def _warm_live(given: Callable[[tuple[int, ...]], np.ndarray], out: Callable[[tu
         integral, theta, command, scratch, bounds, True, peak, errors, row, 4, 22,
     )  # fmt: skip
     live_kernel.idle_period(setup, state_position, state_velocity, one, vector, 1e-3, estimates, row, 4, 22)
+    acc, est_min, est_max = out((1, 7, 3)), out((1, 3, 3)), out((1, 3, 3))
+    for with_estimates in (True, False):
+        live_kernel.add_period_metrics(acc, est_min, est_max, errors, command, 10.0, theta, with_estimates, True)
     # The sim HAL's write: its own arrays, and the command as given.
     drive, next_drive, x, v = out((1, 3)), out((1, 3)), out((1, 3)), out((1, 3))
     truth = given((1, 4, 3))

@@ -34,6 +34,7 @@ import math
 from arcsync_core.kernel.controller_kernel import adaptive_trial, pid_trial
 from arcsync_core.kernel.estimator_kernel import estimate_axis
 from arcsync_core.kernel.jit import compiled
+from arcsync_core.kernel.metrics_kernel import add_estimates, add_sample
 from arcsync_core.kernel.period_kernel import PASSES, screen_period
 from arcsync_core.kernel.types import FloatArray
 
@@ -224,3 +225,25 @@ def idle_period(
         for j in range(3):
             row[estimates_at + 3 * a + j] = theta[0, a, j]
     return PASSES
+
+
+@compiled
+def add_period_metrics(
+    acc: FloatArray,
+    est_min: FloatArray,
+    est_max: FloatArray,
+    errors_mm: FloatArray,
+    command_v: FloatArray,
+    limit_v: float,
+    estimates: FloatArray,
+    with_estimates: bool,
+    first: bool,
+) -> None:
+    """One period into a move's metrics (one trial: ``acc`` (1, 7, 3), the estimate ranges
+    (1, 3, 3)), as :meth:`arcsync_core.metrics.MetricsAccumulator.add` with the command as the
+    drive: :func:`.metrics_kernel.add_sample` on the errors ``errors_mm`` (2, 1, 3) and
+    ``command_v`` (1, 3), and with ``with_estimates`` :func:`.metrics_kernel.add_estimates` on
+    ``estimates`` (1, 3, 3) (``first``: the ranges start here)."""
+    add_sample(acc[0], errors_mm[0, 0], errors_mm[1, 0], command_v[0], command_v[0], limit_v)
+    if with_estimates:
+        add_estimates(est_min[0], est_max[0], estimates[0], first)

@@ -367,14 +367,14 @@ class MachineCore:
             event["reason"] = reason
         self.events.append(event)
 
-    def _record(
-        self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float, estimates: FloatArray | None
-    ) -> None:
-        """Accumulate move metrics (``estimates`` the adaptive controller's, (1, 3, 3), or None) and
-        advance the move lifecycle after this period."""
+    def _record(self, command: FloatArray, errors: FloatArray, t_s: float, estimates: FloatArray | None) -> None:
+        """Accumulate move metrics (``errors`` (2, 1, 3) the tracking and synchronisation errors
+        [mm], ``estimates`` the adaptive controller's, (1, 3, 3), or None) and advance the move
+        lifecycle after this period."""
+        tracking, sync = errors[0], errors[1]
         for active in (self.current, self.settling):
             if active is not None:
-                active.metrics.add(tracking, sync, command, command, estimates)
+                active.metrics.add_period(errors, command, estimates)
                 active.last_tracking, active.last_sync = tracking, sync
         if self.current is not None and t_s + self.dt_s > self.current.move.end_s - 1e-12:
             # The trajectory ends at the next sample: hold its end, start the next move then.

@@ -258,7 +258,7 @@ class MachinePeriod(MachineCore):
                 self._timed_write(self.tick, command[0])
             except HalFault as exc:
                 self._trip(Trip(exc.code, exc.message, exc.axis))
-        self._record(command, tracking, sync, t_s, estimates if estimates is not self._no_estimates else None)
+        self._record(command, errors, t_s, estimates if estimates is not self._no_estimates else None)
         braking = self.braking
         if braking is not None:
             if t_s + self.dt_s > braking.ramp.end_s - 1e-12:

@@ -139,7 +139,7 @@ class Rehearsal:
                 # Of the same kind as the move's own (its box decides which sums it keeps).
                 self._metrics = MetricsAccumulator(1, active.box, machine.controller.command_limit_v)
                 self._metrics_box = active.box
-            self._metrics.add(errors[0], errors[1], command, command, estimates if adaptive else None)
+            self._metrics.add_period(errors, command, estimates if adaptive else None)
         row = self._row
         row[0] = machine.tick
         row[1] = t_s
