@@ -144,6 +144,7 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
         return
     freeze()
     ring = attach_ring(spec.ring_name)
+    ring.pretouch()
     status = StatusBlock(spec.status_name)
     snapshot = SharedSnapshot(spec.snapshot_name)
     estop = EstopChannel(spec.estop_name)

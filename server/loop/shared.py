@@ -106,6 +106,16 @@ class TelemetryRing(_SharedBlock):
         """How many rows have ever been written."""
         return int(self._count[0])
 
+    def pretouch(self) -> None:
+        """Fault every page of the rows into this process now (each row written back as it is).
+
+        The writer calls it before its first period: otherwise the first pass through the ring
+        takes a page fault every 14 rows (4 KiB of 280-byte rows), some 70 a second at 1 kHz for
+        the ring's whole first minute, each in the middle of a period."""
+        step = max(1, 4096 // (RING_COLUMNS * 8))  # rows closer than a page: every page is touched
+        column = self._rows[::step, 0]
+        column[:] = column.copy()
+
     def write(self, row: FloatArray) -> None:
         n = int(self._count[0])
         self._rows[n % self.capacity] = row
