@@ -66,8 +66,9 @@ LOOP_SWITCH_INTERVAL_S = 2e-4
 """The loop process's GIL switch interval [s] (see loop_main)."""
 REHEARSAL_MIN_S = 1e-4
 """The next period is rehearsed in the spin (:mod:`server.machine.rehearsal`), again and again,
-while at least this long remains to the deadline [s] (a cold rehearsal takes 20-40 µs here, a warm
-one 15-20), so that the last one ends shortly before the period it prepares: the longer the spin
+while at least this long remains to the deadline [s] (a cold rehearsal took 20-40 µs here and a
+warm one 15-20 before the period became one compiled call; warm, back to back, it now takes ~4),
+so that the last one ends shortly before the period it prepares: the longer the spin
 after it, the more of the period's code and data another core's work evicts meanwhile (rehearsed
 once at the spin's start, the period's busy time p50 was 35 µs; rehearsed to the end, 29 µs, in
 interleaved runs).  A rehearsal must never delay the period, so it also gives up
