@@ -12,7 +12,9 @@ enabled and given 30 mm cycloidal moves of 1 s, alternately to 30 mm and back to
    block's compute and busy histograms are read too, and their p99 bounds reported beside the
    rows' exact p99, to show the bins resolve the targets.
 
-Per period: **compute** is the velocity estimate and the controller step; **busy** is all of the
+Per period: **compute** is the velocity estimate and the controller step (with the command-lag
+prediction and the interlock screens, since they are one compiled call,
+:func:`arcsync_core.kernel.live_kernel.live_period`); **busy** is all of the
 loop's work in the period (command polling, the trajectory, interlocks, move lifecycle, trace
 row) apart from the time inside the HAL (with the sim HAL, the simulated plant: a real drive's own
 work); **outside** is busy − compute, this module's subject.  Targets (the period is 1 ms):
