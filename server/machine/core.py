@@ -107,7 +107,8 @@ class MachineCore:
         the simulated plant, which a real drive computes itself, so the loop reports it apart from
         the controller's own compute."""
         self.step_time_s = 0.0
-        """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
+        """Time of the period's compiled call (velocity estimate, controller step, screens) in the last
+        cycle [s] (0 when not armed)."""
         self.command_lag_s = hal.command_lag_cycles * sample_period_s
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
