@@ -109,12 +109,21 @@ class MachineCore:
         self.step_time_s = 0.0
         """Time of the period's compiled call (velocity estimate, controller step, screens) in the last
         cycle [s] (0 when not armed)."""
-        self.command_lag_s = hal.command_lag_cycles * sample_period_s
+        self._period_step = PeriodStep(sample_period_s, hal.command_lag_cycles * sample_period_s)
+        """The packed scalars and scratch space of the period's compiled call."""
+
+    @property
+    def command_lag_s(self) -> float:
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
         measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
-        self._period_step = PeriodStep(sample_period_s, self.command_lag_s)
-        """The packed scalars and scratch space of the period's compiled call."""
+        return self._period_step.lag_s
+
+    @command_lag_s.setter
+    def command_lag_s(self, lag_s: float) -> None:
+        # Set by callers that know better than the HAL (or to switch the predictor off): the
+        # compiled period reads it from its packed scalars, so they are packed again.
+        self._period_step.set_lag(lag_s)
 
     @property
     def controller(self) -> AnyController:

@@ -71,6 +71,11 @@ class PeriodStep:
         """The reference acceleration of a period that closes no loop [mm/s²] (never written)."""
         self._packed_for: tuple[object, object] | None = None
 
+    def set_lag(self, lag_s: float) -> None:
+        """A new command lag [s]: ``setup`` is packed again at the next :meth:`prepare`."""
+        self.lag_s = lag_s
+        self._packed_for = None
+
     def prepare(self, controller: AnyController, estimator: VelocityEstimator) -> FloatArray:
         """``setup`` for ``controller`` and ``estimator``, packed again only when either changed."""
         packed_for = self._packed_for
