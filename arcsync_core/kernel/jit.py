@@ -11,7 +11,12 @@ interlocks catch) instead of raising inside the kernel.  ``fastmath`` stays off:
 must give the numpy implementation's numbers (IEEE order of operations, no fused multiply-add
 contraction), as the recorded fixtures check to 1e-9.  Inlining is left to LLVM: numba's own
 ``inline="always"`` measured 25 % slower on the closed loop (its inlined array arguments keep
-their reference counting, which LLVM's inlining of the compiled callees avoids).
+their reference counting, which LLVM's inlining of the compiled callees avoids).  LLVM's
+default threshold (225) leaves the controller, plant and metrics steps as calls from the
+batch's loop, each passing its arrays as ~60 words on the stack and spilling the loop's state
+around it; :data:`INLINE_THRESHOLD` inlines them (the batch: 152 → 140 ns per trial and
+sample).  It is an LLVM option of the whole process, set when this module is imported, and
+only numba compiles with LLVM here.
 
 The decorators are typed pass-throughs so that mypy checks the functions' Python signatures
 (numba ships no type information).
@@ -26,8 +31,13 @@ from pathlib import Path
 from typing import Any, TypeVar, cast
 
 import numba
+from llvmlite import binding as llvm
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+INLINE_THRESHOLD = 1500
+"""LLVM's inlining threshold for the kernel (see the module docstring)."""
+llvm.set_option("arcsync", f"-inline-threshold={INLINE_THRESHOLD}")
 
 KERNEL_DIR = Path(__file__).resolve().parent
 

@@ -8,6 +8,8 @@ non-finite says so in its metrics.
 
 from __future__ import annotations
 
+import numpy as np
+
 from arcsync_core.kernel.jit import compiled
 from arcsync_core.kernel.types import FloatArray
 
@@ -27,40 +29,43 @@ def widen_max(running: float, x: float) -> float:
 @compiled
 def add_sample(
     acc: FloatArray,
+    i: int,
     tracking_mm: FloatArray,
     sync_mm: FloatArray,
     drive_v: FloatArray,
     command_v: FloatArray,
     limit_v: float,
 ) -> None:
-    """Add one sample of one trial: ``acc`` (7, 3), the rest (3,)."""
+    """Add one sample of trial ``i``: ``acc`` (n, 7, 3), the rest (3,).  (The trial is indexed,
+    not passed as a row: a view's reference count would cost more than the sums.)"""
     for a in range(3):
         e = tracking_mm[a]
         es = sync_mm[a]
         u = drive_v[a]
-        acc[MAX_E, a] = widen_max(acc[MAX_E, a], abs(e))
-        acc[MAX_ES, a] = widen_max(acc[MAX_ES, a], abs(es))
-        acc[SUM_E2, a] += e * e
-        acc[SUM_ES2, a] += es * es
-        acc[PEAK_U, a] = widen_max(acc[PEAK_U, a], abs(u))
-        acc[SUM_U2, a] += u * u
+        acc[i, MAX_E, a] = widen_max(acc[i, MAX_E, a], abs(e))
+        acc[i, MAX_ES, a] = widen_max(acc[i, MAX_ES, a], abs(es))
+        acc[i, SUM_E2, a] += e * e
+        acc[i, SUM_ES2, a] += es * es
+        acc[i, PEAK_U, a] = widen_max(acc[i, PEAK_U, a], abs(u))
+        acc[i, SUM_U2, a] += u * u
         if abs(command_v[a]) >= limit_v:
-            acc[SATURATED, a] += 1.0
+            acc[i, SATURATED, a] += 1.0
 
 
 @compiled
-def add_estimates(est_min: FloatArray, est_max: FloatArray, estimates: FloatArray, first: bool) -> None:
-    """Widen one trial's (3, 3) estimate ranges by this sample's estimates (start them if ``first``)."""
+def add_estimates(est_min: FloatArray, est_max: FloatArray, i: int, estimates: FloatArray, first: bool) -> None:
+    """Widen trial ``i``'s estimate ranges (``est_min``, ``est_max`` (n, 3, 3)) by this sample's
+    estimates (3, 3) (start them if ``first``)."""
     for a in range(3):
         for j in range(3):
             x = estimates[a, j]
             if first or x != x:
-                est_min[a, j] = x
-                est_max[a, j] = x
-            elif x < est_min[a, j]:
-                est_min[a, j] = x  # (a range that holds a NaN keeps it: no comparison with NaN holds)
-            elif x > est_max[a, j]:
-                est_max[a, j] = x
+                est_min[i, a, j] = x
+                est_max[i, a, j] = x
+            elif x < est_min[i, a, j]:
+                est_min[i, a, j] = x  # (a range that holds a NaN keeps it: no comparison with NaN holds)
+            elif x > est_max[i, a, j]:
+                est_max[i, a, j] = x
 
 
 @compiled
@@ -73,12 +78,25 @@ def add_batch(
     limit_v: float,
 ) -> None:
     """:func:`add_sample` over (n, 3) trials, ``acc`` (n, 7, 3)."""
+    e = np.empty(3)
+    es = np.empty(3)
+    u = np.empty(3)
+    c = np.empty(3)
     for i in range(tracking_mm.shape[0]):
-        add_sample(acc[i], tracking_mm[i], sync_mm[i], drive_v[i], command_v[i], limit_v)
+        for a in range(3):
+            e[a] = tracking_mm[i, a]
+            es[a] = sync_mm[i, a]
+            u[a] = drive_v[i, a]
+            c[a] = command_v[i, a]
+        add_sample(acc, i, e, es, u, c, limit_v)
 
 
 @compiled
 def add_estimates_batch(est_min: FloatArray, est_max: FloatArray, estimates: FloatArray, first: bool) -> None:
     """:func:`add_estimates` over (n, 3, 3) trials."""
+    row = np.empty((3, 3))
     for i in range(estimates.shape[0]):
-        add_estimates(est_min[i], est_max[i], estimates[i], first)
+        for a in range(3):
+            for j in range(3):
+                row[a, j] = estimates[i, a, j]
+        add_estimates(est_min, est_max, i, row, first)

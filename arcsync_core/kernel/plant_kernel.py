@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from arcsync_core.kernel.exp_kernel import exp_nonpositive
 from arcsync_core.kernel.jit import compiled
 from arcsync_core.kernel.types import FloatArray
 
@@ -42,6 +43,75 @@ def lag_constants(dt_s: float, substeps: int, tau_s: float, out: FloatArray, a: 
     out[a, 3] = tau_s * (1.0 - sub_decay)
 
 
+STUCK, SOLVED, SLOW = range(3)
+"""What :func:`lag_sample` did with an axis: left it stuck, solved it exactly, or left it to
+the friction sub-steps."""
+
+
+@compiled
+def lag_sample(
+    x_mm: float,
+    v_mm_s: float,
+    u_v: float,
+    inv_theta2: float,
+    coulomb_v: float,
+    static_v: float,
+    decay: float,
+    lag_s: float,
+    dt_s: float,
+    fast_mm_s: float,
+) -> tuple[float, float, int]:
+    """One axis over a whole sample where that can be done in one go: (x [mm], ẋ [mm/s], what
+    was done, :data:`STUCK` / :data:`SOLVED` / :data:`SLOW`).  ``decay`` and ``lag_s`` are the
+    sample's lag constants (:func:`lag_constants`, columns 0 and 1).
+
+    An axis at rest below breakaway stays stuck; one fast enough whose velocity keeps its sign
+    sees constant Coulomb friction and is solved exactly (the lag's closed form); any other is
+    returned unchanged as SLOW, for :func:`friction_substep`."""
+    if v_mm_s == 0.0 and abs(u_v) <= static_v:
+        return x_mm, v_mm_s, STUCK
+    w = (u_v - sign(v_mm_s) * coulomb_v) * inv_theta2
+    v_next = w + (v_mm_s - w) * decay
+    if v_mm_s * v_next > 0.0 and abs(v_mm_s) > fast_mm_s and abs(v_next) > fast_mm_s:
+        return x_mm + w * dt_s + (v_mm_s - w) * lag_s, v_next, SOLVED
+    return x_mm, v_mm_s, SLOW
+
+
+@compiled
+def friction_substep(
+    x_mm: float,
+    v_mm_s: float,
+    u_v: float,
+    inv_theta2: float,
+    coulomb_v: float,
+    static_v: float,
+    sub_decay: float,
+    sub_lag_s: float,
+    h_s: float,
+    inv_vs2: float,
+) -> tuple[float, float]:
+    """One axis over one friction sub-step of ``h_s`` [s] with friction held over it: (x [mm],
+    ẋ [mm/s]); ``sub_decay`` and ``sub_lag_s`` are the sub-step's lag constants
+    (:func:`lag_constants`, columns 2 and 3).
+
+    Written without branches (every case computed, the result selected), so that a loop of it
+    over many axes vectorises: at rest, friction opposes the drive with its static value
+    (the Stribeck term's exp(0) is exactly 1); in motion it opposes the motion, with the
+    Stribeck bump near rest.  An axis at rest below breakaway stays where it is, at rest."""
+    below_breakaway = abs(u_v) <= static_v
+    at_rest = v_mm_s == 0.0
+    direction = sign(u_v) if at_rest else sign(v_mm_s)
+    friction = direction * (coulomb_v + (static_v - coulomb_v) * exp_nonpositive((v_mm_s * v_mm_s) * inv_vs2))
+    # Terminal velocity of the linear lag with friction held over the sub-step.
+    w = (u_v - friction) * inv_theta2
+    v_next = w + (v_mm_s - w) * sub_decay
+    x_next = x_mm + w * h_s + (v_mm_s - w) * sub_lag_s
+    # Crossing zero velocity below breakaway: the axis sticks there.
+    v_next = 0.0 if (v_mm_s * v_next < 0.0 and below_breakaway) else v_next
+    stuck = at_rest and below_breakaway
+    return (x_mm if stuck else x_next), (v_mm_s if stuck else v_next)
+
+
 @compiled
 def trial_step(
     x_mm: FloatArray,
@@ -61,28 +131,21 @@ def trial_step(
     ``x_mm`` [mm] and ``v_mm_s`` [mm/s] (all (3,)); ``lag`` (3, 4) per axis from
     :func:`lag_constants`; ``slow`` (3,) is scratch space.
 
-    An axis stuck below breakaway stays stuck for the sample; one fast enough whose velocity
-    keeps its sign sees constant Coulomb friction and is solved exactly (the lag's closed form);
-    the rest (slow, reversing, breaking away) are integrated in ``substeps`` sub-steps with
-    friction held over each.  The slow axes' sub-steps run side by side in one loop: each is a
-    chain of dependent operations, and three independent chains keep the CPU busy where one
-    would leave it waiting on the last result.
+    Each axis is stuck, solved exactly, or slow (:func:`lag_sample`); the slow ones (slow,
+    reversing, breaking away) are integrated in ``substeps`` sub-steps with friction held over
+    each (:func:`friction_substep`).  The slow axes' sub-steps run side by side in one loop:
+    each is a chain of dependent operations, and three independent chains keep the CPU busy
+    where one would leave it waiting on the last result.
     """
     any_slow = False
     for a in range(3):
-        x = x_mm[a]
-        v = v_mm_s[a]
-        slow[a] = 0.0
-        if v == 0.0 and abs(u_v[a]) <= static_v[a]:
-            continue  # stuck: stays where it is, at rest
-        w = (u_v[a] - sign(v) * coulomb_v[a]) * inv_theta2[a]
-        v_next = w + (v - w) * lag[a, 0]
-        if v * v_next > 0.0 and abs(v) > fast_mm_s and abs(v_next) > fast_mm_s:
-            x_mm[a] = x + w * dt_s + (v - w) * lag[a, 1]
-            v_mm_s[a] = v_next
-        else:
-            slow[a] = 1.0
-            any_slow = True
+        x, v, done = lag_sample(
+            x_mm[a], v_mm_s[a], u_v[a], inv_theta2[a], coulomb_v[a], static_v[a], lag[a, 0], lag[a, 1], dt_s, fast_mm_s
+        )
+        x_mm[a] = x
+        v_mm_s[a] = v
+        slow[a] = 1.0 if done == SLOW else 0.0
+        any_slow = any_slow or done == SLOW
     if not any_slow:
         return
     h = dt_s / substeps
@@ -90,25 +153,11 @@ def trial_step(
         for a in range(3):
             if slow[a] == 0.0:
                 continue
-            u = u_v[a]
-            fs = static_v[a]
-            fc = coulomb_v[a]
-            v = v_mm_s[a]
-            below_breakaway = abs(u) <= fs
-            if v == 0.0:
-                if below_breakaway:
-                    continue  # stuck since an earlier sub-step: stays where it is, at rest
-                # At rest, friction opposes the drive; exp(0) = 1 needs no exp.
-                friction = sign(u) * (fc + (fs - fc))
-            else:
-                # Friction opposes motion, with the Stribeck bump near rest.
-                friction = sign(v) * (fc + (fs - fc) * math.exp((v * v) * inv_vs2))
-            # Terminal velocity of the linear lag with friction held over the sub-step.
-            w = (u - friction) * inv_theta2[a]
-            v_next = w + (v - w) * lag[a, 2]
-            x_mm[a] = x_mm[a] + w * h + (v - w) * lag[a, 3]
-            # Crossing zero velocity below breakaway: the axis sticks there.
-            v_mm_s[a] = 0.0 if (v * v_next < 0.0 and below_breakaway) else v_next
+            x, v = friction_substep(
+                x_mm[a], v_mm_s[a], u_v[a], inv_theta2[a], coulomb_v[a], static_v[a], lag[a, 2], lag[a, 3], h, inv_vs2
+            )
+            x_mm[a] = x
+            v_mm_s[a] = v
 
 
 SUBSTEPS, FAST_MM_S, INV_VS2 = range(3)
