@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from arcsync_core.controllers import AdaptiveController, AnyController, PidController
 from arcsync_core.errors import ParameterError
-from arcsync_core.kernel.closed_loop import ADAPTIVE, N_PLANT_CONSTANTS, PID, run_trials
+from arcsync_core.kernel.closed_loop import ADAPTIVE, N_PLANT_CONSTANTS, PID, block_size, run_trials
 from arcsync_core.kernel.estimator_kernel import OBSERVER
 from arcsync_core.kernel.plant_kernel import STRIBECK_NEGLIGIBLE
 from arcsync_core.metrics import MetricsAccumulator
@@ -223,6 +223,7 @@ def run_compiled(
                     last_sync,
                     traces,
                     estimate_traces,
+                    block_size(n_trials, threads),
                 )
             finally:
                 numba.set_num_threads(previous)
