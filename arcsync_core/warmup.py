@@ -25,6 +25,7 @@ from arcsync_core.kernel import (
     closed_loop,
     controller_kernel,
     estimator_kernel,
+    exp_kernel,
     metrics_kernel,
     period_kernel,
     plant_kernel,
@@ -37,6 +38,7 @@ from arcsync_core.simulate import simulate
 from arcsync_core.trajectory import plan_move, plan_stop
 
 _MODULES: tuple[ModuleType, ...] = (
+    exp_kernel,
     plant_kernel,
     estimator_kernel,
     controller_kernel,

@@ -10,10 +10,11 @@ and :func:`arcsync_core.simulate.simulate` runs whole trials in compiled code
 Why compiled: a period is a few hundred floating-point operations on 3-element arrays; as numpy
 calls that is ~100 calls of ~1 µs of overhead each, as compiled code well under 10 µs.
 
-Modules: ``jit`` (the typed decorator and the compile switch), ``plant_kernel``,
+Modules: ``jit`` (the typed decorator and the compile switch), ``exp_kernel`` (a branch-free
+exp for the friction sub-steps, so that the batch's loop over them vectorises), ``plant_kernel``,
 ``estimator_kernel``, ``controller_kernel``, ``metrics_kernel``, ``period_kernel`` (the live
 loop's own per-period work: reference samples, errors, interlock screens, trace row),
-``closed_loop`` (the batch over trials), ``warmup`` (compile or load every function before a
+``closed_loop`` (the batch over blocks of trials), ``warmup`` (compile or load every function before a
 loop's first period, and say how long that took).  Numbers in, numbers out: no I/O, no clock,
 no randomness (noise is drawn by the caller with numpy, so the streams stay those of the numpy
 code).
