@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from arcsync_core.kernel.closed_loop import BLOCK
+from arcsync_core.kernel.closed_loop import BLOCK, block_size
 from arcsync_core.simulate import SimResult, simulate, simulate_stepped
 from server.config import build
 from tests.core.test_kernel_fixtures import CONFIGS
@@ -45,6 +45,13 @@ def test_blocks_equal_the_step_apis_to_the_bit(config: str, kind: str) -> None:
     batch = simulate(scenario, controllers[kind], N_TRIALS, 4, record_trials=N_TRIALS, workers=1)
     stepped = simulate_stepped(scenario, controllers[kind], N_TRIALS, 4, record_trials=N_TRIALS)
     assert_identical(batch, stepped)
+    # Every worker count cuts the trials into other blocks: still the same numbers.
+    assert_identical(simulate(scenario, controllers[kind], N_TRIALS, 4, record_trials=N_TRIALS), stepped)
+
+
+@pytest.mark.parametrize(("n_trials", "threads", "size"), [(1000, 2, BLOCK), (40, 2, 20), (1, 2, 1), (5, 1, 5)])
+def test_block_size_gives_every_thread_a_block(n_trials: int, threads: int, size: int) -> None:
+    assert block_size(n_trials, threads) == size
 
 
 def test_slow_axes_are_exercised() -> None:
