@@ -52,6 +52,9 @@ BLOCK = 32
 """Trials that advance a sample at a time together in one thread: their samples are independent
 chains of dependent operations, which the CPU overlaps where one trial alone left it waiting."""
 
+LANES = 8
+"""The vectorised sub-step loop's width (AVX2: 4 doubles, unrolled twice by LLVM)."""
+
 
 def block_size(n_trials: int, threads: int) -> int:
     """Trials per block: :data:`BLOCK`, fewer when there are too few trials to give every
@@ -183,14 +186,14 @@ def run_trials(
         done = np.empty(axes, dtype=np.int64)
         # The axes left to the friction sub-steps this sample, and their values gathered.
         slow = np.empty(axes, dtype=np.int64)
-        sx = np.empty(axes)
-        sv = np.empty(axes)
-        su = np.empty(axes)
-        s_inv_theta2 = np.empty(axes)
-        s_coulomb = np.empty(axes)
-        s_static = np.empty(axes)
-        s_decay = np.empty(axes)
-        s_lag = np.empty(axes)
+        sx = np.empty(axes + LANES)
+        sv = np.empty(axes + LANES)
+        su = np.empty(axes + LANES)
+        s_inv_theta2 = np.empty(axes + LANES)
+        s_coulomb = np.empty(axes + LANES)
+        s_static = np.empty(axes + LANES)
+        s_decay = np.empty(axes + LANES)
+        s_lag = np.empty(axes + LANES)
         # One trial's vectors as the controllers take them (rows of the block's arrays passed
         # as views would have their reference counts updated on every call).
         xd = np.empty(3)
@@ -350,8 +353,20 @@ def run_trials(
                 s_static[s] = static[c]
                 s_decay[s] = sub_decay[c]
                 s_lag[s] = sub_lag_s[c]
+            # Padded with axes at rest under no drive and no friction (which stay put) to whole
+            # vectors, so that no slow axis is left to the loop's scalar remainder.
+            lanes = -(-n_slow // LANES) * LANES
+            for s in range(n_slow, lanes):
+                sx[s] = 0.0
+                sv[s] = 0.0
+                su[s] = 0.0
+                s_inv_theta2[s] = 0.0
+                s_coulomb[s] = 0.0
+                s_static[s] = 0.0
+                s_decay[s] = 0.0
+                s_lag[s] = 0.0
             for _ in range(substeps):
-                for s in range(n_slow):
+                for s in range(lanes):
                     xa, va = friction_substep(
                         sx[s],
                         sv[s],
