@@ -8,8 +8,6 @@ non-finite says so in its metrics.
 
 from __future__ import annotations
 
-import numpy as np
-
 from arcsync_core.kernel.jit import compiled
 from arcsync_core.kernel.types import FloatArray
 
@@ -57,24 +55,22 @@ def accumulate(
 @compiled
 def add_sample(
     acc: FloatArray,
-    i: int,
     tracking_mm: FloatArray,
     sync_mm: FloatArray,
     drive_v: FloatArray,
     command_v: FloatArray,
     limit_v: float,
 ) -> None:
-    """Add one sample of trial ``i``: ``acc`` (n, 7, 3), the rest (3,).  (The trial is indexed,
-    not passed as a row: a view's reference count would cost more than the sums.)"""
+    """Add one sample of one trial: ``acc`` (7, 3), the rest (3,)."""
     for a in range(3):
         r = accumulate(
-            acc[i, MAX_E, a],
-            acc[i, MAX_ES, a],
-            acc[i, SUM_E2, a],
-            acc[i, SUM_ES2, a],
-            acc[i, PEAK_U, a],
-            acc[i, SUM_U2, a],
-            acc[i, SATURATED, a],
+            acc[MAX_E, a],
+            acc[MAX_ES, a],
+            acc[SUM_E2, a],
+            acc[SUM_ES2, a],
+            acc[PEAK_U, a],
+            acc[SUM_U2, a],
+            acc[SATURATED, a],
             tracking_mm[a],
             sync_mm[a],
             drive_v[a],
@@ -82,7 +78,7 @@ def add_sample(
             limit_v,
         )
         for row in range(N_ROWS):
-            acc[i, row, a] = r[row]
+            acc[row, a] = r[row]
 
 
 @compiled
@@ -131,14 +127,13 @@ def widen_range(lowest: float, highest: float, x: float, first: bool) -> tuple[f
 
 
 @compiled
-def add_estimates(est_min: FloatArray, est_max: FloatArray, i: int, estimates: FloatArray, first: bool) -> None:
-    """Widen trial ``i``'s estimate ranges (``est_min``, ``est_max`` (n, 3, 3)) by this sample's
-    estimates (3, 3) (start them if ``first``)."""
+def add_estimates(est_min: FloatArray, est_max: FloatArray, estimates: FloatArray, first: bool) -> None:
+    """Widen one trial's (3, 3) estimate ranges by this sample's estimates (start them if ``first``)."""
     for a in range(3):
         for j in range(3):
-            lo, hi = widen_range(est_min[i, a, j], est_max[i, a, j], estimates[a, j], first)
-            est_min[i, a, j] = lo
-            est_max[i, a, j] = hi
+            lo, hi = widen_range(est_min[a, j], est_max[a, j], estimates[a, j], first)
+            est_min[a, j] = lo
+            est_max[a, j] = hi
 
 
 @compiled
@@ -159,26 +154,34 @@ def add_batch(
     command_v: FloatArray,
     limit_v: float,
 ) -> None:
-    """:func:`add_sample` over (n, 3) trials, ``acc`` (n, 7, 3)."""
-    e = np.empty(3)
-    es = np.empty(3)
-    u = np.empty(3)
-    c = np.empty(3)
+    """:func:`add_sample` over (n, 3) trials, ``acc`` (n, 7, 3).  (Trials indexed, not passed
+    as rows: a view's reference count would cost more than the sums.)"""
     for i in range(tracking_mm.shape[0]):
         for a in range(3):
-            e[a] = tracking_mm[i, a]
-            es[a] = sync_mm[i, a]
-            u[a] = drive_v[i, a]
-            c[a] = command_v[i, a]
-        add_sample(acc, i, e, es, u, c, limit_v)
+            r = accumulate(
+                acc[i, MAX_E, a],
+                acc[i, MAX_ES, a],
+                acc[i, SUM_E2, a],
+                acc[i, SUM_ES2, a],
+                acc[i, PEAK_U, a],
+                acc[i, SUM_U2, a],
+                acc[i, SATURATED, a],
+                tracking_mm[i, a],
+                sync_mm[i, a],
+                drive_v[i, a],
+                command_v[i, a],
+                limit_v,
+            )
+            for row in range(N_ROWS):
+                acc[i, row, a] = r[row]
 
 
 @compiled
 def add_estimates_batch(est_min: FloatArray, est_max: FloatArray, estimates: FloatArray, first: bool) -> None:
     """:func:`add_estimates` over (n, 3, 3) trials."""
-    row = np.empty((3, 3))
     for i in range(estimates.shape[0]):
         for a in range(3):
             for j in range(3):
-                row[a, j] = estimates[i, a, j]
-        add_estimates(est_min, est_max, i, row, first)
+                lo, hi = widen_range(est_min[i, a, j], est_max[i, a, j], estimates[i, a, j], first)
+                est_min[i, a, j] = lo
+                est_max[i, a, j] = hi
