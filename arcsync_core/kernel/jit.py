@@ -13,10 +13,11 @@ contraction), as the recorded fixtures check to 1e-9.  Inlining is left to LLVM:
 ``inline="always"`` measured 25 % slower on the closed loop (its inlined array arguments keep
 their reference counting, which LLVM's inlining of the compiled callees avoids).  LLVM's
 default threshold (225) leaves the controller, plant and metrics steps as calls from the
-batch's loop, each passing its arrays as ~60 words on the stack and spilling the loop's state
-around it; :data:`INLINE_THRESHOLD` inlines them (the batch: 152 → 140 ns per trial and
-sample).  It is an LLVM option of the whole process, set when this module is imported, and
-only numba compiles with LLVM here.
+batch's loops, each passing its arrays as ~60 words on the stack, spilling the loop's state
+around it and keeping the friction sub-step loop from vectorising; :data:`INLINE_THRESHOLD`
+inlines them (the batch on one core, reference scenario: 161 → 77 ns per trial and sample).
+It is an LLVM option of the whole process, set when this module is imported (before anything
+is compiled), and only numba compiles with LLVM here.
 
 The decorators are typed pass-throughs so that mypy checks the functions' Python signatures
 (numba ships no type information).
