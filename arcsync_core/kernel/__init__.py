@@ -14,6 +14,8 @@ Modules: ``jit`` (the typed decorator and the compile switch), ``exp_kernel`` (a
 exp for the friction sub-steps, so that the batch's loop over them vectorises), ``plant_kernel``,
 ``estimator_kernel``, ``controller_kernel``, ``metrics_kernel``, ``period_kernel`` (the live
 loop's own per-period work: reference samples, errors, interlock screens, trace row),
+``live_kernel`` (the live loop's armed period in one call: estimate, command-lag prediction,
+controller step and screens on the machine's state arrays, in place),
 ``closed_loop`` (the batch over blocks of trials), ``warmup`` (compile or load every function before a
 loop's first period, and say how long that took).  Numbers in, numbers out: no I/O, no clock,
 no randomness (noise is drawn by the caller with numpy, so the streams stay those of the numpy

@@ -25,6 +25,7 @@ from arcsync_core.controllers import (
     AnyController,
     ControllerKind,
     ControllerState,
+    PidState,
 )
 from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import EstimatorState, VelocityEstimator
@@ -41,6 +42,7 @@ from server.machine.jog import Jog
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
+from server.machine.step import PeriodStep
 from server.machine.stops import Braking
 from server.machine.trace import (
     N_COLUMNS,
@@ -105,11 +107,14 @@ class MachineCore:
         the simulated plant, which a real drive computes itself, so the loop reports it apart from
         the controller's own compute."""
         self.step_time_s = 0.0
-        """Time of the velocity estimate and the controller step in the last cycle [s] (0 when not armed)."""
+        """Time of the period's compiled call (velocity estimate, controller step, screens) in the last
+        cycle [s] (0 when not armed)."""
         self.command_lag_s = hal.command_lag_cycles * sample_period_s
         """How much later than on the sim HAL a command takes effect [s]: a CANopen drive applies a
         synchronous RPDO at the next SYNC, one period on.  The controller is then given the
         measurement and the reference predicted that far ahead, so its command fits the instant it acts."""
+        self._period_step = PeriodStep(sample_period_s, self.command_lag_s)
+        """The packed scalars and scratch space of the period's compiled call."""
 
     @property
     def controller(self) -> AnyController:
@@ -123,7 +128,18 @@ class MachineCore:
 
     @controller_state.setter
     def controller_state(self, state: ControllerState) -> None:
-        self._ctrl_state = state
+        # The period updates the state's arrays in place: the machine keeps copies of its own, of
+        # the one shape the compiled period takes (it does not check shapes itself).
+        if isinstance(state, AdaptiveState):
+            estimates = np.array(state.estimates, dtype=np.float64, order="C")
+            if estimates.shape != (1, 3, 3):
+                raise ParameterError(f"controller_state.estimates: shape {estimates.shape} must be (1, 3, 3)")
+            self._ctrl_state = AdaptiveState(estimates)
+        else:
+            integral = np.array(state.integral_mm_s, dtype=np.float64, order="C")
+            if integral.shape != (1, 3):
+                raise ParameterError(f"controller_state.integral_mm_s: shape {integral.shape} must be (1, 3)")
+            self._ctrl_state = PidState(integral)
 
     @property
     def armed(self) -> bool:
@@ -352,14 +368,14 @@ class MachineCore:
             event["reason"] = reason
         self.events.append(event)
 
-    def _record(
-        self, command: FloatArray, tracking: FloatArray, sync: FloatArray, t_s: float, estimates: FloatArray | None
-    ) -> None:
-        """Accumulate move metrics (``estimates`` the adaptive controller's, (1, 3, 3), or None) and
-        advance the move lifecycle after this period."""
+    def _record(self, command: FloatArray, errors: FloatArray, t_s: float, estimates: FloatArray | None) -> None:
+        """Accumulate move metrics (``errors`` (2, 1, 3) the tracking and synchronisation errors
+        [mm], ``estimates`` the adaptive controller's, (1, 3, 3), or None) and advance the move
+        lifecycle after this period."""
+        tracking, sync = errors[0], errors[1]
         for active in (self.current, self.settling):
             if active is not None:
-                active.metrics.add(tracking, sync, command, command, estimates)
+                active.metrics.add_period(errors, command, estimates)
                 active.last_tracking, active.last_sync = tracking, sync
         if self.current is not None and t_s + self.dt_s > self.current.move.end_s - 1e-12:
             # The trajectory ends at the next sample: hold its end, start the next move then.
