@@ -2,13 +2,13 @@
 
 The friction sub-steps evaluate the Stribeck term exp(−ẋ²/v_s²) once per slow axis and
 sub-step, the one transcendental of a period.  libm's ``exp`` is a call, which keeps a loop
-over the batch's slow axes scalar; this one is a branch-free sequence of multiplies, adds and
-selects (no table, no bit casts), which LLVM vectorises across the axes (AVX2: four at once).
+over the batch's slow axes scalar; this one is a branch-free sequence of multiplies, adds, a
+conversion and a bit cast (no table), which LLVM vectorises across the axes (four at once).
 
 Method (Cody–Waite): x = k ln2 + r with k = rint(x / ln2) and |r| ≤ ln2/2, ln2 split in a
 high part with trailing zero bits (k·LN2_HI is exact for |k| < 2¹¹) and a low part; exp(r) by
-its Taylor series to r¹³ in Horner form (truncation below 2⁻⁵⁵ relative); 2^k as the product of
-the powers 2^(−2^i) picked by the bits of −k (exact: powers of two).  Measured against libm over
+its Taylor series to r¹³ (truncation below 2⁻⁵⁵ relative) in Estrin's form; 2^k exactly, by
+writing k + 1023 into a double's exponent field.  Measured against libm over
 [−745, 0] (``tests/core/test_exp_kernel.py``): within 2 ulp, exp(0) = 1 exactly.  Below
 :data:`LOWEST` the result is exp(LOWEST) ≈ 3e−308 instead of a subnormal or zero: an
 absolute difference under 1e−307, invisible next to any friction it multiplies.  NaN stays NaN.
@@ -52,32 +52,15 @@ def exp_nonpositive(x: float) -> float:
     if k != k:
         k = 0.0  # NaN: any k gives NaN below; 0 keeps the integer conversion defined
     r = (x - k * LN2_HI) - k * LN2_LO
-    p = C13
-    p = C12 + r * p
-    p = C11 + r * p
-    p = C10 + r * p
-    p = C9 + r * p
-    p = C8 + r * p
-    p = C7 + r * p
-    p = C6 + r * p
-    p = C5 + r * p
-    p = C4 + r * p
-    p = C3 + r * p
-    p = C2 + r * p
-    p = 1.0 + r * p
-    p = 1.0 + r * p
-    # 2^k, k in [-1021, 0]: one factor per bit of -k < 2^10.
-    m = int(-k)
-    scale = 1.0
-    scale *= 0.5 if m & 1 else 1.0
-    scale *= 0.25 if m & 2 else 1.0
-    scale *= 0.0625 if m & 4 else 1.0
-    scale *= 0.00390625 if m & 8 else 1.0
-    scale *= 1.52587890625e-05 if m & 16 else 1.0
-    scale *= 2.3283064365386963e-10 if m & 32 else 1.0
-    scale *= 5.421010862427522e-20 if m & 64 else 1.0
-    scale *= 2.938735877055719e-39 if m & 128 else 1.0
-    scale *= 8.636168555094445e-78 if m & 256 else 1.0
-    scale *= 7.458340731200207e-155 if m & 512 else 1.0
+    # Estrin's scheme for the terms from r²: a few levels of independent multiply-adds instead
+    # of Horner's chain of thirteen, so that one exp's latency stays near libm's (the sim HAL's
+    # plant step waits on it a sub-step at a time); 1 + r added last, for accuracy.
+    r2 = r * r
+    r4 = r2 * r2
+    high = ((C6 + C7 * r) + r2 * (C8 + C9 * r)) + r4 * ((C10 + C11 * r) + r2 * (C12 + C13 * r))
+    h = ((C2 + C3 * r) + r2 * (C4 + C5 * r)) + r4 * high
+    p = 1.0 + (r + r2 * h)
+    # 2^k, k in [-1021, 0]: its exponent field set directly.
+    scale = np.int64((int(k) + 1023) << 52).view(np.float64)
     result: float = p * scale
     return result
