@@ -128,7 +128,7 @@ server:
     enabled: true                  # false: REST and telemetry only, no viser server
     viser_port: 0                  # viser's own port on 127.0.0.1 (0: any free one); reach it only through /viser/
     scene_hz: 30                   # Hz, rate of 3D scene updates (viser coalesces to ~60 frames/s)
-    plot_hz: 10                    # Hz, rate of live plot redraws
+    plot_hz: 15                    # Hz, rate of live plot redraws (the estimates chart: half of it)
     plot_window_s: 5               # s, rolling window of the live plots
     plot_points: 250               # samples per plotted series (the window is decimated to this)
     stage_spacing_mm: 60           # mm, distance between the stages in the 3D view

@@ -23,14 +23,14 @@ async function session() {
 // relay decides which by the cookie its WebSocket brings, so the frame is reloaded on a change).
 function loadFrame() {
   frame.hidden = false;
-  frame.src = softwareGl() ? `/viser/?fixedDpr=${SOFTWARE_GL_DPR}` : "/viser/";
+  frame.src = softwareGl() ? `/viser/?fixedDpr=${SOFTWARE_GL_DPR}&arcsyncSoftwareGl=1` : "/viser/";
 }
 
 // Without a GPU (SwiftShader, llvmpipe: WebGL drawn by the CPU) the cost of a frame is its pixels:
 // measured in headless Chromium on the 2-core test host, the console drew 14 frames/s at
 // 1280x800 and 55 at 640x400. There the frame is drawn at SOFTWARE_GL_DPR of the device's pixel
 // ratio (viser's own fixedDpr setting; the browser scales it up), which a screen without a GPU
-// pays for in sharpness only.
+// pays for in sharpness only; and its 3D view is drawn without antialiasing (viser-page.js).
 const SOFTWARE_GL_DPR = 0.5;
 const SOFTWARE_RENDERERS = /swiftshader|llvmpipe|softpipe|software|microsoft basic render/i;
 let softwareGlSeen = null;

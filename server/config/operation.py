@@ -85,7 +85,7 @@ class ConsoleConfig(Strict):
     enabled: bool = True
     viser_port: Annotated[int, Field(ge=0, le=65535)] = 0  # 0: any free port (viser listens on 127.0.0.1 only)
     scene_hz: Annotated[float, Field(ge=1, le=60, allow_inf_nan=False)] = 30.0
-    plot_hz: Annotated[float, Field(ge=1, le=30, allow_inf_nan=False)] = 10.0
+    plot_hz: Annotated[float, Field(ge=1, le=30, allow_inf_nan=False)] = 15.0
     plot_window_s: Annotated[float, Field(ge=0.5, le=10, allow_inf_nan=False)] = 5.0
     plot_points: Annotated[int, Field(ge=50, le=2000)] = 250
     stage_spacing_mm: Positive = 60.0  # distance between the three stages in the 3D view

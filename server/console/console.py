@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import threading
 import time
@@ -106,6 +107,9 @@ class Console:
         self._gains_key: tuple[Any, ...] | None = None
         self._late: list[tuple[float, int]] = []
         self._last_tick = -1
+        self._plotted_s = float("nan")
+        self._plot_count = 0
+        self._plot_status_at = -math.inf
 
     def start(self) -> None:
         self._thread.start()
@@ -241,9 +245,18 @@ class Console:
         rows = self.svc.loop.ring.latest(n, columns=PLOT_COLUMNS)
         if len(rows) < 2:
             return
+        newest_s = float(rows[-1, 0])
+        if newest_s == self._plotted_s:
+            return  # no new loop data (a loop that stopped): the charts would be drawn unchanged
+        self._plotted_s = newest_s
+        self._plot_count += 1
         lo, hi = self._box if self._box is not None else (None, None)
-        self.plots.update(rows, lo, hi)
-        self.plot_status.content = f"last {self.cfg.plot_window_s:g} s, to t = {rows[-1, 0]:.2f} s"
+        self.plots.update(rows, lo, hi, estimates=self._plot_count % 2 == 1)
+        now = time.monotonic()
+        if now - self._plot_status_at >= 1.0 / READOUT_HZ:
+            # Text the browser lays out again (markdown, too): at the readouts' rate, not the plots'.
+            self._plot_status_at = now
+            self.plot_status.content = f"last {self.cfg.plot_window_s:g} s, to t = {rows[-1, 0]:.2f} s"
 
     def _update_slow(self, now: float) -> None:
         try:

@@ -109,8 +109,15 @@ class LivePlots:
             scales={"x": {"time": False}, "y": {"auto": False, "range": [-10, 110]}},
         )
 
-    def update(self, rows: FloatArray, theta_min: FloatArray | None, theta_max: FloatArray | None) -> None:
-        """Redraw from ring rows of PLOT_COLUMNS (oldest first); call inside ``server.atomic()``."""
+    def update(
+        self, rows: FloatArray, theta_min: FloatArray | None, theta_max: FloatArray | None, estimates: bool = True
+    ) -> None:
+        """Redraw from ring rows of PLOT_COLUMNS (oldest first); call inside ``server.atomic()``.
+
+        ``estimates``: redraw the estimates chart too.  The estimates adapt over seconds, so the
+        console redraws their chart at half the rate of the others: each chart redrawn costs the
+        browser a canvas drawn and composited, in software without a GPU.
+        """
         if len(rows) < 2:
             return
         rows = decimate(rows, self.points)
@@ -118,8 +125,10 @@ class LivePlots:
         self.tracking.data = (t, *(1e3 * rows[:, 1 + a] for a in range(3)))
         self.sync.data = (t, *(1e3 * rows[:, 4 + a] for a in range(3)))
         self.command.data = (t, *(rows[:, 7 + a] for a in range(3)))
-        estimates = rows[:, 10:19]
-        if theta_min is None or theta_max is None or not np.all(np.isfinite(estimates)):
+        if not estimates:
+            return
+        estimates_rows = rows[:, 10:19]
+        if theta_min is None or theta_max is None or not np.all(np.isfinite(estimates_rows)):
             return  # PID has no estimates (and uPlot's autoscale does not take NaN): keep the last chart
-        share = box_share_percent(estimates, theta_min, theta_max)
+        share = box_share_percent(estimates_rows, theta_min, theta_max)
         self.estimates.data = (t, *(share[:, k] for k in range(9)), np.zeros_like(t), np.full_like(t, 100.0))

@@ -57,6 +57,9 @@ NO_FOREIGN_FRAMES = {"content-security-policy": "frame-ancestors 'self'", "x-fra
 same host is the same *site*, so the SameSite=Strict cookie would reach a frame of /viser/ on a
 page served there, and that frame's WebSocket carries this server's Origin: without these, such
 a page could lay the console under its own buttons (clickjacking)."""
+PAGE_SCRIPT = b'<script src="/assets/viser-page.js"></script>'
+"""Put first in the head of viser's page: the console's own adjustments that must run before
+viser's bundle (``web_assets/viser-page.js``: no antialiasing on software WebGL)."""
 DEFAULT_PORTS = {"http": 80, "https": 443}
 """The port an origin or Host without one means, by scheme."""
 
@@ -124,10 +127,19 @@ async def viser_page(request: Request) -> Response:
         return Response(f"console: viser did not answer: {exc!r}", 502)
     content_type = upstream.headers.get("content-type", "text/html; charset=utf-8")
     return Response(
-        upstream.content,
+        with_page_script(upstream.content),
         upstream.status_code,
         headers={"content-type": content_type, "cache-control": "no-store", **NO_FOREIGN_FRAMES},
     )
+
+
+def with_page_script(page: bytes) -> bytes:
+    """viser's page with :data:`PAGE_SCRIPT` first in its ``<head>`` (unchanged if it has none)."""
+    head = page.find(b"<head>")
+    if head < 0:
+        return page
+    at = head + len(b"<head>")
+    return page[:at] + PAGE_SCRIPT + page[at:]
 
 
 @router.websocket("/viser")

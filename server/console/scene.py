@@ -82,7 +82,11 @@ class Scene:
         centre_mm = 0.5 * (lo + hi)
         span_mm = hi - lo
         # No shadows anywhere: they cost a render pass per light, and a browser without a GPU
-        # (software WebGL) then draws a handful of frames a second.
+        # (software WebGL) then draws a handful of frames a second. viser's key light casts by
+        # default (three cascades, each a shadow map cleared every frame even with no mesh
+        # casting): measured in headless Chromium while moving, 17 ms of the GPU process per
+        # frame with it, 13 ms without.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
         scene.add_grid(
             "/floor",
             width=(span_mm + 80.0) * MM,

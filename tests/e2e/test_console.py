@@ -521,3 +521,13 @@ def test_identify_from_the_console_shows_results_and_applies_them(machine: Serve
     assert list(machine.config.parent.glob("*.identified-*.yaml"))
     events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
     assert any(e["actor"] == "console" and e["message"] == f"apply identification {session}" for e in events)
+
+
+def test_viser_page_carries_the_consoles_own_script_first(server: Server) -> None:
+    """The relay puts web_assets/viser-page.js first in viser's page, before viser's bundle runs
+    (it must wrap the WebGL context's creation), and the file is served."""
+    page = server.get("/viser/")
+    assert page.status_code == 200
+    assert page.text.index('<script src="/assets/viser-page.js"></script>') < page.text.index("<script data-p")
+    script = server.get("/assets/viser-page.js")
+    assert script.status_code == 200 and "antialias: false" in script.text
