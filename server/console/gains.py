@@ -36,6 +36,17 @@ def console_gain_groups() -> dict[str, tuple[Gain, ...]]:
     return {title: tuple(gains.values()) for title, gains in groups.items()}
 
 
+def units_markdown(gains: tuple[Gain, ...]) -> str:
+    """One line per gain: its field name, symbol with unit, and range (``kp_1_s``: kp [1/s], 0 … 500)."""
+    lines = []
+    for gain in gains:
+        bound = ""
+        if isinstance(gain.ranges, GainRange):
+            bound = f", {format_number(gain.ranges.minimum)} … {format_number(gain.ranges.maximum)}"
+        lines.append(f"`{gain.name}`: {gain.label}{bound}")
+    return "  \n".join(lines)
+
+
 def family_of(controller: str) -> str:
     """The gain panel's folder of ``controller``."""
     return controller_spec(controller).console_group
@@ -68,6 +79,8 @@ class GainFields:
             self.folders[family] = folder
             self.inputs[family] = {}
             with folder:
+                # The fields carry REST's names (what a refusal names); their units and bounds here.
+                gui.add_markdown(units_markdown(gains))
                 for gain in gains:
                     self.inputs[family][gain.name] = [
                         gui.add_text(f"{gain.name}[{axis}]", initial_value="0", hint=f"{gain.label}, axis {axis}")

@@ -1,5 +1,11 @@
 """The 3D scene: three linear stages, each with its rail, a carriage at the measured position and a
-translucent ghost at the desired one, soft-limit stops and a live readout label.
+translucent ghost at the desired one, soft-limit stops labelled with their values, and a live
+readout label.
+
+The readouts stand still, behind each rail's left end, and the soft-limit values in front of
+the stops: labels that followed the carriages overlapped each other (and were resent with every
+move).  The camera frames the machine to fill the part of the view the controls leave free
+(see :data:`MACHINE_OF_VIEW_HEIGHT`).
 
 Geometry comes from the config: a rail spans its axis's soft limits, the stages stand
 ``stage_spacing_mm`` apart.  Scene units are metres (1 unit = 1000 mm) so that viser's default
@@ -45,6 +51,44 @@ def following_colour(share_of_limit: float, armed: bool) -> tuple[int, int, int]
         c = AMBER + (RED - AMBER) * min(1.0, (share_of_limit - 0.5) / 0.5)
     r, g, b = (round(float(v)) for v in c)
     return r, g, b
+
+
+FOV_RAD = np.deg2rad(50.0)
+"""The camera's vertical field of view: narrower than viser's 75° default, so that the near and
+far stages differ less in size."""
+ELEVATION_RAD = np.deg2rad(55.0)
+"""The camera looks down on the stages from the front at this angle: the rails stack on screen
+with room between them for their labels."""
+MACHINE_OF_VIEW_HEIGHT = 0.5
+"""The machine's width along the rails, as a share of the 3D view's height.  The plots dock left
+and take their width from the view; the controls float over its right side.  At 1280×800 the
+view is ~815×750 px and the part the controls leave free ~415 px wide (0.55 of the height): the
+machine fills it.  At 1920×1080 (1455×1030, ~1055 free) it is shown 1.4 times larger, centred."""
+SHIFT_OF_VIEW_HEIGHT = 0.23
+"""How far left of the view's centre the machine's centre is shown, as a share of the view's
+height: the free part's centre is 0.27 of it left at 1280×800 and 0.19 at 1920×1080."""
+FRAME_MARGIN_MM = 25.0
+"""Room left and right of the stops in the framing [mm]."""
+READOUT_OFFSET_MM = 16.0
+"""A readout sits this far behind its rail (beyond the carriage's half-width) [mm]."""
+LIMIT_LABEL_OFFSET_MM = 14.0
+"""A soft-limit value sits this far in front of its stop [mm]."""
+READOUT_FONT_SCALE = 1.25
+LIMIT_FONT_SCALE = 1.1
+"""Label text sizes (viser's screen scale): labels are drawn into the 3D view, which software
+WebGL draws at half the pixel ratio, so text smaller than this blurs."""
+
+
+def framing_distance_mm(width_mm: float) -> float:
+    """How far from the machine's centre the camera stands so that ``width_mm`` (along the rails)
+    spans :data:`MACHINE_OF_VIEW_HEIGHT` of the view's height [mm]."""
+    view_height_per_distance = 2 * np.tan(FOV_RAD / 2)
+    return float(width_mm / (MACHINE_OF_VIEW_HEIGHT * view_height_per_distance))
+
+
+def limit_text(value_mm: float) -> str:
+    """A soft limit as its label shows it: ``-5 mm``, ``105 mm`` (the minus a real one)."""
+    return f"{value_mm:g} mm".replace("-", "−")
 
 
 POSITION_RESOLUTION_MM = 1e-3
@@ -133,15 +177,33 @@ class Scene:
                 position=(0.0, y, 0.0),
             )
             label = scene.add_label(
-                f"/axis{axis}/readout", f"axis {axis}", position=(0.0, y, 14.0 * MM), anchor="bottom-center"
+                f"/axis{axis}/readout",
+                f"axis {axis}",
+                position=((a_lo - 0.5 * CARRIAGE_MM[0]) * MM, y + READOUT_OFFSET_MM * MM, 0.0),
+                anchor="bottom-left",
+                font_screen_scale=READOUT_FONT_SCALE,
             )
+            for name, x, value in (("min", a_lo, a_lo), ("max", a_hi, a_hi)):
+                # The soft limit's value in front of its stop: where the carriage's centre stops.
+                scene.add_label(
+                    f"/axis{axis}/limit_{name}",
+                    limit_text(value),
+                    position=(x * MM, y - LIMIT_LABEL_OFFSET_MM * MM, 0.0),
+                    anchor="top-center",
+                    font_screen_scale=LIMIT_FONT_SCALE,
+                )
             self.stages.append(StageNodes(carriage, ghost, label))
-        # From the front, above: all three stages and their whole travel in view. Aimed right of
-        # the machine's centre so that it sits between the plots (left) and the controls (right).
-        aim_mm = centre_mm + 0.6 * span_mm
-        eye_mm = (aim_mm, -2.6 * spacing_mm - 1.6 * span_mm, 1.5 * span_mm)
-        viser_server.initial_camera.position = tuple(v * MM for v in eye_mm)
-        viser_server.initial_camera.look_at = (aim_mm * MM, 0.0, 0.0)
+        # From the front, above: the machine fills the part of the view the controls leave free.
+        width_mm = span_mm + CARRIAGE_MM[0] + 2 * FRAME_MARGIN_MM
+        distance_mm = framing_distance_mm(width_mm)
+        # Panned (not turned) right, so that the machine shows left of the view's centre.
+        aim_x_mm = centre_mm + SHIFT_OF_VIEW_HEIGHT * distance_mm * 2 * np.tan(FOV_RAD / 2)
+        aim_mm = (aim_x_mm, 0.0, 0.0)
+        eye_mm = (aim_x_mm, -distance_mm * np.cos(ELEVATION_RAD), distance_mm * np.sin(ELEVATION_RAD))
+        camera = viser_server.initial_camera
+        camera.fov = float(FOV_RAD)
+        camera.position = tuple(v * MM for v in eye_mm)
+        camera.look_at = tuple(v * MM for v in aim_mm)
 
     def update(
         self,
@@ -164,7 +226,6 @@ class Scene:
             # client draw a frame, and a frame costs tens of ms without a GPU.
             if np.isfinite(x) and moved(nodes.shown_mm, x):
                 nodes.carriage.position = (x * MM, y, 0.0)
-                nodes.label.position = (x * MM, y, 14.0 * MM)
                 nodes.shown_mm = x
             if np.isfinite(xd) and moved(nodes.ghost_mm, xd):
                 nodes.ghost.position = (xd * MM, y, 0.0)
@@ -176,9 +237,8 @@ class Scene:
             if not readouts:
                 continue
             text = (
-                f"axis {axis}  x {x:8.3f} mm\n"
-                f"e {1e3 * float(tracking_mm[axis]):+7.1f} µm  "
-                f"es {1e3 * float(sync_mm[axis]):+6.1f} µm"
+                f"axis {axis}   x {x:.3f} mm\n"
+                f"e {1e3 * float(tracking_mm[axis]):+.1f} µm   es {1e3 * float(sync_mm[axis]):+.1f} µm"
             )
             if text != nodes.text:
                 nodes.label.text = text
