@@ -75,6 +75,7 @@ document.getElementById("login-form").addEventListener("submit", async (event) =
   });
   if (r.status === 204) {
     document.getElementById("token").value = "";
+    tellOtherTabs("unlocked");
     showConsole();
   } else {
     const body = await r.json().catch(() => ({}));
@@ -83,8 +84,27 @@ document.getElementById("login-form").addEventListener("submit", async (event) =
   }
 });
 
+// Lock and unlock act on every tab of this browser: they share the cookie, but each tab's console
+// keeps the role its WebSocket opened with until its frame reloads. So a tab that locks (or
+// unlocks) tells the others, which reload their console at once: after a Lock, another tab can
+// no longer press anything (its new socket comes without the cookie, as a watcher's).
+const sessionChannel = "BroadcastChannel" in window ? new BroadcastChannel("arcsync-session") : null;
+function tellOtherTabs(what) {
+  if (sessionChannel) sessionChannel.postMessage(what);
+}
+if (sessionChannel) {
+  sessionChannel.addEventListener("message", async (event) => {
+    if (event.data === "locked") {
+      showLogin("Locked in another tab of this browser: give the token to unlock.");
+    } else if (event.data === "unlocked" && (await session())) {
+      showConsole();
+    }
+  });
+}
+
 lock.addEventListener("click", async () => {
   await fetch("/api/session", { method: "DELETE", credentials: "same-origin" });
+  tellOtherTabs("locked");
   showLogin("Locked: give the token to unlock.");
 });
 

@@ -29,9 +29,10 @@ from server.config import ConsoleConfig
 from server.console.gains import GainFields, console_gain_groups, family_of
 from server.console.identify_view import IdentifyView
 from server.console.inputs import format_number, parse_number
+from server.console.queue_view import QueueView
 from server.console.tuning_panel import TuningPanel
 from server.service.errors import ServiceError
-from server.service.requests import JogCommand, MoveCreate, describe_errors
+from server.service.requests import ConfigSave, JogCommand, MoveCreate, describe_errors
 from server.service.service import Service
 
 log = logging.getLogger("arcsync.console")
@@ -45,7 +46,7 @@ MESSAGE_TTL_S = 20.0
 MESSAGE_COLOURS = {"ok": "#166534", "refused": "#b91c1c", "info": "#374151"}
 
 ORDER = {"estop": 10.0, "enable": 11.0, "disable": 12.0, "reset": 13.0, "message": 14.0, "you": 15.0}
-ORDER.update({"move": 20.0, "jog": 30.0, "gains": 40.0, "identify": 50.0})
+ORDER.update({"move": 20.0, "queue": 25.0, "jog": 30.0, "gains": 40.0, "identify": 50.0})
 """Where this client's controls sit among the shared displays (see :data:`server.console.shared.ORDER`)."""
 
 
@@ -107,6 +108,9 @@ class Panel:
             self.stop = gui.add_button("Stop")
             self.stop.on_click(lambda event: self._act(event, "Stop", lambda: svc.command("stop", actor="console")))
 
+        queue_folder = gui.add_folder("Queue", order=ORDER["queue"])
+        self.queue = QueueView(gui, queue_folder, svc, self._act)
+
         with gui.add_folder("Jog (all axes together)", expand_by_default=False, order=ORDER["jog"]):
             self.jog_speed = gui.add_text("jog speed [mm/s]", initial_value=format_number(cfg.jog_velocity_mm_s))
             self.jog_minus = gui.add_button("Jog −")
@@ -130,6 +134,13 @@ class Panel:
             self.apply = gui.add_button("Apply gains", color="blue")
             self.apply.on_click(lambda event: self._act(event, "Apply gains", self._apply_gains))
             self.gains_status = gui.add_markdown("")
+            # POST /api/config/save: the gains, limits and estimator in force, to a new file.
+            self.save_name = gui.add_text(
+                "save as (.yaml, blank: dated name)", initial_value="", hint="a plain name, written beside the config"
+            )
+            self.save = gui.add_button("Save config", icon="device-floppy")
+            self.save.on_click(lambda event: self._act(event, "Save config", self._save_config))
+            self.saved = gui.add_markdown("")
 
         with gui.add_folder("Identification", expand_by_default=False, order=ORDER["identify"]):
             self.identify = IdentifyView(gui, svc, self._act, self.load_gains)
@@ -218,6 +229,7 @@ class Panel:
         duration = parse_number(self.duration.label, str(self.duration.value))
         body = MoveCreate(targets_mm=targets, profile=self.profile.value, duration_s=duration)
         result = self.svc.queue_move(body, actor="console")
+        self.queue.refresh()  # this operator's Go shows in the queue at once
         return f"Go: move {result['id']} queued"
 
     def _jog(self, event: Any, direction: int) -> None:
@@ -286,6 +298,13 @@ class Panel:
         )
         return f"Apply gains: {', '.join(sorted(changed))} in force"
 
+    def _save_config(self) -> str:
+        name = str(self.save_name.value).strip()
+        result = self.svc.save_config(ConfigSave(file_name=name or None), actor="console")
+        note = f" (not saved: {', '.join(result['not_saved'])})" if result.get("not_saved") else ""
+        self.saved.content = f"Saved as `{result['file_name']}`{note}"
+        return f"Save config: saved as {result['file_name']}"
+
     def load_gains(self) -> None:
         """Show the active controller and its gains in force (and only its folder)."""
         try:
@@ -297,9 +316,10 @@ class Panel:
 
     # ---- displays (publisher thread) ------------------------------------------------
     def refresh(self, now_s: float) -> None:
-        """What changes on its own: the identification's progress, the message's age."""
+        """What changes on its own: the identification's progress, the queue, the message's age."""
         self.identify.refresh()
         self.tuning.refresh()
+        self.queue.refresh()
         self.expire_message(now_s)
 
 

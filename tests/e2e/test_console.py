@@ -531,3 +531,81 @@ def test_viser_page_carries_the_consoles_own_script_first(server: Server) -> Non
     assert page.text.index('<script src="/assets/viser-page.js"></script>') < page.text.index("<script data-p")
     script = server.get("/assets/viser-page.js")
     assert script.status_code == 200 and "antialias: false" in script.text
+
+
+def test_pinned_estop_queue_cancel_save_config_and_lock_across_tabs(
+    machine: Server, open_console: Any, browser: Any
+) -> None:
+    """One operator's console: software GL draws without antialiasing; the panel's E-STOP stays in
+    view however far the panel is scrolled; repeated Go clicks show as queued moves, each
+    cancelled on its own; Save config writes a new file and names it.  Then Lock in one tab of a
+    browser turns its other tab into a watcher's console too."""
+    page = open_console()
+    frame = console_frame(page)
+    viser = next(f for f in page.frames if "/viser" in f.url)
+    # The 3D view's context: software WebGL here, so made without antialiasing (viser-page.js).
+    # (three.js marks its canvas with data-engine; asking another canvas would make it a context.)
+    assert viser.evaluate(
+        """() => [...document.querySelectorAll("canvas[data-engine]")]
+                   .map((c) => c.getContext("webgl2").getContextAttributes().antialias)"""
+    ) == [False]
+    # Scrolled to the bottom of the panel, its E-STOP is still the element under its own centre.
+    pinned = viser.evaluate(
+        """async () => {
+             const b = [...document.querySelectorAll("button")].find((x) => x.textContent.trim() === "E-STOP");
+             const view = b.closest(".mantine-ScrollArea-viewport");
+             view.scrollTop = view.scrollHeight;
+             await new Promise((r) => setTimeout(r, 300));
+             const r = b.getBoundingClientRect(), v = view.getBoundingClientRect();
+             return { scrolled: view.scrollTop, inside: r.top >= v.top && r.bottom <= v.bottom,
+                      hit: b.contains(document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2)) };
+           }"""
+    )
+    assert pinned["scrolled"] > 100 and pinned["inside"] and pinned["hit"], pinned
+    viser.evaluate("() => document.querySelector('.mantine-ScrollArea-viewport').scrollTop = 0")
+
+    # Three Go clicks of long moves: one runs, two wait, each with its own Cancel.
+    frame.get_by_role("button", name="Enable").click()
+    wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)
+    start = machine.get("/api/state").json()["positions_mm"]
+    duration = frame.get_by_label("duration [s]", exact=True)
+    duration.fill("20")
+    for axis, field in enumerate(frame.get_by_label(f"target axis {a} [mm]", exact=True) for a in range(3)):
+        field.fill(format(start[axis] + 20.0, ".3f"))
+    go = frame.get_by_role("button", name="Go")
+    message = frame.locator("[data-testid=message]")
+    ids = []
+    for _ in range(3):
+        shown = message.inner_text()
+        go.click()
+        wait_for(lambda s=shown: message.inner_text() != s and "queued" in message.inner_text(), 10.0)
+        ids.append(machine.get("/api/moves").json()[0]["id"])
+    assert len(set(ids)) == 3
+    if not frame.get_by_text("queued", exact=False).first.is_visible():
+        frame.get_by_text("Queue", exact=True).click()
+    for move_id in ids[1:]:
+        frame.get_by_role("button", name=f"Cancel move {move_id} →").wait_for(timeout=10_000)
+    frame.get_by_role("button", name=f"Cancel move {ids[1]} →").click()
+    wait_for(lambda: machine.get(f"/api/moves/{ids[1]}").json()["state"] == "aborted", 5.0)
+    assert machine.get(f"/api/moves/{ids[2]}").json()["state"] == "queued"
+    frame.get_by_role("button", name=f"Cancel move {ids[1]} →").wait_for(state="detached", timeout=10_000)
+    events = machine.get("/api/events", params={"kind": "write", "limit": 10000}).json()
+    assert any(e["actor"] == "console" and e["message"] == f"cancel move {ids[1]}" for e in events)
+    assert machine.post("/api/stop").status_code == 200  # the rest of the queue goes with the stop
+
+    # Save config: a new file beside the config, named in the panel.
+    name = f"console-{int(time.time())}.yaml"
+    frame.get_by_label("save as (.yaml, blank: dated name)", exact=True).fill(name)
+    frame.get_by_role("button", name="Save config").click()
+    frame.get_by_text(f"Saved as {name}", exact=False).first.wait_for(timeout=10_000)
+    assert (machine.config.parent / name).is_file()
+
+    # A second tab of the same browser, then Lock in the first: the second can no longer act.
+    other = page.context.new_page()
+    other.goto(machine.url + "/")
+    console_frame(other).get_by_role("button", name="Disable").wait_for(timeout=60_000)
+    settle(other)
+    page.locator("#lock").click()
+    console_frame(other).get_by_text("no control acts from here", exact=False).wait_for(timeout=60_000)
+    assert console_frame(other).get_by_role("button", name="Disable", exact=True).count() == 0
+    assert other.get_by_text("Locked in another tab", exact=False).is_visible()
