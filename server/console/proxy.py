@@ -32,9 +32,10 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import connect as ws_connect
 from websockets.exceptions import ConnectionClosed, WebSocketException
 
+from server.console.browsers import BROWSER_COOKIE, LOCKED_CLOSE
 from server.console.door import OPERATOR, WATCHER, ViserUpstream
 from server.console.session import cookie_matches
-from server.console.state import viser_upstream, write_token
+from server.console.state import operator_sockets, viser_upstream, write_token
 
 log = logging.getLogger("arcsync.console")
 FOREIGN_ORIGIN_CLOSE = 4403
@@ -167,9 +168,14 @@ async def viser_socket(ws: WebSocket) -> None:
         await ws.close(code=UPSTREAM_UNAVAILABLE_CLOSE, reason="console: viser did not answer")
         return
     await ws.accept(subprotocol=upstream.subprotocol)
+    # An operator's socket ends when its browser locks (another tab's Lock): see server.console.browsers.
+    browser_id = ws.cookies.get(BROWSER_COOKIE) if role == OPERATOR else None
+    locked = operator_sockets(ws).register(browser_id) if browser_id else None
     try:
-        await _relay(ws, upstream, watcher=role == WATCHER)
+        await _relay(ws, upstream, watcher=role == WATCHER, locked=locked)
     finally:
+        if browser_id and locked is not None:
+            operator_sockets(ws).unregister(browser_id, locked)
         await upstream.close()
         # A browser that went away first: closing our side then raises WebSocketDisconnect
         # (Starlette's word for "the peer is gone"), which was logged as an unhandled traceback.
@@ -193,8 +199,9 @@ def watcher_may_send(data: bytes | str | None) -> bool:
     return isinstance(decoded, dict) and decoded.get("type") in WATCHER_MESSAGES
 
 
-async def _relay(ws: WebSocket, upstream: Any, *, watcher: bool) -> None:
-    """Copy messages both ways until either side closes; a watcher's writes close its socket."""
+async def _relay(ws: WebSocket, upstream: Any, *, watcher: bool, locked: asyncio.Event | None = None) -> None:
+    """Copy messages both ways until either side closes; a watcher's writes close its socket, and
+    ``locked`` being set closes it (:data:`LOCKED_CLOSE`)."""
 
     async def browser_to_viser() -> None:
         while True:
@@ -218,7 +225,13 @@ async def _relay(ws: WebSocket, upstream: Any, *, watcher: bool) -> None:
             else:
                 await ws.send_text(data)
 
+    async def until_locked(event: asyncio.Event) -> None:
+        await event.wait()
+        await ws.close(code=LOCKED_CLOSE, reason="console: locked in this browser; give the token")
+
     tasks = [asyncio.create_task(browser_to_viser()), asyncio.create_task(viser_to_browser())]
+    if locked is not None:
+        tasks.append(asyncio.create_task(until_locked(locked)))
     try:
         await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:

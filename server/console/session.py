@@ -15,7 +15,8 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.requests import HTTPConnection
 
-from server.console.state import write_token
+from server.console.browsers import BROWSER_COOKIE, new_browser_id
+from server.console.state import operator_sockets, write_token
 
 COOKIE = "arcsync_token"
 CONSOLE_HEADER = "x-arcsync-console"
@@ -58,6 +59,17 @@ def create_session(body: SessionCreate, request: Request, response: Response) ->
         secure=request.url.scheme == "https",
         path="/",
     )
+    if not request.cookies.get(BROWSER_COOKIE):
+        # This browser's own id (no credential: it only names the browser whose consoles Lock drops).
+        response.set_cookie(
+            BROWSER_COOKIE,
+            new_browser_id(),
+            max_age=COOKIE_MAX_AGE_S,
+            httponly=True,
+            samesite="strict",
+            secure=request.url.scheme == "https",
+            path="/",
+        )
 
 
 @router.get("/api/session", summary="whether this browser holds the write token")
@@ -66,5 +78,9 @@ def get_session(request: Request) -> dict[str, bool]:
 
 
 @router.delete("/api/session", status_code=204, summary="forget the token in this browser")
-def delete_session(response: Response) -> None:
+async def delete_session(request: Request, response: Response) -> None:
+    # Async: the operator sockets' lock events belong to the event loop the relay runs on.
     response.delete_cookie(COOKIE, path="/", httponly=True, samesite="strict")
+    browser_id = request.cookies.get(BROWSER_COOKIE)
+    if browser_id:
+        operator_sockets(request).lock(browser_id)  # every tab of this browser becomes a watcher

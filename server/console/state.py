@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from starlette.requests import HTTPConnection
 
+from server.console.browsers import OperatorSockets
 from server.console.console import Console
 from server.console.door import ViserUpstream
 from server.service.service import Service
@@ -23,3 +24,12 @@ def viser_upstream(conn: HTTPConnection) -> ViserUpstream | None:
     """The running console's viser upstream (its port and the door's secret), None when it is off."""
     console: Console | None = conn.app.state.console
     return None if console is None else console.upstream
+
+
+def operator_sockets(conn: HTTPConnection) -> OperatorSockets:
+    """The app's registry of open operator sockets by browser (made on first use)."""
+    state = conn.app.state
+    registry: OperatorSockets | None = getattr(state, "operator_sockets", None)
+    if registry is None:
+        registry = state.operator_sockets = OperatorSockets()
+    return registry

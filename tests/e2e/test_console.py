@@ -12,9 +12,11 @@ from collections.abc import Iterator
 from datetime import datetime
 from typing import Any
 
+import httpx
 import pytest
 
 from tests.browser import console_frame, launch_or_fail, settle, unlock
+from tests.e2e.test_viser_door import OPEN_TIMEOUT_S, SUBPROTOCOL, _is_button, _read_until
 from tests.paths import ARTIFACTS
 from tests.service_harness import TOKEN, Server, write_config
 
@@ -609,3 +611,42 @@ def test_pinned_estop_queue_cancel_save_config_and_lock_across_tabs(
     console_frame(other).get_by_text("no control acts from here", exact=False).wait_for(timeout=60_000)
     assert console_frame(other).get_by_role("button", name="Disable", exact=True).count() == 0
     assert other.get_by_text("Locked in another tab", exact=False).is_visible()
+
+
+def test_lock_closes_every_operator_socket_of_that_browser_and_only_those(server: Server) -> None:
+    """At the relay, whatever a page's script does: Lock (DELETE /api/session) in a browser closes
+    that browser's open operator sockets (code 4401; its tabs reconnect as watchers), and leaves
+    another browser's operator socket open."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect as ws_connect
+
+    from server.console.browsers import BROWSER_COOKIE, LOCKED_CLOSE
+    from server.console.session import COOKIE
+
+    def browser_cookies() -> dict[str, str]:
+        with httpx.Client(base_url=server.url) as client:
+            assert client.post("/api/session", json={"token": TOKEN}).status_code == 204
+            return {COOKIE: client.cookies[COOKIE], BROWSER_COOKIE: client.cookies[BROWSER_COOKIE]}
+
+    mine, other = browser_cookies(), browser_cookies()
+    assert mine[BROWSER_COOKIE] != other[BROWSER_COOKIE]
+    url = server.url.replace("http://", "ws://") + "/viser"
+    kw: dict[str, Any] = {"subprotocols": [SUBPROTOCOL], "origin": server.url, "open_timeout": OPEN_TIMEOUT_S}
+
+    def header(cookies: dict[str, str]) -> dict[str, str]:
+        return {"Cookie": "; ".join(f"{k}={v}" for k, v in cookies.items())}
+
+    with (
+        ws_connect(url, additional_headers=header(mine), **kw) as tab,
+        ws_connect(url, additional_headers=header(other), **kw) as elsewhere,
+    ):
+        _read_until(tab, _is_button("Enable"))  # both are operators' consoles
+        _read_until(elsewhere, _is_button("Enable"))
+        with httpx.Client(base_url=server.url, cookies=mine) as client:
+            assert client.delete("/api/session").status_code == 204
+        with pytest.raises(ConnectionClosed) as closed:
+            while True:
+                tab.recv(timeout=10.0)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == LOCKED_CLOSE
+        elsewhere.ping().wait(5.0)  # the other browser's console is still open
+        elsewhere.recv(timeout=10.0)
