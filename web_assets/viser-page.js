@@ -18,37 +18,3 @@
     return getContext.call(this, type, attributes);
   };
 })();
-
-// The operator's E-STOP stays in view however far the control panel is scrolled: its row is made
-// sticky at the top of the panel's scroll area. Between the row and that scroll area viser's
-// containers clip with overflow: hidden, which would make each of them the row's scroll box (and
-// the row stick to nothing); overflow: clip clips the same without being one. Re-applied, at most
-// every PIN_PASS_MS, while the panel's elements change (viser rebuilds them).
-(() => {
-  const PIN_PASS_MS = 250;
-  function pinEstop() {
-    const button = [...document.querySelectorAll("button")].find((b) => b.textContent.trim() === "E-STOP");
-    const row = button && button.parentElement;
-    const viewport = row && row.closest(".mantine-ScrollArea-viewport");
-    if (!viewport || row.dataset.arcsyncPinned === "1") return;
-    row.dataset.arcsyncPinned = "1";
-    row.dataset.testid = "pinned-estop";
-    Object.assign(row.style, {
-      position: "sticky", top: "0", zIndex: "20",
-      background: "var(--mantine-color-body, white)", paddingTop: "4px", paddingBottom: "4px",
-    });
-    for (let e = row.parentElement; e && e !== viewport; e = e.parentElement) {
-      if (getComputedStyle(e).overflowY === "hidden") e.style.overflow = "clip";
-    }
-  }
-  let pending = false;
-  const observer = new MutationObserver(() => {
-    if (pending) return;
-    pending = true;
-    setTimeout(() => { pending = false; pinEstop(); }, PIN_PASS_MS);
-  });
-  document.addEventListener("DOMContentLoaded", () => {
-    observer.observe(document.body, { childList: true, subtree: true });
-    pinEstop();
-  });
-})();

@@ -30,6 +30,7 @@ from server.console import shared
 from server.console.door import OPERATOR, client_role, start_viser
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
+from server.console.programs_view import CAPTURE_ROWS, PROGRAM_ROWS, ProgramsView
 from server.console.scene import Scene
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, row_vector
@@ -90,6 +91,8 @@ class Console:
             self.faults = gui.add_markdown("No trips.")
         with gui.add_folder("Loop", expand_by_default=False, order=order["loop"]):
             self.loop_md = gui.add_markdown("")
+        self.programs = ProgramsView(gui, order["programs"], order["captures"])
+        self._newest_program: tuple[Any, ...] | None = None
         # Per client: an operator's panel, or a watcher's note; and its notifications of trips.
         self._clients_lock = threading.Lock()
         self._roles: dict[int, str] = {}
@@ -277,6 +280,7 @@ class Console:
             self.faults.content = shared.faults_markdown(
                 self.svc.storage.list_runs(limit=shared.FAULT_ROWS, kind="trip")
             )
+        self._update_programs()
         stats = self.svc.loop_stats()
         self.loop_md.content = self._loop_text(stats)
         self.health.content = shared.health_html(self._health(now, stats))
@@ -284,6 +288,19 @@ class Console:
         for panel in self.panels():
             with contextlib.suppress(Exception):
                 panel.refresh(wall)
+
+    def _update_programs(self) -> None:
+        """Programs and captures (shared); the newest program read whole only when it gained a cycle."""
+        programs = self.svc.programs.recent(PROGRAM_ROWS)
+        newest = None
+        if programs:
+            key = (programs[0]["id"], programs[0].get("cycles_done"))
+            if key != self._newest_program:
+                self._newest_program = key
+                with contextlib.suppress(ServiceError):
+                    newest = self.svc.programs.get(int(programs[0]["id"]))
+        captures = self.svc.storage.list_runs(limit=CAPTURE_ROWS, kind="capture")
+        self.programs.refresh(programs, newest, captures)
 
     def _loop_text(self, stats: dict[str, Any]) -> str:
         text = shared.loop_text(stats)

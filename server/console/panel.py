@@ -30,6 +30,7 @@ from server.console.gains import GainFields, console_gain_groups, family_of
 from server.console.identify_view import IdentifyView
 from server.console.inputs import format_number, parse_number
 from server.console.queue_view import QueueView
+from server.console.scope_panel import ProgramControls, ScopePanel
 from server.console.tuning_panel import TuningPanel
 from server.service.errors import ServiceError
 from server.service.requests import ConfigSave, JogCommand, MoveCreate, describe_errors
@@ -47,6 +48,7 @@ MESSAGE_COLOURS = {"ok": "#166534", "refused": "#b91c1c", "info": "#374151"}
 
 ORDER = {"estop": 10.0, "enable": 11.0, "disable": 12.0, "reset": 13.0, "message": 14.0, "you": 15.0}
 ORDER.update({"move": 20.0, "queue": 25.0, "jog": 30.0, "gains": 40.0, "identify": 50.0})
+ORDER.update({"scope": 55.0, "program": 56.0})
 """Where this client's controls sit among the shared displays (see :data:`server.console.shared.ORDER`)."""
 
 
@@ -144,6 +146,10 @@ class Panel:
 
         with gui.add_folder("Identification", expand_by_default=False, order=ORDER["identify"]):
             self.identify = IdentifyView(gui, svc, self._act, self.load_gains)
+        with gui.add_folder("Scope", expand_by_default=False, order=ORDER["scope"]):
+            self.scope = ScopePanel(gui, svc, self._act)
+        with gui.add_folder("Program", expand_by_default=False, order=ORDER["program"]):
+            self.program = ProgramControls(gui, svc, self._act)
         # The tuning helper's folder (merged from main as it is): per operator, a campaign is a write.
         self.tuning = TuningPanel(gui, svc, self._act)
         self.load_gains()

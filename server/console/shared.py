@@ -32,6 +32,8 @@ ORDER = {
     "runs": 70.0,
     "faults": 71.0,
     "loop": 72.0,
+    "programs": 73.0,
+    "captures": 74.0,
 }
 """Where each element sits in the panel (viser sorts a container's children by ``order``): the
 shared displays around each client's own controls."""
