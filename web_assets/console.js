@@ -23,14 +23,14 @@ async function session() {
 // relay decides which by the cookie its WebSocket brings, so the frame is reloaded on a change).
 function loadFrame() {
   frame.hidden = false;
-  frame.src = softwareGl() ? `/viser/?fixedDpr=${SOFTWARE_GL_DPR}` : "/viser/";
+  frame.src = softwareGl() ? `/viser/?fixedDpr=${SOFTWARE_GL_DPR}&arcsyncSoftwareGl=1` : "/viser/";
 }
 
 // Without a GPU (SwiftShader, llvmpipe: WebGL drawn by the CPU) the cost of a frame is its pixels:
 // measured in headless Chromium on the 2-core test host, the console drew 14 frames/s at
 // 1280x800 and 55 at 640x400. There the frame is drawn at SOFTWARE_GL_DPR of the device's pixel
 // ratio (viser's own fixedDpr setting; the browser scales it up), which a screen without a GPU
-// pays for in sharpness only.
+// pays for in sharpness only; and its 3D view is drawn without antialiasing (viser-page.js).
 const SOFTWARE_GL_DPR = 0.5;
 const SOFTWARE_RENDERERS = /swiftshader|llvmpipe|softpipe|software|microsoft basic render/i;
 let softwareGlSeen = null;
@@ -75,6 +75,7 @@ document.getElementById("login-form").addEventListener("submit", async (event) =
   });
   if (r.status === 204) {
     document.getElementById("token").value = "";
+    tellOtherTabs("unlocked");
     showConsole();
   } else {
     const body = await r.json().catch(() => ({}));
@@ -83,8 +84,27 @@ document.getElementById("login-form").addEventListener("submit", async (event) =
   }
 });
 
+// Lock and unlock act on every tab of this browser: they share the cookie, but each tab's console
+// keeps the role its WebSocket opened with until its frame reloads. So a tab that locks (or
+// unlocks) tells the others, which reload their console at once: after a Lock, another tab can
+// no longer press anything (its new socket comes without the cookie, as a watcher's).
+const sessionChannel = "BroadcastChannel" in window ? new BroadcastChannel("arcsync-session") : null;
+function tellOtherTabs(what) {
+  if (sessionChannel) sessionChannel.postMessage(what);
+}
+if (sessionChannel) {
+  sessionChannel.addEventListener("message", async (event) => {
+    if (event.data === "locked") {
+      showLogin("Locked in another tab of this browser: give the token to unlock.");
+    } else if (event.data === "unlocked" && (await session())) {
+      showConsole();
+    }
+  });
+}
+
 lock.addEventListener("click", async () => {
   await fetch("/api/session", { method: "DELETE", credentials: "same-origin" });
+  tellOtherTabs("locked");
   showLogin("Locked: give the token to unlock.");
 });
 

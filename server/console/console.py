@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import threading
 import time
@@ -29,6 +30,7 @@ from server.console import shared
 from server.console.door import OPERATOR, client_role, start_viser
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
+from server.console.programs_view import CAPTURE_ROWS, PROGRAM_ROWS, ProgramsView
 from server.console.scene import Scene
 from server.machine.safety import safety_limits
 from server.machine.trace import COL, row_vector
@@ -89,6 +91,8 @@ class Console:
             self.faults = gui.add_markdown("No trips.")
         with gui.add_folder("Loop", expand_by_default=False, order=order["loop"]):
             self.loop_md = gui.add_markdown("")
+        self.programs = ProgramsView(gui, order["programs"], order["captures"])
+        self._newest_program: tuple[Any, ...] | None = None
         # Per client: an operator's panel, or a watcher's note; and its notifications of trips.
         self._clients_lock = threading.Lock()
         self._roles: dict[int, str] = {}
@@ -106,6 +110,9 @@ class Console:
         self._gains_key: tuple[Any, ...] | None = None
         self._late: list[tuple[float, int]] = []
         self._last_tick = -1
+        self._plotted_s = float("nan")
+        self._plot_count = 0
+        self._plot_status_at = -math.inf
 
     def start(self) -> None:
         self._thread.start()
@@ -241,9 +248,18 @@ class Console:
         rows = self.svc.loop.ring.latest(n, columns=PLOT_COLUMNS)
         if len(rows) < 2:
             return
+        newest_s = float(rows[-1, 0])
+        if newest_s == self._plotted_s:
+            return  # no new loop data (a loop that stopped): the charts would be drawn unchanged
+        self._plotted_s = newest_s
+        self._plot_count += 1
         lo, hi = self._box if self._box is not None else (None, None)
-        self.plots.update(rows, lo, hi)
-        self.plot_status.content = f"last {self.cfg.plot_window_s:g} s, to t = {rows[-1, 0]:.2f} s"
+        self.plots.update(rows, lo, hi, estimates=self._plot_count % 2 == 1)
+        now = time.monotonic()
+        if now - self._plot_status_at >= 1.0 / READOUT_HZ:
+            # Text the browser lays out again (markdown, too): at the readouts' rate, not the plots'.
+            self._plot_status_at = now
+            self.plot_status.content = f"last {self.cfg.plot_window_s:g} s, to t = {rows[-1, 0]:.2f} s"
 
     def _update_slow(self, now: float) -> None:
         try:
@@ -264,6 +280,7 @@ class Console:
             self.faults.content = shared.faults_markdown(
                 self.svc.storage.list_runs(limit=shared.FAULT_ROWS, kind="trip")
             )
+        self._update_programs()
         stats = self.svc.loop_stats()
         self.loop_md.content = self._loop_text(stats)
         self.health.content = shared.health_html(self._health(now, stats))
@@ -271,6 +288,19 @@ class Console:
         for panel in self.panels():
             with contextlib.suppress(Exception):
                 panel.refresh(wall)
+
+    def _update_programs(self) -> None:
+        """Programs and captures (shared); the newest program read whole only when it gained a cycle."""
+        programs = self.svc.programs.recent(PROGRAM_ROWS)
+        newest = None
+        if programs:
+            key = (programs[0]["id"], programs[0].get("cycles_done"))
+            if key != self._newest_program:
+                self._newest_program = key
+                with contextlib.suppress(ServiceError):
+                    newest = self.svc.programs.get(int(programs[0]["id"]))
+        captures = self.svc.storage.list_runs(limit=CAPTURE_ROWS, kind="capture")
+        self.programs.refresh(programs, newest, captures)
 
     def _loop_text(self, stats: dict[str, Any]) -> str:
         text = shared.loop_text(stats)
