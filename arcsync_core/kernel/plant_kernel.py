@@ -168,6 +168,37 @@ THETA1, THETA2, COULOMB, STATIC = range(4)
 
 
 @compiled
+def load_trial(
+    i: int,
+    x_mm: FloatArray,
+    v_mm_s: FloatArray,
+    drive_v: FloatArray,
+    disturbance_v: FloatArray,
+    truth: FloatArray,
+    scale1: FloatArray,
+    scale2: FloatArray,
+    dt_s: float,
+    substeps: int,
+    lag: FloatArray,
+    inv_theta2: FloatArray,
+    u: FloatArray,
+    x: FloatArray,
+    v: FloatArray,
+) -> None:
+    """What :func:`trial_step` needs of trial ``i`` (rows of the (n, 3) ``x_mm``, ``v_mm_s``,
+    ``drive_v`` and of ``truth`` (n, 4, 3); ``disturbance_v``, ``scale1``, ``scale2`` (3,)), into
+    arrays of its own: the lag's constants ``lag`` (3, 4) at θ1, θ2 scaled by the load changes,
+    1/θ2 and the net drive u − w [V] (3,) each, the state ``x`` [mm] and ``v`` [mm/s] (3,)."""
+    for a in range(3):
+        t2 = truth[i, THETA2, a] * scale2[a]
+        lag_constants(dt_s, substeps, (truth[i, THETA1, a] * scale1[a]) / t2, lag, a)
+        inv_theta2[a] = 1.0 / t2
+        u[a] = drive_v[i, a] - disturbance_v[a]
+        x[a] = x_mm[i, a]
+        v[a] = v_mm_s[i, a]
+
+
+@compiled
 def plant_step_batch(
     x_mm: FloatArray,
     v_mm_s: FloatArray,
@@ -197,13 +228,10 @@ def plant_step_batch(
     coulomb = np.empty(3)
     static = np.empty(3)
     for i in range(x_mm.shape[0]):
+        load_trial(
+            i, x_mm, v_mm_s, drive_v, disturbance_v, truth, scale1, scale2, dt_s, substeps, lag, inv_theta2, u, x, v
+        )
         for a in range(3):
-            t2 = truth[i, THETA2, a] * scale2[a]
-            lag_constants(dt_s, substeps, (truth[i, THETA1, a] * scale1[a]) / t2, lag, a)
-            inv_theta2[a] = 1.0 / t2
-            u[a] = drive_v[i, a] - disturbance_v[a]
-            x[a] = x_mm[i, a]
-            v[a] = v_mm_s[i, a]
             coulomb[a] = truth[i, COULOMB, a]
             static[a] = truth[i, STATIC, a]
         trial_step(

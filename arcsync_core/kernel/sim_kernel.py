@@ -2,7 +2,7 @@
 period, for one trial, in place on the HAL's own arrays (:meth:`server.hal.sim.SimHal.write`).
 
 The arithmetic is that of :func:`.plant_kernel.dac` and of :func:`.plant_kernel.plant_step_batch`
-for one trial (its :func:`.plant_kernel.lag_constants` and :func:`.plant_kernel.trial_step`, in
+for one trial (its :func:`.plant_kernel.load_trial` and :func:`.plant_kernel.trial_step`, in
 the same order), so the axes move bit for bit as through :func:`arcsync_core.plant.dac_output`
 and :func:`arcsync_core.plant.plant_step`; what it saves is their arrays and Python calls.
 
@@ -24,10 +24,8 @@ from arcsync_core.kernel.plant_kernel import (
     INV_VS2,
     STATIC,
     SUBSTEPS,
-    THETA1,
-    THETA2,
     dac,
-    lag_constants,
+    load_trial,
     trial_step,
 )
 from arcsync_core.kernel.types import FloatArray
@@ -82,13 +80,8 @@ def sim_write(
     inv_theta2 = work[_INV_THETA2]
     coulomb = work[_COULOMB]
     static = work[_STATIC]
+    load_trial(0, x_mm, v_mm_s, drive_v, disturbance_v, truth, scale1, scale2, dt_s, substeps, lag, inv_theta2, u, x, v)
     for a in range(3):
-        t2 = truth[0, THETA2, a] * scale2[a]
-        lag_constants(dt_s, substeps, (truth[0, THETA1, a] * scale1[a]) / t2, lag, a)
-        inv_theta2[a] = 1.0 / t2
-        u[a] = drive_v[0, a] - disturbance_v[a]
-        x[a] = x_mm[0, a]
-        v[a] = v_mm_s[0, a]
         coulomb[a] = truth[0, COULOMB, a]
         static[a] = truth[0, STATIC, a]
     trial_step(

@@ -178,19 +178,24 @@ def test_the_row_the_screen_writes_is_the_row_trace_row_builds() -> None:
     desired, measured, velocity, command = rng.normal(size=(4, 3))
     estimates = rng.normal(size=(3, 3))
     tracking = desired - measured[None, :]
-    expected = trace_row(
-        17,
-        0.017,
-        MachineState.MOVING,
-        4,
-        desired,
-        measured,
-        velocity,
-        tracking[0],
-        sync_error(tracking)[0],
-        command,
-        estimates,
-    )
+
+    def built(with_estimates: np.ndarray | None) -> np.ndarray:
+        """trace_row's row of these vectors (the columns compared are the vectors only)."""
+        return trace_row(
+            17,
+            0.017,
+            MachineState.MOVING,
+            4,
+            desired,
+            measured,
+            velocity,
+            tracking[0],
+            sync_error(tracking)[0],
+            command,
+            with_estimates,
+        )
+
+    expected = built(estimates)
     _, _, row = _screen(
         desired.tolist(),
         measured.tolist(),
@@ -214,19 +219,7 @@ def test_the_row_the_screen_writes_is_the_row_trace_row_builds() -> None:
         np.full((1, 3, 3), np.nan),
         ESTIMATES_AT,
     )
-    expected = trace_row(
-        17,
-        0.017,
-        MachineState.MOVING,
-        4,
-        desired,
-        measured,
-        velocity,
-        tracking[0],
-        sync_error(tracking)[0],
-        command,
-        None,
-    )
+    expected = built(None)
     assert np.array_equal(row[VECTORS_AT:], expected[VECTORS_AT:], equal_nan=True)
 
 
