@@ -61,24 +61,9 @@ def add_sample(
     command_v: FloatArray,
     limit_v: float,
 ) -> None:
-    """Add one sample of one trial: ``acc`` (7, 3), the rest (3,)."""
-    for a in range(3):
-        r = accumulate(
-            acc[MAX_E, a],
-            acc[MAX_ES, a],
-            acc[SUM_E2, a],
-            acc[SUM_ES2, a],
-            acc[PEAK_U, a],
-            acc[SUM_U2, a],
-            acc[SATURATED, a],
-            tracking_mm[a],
-            sync_mm[a],
-            drive_v[a],
-            command_v[a],
-            limit_v,
-        )
-        for row in range(N_ROWS):
-            acc[row, a] = r[row]
+    """Add one sample of one trial: ``acc`` (7, 3), the rest (3,): :func:`add_samples_flat`
+    over its three axes."""
+    add_samples_flat(acc, tracking_mm, sync_mm, drive_v, command_v, limit_v)
 
 
 @compiled
