@@ -15,7 +15,7 @@ from playwright.sync_api import Browser, FrameLocator, Page, sync_playwright
 
 from server.bench.browser import CHROMIUM, CHROMIUM_ARGS, VIEWPORT
 
-__all__ = ["CHROMIUM", "console_frame", "launch", "settle", "unlock"]
+__all__ = ["CHROMIUM", "console_frame", "launch", "open_operator", "settle", "unlock"]
 
 
 @contextlib.contextmanager
@@ -28,8 +28,8 @@ def launch() -> Iterator[Browser]:
             browser.close()
 
 
-def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
-    """A fresh context (no cookie) with the landing page open and the token given: the console shows."""
+def _context(browser: Browser, url: str, **page_kw: Any) -> Any:
+    """A fresh browser context (no cookie) that notes every request not made to ``url``."""
     context = browser.new_context(viewport=VIEWPORT, **page_kw)  # type: ignore[arg-type]
     # The console must work with no network: every request is noted (passively; intercepting
     # would hold each one until this thread next calls Playwright), so a test can assert that
@@ -45,7 +45,36 @@ def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
             context.offsite_requests.append(request.url)  # type: ignore[attr-defined]
 
     context.on("request", note)
+    return context
+
+
+def _console_shown(page: Page) -> Page:
+    """Wait until the unlocked console's controls are drawn and it renders steadily."""
+    page.locator("#viser").wait_for(state="visible")
+    console_frame(page).get_by_role("button", name="E-STOP").wait_for(timeout=60_000)
+    settle(page)
+    return page
+
+
+def open_operator(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
+    """A fresh context that already holds the session cookie: the landing page opens straight into
+    the operator's console.  One viser page load instead of :func:`unlock`'s two (the read-only
+    console, then the unlocked one): each costs seconds of shader compiling in software.  The
+    cookie comes from ``POST /api/session`` sent through the context's own request API, whose
+    cookie jar is the browser context's, so the page is an operator's exactly as after an unlock
+    (the unlock strip itself is tested through :func:`unlock`)."""
+    context = _context(browser, url, **page_kw)
+    answer = context.request.post(url + "/api/session", data={"token": token})
+    assert answer.status == 204, f"POST /api/session: {answer.status} {answer.text()}"
     page = context.new_page()
+    page.goto(url + "/")
+    return _console_shown(page)
+
+
+def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
+    """A fresh context (no cookie) with the landing page open and the token given in the strip:
+    the read-only console, then the operator's."""
+    page = _context(browser, url, **page_kw).new_page()
     page.goto(url + "/")
     # The read-only console loads first; let it settle (its first seconds compile shaders in
     # software and hold the page's main thread), or the unlock click waits behind them.
@@ -57,10 +86,7 @@ def unlock(browser: Browser, url: str, token: str, **page_kw: Any) -> Page:
     settle(page)
     page.get_by_label("Write token").fill(token)
     page.get_by_role("button", name="Unlock console").click()
-    page.locator("#viser").wait_for(state="visible")
-    console_frame(page).get_by_role("button", name="E-STOP").wait_for(timeout=60_000)
-    settle(page)
-    return page
+    return _console_shown(page)
 
 
 SETTLE_JS = """

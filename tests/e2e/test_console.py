@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser import console_frame, launch_or_fail, settle, unlock
+from tests.browser import console_frame, launch_or_fail, open_operator, settle, unlock
 from tests.paths import ARTIFACTS
 from tests.service_harness import TOKEN, Server, write_config
 
@@ -40,8 +40,10 @@ def open_console(browser: Any, server: Server) -> Iterator[Any]:
     (a page left open keeps rendering WebGL, in software here, and slows the next test's browser)."""
     pages: list[Any] = []
 
-    def open_page() -> Any:
-        page = unlock(browser, server.url, TOKEN)
+    def open_page(through_the_strip: bool = False) -> Any:
+        """``through_the_strip``: the token typed in the landing page's strip, as an operator
+        does (the read-only console first); otherwise the context holds the cookie already."""
+        page = (unlock if through_the_strip else open_operator)(browser, server.url, TOKEN)
         pages.append(page)
         return page
 
@@ -72,7 +74,7 @@ def wait_for(predicate: Any, timeout_s: float, every_s: float = 0.02) -> float:
 
 
 def test_a_move_from_the_form_reaches_its_targets_and_is_listed(machine: Server, open_console: Any) -> None:
-    page = open_console()
+    page = open_console(through_the_strip=True)
     frame = console_frame(page)
     frame.get_by_role("button", name="Enable").click()
     wait_for(lambda: machine.get("/api/state").json()["state"] == "enabled", 5.0)

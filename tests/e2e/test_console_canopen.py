@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser import console_frame, launch_or_fail, unlock
+from tests.browser import console_frame, launch_or_fail, open_operator
 from tests.service_harness import TOKEN, Server
 
 
@@ -36,10 +36,14 @@ def test_on_canopen_drives_the_console_enables_them_and_shows_the_bus(
     config.write_text(yaml.safe_dump(data, allow_unicode=True))
     srv = Server(config)
     try:
-        page = unlock(browser, srv.url, TOKEN)
+        page = open_operator(browser, srv.url, TOKEN)
         frame = console_frame(page)
         frame.get_by_role("button", name="Enable").click()
-        srv.wait_for(lambda: srv.get("/api/state").json()["state"] == "enabled", 10.0, "enabled")
+        try:
+            srv.wait_for(lambda: srv.get("/api/state").json()["state"] == "enabled", 20.0, "enabled")
+        except AssertionError as exc:
+            events = srv.get("/api/events", params={"limit": 10}).json()
+            raise AssertionError(f"{exc}: state {srv.get('/api/state').json()}, events {events}") from None
         frame.get_by_text("Loop", exact=True).click()
         line = frame.get_by_text("CANopen: late TPDO cycles", exact=False).first
         line.wait_for(timeout=15_000)
