@@ -92,6 +92,13 @@ class ConsoleConfig(Strict):
     jog_velocity_mm_s: Positive = 10.0  # speed of the console's hold-to-jog buttons
     jog_deadman_s: Annotated[float, Field(ge=0.05, le=2, allow_inf_nan=False)] = 0.3
 
+    @model_validator(mode="after")
+    def _plots_within_frames(self) -> ConsoleConfig:
+        # The plots redraw on every n-th scene frame: they cannot redraw more often than the scene.
+        if self.plot_hz > self.scene_hz:
+            raise ValueError(f"plot_hz: {self.plot_hz} Hz must be at most scene_hz {self.scene_hz} Hz")
+        return self
+
 
 class LimitsConfig(Strict):
     """``server.limits``: what one request and one client may cost the API, enforced by the HTTP

@@ -168,8 +168,13 @@ class Console:
     # ---- the publisher ------------------------------------------------------------
     def _publish(self) -> None:
         period = 1.0 / self.cfg.scene_hz
-        plot_every = 1.0 / self.cfg.plot_hz
-        next_plot = next_slow = next_readout = time.monotonic()
+        # The plots redraw every n-th scene frame, counted, not timed: timed against the frames'
+        # own clock, a plot due at "now + 1/plot_hz" fell a few hundred µs after the frame that
+        # should draw it about half the time and waited for the next one (15 Hz asked, ~10 Hz
+        # published, 7.5/s seen by the browser).
+        frames_per_plot = max(1, round(self.cfg.scene_hz / self.cfg.plot_hz))
+        frame_count = 0
+        next_slow = next_readout = time.monotonic()
         next_frame = time.monotonic()
         while not self._stop.is_set():
             if not self.server.get_clients():
@@ -177,7 +182,8 @@ class Console:
                 self._drain_events()
                 self._badge_key = None  # redraw the badge for whoever connects next
                 self._stop.wait(IDLE_PERIOD_S)
-                next_frame = next_plot = next_slow = next_readout = time.monotonic()
+                next_frame = next_slow = next_readout = time.monotonic()
+                frame_count = 0
                 continue
             try:
                 now = time.monotonic()
@@ -187,9 +193,9 @@ class Console:
                     next_readout = now + 1.0 / READOUT_HZ
                 with self.server.atomic():
                     self._update_scene(readouts)
-                    if now >= next_plot:
-                        next_plot = now + plot_every
+                    if frame_count % frames_per_plot == 0:
                         self._update_plots()
+                frame_count += 1
                 if now >= next_slow:
                     next_slow = now + SLOW_REFRESH_S
                     self._update_slow(now)

@@ -131,6 +131,12 @@ class Scene:
         # casting): measured in headless Chromium while moving, 17 ms of the GPU process per
         # frame with it, 13 ms without.
         scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # No environment map: viser's client lights the scene with a default HDRI otherwise, and
+        # prefiltering it (PMREM, dozens of render passes) plus the PBR shaders that sample it took
+        # a software-WebGL browser 6-8.6 s of GPU-process work before the first frame, then ~130 ms
+        # a frame for the next second (headless Chromium, SwiftShader, 1280×800: first frame 0.1-0.3 s
+        # without it).  The stages are flat-coloured boxes: the default lights show them as well.
+        scene.configure_environment_map(hdri=None, environment_intensity=0.0)
         scene.add_grid(
             "/floor",
             width=(span_mm + 80.0) * MM,

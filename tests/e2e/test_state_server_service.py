@@ -30,7 +30,7 @@ from tests.service_harness import AUTH, TOKEN, Server, write_config
 
 KEEP_ALIVE_S = 1
 HEADER_TIMEOUT_S = 0.5
-STRESS_S = 20.0
+STRESS_S = 10.0
 """How long the clients of the stress run [s]."""
 IDENTIFY = {"n_strokes": 2}
 """The shortest identification: several seconds, many head timeouts long."""

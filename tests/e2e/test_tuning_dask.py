@@ -119,7 +119,9 @@ def dask_cluster(tmp_path: Path) -> Iterator[DaskCluster]:
                 p.terminate()
         for p in procs:
             try:
-                p.wait(timeout=20)
+                # A dask process asked to stop can take 20 s to close its comms; nothing of theirs
+                # needs a clean exit here (the campaign's results are in SQLite already).
+                p.wait(timeout=3)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=10)

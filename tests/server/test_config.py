@@ -50,6 +50,7 @@ def mutated(path: str, value: Any) -> dict[str, Any]:
         ("plant.command_limit_v", float("inf"), r"plant\.command_limit_v: inf: .*finite"),
         ("controllers.sync.kp_1_s", [40.0, 35.0], r"controllers\.sync\.kp_1_s: \[40\.0, 35\.0\]: .*at least 3"),
         ("plant.dac_bits", 40, r"plant\.dac_bits: 40: .*less than or equal to 32"),
+        ("server.console.scene_hz", 10, r"server\.console: .*plot_hz: 15\.0 Hz must be at most scene_hz 10\.0 Hz"),
     ],
 )
 def test_bad_values_name_path_value_and_bound(path: str, value: Any, expected: str) -> None:
