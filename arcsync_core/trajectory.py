@@ -215,12 +215,8 @@ class Move:
         ``(k, 3)``.  Before the start the move holds its start; after the end, its target.
         """
         if _is_instant(t_s):
-            # The live loop samples one instant per period: the progress in scalar arithmetic,
-            # scaled onto the axes in one compiled call (the same operations as the array path's;
-            # as numpy calls on 3-element arrays they were most of the sample's cost).
-            s0, ds0, dds0 = self.shape.evaluate_one((float(t_s) - self.t0_s) / self.duration_s)
             out = np.empty((3, 3))
-            scale_path(out, self.start_mm, self.target_mm, s0, ds0 / self.duration_s, dds0 / self.duration_s**2)
+            self.sample_into(out, float(t_s))
             return out[0], out[1], out[2]
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         tau = (t - self.t0_s) / self.duration_s
@@ -232,6 +228,16 @@ class Move:
         if np.ndim(t_s) == 0:
             return x[0], v[0], a[0]
         return x, v, a
+
+    def sample_into(self, out: FloatArray, t_s: float) -> None:
+        """:meth:`sample` at one instant ``t_s`` [s] into ``out`` (3, 3): rows position [mm],
+        velocity [mm/s], acceleration [mm/s²] (the live loop passes a buffer of its own, so that
+        a period allocates no arrays for its reference)."""
+        # The progress in scalar arithmetic, scaled onto the axes in one compiled call (the same
+        # operations as the array path's; as numpy calls on 3-element arrays they were most of
+        # the sample's cost).
+        s0, ds0, dds0 = self.shape.evaluate_one((t_s - self.t0_s) / self.duration_s)
+        scale_path(out, self.start_mm, self.target_mm, s0, ds0 / self.duration_s, dds0 / self.duration_s**2)
 
     def extent_mm(self) -> tuple[FloatArray, FloatArray]:
         """The lowest and highest position per axis [mm], each (3,): every profile is monotone
@@ -407,12 +413,20 @@ class StopRamp:
     def target_mm(self) -> FloatArray:
         return self.start_mm + 0.5 * self.velocity_mm_s * self.duration_s
 
+    def sample_into(self, out: FloatArray, t_s: float) -> None:
+        """:meth:`sample` at one instant ``t_s`` [s] into ``out`` (3, 3), as :meth:`Move.sample_into`."""
+        if self.duration_s > 0.0:
+            # One instant (the live loop, braking): compiled, the same operations as the array path's.
+            stop_ramp_sample(out, self.start_mm, self.velocity_mm_s, self.duration_s, self.t0_s, self.end_s, t_s)
+        else:
+            out[0] = self.start_mm
+            out[1:] = 0.0
+
     def sample(self, t_s: FloatArray | float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Desired position [mm], velocity [mm/s], acceleration [mm/s²], as :meth:`Move.sample`."""
         if _is_instant(t_s) and self.duration_s > 0.0:
-            # One instant (the live loop, braking): compiled, the same operations as below.
             out = np.empty((3, 3))
-            stop_ramp_sample(out, self.start_mm, self.velocity_mm_s, self.duration_s, self.t0_s, self.end_s, float(t_s))
+            self.sample_into(out, float(t_s))
             return out[0], out[1], out[2]
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         if self.duration_s <= 0.0:

@@ -274,6 +274,16 @@ class ExcitationMove:
             return exc.start_mm + v * p, ones * (v * dp), ones * (v * ddp)
         return self.excitation.sample(np.asarray(t_s, dtype=np.float64) - self.t0_s)
 
+    def sample_into(self, out: FloatArray, t_s: float) -> None:
+        """:meth:`sample` at one instant ``t_s`` [s] into ``out`` (3, 3): rows position [mm],
+        velocity [mm/s], acceleration [mm/s²] (as ``Move.sample_into``, for the live loop)."""
+        exc = self.excitation
+        p, dp, ddp = exc.unit_one(t_s - self.t0_s)
+        v = exc.speed_mm_s
+        out[0] = exc.start_mm + v * p
+        out[1] = v * dp
+        out[2] = v * ddp
+
     def peaks(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Per-axis peak |velocity| [mm/s], |acceleration| [mm/s²] and |jerk| (not bounded here: inf)."""
         ones = np.ones(N_AXES)

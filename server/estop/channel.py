@@ -29,6 +29,9 @@ class EstopChannel:
         buf = self._shm.buf
         assert buf is not None
         self._slots = np.ndarray((_SLOTS,), dtype=np.int64, buffer=buf)
+        # The same slots as Python ints, for the loop's check every period: indexing a memoryview
+        # makes an int, where numpy makes two array scalars and a numpy bool to compare them.
+        self._words = buf[: _SLOTS * 8].cast("q")
         if self._owner:
             self._slots[:] = 0
 
@@ -64,7 +67,8 @@ class EstopChannel:
 
     def pending(self) -> bool:
         """Whether a request is raised that the loop has not latched yet (one comparison per period)."""
-        return bool(self._slots[_REQUESTS] > self._slots[_ACKED])
+        words = self._words
+        return words[_REQUESTS] > words[_ACKED]
 
     def acknowledge(self, tick: int) -> None:
         """The loop latched every request raised so far at ``tick``."""
@@ -74,6 +78,7 @@ class EstopChannel:
 
     def close(self) -> None:
         del self._slots
+        self._words.release()
         self._shm.close()
         if self._owner:
             self._shm.unlink()

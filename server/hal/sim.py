@@ -344,7 +344,8 @@ class SimHal(HalBase):
 
     def estop_input(self) -> bool:
         """Whether the e-stop input is active (pressed, or its circuit open)."""
-        return any(f.kind == "estop_input" for f in self._active)
+        # Asked every period: with no fault active (the usual case) it makes no generator.
+        return bool(self._active) and any(f.kind == "estop_input" for f in self._active)
 
     def press_estop(self) -> None:
         """Press the e-stop button: the input is active from the next read on, until released."""

@@ -42,7 +42,7 @@ from server.machine.jog import Jog
 from server.machine.moves import ActiveMove, ExcitationRequest, QueuedMove
 from server.machine.refusal import CommandRefused, Reason
 from server.machine.safety import SafetyLimits
-from server.machine.step import PeriodStep
+from server.machine.step import PeriodOutputs, PeriodStep
 from server.machine.stops import Braking
 from server.machine.trace import (
     N_COLUMNS,
@@ -96,6 +96,12 @@ class MachineCore:
         self._no_estimates = np.full((1, 3, 3), np.nan)
         """The row's estimates under a controller without any (the kernel only reads it)."""
         self._velocity = np.zeros((1, 3))
+        self._reference_buffer = np.zeros((3, 3))
+        """The armed period's reference, rows position [mm], velocity [mm/s], acceleration [mm/s²]
+        (sampled into in place; the kernel only reads it)."""
+        self._reference_rows = (self._reference_buffer[0], self._reference_buffer[1], self._reference_buffer[2])
+        self._zero_rates = np.zeros(3)
+        """The hold's reference velocity and acceleration (never written)."""
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
         self._last_command = np.zeros((1, 3))
@@ -377,15 +383,16 @@ class MachineCore:
             event["reason"] = reason
         self.events.append(event)
 
-    def _record(self, command: FloatArray, errors: FloatArray, t_s: float, estimates: FloatArray | None) -> None:
-        """Accumulate move metrics (``errors`` (2, 1, 3) the tracking and synchronisation errors
-        [mm], ``estimates`` the adaptive controller's, (1, 3, 3), or None) and advance the move
-        lifecycle after this period."""
-        tracking, sync = errors[0], errors[1]
+    def _record(self, out: PeriodOutputs, t_s: float, estimates: FloatArray | None) -> None:
+        """Accumulate move metrics (``out`` the period's command and its tracking and
+        synchronisation errors [mm], ``estimates`` the adaptive controller's, (1, 3, 3), or None)
+        and advance the move lifecycle after this period."""
         for active in (self.current, self.settling):
             if active is not None:
-                active.metrics.add_period(errors, command, estimates)
-                active.last_tracking, active.last_sync = tracking, sync
+                active.metrics.add_period(out.errors_mm, out.command_v, estimates)
+                # References, not copies: the period after this one writes the other set of
+                # outputs (PeriodStep.next_outputs), so these stay this period's values.
+                active.last_tracking, active.last_sync = out.tracking_mm, out.sync_mm
         if self.current is not None and t_s + self.dt_s > self.current.move.end_s - 1e-12:
             # The trajectory ends at the next sample: hold its end, start the next move then.
             done = self.current

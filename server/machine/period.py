@@ -45,6 +45,7 @@ from server.machine import jog as jogging
 from server.machine.core import MachineCore
 from server.machine.interlocks import Trip, all_finite, check_reference, check_tracking
 from server.machine.jog import Jog
+from server.machine.step import PeriodOutputs
 from server.machine.trace import COMMAND_COLUMNS, ESTIMATES_AT, N_COLUMNS, STATE_CODES, VECTORS_AT, MachineState
 
 FloatArray = NDArray[np.float64]
@@ -90,8 +91,8 @@ class MachinePeriod(MachineCore):
         if armed:
             integral = ctrl_state.integral_mm_s if isinstance(ctrl_state, PidState) else step.no_integral
             model = self._model_estimates() if self.command_lag_s != 0.0 else estimates
-            command = np.empty((1, 3))
-            errors = np.empty((2, 1, 3))
+            out = step.next_outputs()
+            command = out.command_v
             bounds = self.limits.bounds
             t_step = time.perf_counter()
             verdict = live_period(
@@ -113,7 +114,7 @@ class MachinePeriod(MachineCore):
                 bounds.packed,
                 bounds.screens,
                 self.peak_following_error_mm,
-                errors,
+                out.errors_mm,
                 row,
                 VECTORS_AT,
                 ESTIMATES_AT,
@@ -121,7 +122,7 @@ class MachinePeriod(MachineCore):
             if verdict != VELOCITY_NOT_FINITE:
                 self.step_time_s = time.perf_counter() - t_step
                 self._velocity = est.velocity_mm_s
-                self._close_loop(row, verdict, command, estimates, errors, xd, vd, t)
+                self._close_loop(row, verdict, out, estimates, xd, vd, t)
             else:
                 self._trip(Trip("nan", f"velocity estimate is not finite: {est.velocity_mm_s.tolist()}"))
                 self._restart_estimator()
@@ -215,15 +216,19 @@ class MachinePeriod(MachineCore):
     def _reference(self, t_s: float, armed: bool) -> tuple[FloatArray, FloatArray, FloatArray]:
         """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
         jog or the hold while armed; the axes themselves otherwise."""
+        # Sampled into the machine's own buffer and views (the kernel only reads them, and no
+        # reference is kept past its period), with one zero vector for the hold's rates.
         if not armed:
-            return self._measured[0], np.zeros(3), np.zeros(3)
+            return self._measured[0], self._zero_rates, self._zero_rates
         if self.braking is not None:
-            return self.braking.ramp.sample(t_s)
+            self.braking.ramp.sample_into(self._reference_buffer, t_s)
+            return self._reference_rows
         if self.current is not None:
-            return self.current.move.sample(t_s)
+            self.current.move.sample_into(self._reference_buffer, t_s)
+            return self._reference_rows
         if self.jog is not None:
             return self._jog_reference(self.jog)
-        return self._hold_mm, np.zeros(3), np.zeros(3)
+        return self._hold_mm, self._zero_rates, self._zero_rates
 
     def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""
@@ -238,19 +243,18 @@ class MachinePeriod(MachineCore):
         self,
         row: FloatArray,
         verdict: int,
-        command: FloatArray,
+        out: PeriodOutputs,
         estimates: FloatArray,
-        errors: FloatArray,
         xd: FloatArray,
         vd: FloatArray,
         t_s: float,
     ) -> None:
-        """After the period's compiled call (``verdict`` its screens', ``command`` (1, 3) [V],
-        ``errors`` (2, 1, 3) [mm]): trip on what failed, write the command and advance the move
-        lifecycle and the braking; the row's vectors are in ``row`` already."""
-        tracking, sync = errors[0], errors[1]
+        """After the period's compiled call (``verdict`` its screens', ``out`` its command and
+        errors): trip on what failed, write the command and advance the move lifecycle and the
+        braking; the row's vectors are in ``row`` already."""
+        command = out.command_v
         if verdict != PASSES:
-            self._act_on(verdict, command, estimates, xd, vd, tracking, sync)
+            self._act_on(verdict, command, estimates, xd, vd, out.tracking_mm, out.sync_mm)
         state = self.state
         if state is _ENABLED or state is _MOVING or self.braking is not None:
             self._last_command = command
@@ -258,7 +262,7 @@ class MachinePeriod(MachineCore):
                 self._timed_write(self.tick, command[0])
             except HalFault as exc:
                 self._trip(Trip(exc.code, exc.message, exc.axis))
-        self._record(command, errors, t_s, estimates if estimates is not self._no_estimates else None)
+        self._record(out, t_s, estimates if estimates is not self._no_estimates else None)
         braking = self.braking
         if braking is not None:
             if t_s + self.dt_s > braking.ramp.end_s - 1e-12:

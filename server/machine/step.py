@@ -1,6 +1,7 @@
 """What the period's one compiled call (:func:`arcsync_core.kernel.live_kernel.live_period`) needs
 beyond the machine's state arrays: the scalars of the controller and the estimator packed once,
-and scratch space it writes into, so that a period allocates none of them.
+scratch space it writes into and the period's outputs (command, errors), so that a period
+allocates none of them.
 
 :class:`PeriodStep` keeps them for one machine and packs ``setup`` again only when the active
 controller or the estimator is another object than the one it was packed for (a switch, new
@@ -56,6 +57,20 @@ def pack_setup(
     out[LAG_S] = lag_s
 
 
+class PeriodOutputs:
+    """One armed period's outputs, written by the compiled call: ``command_v`` (1, 3) [V] and
+    ``errors_mm`` (2, 1, 3) [mm] (tracking, synchronisation), with ``tracking_mm`` and ``sync_mm``
+    (1, 3) views of the latter made once."""
+
+    __slots__ = ("command_v", "errors_mm", "sync_mm", "tracking_mm")
+
+    def __init__(self) -> None:
+        self.command_v = np.zeros((1, 3))
+        self.errors_mm = np.zeros((2, 1, 3))
+        self.tracking_mm = self.errors_mm[0]
+        self.sync_mm = self.errors_mm[1]
+
+
 class PeriodStep:
     """The packed scalars and the scratch space of one machine's compiled period."""
 
@@ -70,6 +85,16 @@ class PeriodStep:
         self.zero_reference = np.zeros(3)
         """The reference acceleration of a period that closes no loop [mm/s²] (never written)."""
         self._packed_for: tuple[object, object] | None = None
+        self._outputs = (PeriodOutputs(), PeriodOutputs())
+        self._turn = 0
+
+    def next_outputs(self) -> PeriodOutputs:
+        """The outputs for the next armed period: the two sets in turn, so that what the machine
+        keeps of the period before (its last command, which the lag predictor reads, and a move's
+        last errors, which end its metrics when it is aborted) is never written over by the
+        period after it, as when every period made new arrays."""
+        self._turn ^= 1
+        return self._outputs[self._turn]
 
     def set_lag(self, lag_s: float) -> None:
         """A new command lag [s]: ``setup`` is packed again at the next :meth:`prepare`."""
