@@ -32,7 +32,7 @@ from arcsync_core.controllers import AdaptiveController, AdaptiveState, Measurem
 from arcsync_core.estimators import ESTIMATORS, EstimatorState, VelocityEstimator  # noqa: E402
 from arcsync_core.plant import PlantState, dac_output, draw_plants, encoder_read, plant_step  # noqa: E402
 from arcsync_core.simulate import simulate  # noqa: E402
-from server.config import build  # noqa: E402
+from server.config.building import build  # noqa: E402
 
 FIXTURES = ROOT / "tests" / "core" / "fixtures"
 CONFIGS = ("reference", "load-change", "drift")

@@ -17,13 +17,15 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
 from arcsync_core.registry import CONTROLLER_NAMES
-from arcsync_core.simulate import SimResult, simulate
-from arcsync_core.simulate_compiled import available_workers
+from arcsync_core.workers import available_workers
 
+# The numerical core (numpy, the compiled kernel: ~0.6 s of imports) is imported by the commands
+# that compute, not here: ``serve`` starts its loop process (a spawn, which imports this module
+# again) and loads its config first, and both would wait on it.
 if TYPE_CHECKING:
+    from arcsync_core.sim_types import SimResult
     from server.api.state_process import PublicAddress
     from server.config import ArcsyncConfig
 
@@ -277,11 +279,13 @@ def format_table(summaries: dict[str, dict[str, Any]]) -> str:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    from server.config import build
+    from arcsync_core.controllers import AdaptiveController
+    from arcsync_core.simulate import simulate
+    from server.config.building import build
 
     cfg, scenario, controllers = build(args.config)
     seed = cfg.seed if args.seed is None else args.seed
-    kinds: list[ControllerKind] = list(CONTROLLER_NAMES) if args.compare else [args.controller]
+    kinds: list[str] = list(CONTROLLER_NAMES) if args.compare else [args.controller]
     results: dict[str, SimResult] = {}
     for kind in kinds:
         bar = None
@@ -370,8 +374,9 @@ def _run_bench(args: argparse.Namespace) -> int:
         figures = run_service_bench(args.config, seconds=args.seconds, rate_rps=args.rate_rps, browser=args.browser)
         return _emit(figures, args.json, format_service_bench)
 
+    from arcsync_core.controllers import AdaptiveController
     from server.bench.core import format_core_bench, run_core_bench
-    from server.config import build
+    from server.config.building import build
 
     cfg, scenario, controllers = build(args.config)
     arc = controllers["arc"]
@@ -402,7 +407,7 @@ def _run_serve(args: argparse.Namespace) -> int:
     check_bind(cfg.server.estop.host)
     # The loop process starts (imports, compiled kernel, machine) while this one imports the web
     # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
-    from server.loop.client import start_early
+    from server.loop.launch import start_early
 
     loop = start_early(args.config, cfg.sample_period_s)
     private: tempfile.TemporaryDirectory[str] | None = None

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Literal
 
-from arcsync_core.controllers import GainRange, PerParameter
+from arcsync_core.gain_ranges import GainRange, PerParameter
 from arcsync_core.registry import adaptive, pid
 from arcsync_core.registry.spec import ControllerSpec
 

@@ -3,10 +3,13 @@ and the projection (``robust=True``), AC without."""
 
 from __future__ import annotations
 
-import numpy as np
+from typing import TYPE_CHECKING
 
-from arcsync_core.controllers import ADAPTIVE_RANGES, ARC_RANGES, AdaptiveController
+from arcsync_core.gain_ranges import ADAPTIVE_RANGES, ARC_RANGES
 from arcsync_core.registry.spec import ControllerInputs, ControllerSpec, Gain, Setting
+
+if TYPE_CHECKING:
+    from arcsync_core.controllers import AdaptiveController
 
 # The console's labels of the per-axis gains (the matrices have none: REST only).
 _SYMBOLS = {"kp_1_s": "kp", "ks_1_s": "ks", "k_v_s_mm": "k"}
@@ -29,6 +32,11 @@ ARC_SETTINGS = (
 def _adaptive(inputs: ControllerInputs, kind: str, robust: bool) -> AdaptiveController:
     """The adaptive controller ``kind`` from the shared sync and estimates sections and its own
     K, γ (and, robust, ε) columns (θ1, θ2, d)."""
+    # Imported here: declaring the controllers must not load numpy and the compiled kernel (see spec).
+    import numpy as np
+
+    from arcsync_core.controllers import AdaptiveController
+
     s = inputs.section
     gamma = np.stack([s["gamma_theta1"], s["gamma_theta2"], s["gamma_d"]], axis=-1)
     if robust:

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
-from arcsync_core.controllers import PID_RANGES, AnyController, PidController
+from typing import TYPE_CHECKING
+
+from arcsync_core.gain_ranges import PID_RANGES
 from arcsync_core.registry.spec import ControllerInputs, ControllerSpec, Gain, Setting
+
+if TYPE_CHECKING:
+    from arcsync_core.controllers import AnyController
 
 
 def build_pid(inputs: ControllerInputs) -> AnyController:
     """PID with ``controllers.pid``'s gains; the sync and estimates sections are not used."""
+    # Imported here: declaring the controller must not load the compiled kernel (see spec).
+    from arcsync_core.controllers import PidController
+
     s = inputs.section
     return PidController(s["kp_v_mm"], s["ki_v_mm_s"], s["kd_v_s_mm"], s["ks_v_mm"], inputs.command_limit_v)
 

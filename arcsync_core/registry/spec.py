@@ -4,22 +4,28 @@ A :class:`ControllerSpec` is the one description of a controller kind that every
 reads: the config generates the pydantic model of ``controllers.<name>`` from its
 :class:`Setting` list and calls its builder; the REST API enumerates the registered names and
 publishes the gains' ranges; the machine lets ``PATCH /api/gains`` change exactly its
-:class:`Gain` list; the console shows the per-axis ones.  Numpy only (no pydantic here).
+:class:`Gain` list; the console shows the per-axis ones.  Standard library only at import: no
+numpy, no pydantic, no compiled kernel (a builder imports its controller class when it builds).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
-from numpy.typing import NDArray
+from arcsync_core.gain_ranges import PARAMETER_NAMES, GainRange, PerParameter
 
-from arcsync_core.controllers import PARAMETER_NAMES, AnyController, GainRange, PerParameter
-from arcsync_core.plant import PlantParams
+if TYPE_CHECKING:
+    # Types only: the registry declares the controllers without importing their numerics (numpy,
+    # the compiled kernel); a builder imports its controller class when it is called.
+    import numpy as np
+    from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+    from arcsync_core.controllers import AnyController
+    from arcsync_core.plant import PlantParams
+
+    FloatArray = NDArray[np.float64]
 
 Bound = Literal["finite", "positive", "non_negative"]
 """What a config setting's three numbers must be: finite, > 0, or >= 0 (NaN and inf never)."""
@@ -88,7 +94,7 @@ class ControllerInputs:
     section: Mapping[str, FloatArray]
 
 
-Builder = Callable[[ControllerInputs], AnyController]
+Builder = Callable[[ControllerInputs], "AnyController"]
 
 
 @dataclass(frozen=True)

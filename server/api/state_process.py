@@ -2,7 +2,7 @@
 it, stop it.
 
 ``serve`` starts the state server early, beside the loop process (:func:`start_early`, right after
-:func:`server.loop.client.start_early`, before the web stack is imported): it needs only the loop's
+:func:`server.loop.launch.start_early`, before the web stack is imported): it needs only the loop's
 shared-memory names and a few config values, and so it answers ``GET /api/state`` as soon as the
 loop has written its first row, while the API process is still importing FastAPI.  The app's
 lifespan then adopts it (:func:`adopt_or_start`), or starts one if there is no early one for the
@@ -33,7 +33,7 @@ from arcsync_core.errors import ArcsyncError
 
 if TYPE_CHECKING:
     from server.config import ArcsyncConfig
-    from server.loop.client import LoopBlocks
+    from server.loop.launch import LoopBlocks
 
 START_TIMEOUT_S = 30.0
 """How long the state server may take to bind its port and say so [s]."""

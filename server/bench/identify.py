@@ -21,7 +21,7 @@ import yaml
 from arcsync_core.plant import PlantState, PlantTruth
 from arcsync_core.simulate import SimResult, simulate
 from server.bench.launcher import ServiceBenchError, copy_config, running_server
-from server.config import build
+from server.config.building import build
 from server.hal.sim import SimHal
 
 TOKEN = "bench-identify-0123456789abcdef"

@@ -11,9 +11,12 @@ estimator), ``controllers`` (sync, estimates, one generated section per register
 controller), ``hal`` (hal, sim, the CANopen drives), ``operation`` (loop, safety, server,
 storage), ``model`` (the whole file), ``loading`` (read, validate, describe errors),
 ``building`` (plant parameters, scenario, controllers).
+
+``building`` is not imported here: it needs the core's numerics (numpy, the compiled kernel,
+~0.6 s of imports), and loading a config does not (``serve`` loads one before it starts the loop
+process).  Who builds imports it: ``from server.config.building import build``.
 """
 
-from server.config.building import build, controller, plant_params, scenario, trajectory
 from server.config.controllers import (
     SECTION_MODELS,
     ControllersConfig,
@@ -99,11 +102,6 @@ __all__ = [
     "Strict",
     "SyncConfig",
     "TrajectoryConfig",
-    "build",
-    "controller",
     "load_config",
     "parse_config",
-    "plant_params",
-    "scenario",
-    "trajectory",
 ]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from arcsync_core.controllers import GainRange
+from arcsync_core.gain_ranges import GainRange
 from arcsync_core.registry import REGISTRY, controller_spec
 from arcsync_core.registry.spec import Gain
 from server.console.inputs import format_number, parse_number

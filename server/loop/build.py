@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from server.config import ArcsyncConfig, build
+from server.config import ArcsyncConfig
+from server.config.building import build
 from server.hal.registry import open_hal
 from server.machine.machine import Machine
 from server.machine.safety import safety_limits

@@ -27,7 +27,6 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
 import numpy as np
@@ -37,6 +36,7 @@ from arcsync_core.errors import ArcsyncError
 from arcsync_core.warmup import freeze, warm_up
 from server.estop.channel import EstopChannel
 from server.loop.build import build_machine
+from server.loop.messages import LoopSpec, Ready, StartRefused
 from server.loop.shared import (
     BUSY_COL,
     COMPUTE_BIN_US,
@@ -77,33 +77,6 @@ REHEARSAL_MARGIN_S = 5e-5
 """A rehearsal stops at its next stage boundary once the deadline is this near [s]."""
 
 
-@dataclass(frozen=True)
-class LoopSpec:
-    """What the loop process needs to build its machine: the config file and the IPC names."""
-
-    config_path: str
-    ring_name: str
-    status_name: str
-    snapshot_name: str
-    parent_pid: int
-    estop_name: str
-
-
-@dataclass(frozen=True)
-class Ready:
-    """The loop's first message once its machine runs: whether it got real-time priority, its pid."""
-
-    realtime: bool
-    pid: int
-
-
-@dataclass(frozen=True)
-class StartRefused:
-    """The loop's only message when it cannot start (bad config, bus load, a drive that does not answer)."""
-
-    error: str
-
-
 def _raise_bus_threads(priority: int) -> None:
     """SCHED_FIFO ``priority`` (one above the loop's) for the other threads of this process.
 
@@ -123,8 +96,10 @@ def _raise_bus_threads(priority: int) -> None:
             log.warning("loop: real-time priority for thread %s not granted (%s)", thread.name, exc)
 
 
-def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
-    """The loop process: build the machine, then run it every period until told to stop."""
+def loop_main(commands: Connection, events: Connection) -> None:
+    """The loop process: load the kernel, take its :class:`LoopSpec` from ``commands`` (the API
+    process sends it once this process runs), build the machine, then run it every period until
+    told to stop."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # The kernel is compiled (first run of a version on a machine) or loaded before the first
     # period, and frozen before the loop starts: a period never waits on the compiler.
@@ -135,6 +110,14 @@ def loop_main(spec: LoopSpec, commands: Connection, events: Connection) -> None:
     # after the build (quiet_gc) only looks at what the build made.
     gc.collect()
     gc.freeze()
+    # The spec was sent while this process imported and loaded the kernel; None (or a closed
+    # pipe) means the API process gave this start up before it was told anything.
+    try:
+        spec: LoopSpec | None = commands.recv()
+    except (EOFError, OSError):
+        return
+    if spec is None:
+        return
     try:
         machine, cfg = build_machine(spec.config_path)
     except ArcsyncError as exc:

@@ -24,7 +24,7 @@ def _worker(config_path: str, controllers: list[str], trials: int, seed: int, ou
         os.nice(10)  # yield the CPU to the loop process and the API
     try:
         from arcsync_core.simulate import simulate
-        from server.config import build
+        from server.config.building import build
 
         _, scenario, ctrls = build(config_path)
         results: dict[str, Any] = {}

@@ -20,7 +20,8 @@ import numpy as np
 from arcsync_core.errors import ArcsyncError, ConfigError
 from arcsync_core.registry import REGISTRY, gain_ranges
 from server.auth import load_or_create_token
-from server.config import ArcsyncConfig, build, load_config
+from server.config import ArcsyncConfig, load_config
+from server.config.building import build
 from server.estop.port import EstopPort, EstopPortSettings
 from server.loop.client import LoopClient, LoopError
 from server.machine.commands import (

@@ -21,7 +21,8 @@ from arcsync_core.metrics import RunMetrics
 from arcsync_core.simulate import simulate
 from arcsync_core.tuning import Aggregate, FamilyScore, ObjectiveWeights, aggregate_score, family_score
 from arcsync_core.tuning.objective import FAILED_SCORE
-from server.config import controller, parse_config, scenario
+from server.config import parse_config
+from server.config.building import controller, scenario
 from server.tuning.gains import apply_point
 from server.tuning.lagged import simulate_lagged
 

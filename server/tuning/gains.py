@@ -12,7 +12,7 @@ import copy
 from dataclasses import dataclass
 from typing import Any
 
-from arcsync_core.controllers import ARC_RANGES, GainRange
+from arcsync_core.gain_ranges import ARC_RANGES, GainRange
 
 MAX_OBSERVER_HZ = 1000.0
 """Upper bound of the observer bandwidth searched [Hz]: the config accepts any positive value, but

@@ -11,7 +11,7 @@ import pytest
 
 from arcsync_core.kernel.closed_loop import BLOCK, block_size
 from arcsync_core.simulate import SimResult, simulate, simulate_stepped
-from server.config import build
+from server.config.building import build
 from tests.core.test_kernel_fixtures import CONFIGS
 
 N_TRIALS = BLOCK + 5  # a whole block and a part of one

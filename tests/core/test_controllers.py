@@ -18,7 +18,7 @@ from arcsync_core.controllers import (
     Reference,
     project_update,
 )
-from server.config import build
+from server.config.building import build
 
 BOX_LO = np.array([[0.001, 0.02, -1.0]] * 3)
 BOX_HI = np.array([[0.006, 0.12, 1.0]] * 3)

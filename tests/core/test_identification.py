@@ -31,7 +31,8 @@ from arcsync_core.identification import (
     paper_constants,
 )
 from arcsync_core.plant import PlantParams, PlantState, PlantTruth, dac_output, encoder_read, plant_step
-from server.config import ArcsyncConfig, build
+from server.config import ArcsyncConfig
+from server.config.building import build
 from server.hal.sim import SimHal
 from server.machine.trace import TRACE_COLUMNS
 from tests.paths import REFERENCE, ROOT

@@ -20,7 +20,7 @@ from arcsync_core.controllers import AdaptiveController, AdaptiveState, Measurem
 from arcsync_core.estimators import ESTIMATORS, EstimatorState, VelocityEstimator
 from arcsync_core.plant import PlantState, dac_output, draw_plants, encoder_read, plant_step
 from arcsync_core.simulate import SimResult, simulate, simulate_stepped
-from server.config import build
+from server.config.building import build
 
 FIXTURES = Path(__file__).parent / "fixtures"
 CONFIGS = FIXTURES / "configs"

@@ -21,7 +21,7 @@ CHILD = textwrap.dedent(
     from arcsync_core.controllers import Measurement, Reference
     from arcsync_core.estimators import VelocityEstimator
     from arcsync_core.trajectory import plan_move
-    from server.config import build
+    from server.config.building import build
 
     warm_up(batch=False)
     freeze()

@@ -15,8 +15,8 @@ from arcsync_core.controllers import AdaptiveController, PidController
 from arcsync_core.registry import CONTROLLER_NAMES, GAIN_RANGES, REGISTRY, controller_spec
 from arcsync_core.registry.adaptive import ARC, ARC_SETTINGS, build_arc
 from arcsync_core.registry.spec import ControllerInputs, ControllerSpec
-from server.config import SECTION_MODELS, build, parse_config
-from server.config.building import controller
+from server.config import SECTION_MODELS, parse_config
+from server.config.building import build, controller
 from tests.paths import REFERENCE
 
 REF: dict[str, Any] = yaml.safe_load(REFERENCE.read_text(encoding="utf-8"))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from arcsync_core.simulate import simulate
-from server.config import build
+from server.config.building import build
 
 PAPER_TRACKING_MM = 0.4
 PAPER_SYNC_MM = 0.2

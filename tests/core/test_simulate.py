@@ -12,7 +12,7 @@ from arcsync_core.estimators import ESTIMATORS, VelocityEstimator
 from arcsync_core.plant import PlantParams, PlantState, PlantTruth
 from arcsync_core.simulate import Scenario, simulate
 from arcsync_core.trajectory import plan_move
-from server.config import build
+from server.config.building import build
 
 # A continuous, friction-free, unquantised plant for the analytic checks.
 SMOOTH = PlantParams(

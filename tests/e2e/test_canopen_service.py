@@ -70,7 +70,8 @@ def test_a_30_mm_move_reaches_its_targets(server: Server) -> None:
 def test_identification_through_the_drives_finds_their_plant(server: Server) -> None:
     """New hardware, as the identification is for: the fit (told the drives' one-period command
     delay) recovers the emulated drives' plant, the sim HAL's draw of the same seed."""
-    from server.config import load_config, plant_params
+    from server.config import load_config
+    from server.config.building import plant_params
     from server.hal.sim import SimHal
 
     server.enable()

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from server.client import ArcsyncClient, Conflict, Invalid, Unauthorized
-from server.config import build, load_config
+from server.config import load_config
+from server.config.building import build
 from tests.service_harness import Server, operator, rest_server
 
 

@@ -19,7 +19,7 @@ import yaml
 
 from arcsync_core.plant import PlantTruth
 from server.bench.identify import arc_on_plant
-from server.config import build
+from server.config.building import build
 from server.hal.sim import SimHal
 from tests.service_harness import AUTH, Server, write_config
 

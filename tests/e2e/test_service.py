@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from arcsync_core.simulate import simulate
-from server.config import build
+from server.config.building import build
 from tests.service_harness import Server, write_config
 
 MOVE = {"targets_mm": [30.0, 30.0, 30.0], "profile": "cycloidal", "duration_s": 1.0}

@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arcsync_core.controllers import GainRange, PidController
+from arcsync_core.controllers import PidController
 from arcsync_core.errors import ParameterError
+from arcsync_core.gain_ranges import GainRange
 from arcsync_core.registry import CONTROLLER_NAMES, GAIN_RANGES, gain_ranges
-from server.config import LoopConfig, build
+from server.config import LoopConfig
+from server.config.building import build
 from server.hal.sim import SimHal
 from server.loop.process import status_document
 from server.loop.shared import SharedSnapshot

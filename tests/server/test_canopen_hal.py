@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from server.config import build
+from server.config.building import build
 from server.hal.base import HalFault, HalState
 from server.hal.canopen.cia402 import DriveState
 from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits, SyncRecord

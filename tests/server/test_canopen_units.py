@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from arcsync_core.errors import ConfigError
-from server.config import build, parse_config
+from server.config import parse_config
+from server.config.building import build
 from server.hal.canopen import cia402
 from server.hal.canopen.busload import cyclic_load, frame_bits
 from server.hal.canopen.cia402 import DriveState

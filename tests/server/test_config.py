@@ -11,7 +11,8 @@ import yaml
 
 from arcsync_core.errors import ConfigError
 from arcsync_core.registry import CONTROLLER_NAMES
-from server.config import build, load_config, parse_config
+from server.config import load_config, parse_config
+from server.config.building import build
 from tests.paths import CONFIGS
 from tests.paths import REFERENCE as REFERENCE_PATH
 

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from server.config import build
+from server.config.building import build
 from server.hal.canopen.busload import frame_bits
 from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits
 from server.hal.canopen.hal import CanopenSettings, EmulatedCanopenHal, cycle_frame_bytes

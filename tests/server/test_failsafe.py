@@ -22,7 +22,7 @@ from arcsync_core.controllers import AdaptiveState, PidState
 from arcsync_core.errors import ParameterError
 from arcsync_core.feasibility import shortest_duration_s
 from arcsync_core.trajectory import plan_move
-from server.config import build
+from server.config.building import build
 from server.hal.base import HalState
 from server.hal.sim import SimHal
 from server.machine.commands import CancelMove, Disable, Enable, Estop, JogAxes, QueueMove, Reset, SetController, Stop

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from arcsync_core.errors import ConfigError
-from server.config import HalConfig, build
+from server.config import HalConfig
+from server.config.building import build
 from server.config.hal import HAL_FACTORIES
 from server.hal.base import HalBase
 from server.hal.canopen.factory import open_canopen_hal

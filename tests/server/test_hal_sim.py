@@ -12,7 +12,7 @@ import pytest
 from arcsync_core.errors import ParameterError
 from arcsync_core.plant import PlantParams, PlantTruth
 from arcsync_core.simulate import Scenario, simulate
-from server.config import build
+from server.config.building import build
 from server.hal.base import Hal, HalFault, HalState
 from server.hal.sim import FAULT_KINDS, FaultSpec, SimHal
 

@@ -21,7 +21,7 @@ from arcsync_core.kernel.period_kernel import (
     screen_period,
     write_vectors,
 )
-from server.config import build
+from server.config.building import build
 from server.hal.sim import SimHal
 from server.machine.commands import Enable, Estop, InjectFault, QueueMove, Reset, Stop
 from server.machine.interlocks import check_reference, check_tracking

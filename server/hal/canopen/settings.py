@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from arcsync_core.errors import ArcsyncError, ConfigError
-from server.config import ArcsyncConfig, plant_params
+from server.config import ArcsyncConfig
+from server.config.building import plant_params
 from server.hal.canopen.busload import MAX_BUS_LOAD
 from server.hal.canopen.drive_emulator import DriveUnits, check_units_match
 from server.hal.canopen.hal import CanopenSettings
