@@ -393,23 +393,20 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 
 def _run_serve(args: argparse.Namespace) -> int:
-    from server.auth import check_bind
-    from server.config import load_config
+    from server.loop.launch import spawn, start_early
 
-    cfg = load_config(args.config)
-    if cfg.hal.kind == "canopen":
-        from server.hal.canopen.settings import canopen_settings
-
-        canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
-    host = args.host or cfg.server.host
-    port = cfg.server.port if args.port is None else args.port
-    check_bind(host)
-    check_bind(cfg.server.estop.host)
-    # The loop process starts (imports, compiled kernel, machine) while this one imports the web
-    # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
-    from server.loop.launch import start_early
-
-    loop = start_early(args.config, cfg.sample_period_s)
+    # The loop process is spawned first: its imports and the compiled kernel's load (the longest
+    # part of the start-up) run while this process validates the config and imports the web
+    # stack.  Until it gets its spec it only loads the kernel (no HAL, no machine); a refused
+    # config or bind ends it unused.  The service adopts it; it starts disabled: nothing moves
+    # until someone enables it.
+    spawned = spawn()
+    try:
+        cfg, host, port = _serve_settings(args)
+    except BaseException:
+        spawned.abandon()
+        raise
+    loop = start_early(args.config, cfg.sample_period_s, spawned=spawned)
     private: tempfile.TemporaryDirectory[str] | None = None
     public = None
     if not args.no_state_server:
@@ -432,6 +429,23 @@ def _run_serve(args: argparse.Namespace) -> int:
     finally:
         if private is not None:
             private.cleanup()
+
+
+def _serve_settings(args: argparse.Namespace) -> tuple[ArcsyncConfig, str, int]:
+    """``serve``'s config, host and port, each checked (ArcsyncError naming what is wrong)."""
+    from server.auth import check_bind
+    from server.config import load_config
+
+    cfg = load_config(args.config)
+    if cfg.hal.kind == "canopen":
+        from server.hal.canopen.settings import canopen_settings
+
+        canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
+    host = args.host or cfg.server.host
+    port = cfg.server.port if args.port is None else args.port
+    check_bind(host)
+    check_bind(cfg.server.estop.host)
+    return cfg, host, port
 
 
 def _serve_web(args: argparse.Namespace, cfg: ArcsyncConfig, host: str, port: int, public: PublicAddress | None) -> int:

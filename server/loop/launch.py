@@ -1,11 +1,12 @@
 """Starting the loop process: spawned first, then given its shared memory.
 
-``serve`` starts the loop before anything else of weight (:func:`start_early`), and the
+The loop process's own start (the interpreter, numpy and numba, the compiled kernel's cache) is
+the longest item before ``serve``'s first answer, so ``serve`` spawns it first (:func:`spawn`),
+before it loads the config, and starts it once the config is valid (:func:`start_early`: the
+shared memory, numpy's, made then, and the loop's :class:`~server.loop.messages.LoopSpec` sent):
+the two processes' starts run side by side on the host's two cores.  The
 :class:`~server.loop.client.LoopClient` made later for the same config adopts that process
-(:func:`adopt`) instead of starting one.  The loop process's own start (the interpreter, numpy
-and numba, the compiled kernel's cache) is the longest item before ``serve``'s first answer, so it
-is spawned before this process creates the shared memory (numpy) and before it sends the loop its
-:class:`~server.loop.messages.LoopSpec`: the two run side by side on the host's two cores.
+(:func:`adopt`) instead of starting one.
 
 Standard library only at import: ``serve`` imports this before anything heavy, and a spawned
 child imports nothing of it but :mod:`server.loop.entry`.
@@ -30,7 +31,7 @@ if TYPE_CHECKING:
     from server.estop.channel import EstopChannel
     from server.loop.shared import SharedSnapshot, StatusBlock, TelemetryRing
 
-__all__ = ["Launch", "LoopBlocks", "adopt", "launch", "start_early"]
+__all__ = ["Launch", "LoopBlocks", "Spawned", "adopt", "launch", "spawn", "start_early"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,25 @@ class LoopBlocks:
     status_name: str
     snapshot_name: str
     pid: int
+
+
+@dataclass
+class Spawned:
+    """A loop process spawned and not yet told what to run: it imports, loads the compiled kernel,
+    then waits for its :class:`~server.loop.messages.LoopSpec` (it touches no HAL before)."""
+
+    commands: Connection
+    events: Connection
+    process: BaseProcess
+
+    def abandon(self) -> None:
+        """End the process now (a refused config, say).  Killed, not asked: it has no HAL and no
+        machine yet, and asked it would only answer once it had loaded the kernel (tens of
+        seconds when it compiles), which the refusal would wait for."""
+        self.process.kill()
+        self.process.join(2.0)
+        self.commands.close()
+        self.events.close()
 
 
 @dataclass
@@ -63,6 +83,7 @@ class Launch:
 
     def abandon(self) -> None:
         """Stop the process and release the shared memory (an early start nobody adopted)."""
+        # Asked first: it may have its HAL up, which it disables on its way out.
         with contextlib.suppress(BrokenPipeError, OSError):
             self.commands.send(None)
         self.process.join(5.0)
@@ -77,12 +98,11 @@ def _key(config_path: Path | str, ring_seconds: float, sample_period_s: float) -
     return (str(Path(config_path).resolve()), float(ring_seconds), float(sample_period_s))
 
 
-def launch(config_path: Path | str, ring_seconds: float, sample_period_s: float) -> Launch:
-    """Spawn a loop process for ``config_path``, then make its shared memory (a ring of
-    ``ring_seconds`` / ``sample_period_s`` rows) and send it its spec."""
-    # The blocks are made after the spawn, and the child attaches them by name: it must report
-    # them to this process's resource tracker (started now, so that the spawn hands it to the
-    # child), not start one of its own that would unlink them when the child exits.
+def spawn() -> Spawned:
+    """Spawn a loop process, to be given its spec by :func:`launch`."""
+    # The shared memory is made after the spawn, and the child attaches it by name: it must report
+    # it to this process's resource tracker (started now, so that the spawn hands it to the
+    # child), not start one of its own that would unlink the blocks when the child exits.
     resource_tracker.ensure_running()
     ctx = mp.get_context("spawn")
     commands, child_commands = ctx.Pipe(duplex=True)
@@ -91,8 +111,18 @@ def launch(config_path: Path | str, ring_seconds: float, sample_period_s: float)
     process.start()
     child_commands.close()
     child_events.close()
+    return Spawned(commands, events, process)
+
+
+def launch(
+    config_path: Path | str, ring_seconds: float, sample_period_s: float, spawned: Spawned | None = None
+) -> Launch:
+    """A loop process for ``config_path`` (``spawned``, or one spawned now) given its shared
+    memory (a ring of ``ring_seconds`` / ``sample_period_s`` rows) and its spec."""
+    if spawned is None:
+        spawned = spawn()
     try:
-        # Imported here, while the child starts: numpy is a few hundred ms of this process's start.
+        # Imported here, after the spawn: numpy is a few hundred ms of this process's start.
         from server.estop.channel import EstopChannel
         from server.loop.shared import SharedSnapshot, StatusBlock, TelemetryRing
 
@@ -100,36 +130,35 @@ def launch(config_path: Path | str, ring_seconds: float, sample_period_s: float)
         status = StatusBlock()
         snapshot = SharedSnapshot()
         estop = EstopChannel()
-        commands.send(LoopSpec(str(config_path), ring.name, status.name, snapshot.name, os.getpid(), estop.name))
+        spec = LoopSpec(str(config_path), ring.name, status.name, snapshot.name, os.getpid(), estop.name)
+        spawned.commands.send(spec)
     except BaseException:
-        # No spec: the child ends when it reads None (or finds the pipe closed).
-        with contextlib.suppress(BrokenPipeError, OSError):
-            commands.send(None)
-        process.join(5.0)
-        if process.is_alive():
-            process.kill()
+        spawned.abandon()  # told nothing, it has nothing to stop
         raise
-    return Launch(
-        _key(config_path, ring_seconds, sample_period_s), ring, status, snapshot, estop, commands, events, process
-    )
+    key = _key(config_path, ring_seconds, sample_period_s)
+    return Launch(key, ring, status, snapshot, estop, spawned.commands, spawned.events, spawned.process)
 
 
 _early: Launch | None = None
 
 
-def start_early(config_path: Path | str, sample_period_s: float, ring_seconds: float = 10.0) -> LoopBlocks:
+def start_early(
+    config_path: Path | str, sample_period_s: float, ring_seconds: float = 10.0, spawned: Spawned | None = None
+) -> LoopBlocks:
     """Start the loop process now, for the :class:`~server.loop.client.LoopClient` that will be
     made later for the same config, period and ring (it adopts this process instead of starting
     one); its blocks.
 
     ``serve`` calls this before importing the web stack: the loop process's own start (its
     imports, loading the compiled kernel, building the machine) then runs beside the API
-    process's instead of after it.  Nothing moves: the loop starts disabled either way.
+    process's instead of after it.  ``spawned``: the process, if it was spawned before the config
+    was loaded (``serve`` does, so that its imports run beside the config's validation).  Nothing
+    moves: the loop starts disabled either way.
     """
     global _early
     if _early is not None:
         _early.abandon()
-    _early = launch(config_path, ring_seconds, sample_period_s)
+    _early = launch(config_path, ring_seconds, sample_period_s, spawned)
     return _early.blocks
 
 
