@@ -17,13 +17,15 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from arcsync_core.controllers import AdaptiveController, ControllerKind
 from arcsync_core.errors import ArcsyncError, ConfigError, ParameterError
 from arcsync_core.registry import CONTROLLER_NAMES
-from arcsync_core.simulate import SimResult, simulate
-from arcsync_core.simulate_compiled import available_workers
+from arcsync_core.workers import available_workers
 
+# The numerical core (numpy, the compiled kernel: ~0.6 s of imports) is imported by the commands
+# that compute, not here: ``serve`` starts its loop process (a spawn, which imports this module
+# again) and loads its config first, and both would wait on it.
 if TYPE_CHECKING:
+    from arcsync_core.sim_types import SimResult
     from server.api.state_process import PublicAddress
     from server.config import ArcsyncConfig
 
@@ -277,11 +279,13 @@ def format_table(summaries: dict[str, dict[str, Any]]) -> str:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    from server.config import build
+    from arcsync_core.controllers import AdaptiveController
+    from arcsync_core.simulate import simulate
+    from server.config.building import build
 
     cfg, scenario, controllers = build(args.config)
     seed = cfg.seed if args.seed is None else args.seed
-    kinds: list[ControllerKind] = list(CONTROLLER_NAMES) if args.compare else [args.controller]
+    kinds: list[str] = list(CONTROLLER_NAMES) if args.compare else [args.controller]
     results: dict[str, SimResult] = {}
     for kind in kinds:
         bar = None
@@ -370,8 +374,9 @@ def _run_bench(args: argparse.Namespace) -> int:
         figures = run_service_bench(args.config, seconds=args.seconds, rate_rps=args.rate_rps, browser=args.browser)
         return _emit(figures, args.json, format_service_bench)
 
+    from arcsync_core.controllers import AdaptiveController
     from server.bench.core import format_core_bench, run_core_bench
-    from server.config import build
+    from server.config.building import build
 
     cfg, scenario, controllers = build(args.config)
     arc = controllers["arc"]
@@ -388,23 +393,20 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 
 def _run_serve(args: argparse.Namespace) -> int:
-    from server.auth import check_bind
-    from server.config import load_config
+    from server.loop.launch import spawn, start_early
 
-    cfg = load_config(args.config)
-    if cfg.hal.kind == "canopen":
-        from server.hal.canopen.settings import canopen_settings
-
-        canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
-    host = args.host or cfg.server.host
-    port = cfg.server.port if args.port is None else args.port
-    check_bind(host)
-    check_bind(cfg.server.estop.host)
-    # The loop process starts (imports, compiled kernel, machine) while this one imports the web
-    # stack; the service adopts it.  It starts disabled: nothing moves until someone enables it.
-    from server.loop.client import start_early
-
-    loop = start_early(args.config, cfg.sample_period_s)
+    # The loop process is spawned first: its imports and the compiled kernel's load (the longest
+    # part of the start-up) run while this process validates the config and imports the web
+    # stack.  Until it gets its spec it only loads the kernel (no HAL, no machine); a refused
+    # config or bind ends it unused.  The service adopts it; it starts disabled: nothing moves
+    # until someone enables it.
+    spawned = spawn()
+    try:
+        cfg, host, port = _serve_settings(args)
+    except BaseException:
+        spawned.abandon()
+        raise
+    loop = start_early(args.config, cfg.sample_period_s, spawned=spawned)
     private: tempfile.TemporaryDirectory[str] | None = None
     public = None
     if not args.no_state_server:
@@ -427,6 +429,23 @@ def _run_serve(args: argparse.Namespace) -> int:
     finally:
         if private is not None:
             private.cleanup()
+
+
+def _serve_settings(args: argparse.Namespace) -> tuple[ArcsyncConfig, str, int]:
+    """``serve``'s config, host and port, each checked (ArcsyncError naming what is wrong)."""
+    from server.auth import check_bind
+    from server.config import load_config
+
+    cfg = load_config(args.config)
+    if cfg.hal.kind == "canopen":
+        from server.hal.canopen.settings import canopen_settings
+
+        canopen_settings(cfg, args.config)  # refuse a missing EDS or a bus load above 70 % before serving
+    host = args.host or cfg.server.host
+    port = cfg.server.port if args.port is None else args.port
+    check_bind(host)
+    check_bind(cfg.server.estop.host)
+    return cfg, host, port
 
 
 def _serve_web(args: argparse.Namespace, cfg: ArcsyncConfig, host: str, port: int, public: PublicAddress | None) -> int:
