@@ -10,7 +10,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from arcsync_core.controllers import (
-    THETA_RANGES,
     AdaptiveController,
     AdaptiveState,
     Measurement,
@@ -18,6 +17,7 @@ from arcsync_core.controllers import (
     Reference,
     project_update,
 )
+from arcsync_core.gain_ranges import THETA_RANGES
 from server.config.building import build
 
 BOX_LO = np.array([[0.001, 0.02, -1.0]] * 3)
