@@ -115,6 +115,31 @@ def moved(last_mm: float, now_mm: float) -> bool:
     return not abs(now_mm - last_mm) < POSITION_RESOLUTION_MM
 
 
+FLOOR_CELL_RGB = (205, 205, 205)
+FLOOR_SECTION_RGB = (150, 150, 150)
+
+
+def floor_lines(
+    x_mm: tuple[float, float], y_mm: tuple[float, float], cell_mm: float, section_mm: float
+) -> tuple[FloatArray, NDArray[np.uint8]]:
+    """A floor grid over ``x_mm`` × ``y_mm`` [mm] as line segments: a line every ``cell_mm``
+    from the origin, in a darker colour every ``section_mm``.  Returns the segments' end points
+    (n, 2, 3) [mm] (z = 0) and their colours (n, 2, 3) RGB."""
+    segments: list[tuple[tuple[float, float], tuple[float, float], bool]] = []
+    for axis, (lo, hi), (other_lo, other_hi) in ((0, x_mm, y_mm), (1, y_mm, x_mm)):
+        for k in range(int(np.ceil(lo / cell_mm)), int(np.floor(hi / cell_mm)) + 1):
+            at = k * cell_mm
+            section = abs(at / section_mm - round(at / section_mm)) < 1e-9
+            ends = ((at, other_lo), (at, other_hi)) if axis == 0 else ((other_lo, at), (other_hi, at))
+            segments.append((ends[0], ends[1], section))
+    points = np.zeros((len(segments), 2, 3))
+    colours = np.zeros((len(segments), 2, 3), dtype=np.uint8)
+    for i, (a, b, section) in enumerate(segments):
+        points[i, 0, :2], points[i, 1, :2] = a, b
+        colours[i] = FLOOR_SECTION_RGB if section else FLOOR_CELL_RGB
+    return points, colours
+
+
 class Scene:
     """Builds the stages in a viser scene once, then moves them with :meth:`update`."""
 
@@ -137,14 +162,19 @@ class Scene:
         # a frame for the next second (headless Chromium, SwiftShader, 1280×800: first frame 0.1-0.3 s
         # without it).  The stages are flat-coloured boxes: the default lights show them as well.
         scene.configure_environment_map(hdri=None, environment_intensity=0.0)
-        scene.add_grid(
+        # The floor as line segments, not viser's grid: the grid is a plane whose fragment shader
+        # draws the lines for every pixel it covers, and a software-WebGL browser drew 19-25
+        # frames/s with it, 33-35 without (headless Chromium, SwiftShader, 1280×800, stages moving).
+        floor_points, floor_colours = floor_lines(
+            (lo - 40.0, hi + 40.0), (-spacing_mm - 40.0, spacing_mm + 40.0), cell_mm=10.0, section_mm=50.0
+        )
+        scene.add_line_segments(
             "/floor",
-            width=(span_mm + 80.0) * MM,
-            height=(2 * spacing_mm + 80.0) * MM,
-            cell_size=10.0 * MM,
-            section_size=50.0 * MM,
-            shadow_opacity=0.0,
-            position=(centre_mm * MM, 0.0, -14.0 * MM),
+            floor_points * MM,
+            floor_colours,
+            thickness=2.0,  # screen pixels: one device pixel at software GL's half pixel ratio
+            thickness_units="screen",
+            position=(0.0, 0.0, -14.0 * MM),
         )
         self.stages: list[StageNodes] = []
         for axis in range(3):
