@@ -472,7 +472,9 @@ def plan_stop(
         hi = np.asarray(upper_mm, dtype=np.float64).reshape(3)
         # A stop of duration T travels v·T/2: the room ahead of each moving axis bounds T.
         room = np.where(v > 0, hi - x, x - lo)
-        moving = np.abs(v) > 0
+        # An axis slower than 1 nm/s travels nothing in any stop; below that room/|v| can
+        # overflow (a denormal velocity) and it would only say "no bound".
+        moving = np.abs(v) > 1e-6
         if np.any(moving):
             longest = float(np.min(2.0 * np.maximum(room[moving], 0.0) / np.abs(v[moving])))
             duration = min(duration, longest)

@@ -184,8 +184,10 @@ def test_a_master_that_goes_silent_mid_move_finds_its_drives_quick_stopped(tmp_p
         assert emcy in fault["message"] and emcy in s["bus"]["last_emcy"]
         assert "lost this master" in fault["message"] and "this master had sent no SYNC for" in fault["message"]
         assert s["command_v"] == [0.0, 0.0, 0.0]
-        # Stopped mid-move, by the drives, not at the target; and at rest from there on.
-        assert all(1.0 < x < 29.0 for x in s["positions_mm"]), s["positions_mm"]
+        # Stopped mid-move, by the drives, not at the target; and at rest from there on.  The silence
+        # counts from the enable, the move from its POST: on a loaded host the move may have run
+        # only ~0.1 s (0.2 mm of the cycloid) when the master hangs, so "moved" is a few counts.
+        assert all(0.05 < x < 29.0 for x in s["positions_mm"]), s["positions_mm"]
         assert srv.wait_move(move_id)["state"] in ("aborted", "failed")
         resting = srv.state()
         srv.wait_for(lambda: srv.state()["tick"] > resting["tick"] + 150, what="0.3 s more")
