@@ -164,7 +164,8 @@ class Scene:
         scene.configure_environment_map(hdri=None, environment_intensity=0.0)
         # The floor as line segments, not viser's grid: the grid is a plane whose fragment shader
         # draws the lines for every pixel it covers, and a software-WebGL browser drew 19-25
-        # frames/s with it, 33-35 without (headless Chromium, SwiftShader, 1280×800, stages moving).
+        # frames/s with it, 29-31 with these segments (headless Chromium, SwiftShader, 1280×800,
+        # stages moving).
         floor_points, floor_colours = floor_lines(
             (lo - 40.0, hi + 40.0), (-spacing_mm - 40.0, spacing_mm + 40.0), cell_mm=10.0, section_mm=50.0
         )

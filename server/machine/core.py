@@ -100,8 +100,6 @@ class MachineCore:
         """The armed period's reference, rows position [mm], velocity [mm/s], acceleration [mm/s²]
         (sampled into in place; the kernel only reads it)."""
         self._reference_rows = (self._reference_buffer[0], self._reference_buffer[1], self._reference_buffer[2])
-        self._zero_rates = np.zeros(3)
-        """The hold's reference velocity and acceleration (never written)."""
         self._est_state: EstimatorState = estimator.init(np.zeros((1, 3)))
         self._ctrl_state: ControllerState = self.controller.init(np.zeros((1, 3)))
         self._last_command = np.zeros((1, 3))

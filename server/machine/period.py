@@ -217,9 +217,9 @@ class MachinePeriod(MachineCore):
         """This period's reference [mm], [mm/s], [mm/s²], (3,) each: the stop ramp, the move, the
         jog or the hold while armed; the axes themselves otherwise."""
         # Sampled into the machine's own buffer and views (the kernel only reads them, and no
-        # reference is kept past its period), with one zero vector for the hold's rates.
+        # reference is kept past its period), and the period step's zero vector for the hold's rates.
         if not armed:
-            return self._measured[0], self._zero_rates, self._zero_rates
+            return self._measured[0], self._period_step.zero_reference, self._period_step.zero_reference
         if self.braking is not None:
             self.braking.ramp.sample_into(self._reference_buffer, t_s)
             return self._reference_rows
@@ -228,7 +228,7 @@ class MachinePeriod(MachineCore):
             return self._reference_rows
         if self.jog is not None:
             return self._jog_reference(self.jog)
-        return self._hold_mm, self._zero_rates, self._zero_rates
+        return self._hold_mm, self._period_step.zero_reference, self._period_step.zero_reference
 
     def _jog_reference(self, jog: Jog) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Advance the jog by one period: the reference of all axes, and end the jog once at rest."""

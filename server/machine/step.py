@@ -83,7 +83,8 @@ class PeriodStep:
         self.no_integral = np.zeros((1, 3))
         """The PID integral's place under AC/ARC (never written)."""
         self.zero_reference = np.zeros(3)
-        """The reference acceleration of a period that closes no loop [mm/s²] (never written)."""
+        """A zero reference rate (never written): the acceleration of a period that closes no loop
+        [mm/s²], and the velocity [mm/s] and acceleration of the hold."""
         self._packed_for: tuple[object, object] | None = None
         self._outputs = (PeriodOutputs(), PeriodOutputs())
         self._turn = 0
