@@ -98,14 +98,21 @@ def moving() -> Iterator[tuple[EmulatedCanopenHal, Observer]]:
         observer.bus.shutdown()
 
 
-def wait_for_stops(hal: EmulatedCanopenHal, count: int = 1, timeout_s: float = 2.0) -> None:
-    """Until every drive has finished ``count`` lost-master actions (polling; the figures are not from here)."""
+def wait_for_stops(hal: EmulatedCanopenHal, after: tuple[int, ...] = (0, 0, 0), timeout_s: float = 2.0) -> None:
+    """Until every drive's first lost-master event past its first ``after[axis]`` has finished its action
+    (polling; the figures are not from here)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         events = [hal.emulator.lost_master_events(a) for a in range(3)]
-        if all(len(e) >= count and e[count - 1].stopped_at is not None for e in events):
+        if all(len(e) > n and e[n].stopped_at is not None for e, n in zip(events, after, strict=True)):
             return
         time.sleep(0.01)
+
+
+def loss_causes(first: str) -> list[str]:
+    """The events one silence leaves: the heartbeat watch reports the loss in any case, so a SYNC
+    watch that ran out first is followed by a heartbeat event that takes no action."""
+    return ["heartbeat"] if first == "heartbeat" else ["sync", "heartbeat"]
 
 
 def test_bring_up_tells_every_drive_to_watch_this_master(moving: tuple[EmulatedCanopenHal, Observer]) -> None:
@@ -156,8 +163,7 @@ def test_a_silent_master_quick_stops_every_drive_within_two_consumer_periods(
         assert e.state_before is DriveState.OPERATION_ENABLED and e.state_after is DriveState.SWITCH_ON_DISABLED
         assert e.last_frame_at == pytest.approx(first_at, abs=1e-6)  # the master's last frame the drive watched
         assert e.acted_at - e.last_frame_at >= CONSUMER_S  # not before its consumer time was up
-        # The heartbeat watch reports the loss in any case; a second event takes no action.
-        assert [x.cause for x in events] == (["heartbeat"] if first == "heartbeat" else ["sync", "heartbeat"])
+        assert [x.cause for x in events] == loss_causes(first)
         assert e.stopped_at is not None
         assert e.stopped_at - last_master_frame <= 2 * CONSUMER_S, (axis, e.stopped_at - last_master_frame)
         # Down the 0x6085 ramp: no sooner than the ramp from the velocity it had, not much later.
@@ -203,10 +209,17 @@ def test_when_the_master_resumes_it_reports_the_quick_stop_and_a_reset_recovers(
     assert hal.state is HalState.DISABLED
     hal.enable()
     assert emulated_states(hal) == [DriveState.OPERATION_ENABLED] * 3
-    # Watching again (re-armed by the resumed heartbeat): a second silence stops them again.
+    # Watching again (re-armed by the resumed heartbeat): a second silence stops them again.  The
+    # enable's last SYNC and the heartbeat thread's last beat race here as they do in the first
+    # silence, so each drive adds one event or two, and the first of them acts.
+    before = tuple(len(hal.emulator.lost_master_events(a)) for a in range(3))
     hal.silence()
-    wait_for_stops(hal, count=2)
-    assert [len(hal.emulator.lost_master_events(a)) for a in range(3)] == [2, 2, 2]
+    wait_for_stops(hal, after=before)
+    time.sleep(CONSUMER_S + 0.1)  # a heartbeat event behind a SYNC one is due a consumer time after its beat
+    for axis in range(3):
+        new = hal.emulator.lost_master_events(axis)[before[axis] :]
+        assert new and [x.cause for x in new] == loss_causes(new[0].cause), (axis, new)
+        assert new[0].state_before is DriveState.OPERATION_ENABLED and new[0].stopped_at is not None, (axis, new)
 
 
 def test_a_hung_loop_beside_a_live_heartbeat_stops_the_drives_by_the_missing_sync(
