@@ -27,6 +27,7 @@ import numpy as np
 
 from server.config import ConsoleConfig
 from server.console import shared
+from server.console.capture_chart import CaptureChart, capture_chart
 from server.console.door import OPERATOR, client_role, start_viser
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
@@ -37,6 +38,7 @@ from server.machine.trace import COL, row_vector
 from server.service.errors import ServiceError
 from server.service.recorder import state_of
 from server.service.service import Service
+from server.service.storage_schema import NotFound
 
 log = logging.getLogger("arcsync.console")
 
@@ -91,7 +93,7 @@ class Console:
             self.faults = gui.add_markdown("No trips.")
         with gui.add_folder("Loop", expand_by_default=False, order=order["loop"]):
             self.loop_md = gui.add_markdown("")
-        self.programs = ProgramsView(gui, order["programs"], order["captures"])
+        self.programs = ProgramsView(gui, order["programs"], order["captures"], self._capture_chart)
         self._newest_program: tuple[Any, ...] | None = None
         # Per client: an operator's panel, or a watcher's note; and its notifications of trips.
         self._clients_lock = threading.Lock()
@@ -307,6 +309,15 @@ class Console:
                     newest = self.svc.programs.get(int(programs[0]["id"]))
         captures = self.svc.storage.list_runs(limit=CAPTURE_ROWS, kind="capture")
         self.programs.refresh(programs, newest, captures)
+
+    def _capture_chart(self, capture: dict[str, Any]) -> CaptureChart | None:
+        """A finished capture's chart, from its rows in the store (read by the Captures view only
+        when the newest capture changes)."""
+        try:
+            columns, rows = self.svc.storage.trace(int(capture["id"]))
+        except NotFound:
+            return None  # deleted since it was listed (retention): the next list has no such capture
+        return capture_chart(capture, columns, rows)
 
     def _loop_text(self, stats: dict[str, Any]) -> str:
         text = shared.loop_text(stats)

@@ -1,16 +1,19 @@
 """What every console shows of programs and the scope (operators and watchers alike): the newest
 programs with their progress and error maxima, a chart of the newest program's per-cycle max
-tracking and synchronisation error (repeatability and warm-up drift across cycles), and the
-newest captures with why they triggered and a CSV link.  Written by the publisher thread, once a
+tracking and synchronisation error (repeatability and warm-up drift across cycles), the newest
+captures with why they triggered and a CSV link, and a chart of the newest capture with its
+trigger marked (:mod:`server.console.capture_chart`).  Written by the publisher thread, once a
 second, and only when something changed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from server.console.capture_chart import CaptureChart
 from server.console.shared import _cell, _micrometres
 
 PROGRAM_ROWS = 5
@@ -58,10 +61,45 @@ def cycle_series(per_cycle: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarra
     return cycle, tracking, sync
 
 
+CAPTURE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c")
+"""Channel colours (the live plots' axis colours: an event capture's three axes read alike)."""
+MARK_COLOUR = "#d62728"
+
+
+def capture_uplot(chart: CaptureChart) -> dict[str, Any]:
+    """``gui.add_uplot`` keyword arguments for a capture chart: x the time from the trigger [ms],
+    the trigger mark first (so the channels draw over its horizontal line), then the channels."""
+    series = (
+        {"label": "t − t_trigger [ms]"},
+        {"label": chart.mark_label, "stroke": MARK_COLOUR, "width": 1, "dash": [4, 3]},
+        *(
+            {"label": label, "stroke": CAPTURE_COLOURS[i % len(CAPTURE_COLOURS)], "width": 1.5}
+            for i, label in enumerate(chart.labels)
+        ),
+    )
+    return {
+        "data": (chart.t_ms, chart.trigger_mark, *chart.values),
+        "series": series,
+        "title": chart.title,
+        "axes": ({"label": "t − t_trigger [ms]"}, {"label": chart.y_label}),
+        "aspect": 1.6,
+        "scales": {"x": {"time": False}},
+    }
+
+
 class ProgramsView:
     """The shared Programs and Captures folders; :meth:`refresh` from the publisher thread."""
 
-    def __init__(self, gui: Any, programs_order: float, captures_order: float) -> None:
+    def __init__(
+        self,
+        gui: Any,
+        programs_order: float,
+        captures_order: float,
+        capture_chart_of: Callable[[dict[str, Any]], CaptureChart | None],
+    ) -> None:
+        """``capture_chart_of``: the chart of a finished capture (a ``GET /api/captures`` entry),
+        None if it has nothing to draw; called only when the newest capture changes, as it reads
+        the capture's rows."""
         with gui.add_folder("Programs", expand_by_default=False, order=programs_order):
             self.programs = gui.add_markdown(programs_markdown([]))
             empty = np.zeros(1)
@@ -78,8 +116,13 @@ class ProgramsView:
                 scales={"x": {"time": False}},
                 visible=False,
             )
-        with gui.add_folder("Captures", expand_by_default=False, order=captures_order):
-            self.captures = gui.add_markdown(captures_markdown([]))
+        self._gui = gui
+        with gui.add_folder("Captures", expand_by_default=False, order=captures_order) as self._captures_folder:
+            self.captures = gui.add_markdown(captures_markdown([]), order=0.0)
+        self._capture_chart_of = capture_chart_of
+        self.capture_chart: Any | None = None
+        self.capture_chart_id: int | None = None
+        self._newest_capture_key: tuple[Any, ...] | None = None
         self._programs_key: tuple[Any, ...] | None = None
         self._chart_key: tuple[Any, ...] | None = None
         self._captures_key: tuple[Any, ...] | None = None
@@ -103,3 +146,27 @@ class ProgramsView:
         if capture_key != self._captures_key:
             self._captures_key = capture_key
             self.captures.content = captures_markdown(captures)
+        # The newest capture's rows are read only when it changes: a new id, or the same one
+        # finished (the scope creates the run before it stores the rows and the metrics).
+        newest_key = (captures[0]["id"], captures[0]["state"]) if captures else None
+        if newest_key != self._newest_capture_key:
+            self._newest_capture_key = newest_key
+            if not captures:
+                self._show_capture(None)  # every capture deleted (retention): no chart of one gone
+            elif captures[0]["state"] == "done":
+                self._show_capture(self._capture_chart_of(captures[0]))
+
+    def _show_capture(self, chart: CaptureChart | None) -> None:
+        """Replace the capture chart by ``chart`` (None: none).
+
+        A new chart rather than new data: the series differ between captures (one channel, or the
+        three axes' errors), and viser sends ``data`` and ``series`` as separate updates, between
+        which the browser would hold data and series of different lengths."""
+        if self.capture_chart is not None:
+            self.capture_chart.remove()
+            self.capture_chart, self.capture_chart_id = None, None
+        if chart is None:
+            return
+        with self._captures_folder:
+            self.capture_chart = self._gui.add_uplot(**capture_uplot(chart), order=1.0)
+        self.capture_chart_id = chart.capture_id

@@ -156,8 +156,9 @@ def test_scope_armed_from_the_console_and_programs_and_captures_shown_to_a_watch
     machine: Server, open_console: Any, browser: Any
 ) -> None:
     """An operator arms the scope on move start from the console; a two-cycle program runs (over
-    REST); a watcher's console lists the program with its cycles, charts them, and lists the
-    capture with its CSV link, and has no control to arm or stop anything."""
+    REST); a watcher's console lists the program with its cycles, charts them, lists the capture
+    with its CSV link and charts it with the trigger at t = 0, and has no control to arm or stop
+    anything."""
     page = open_console()
     frame = console_frame(page)
     arm = frame.get_by_role("button", name="Arm scope", exact=True)
@@ -202,6 +203,25 @@ def test_scope_armed_from_the_console_and_programs_and_captures_shown_to_a_watch
         watching.get_by_text("Captures", exact=True).click()
         link = watching.locator(f"a[href='/api/captures/{capture_id}.csv']")
         link.wait_for(timeout=10_000)
+        # The newest capture's chart: titled with its id and trigger, x from -50 ms (the panel's
+        # default pre-trigger 0.05 s) through 0 (the trigger) to 200 ms, the mark and three axes.
+        watching.get_by_text(f"capture {capture_id}: move_start at tick", exact=False).wait_for(timeout=10_000)
+        frame_of_viser = next(f for f in watcher.frames if "/viser" in f.url)
+        chart = frame_of_viser.evaluate(
+            """(prefix) => {
+                 const charts = Object.values(window.__viserTestpoints?.uplots ?? {}).map((u) => u.chart);
+                 const c = charts.find((c) => (c.root.querySelector(".u-title")?.textContent ?? "").startsWith(prefix));
+                 if (!c) return null;
+                 const x = Array.from(c.data[0]);
+                 return { series: c.series.length, first: x[0], last: x[x.length - 1],
+                          zeros: x.filter((v) => v === 0).length, xLabel: c.axes[0].label };
+               }""",
+            f"capture {capture_id}:",
+        )
+        assert chart is not None
+        assert chart["series"] == 5 and chart["zeros"] == 5, chart
+        assert chart["first"] == pytest.approx(-50.0) and chart["last"] == pytest.approx(200.0), chart
+        assert chart["xLabel"] == "t − t_trigger [ms]", chart
         for name in ("Arm scope", "Disarm scope", "Abort program", "Save config"):
             assert watching.get_by_role("button", name=name).count() == 0, name
     finally:
