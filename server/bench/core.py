@@ -4,7 +4,8 @@ All figures are taken in the same call so that they share the machine's state at
 (the machine is shared and noisy, so the ratios are what count, not the absolute times):
 
 1. **Batch** — wall time of one :func:`arcsync_core.simulate.simulate` of ``n_trials`` trials
-   with the given ARC controller over every core numba sees, and the same batch on one core:
+   with the given ARC controller over every core numba sees, and the same batch on one core
+   (medians of interleaved repeats):
    the wall time per trial [ms], the per-trial real-time factor, and the parallel speed-up.
 2. **python-control reference** — the same closed loop, one trial, written as a continuous
    nonlinear system for ``control.nlsys`` and solved by ``control.input_output_response``
@@ -371,6 +372,7 @@ def run_core_bench(
     n_trials: int = 1000,
     seed: int = 0,
     reference_trials: int = 3,
+    batch_repeats: int = 3,
     step_repetitions: int = DEFAULT_STEP_REPETITIONS,
     realtime_priority: int = 0,
 ) -> CoreBenchResult:
@@ -381,8 +383,9 @@ def run_core_bench(
 
     The kernel is compiled (or loaded) first and its time reported, so that no figure includes
     it.  ``reference_trials`` python-control runs (of batch trial 0's plant) and as many
-    single-trial ``simulate`` runs are timed and their medians taken; the batches run once
-    each, as they are long enough to average out the noise by themselves.  Raises
+    single-trial ``simulate`` runs are timed and their medians taken; the batch runs once
+    untimed, then ``batch_repeats`` times on every core and on one core, interleaved, and the
+    medians give the batch figures and the parallel speed-up.  Raises
     ``AssertionError`` if the python-control trial does not track (final error ≥ 0.5 mm): a
     broken reference would make the ratio void.
     """
@@ -390,17 +393,26 @@ def run_core_bench(
         raise ParameterError(f"n_trials: {n_trials} must be >= 1")
     if reference_trials < 1:
         raise ParameterError(f"reference_trials: {reference_trials} must be >= 1")
+    if batch_repeats < 1:
+        raise ParameterError(f"batch_repeats: {batch_repeats} must be >= 1")
 
     warmup_s = warm_up().seconds
     workers = available_workers()
-    t0 = time.perf_counter()
-    batch = simulate(scenario, controller, n_trials, seed)
-    batch_wall_s = time.perf_counter() - t0
+    batch = simulate(scenario, controller, n_trials, seed)  # also the first touch of the thread pool
     if not batch.success:
         raise RuntimeError(f"core bench: the batch simulation failed: {batch.message}")
-    t0 = time.perf_counter()
-    simulate(scenario, controller, n_trials, seed, workers=1)
-    one_core_s = time.perf_counter() - t0
+    # Every core against one core, interleaved and repeated, the medians compared: timed once
+    # each, in a row, the pair read 1.39-1.59x on a host where interleaved medians read 1.87x (a
+    # first parallel call after the warm-up, and whatever else the shared host did that second).
+    parallel_s: list[float] = []
+    single_core_s: list[float] = []
+    for _ in range(batch_repeats):
+        for workers_used, times in ((None, parallel_s), (1, single_core_s)):
+            t0 = time.perf_counter()
+            simulate(scenario, controller, n_trials, seed, workers=workers_used)
+            times.append(time.perf_counter() - t0)
+    batch_wall_s = statistics.median(parallel_s)
+    one_core_s = statistics.median(single_core_s)
 
     # The reference uses exactly batch trial 0's plant, so both solve the same problem.
     truth0 = batch.truth.trial(0)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from arcsync_core.controllers import AdaptiveController
+from arcsync_core.errors import ParameterError
 from arcsync_core.estimators import VelocityEstimator
 from arcsync_core.plant import PlantParams, PlantTruth
 from arcsync_core.simulate import Scenario, simulate
@@ -146,3 +147,9 @@ def test_format_marks_each_target(result: CoreBenchResult) -> None:
     for label in ("speed-up vs python-control", "p50 share", "p99 share", "real-time factor, batch", "same loop"):
         line = next(row for row in text.splitlines() if label in row)
         assert line.rstrip().endswith(("pass", "FAIL")), line
+
+
+@pytest.mark.parametrize("field", ["n_trials", "reference_trials", "batch_repeats"])
+def test_counts_below_one_are_refused_by_name(field: str) -> None:
+    with pytest.raises(ParameterError, match=f"{field}: 0 must be >= 1"):
+        run_core_bench(_scenario(), _arc(), **{field: 0})  # type: ignore[arg-type]
