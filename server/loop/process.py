@@ -51,7 +51,7 @@ from server.loop.shared import (
     StatusBlock,
     attach_ring,
 )
-from server.loop.timing import LATE_FACTOR, quiet_gc, set_realtime, wait_period
+from server.loop.timing import LATE_FACTOR, phased, quiet_gc, set_realtime, wait_period
 from server.machine.commands import Answer, Refusal, Request, Result
 from server.machine.commands import Estop as EstopCommand
 from server.machine.machine import Machine
@@ -144,8 +144,8 @@ def loop_main(commands: Connection, events: Connection) -> None:
     stall_s = float(cfg.loop.max_period_s)
     quiet_gc()
     clock = time.perf_counter
-    next_deadline = clock()
-    last_start = next_deadline
+    next_deadline = phased(clock(), dt)
+    last_start = clock()
     row = np.zeros(RING_COLUMNS)
     trace = row[:N_COLUMNS]  # the machine writes each period's trace row here, in place
     hal_counters = machine.hal.counters

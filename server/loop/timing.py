@@ -9,6 +9,8 @@ keeping time, with no work in the period:
 - :func:`quiet_gc`: the cyclic garbage collector frozen and off (a pass can take milliseconds);
 - :func:`wait_period`: sleep until :data:`SPIN_S` before the next deadline, then spin to it; more
   than a period behind, restart the schedule rather than burst to catch up (an *overrun*);
+- :func:`phased`: where the deadlines fall on the monotonic clock, half a period off the kernel's
+  scheduler tick;
 - :data:`LATE_FACTOR`: a period (start to start) longer than this many sample periods is *late*;
   the loop does not count its first period (it has no start before it).
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
+import math
 import os
 import time
 from collections.abc import Callable
@@ -29,6 +32,16 @@ SPIN_S = 4e-4
 up to a few hundred µs, a spin by a few µs.  The loop rehearses its next period at the spin's
 start (:mod:`server.machine.rehearsal`); 300 µs did not always hold it, 400 µs does, and the
 cheaper periods saved more CPU than the longer spin costs."""
+DEADLINE_PHASE = 0.5
+"""Deadlines fall this share of a period after each multiple of the period on the monotonic clock
+(``time.perf_counter``), not wherever the loop happened to start.  Linux aligns its scheduler
+tick to multiples of the tick period on that clock, and on this host something more fires on
+the whole milliseconds too: the bare-loop probe at 1 kHz with its deadlines on the grid (phase
+0) measured |period − T| p50 6.1-6.8 µs and p99 26-40 µs; at phase 0.5, p50 0.2-0.5 µs and p99
+4-28 µs (interleaved runs, same hour).  Half a period off puts those interrupts in the sleep,
+where an idle CPU takes them at no cost to the period, and away from the spin's end and the
+period's work.  A loop that started at an arbitrary instant, as before, ran near phase 0 now
+and then."""
 LATE_FACTOR = 1.5
 """A period longer than this many sample periods is late (``late_periods`` in the loop's status)."""
 
@@ -58,6 +71,13 @@ def quiet_gc() -> None:
     gc.disable()
 
 
+def phased(t_s: float, dt_s: float) -> float:
+    """The last deadline instant at or before ``t_s`` [s] (``time.perf_counter``): the multiple of
+    ``dt_s`` [s] plus :data:`DEADLINE_PHASE` of it.  A loop starts its schedule here and waits
+    for the next deadline, one period on."""
+    return (math.floor(t_s / dt_s - DEADLINE_PHASE) + DEADLINE_PHASE) * dt_s
+
+
 def wait_period(
     next_deadline_s: float, dt_s: float, before_spin: Callable[[float], object] | None = None
 ) -> tuple[float, bool]:
@@ -67,12 +87,13 @@ def wait_period(
     place for work that would otherwise idle; the bare-loop probe gives none).  Returns (the
     deadline waited for, whether the wait overran): when the clock is already more than a period
     past that deadline, it does not wait and the schedule restarts from now (no burst of short
-    periods to catch up)."""
+    periods to catch up) on the same phase (:func:`phased`), so the one period after an overrun
+    may be short."""
     clock = time.perf_counter
     deadline = next_deadline_s + dt_s
     now = clock()
     if now > deadline + dt_s:
-        return now, True
+        return phased(now, dt_s), True
     remaining = deadline - now
     if remaining > SPIN_S:
         time.sleep(remaining - SPIN_S)
@@ -96,7 +117,7 @@ def probe_starts(period_s: float, n_periods: int, priority: int) -> tuple[list[f
     starts = [0.0] * (n_periods + 1)
     clock = time.perf_counter
     overruns = 0
-    deadline = clock()
+    deadline = phased(clock(), period_s)
     for i in range(n_periods + 1):
         starts[i] = clock()
         deadline, overran = wait_period(deadline, period_s)

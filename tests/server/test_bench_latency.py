@@ -20,7 +20,7 @@ import pytest
 from server.bench.canopen import loop_over_host_verdict
 from server.bench.latency import ProbeRun, exceeds_bound, host_warning, summarise_probe
 from server.bench.service_figures import TARGET_LATE_OVER_PROBE, missing_figures, phase_verdicts, probe_figures
-from server.loop.timing import LATE_FACTOR, wait_period
+from server.loop.timing import DEADLINE_PHASE, LATE_FACTOR, phased, wait_period
 from tests.paths import ROOT
 
 PROBE_KEYS = {
@@ -136,12 +136,25 @@ def test_the_warning_names_the_p99_the_period_and_the_bound() -> None:
     assert not exceeds_bound(quiet | {"p99_jitter_us": math.nan})
 
 
-def test_a_wait_more_than_a_period_behind_restarts_the_schedule() -> None:
+def test_a_wait_more_than_a_period_behind_restarts_the_schedule_on_its_phase() -> None:
     now = time.perf_counter()
     deadline, overran = wait_period(now - 1.0, 1e-3)  # a second behind: no wait, no burst
-    assert overran and deadline >= now
-    deadline, overran = wait_period(time.perf_counter(), 1e-3)
-    assert not overran and time.perf_counter() >= deadline
+    after = time.perf_counter()
+    assert overran and now - 1e-3 < deadline <= after
+    assert deadline == phased(after, 1e-3) or deadline == phased(now, 1e-3)
+    next_deadline, overran = wait_period(deadline, 1e-3)
+    assert not overran and next_deadline == pytest.approx(deadline + 1e-3, abs=1e-12)
+    assert time.perf_counter() >= next_deadline
+
+
+@pytest.mark.parametrize("dt_s", [1e-3, 2e-3, 5e-4])
+@pytest.mark.parametrize("t_s", [0.0, 1e-4, 0.9994, 12345.6789, 86_400.0 * 30 + 0.00025])
+def test_deadlines_fall_half_a_period_off_the_period_grid(t_s: float, dt_s: float) -> None:
+    """Half a period from every multiple of the period, so also from the kernel's tick grid."""
+    d = phased(t_s, dt_s)
+    assert t_s - dt_s < d <= t_s + 1e-12
+    assert (d / dt_s - DEADLINE_PHASE) == pytest.approx(round(d / dt_s - DEADLINE_PHASE), abs=1e-6)
+    assert DEADLINE_PHASE == 0.5
 
 
 def test_work_before_the_spin_runs_once_per_wait_and_never_on_an_overrun() -> None:
