@@ -71,6 +71,7 @@ class LoopClient:
             self._next_id += 1
             req_id = self._next_id
             self._commands.send(Request(req_id, command))
+            self.status.commands_sent += 1  # after the send: the loop that sees it finds the message
             deadline = time.monotonic() + timeout_s
             while True:
                 left = deadline - time.monotonic()
@@ -100,6 +101,7 @@ class LoopClient:
     def stop(self) -> None:
         with self._lock, contextlib.suppress(BrokenPipeError, OSError):
             self._commands.send(None)
+            self.status.commands_sent += 1
         self.process.join(5.0)
         if self.process.is_alive():
             self.process.kill()

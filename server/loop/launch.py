@@ -86,6 +86,7 @@ class Launch:
         # Asked first: it may have its HAL up, which it disables on its way out.
         with contextlib.suppress(BrokenPipeError, OSError):
             self.commands.send(None)
+            self.status.commands_sent += 1  # counted, as LoopClient counts its messages
         self.process.join(5.0)
         if self.process.is_alive():
             self.process.kill()

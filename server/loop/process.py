@@ -4,8 +4,9 @@ Why a process: a loop thread inside the uvicorn process measured p99 periods of 
 HTTP load (the GIL); a separate process with SCHED_FIFO held 1.03 ms (architecture.md).
 
 Channels between the two processes:
-- commands: a duplex pipe; the loop polls it once per period *before* the cycle, so every
-  command (move, gains, enable, e-stop) takes effect at a cycle boundary, and answers each;
+- commands: a duplex pipe; the loop polls it *before* the cycle in every period whose count
+  of messages sent (the status block's one slot the API writes) changed, so every command
+  (move, gains, enable, e-stop) takes effect at a cycle boundary, and answers each;
 - events: a pipe from the loop (state changes, trips, move transitions with their metrics);
 - telemetry: a shared-memory ring of trace rows (one per period) that readers poll without
   ever blocking the loop; a slow reader loses old rows, never slows the writer;
@@ -73,6 +74,13 @@ after it, the more of the period's code and data another core's work evicts mean
 once at the spin's start, the period's busy time p50 was 35 µs; rehearsed to the end, 29 µs, in
 interleaved runs).  A rehearsal must never delay the period, so it also gives up
 :data:`REHEARSAL_MARGIN_S` before the deadline."""
+PIPE_BACKSTOP_PERIODS = 100
+"""The command pipe is polled in a period only when the API's count of messages sent
+(:attr:`StatusBlock.commands_sent`, raised after each send) changed since the last poll, and in
+every this-many-th period whatever the count says: a hang-up (the API gone) and a message sent
+without counting are found within this many periods.  A ``poll(0)`` on the pipe cost the loop
+process's period p50 1.6 µs and p99 5.1 µs (a system call on a VM); the count is one read of
+shared memory."""
 REHEARSAL_MARGIN_S = 5e-5
 """A rehearsal stops at its next stage boundary once the deadline is this near [s]."""
 
@@ -169,6 +177,9 @@ def loop_main(commands: Connection, events: Connection) -> None:
     pipe = select.poll()
     pipe.register(commands.fileno(), select.POLLIN)
     rehearsal = Rehearsal()
+    # The API's count of messages sent, and its value at the last poll (NaN: poll at once).
+    commands_sent = status.commands_sent_slot
+    polled_at_sent = float("nan")
 
     def rehearse(deadline_s: float) -> None:
         # Whatever ran on this core during the sleep evicted the period's code and data: bring
@@ -176,7 +187,7 @@ def loop_main(commands: Connection, events: Connection) -> None:
         # the deadline is near.
         while deadline_s - clock() > REHEARSAL_MIN_S:
             estop.pending()
-            pipe.poll(0)
+            _ = commands_sent[0]
             rehearsal.run(machine, deadline_s - REHEARSAL_MARGIN_S)
 
     try:
@@ -198,13 +209,17 @@ def loop_main(commands: Connection, events: Connection) -> None:
                 # Before the command pipe: whatever queues there, the e-stop is first in this period.
                 _estop_from_port(machine, estop)
                 changed = True
-            while pipe.poll(0):
-                changed = True
-                message = commands.recv()
-                if message is None:
-                    running = False
-                    break
-                commands.send(_answer(machine, message))
+            sent = commands_sent[0]
+            # Read before the poll: a message counted after this read is found in the next period.
+            if sent != polled_at_sent or cycles % PIPE_BACKSTOP_PERIODS == 0:
+                polled_at_sent = sent
+                while pipe.poll(0):
+                    changed = True
+                    message = commands.recv()
+                    if message is None:
+                        running = False
+                        break
+                    commands.send(_answer(machine, message))
             if not running:
                 break
             try:

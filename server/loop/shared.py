@@ -47,7 +47,8 @@ _HIST = _PEAK_FE + 3
 _CHIST = _HIST + HIST_BINS
 _BHIST = _CHIST + COMPUTE_BINS
 _HAL = _BHIST + COMPUTE_BINS
-STATUS_SLOTS = _HAL + HAL_SLOTS
+_SENT = _HAL + HAL_SLOTS
+STATUS_SLOTS = _SENT + 1
 
 
 class LoopError(ArcsyncError):
@@ -164,7 +165,8 @@ class _Slot:
 
 
 class StatusBlock(_SharedBlock):
-    """Loop statistics in shared memory: written by the loop, read by the API.
+    """Loop statistics in shared memory: written by the loop, read by the API (apart from
+    :attr:`commands_sent`, which the API writes and the loop reads).
 
     Counters and figures are named slots (float64); the histograms, the peak following error and
     the HAL's counters are numpy views of their slots (writing into them writes the block).
@@ -177,6 +179,7 @@ class StatusBlock(_SharedBlock):
         "compute_histogram",
         "busy_histogram",
         "hal_counters",
+        "commands_sent_slot",
     )
 
     tick = _Slot(0)
@@ -195,6 +198,10 @@ class StatusBlock(_SharedBlock):
     """1.0 if the loop runs under SCHED_FIFO."""
     alive = _Slot(7)
     """Wall-clock time of the last period [s since the epoch]: the loop's heartbeat."""
+    commands_sent = _Slot(_SENT)
+    """Messages the API process has sent down the command pipe, counted after each send: the one
+    slot the API writes.  The loop polls the pipe only in periods that find it changed (and every
+    :data:`server.loop.process.PIPE_BACKSTOP_PERIODS`-th period in any case)."""
 
     def __init__(self, name: str | None = None) -> None:
         super().__init__(name, STATUS_SLOTS * 8)
@@ -211,6 +218,8 @@ class StatusBlock(_SharedBlock):
         self.hal_counters = values[_HAL : _HAL + HAL_SLOTS]
         """The HAL's own counters if it keeps any (CANopen: TPDO cycles, late cycles, longest run of
         late cycles, heartbeat age per axis [s]), (HAL_SLOTS,)."""
+        self.commands_sent_slot = values[_SENT : _SENT + 1]
+        """:attr:`commands_sent` as a (1,) view, for the loop's read every period."""
         if self._owner:
             values[:] = 0.0
 
