@@ -1,12 +1,19 @@
 """The loop benchmark: the control loop's own cost per period, without HTTP and without the HAL.
 
-Two measurements on one config (the sim HAL; default ``configs/reference.yaml``), the machine
+Three measurements on one config (the sim HAL; default ``configs/reference.yaml``), the machine
 enabled and given 30 mm cycloidal moves of 1 s, alternately to 30 mm and back to 0 mm, one every
 1.5 s, so that it is moving most of the time:
 
 1. **machine** — :meth:`Machine.cycle_into` called back to back in this process for ``periods``
    periods (no clock, no sleep, no pipes): what the period's code costs with warm caches.
-2. **loop process** — the real loop process (:class:`server.loop.client.LoopClient`, SCHED_FIFO
+2. **machine, paced** — the same calls at the loop's rate in this process, at the loop's
+   real-time priority where granted, each period's start waited for by spinning, never sleeping:
+   no other work runs on the core between periods, so the caches stay warm, and what is left
+   above the back-to-back figures is what the host itself does to a period (interrupts, a
+   hypervisor, neighbours on the same physical core) over a stretch as long as the loop
+   process's.  Measured one after the other, the two stretches meet different moments of a
+   shared host; a paced p99 above a target says the host alone exceeded it in its stretch.
+3. **loop process** — the real loop process (:class:`server.loop.client.LoopClient`, SCHED_FIFO
    where allowed) for ``seconds``, its ring rows read as they come: what the service's loop
    spends per period, after each period's sleep has let other work run on its core.  Its status
    block's compute and busy histograms are read too, and their p99 bounds reported beside the
@@ -25,6 +32,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -38,6 +46,7 @@ from server.config import load_config
 from server.loop.build import build_machine
 from server.loop.client import LoopClient
 from server.loop.shared import BUSY_COL, COMPUTE_BIN_US, COMPUTE_COL, HAL_COL, PERIOD_COL
+from server.loop.timing import phased, set_realtime
 from server.machine.commands import Enable, QueueMove
 from server.machine.moves import MoveRequest
 from server.machine.trace import N_COLUMNS
@@ -96,6 +105,53 @@ def machine_figures(config: Path, periods: int) -> dict[str, Any]:
     return {
         "periods": periods,
         "final_state": state,
+        "busy_us": _percentiles(us[:, 0]),
+        "compute_us": _percentiles(us[:, 1]),
+        "outside_us": _percentiles(us[:, 0] - us[:, 1]),
+        "hal_us": _percentiles(us[:, 2]),
+    }
+
+
+def paced_figures(config: Path, periods: int, priority: int) -> dict[str, Any]:
+    """Machine.cycle_into once per period at the loop's rate for ``periods`` periods, each start
+    waited for by spinning (see the module docstring, 2.), at SCHED_FIFO ``priority`` when
+    granted: p50/p99/p99.9/max [µs] of busy, compute, outside and HAL, and whether it ran real-time."""
+    machine, _ = build_machine(str(config))
+    previous = os.sched_getscheduler(0), os.sched_getparam(0)
+    realtime = set_realtime(priority)
+    try:
+        row = np.empty(N_COLUMNS)
+        machine.cycle_into(row)
+        machine.handle(Enable())
+        every = max(1, round(MOVE_EVERY_S / machine.dt_s))
+        times = np.empty((periods, 3))
+        clock = time.perf_counter
+        dt = machine.dt_s
+        deadline = phased(clock(), dt) + dt
+        gc.collect()
+        gc.disable()
+        try:
+            for i in range(periods):
+                while clock() < deadline:
+                    pass
+                deadline += dt
+                if i % every == 0:
+                    machine.handle(_move(i // every + 1))
+                start = clock()
+                machine.cycle_into(row)
+                elapsed = clock() - start
+                times[i] = (elapsed - machine.hal_time_s, machine.step_time_s, machine.hal_time_s)
+                machine.events = []
+        finally:
+            gc.enable()
+    finally:
+        if realtime:
+            os.sched_setscheduler(0, previous[0], previous[1])
+        machine.hal.close()
+    us = times * 1e6
+    return {
+        "periods": periods,
+        "realtime": realtime,
         "busy_us": _percentiles(us[:, 0]),
         "compute_us": _percentiles(us[:, 1]),
         "outside_us": _percentiles(us[:, 0] - us[:, 1]),
@@ -162,15 +218,20 @@ def run_loop_bench(config: Path, *, seconds: float = 20.0, periods: int = 20_000
     """Both measurements (see the module docstring) and the verdicts.
 
     Returns ``{"config", "sample_period_us", "targets": {"p99_compute_us", "p99_busy_us"},
-    "machine": ..., "loop_process": ..., "verdicts": {...}, "passed"}``; the verdicts hold the loop
+    "machine": ..., "machine_paced": ..., "paced_over_target": {...}, "loop_process": ...,
+    "verdicts": {...}, "passed"}``; ``paced_over_target`` says per target whether the paced
+    figure exceeded it (the verdicts do not change with it: a target is the loop process's); the
+    verdicts hold the loop
     process's exact (ring) p99 against the targets and fail on missing data (no rows, a NaN)."""
     if not (math.isfinite(seconds) and seconds > 0):
         raise ParameterError(f"seconds: {seconds} must be a finite number > 0")
     if periods < 1:
         raise ParameterError(f"periods: {periods} must be >= 1")
     config = Path(config).resolve()
-    sample_period_us = load_config(config).sample_period_s * 1e6  # also refuses a bad config first
+    cfg = load_config(config)  # also refuses a bad config first
+    sample_period_us = cfg.sample_period_s * 1e6
     machine = machine_figures(config, periods)
+    paced = paced_figures(config, max(1, round(seconds / cfg.sample_period_s)), cfg.loop.realtime_priority)
     loop = loop_process_figures(config, seconds)
     targets = {
         "p99_compute_us": TARGET_COMPUTE_SHARE * sample_period_us,
@@ -188,6 +249,12 @@ def run_loop_bench(config: Path, *, seconds: float = 20.0, periods: int = 20_000
         "sample_period_us": sample_period_us,
         "targets": targets,
         "machine": machine,
+        "machine_paced": paced,
+        # Whether the paced, spinning, never idle period's own p99 exceeded a target in its stretch.
+        "paced_over_target": {
+            "p99_compute_us": paced["compute_us"]["p99"] > targets["p99_compute_us"],
+            "p99_busy_us": paced["busy_us"]["p99"] > targets["p99_busy_us"],
+        },
         "loop_process": loop,
         "verdicts": verdicts,
         "passed": all(verdicts.values()),
@@ -201,12 +268,31 @@ def format_loop_bench(result: dict[str, Any]) -> str:
     def cells(figures: dict[str, float]) -> str:
         return " / ".join(f"{figures[k]:7.1f}" for k in ("p50", "p99", "p999", "max"))
 
-    machine, loop = result["machine"], result["loop_process"]
+    machine, loop, paced = result["machine"], result["loop_process"], result["machine_paced"]
+    over = result["paced_over_target"]
+
+    def host_mark(key: str) -> str:
+        target = {"busy_us": "p99_busy_us", "compute_us": "p99_compute_us"}.get(key)
+        if target is None:
+            return ""
+        return f"  above {result['targets'][target]:g} µs with no sleep at all" if over[target] else ""
+
     out = [
         f"loop bench: {result['config']}, {period_us:g} µs period; p50 / p99 / p99.9 / max [µs]",
         f"in this process, Machine.cycle back to back ({machine['periods']} periods, warm caches):",
         *(
             f"  {label:<30} {cells(machine[key])}"
+            for key, label in (
+                ("busy_us", "busy (without the HAL)"),
+                ("compute_us", "compute (estimate + step)"),
+                ("outside_us", "outside (busy - compute)"),
+                ("hal_us", "HAL (sim plant)"),
+            )
+        ),
+        f"in this process, paced at the loop's rate by spinning ({paced['periods']} periods, real-time "
+        f"priority: {'yes' if paced['realtime'] else 'NO'}; what the host adds to a warm period):",
+        *(
+            f"  {label:<30} {cells(paced[key])}{host_mark(key)}"
             for key, label in (
                 ("busy_us", "busy (without the HAL)"),
                 ("compute_us", "compute (estimate + step)"),
