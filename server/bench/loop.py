@@ -75,8 +75,10 @@ def _percentiles(values_us: FloatArray) -> dict[str, float]:
     return {"p50": p50, "p99": p99, "p999": p999, "max": float(np.max(values_us))}
 
 
-def machine_figures(config: Path, periods: int) -> dict[str, Any]:
-    """Machine.cycle_into back to back, ``periods`` times: p50/p99/p99.9/max [µs] of busy, compute, outside and HAL."""
+def _time_periods(config: Path, periods: int, *, paced: bool) -> tuple[FloatArray, str]:
+    """``periods`` calls of Machine.cycle_into on a fresh machine, enabled and given the bench's
+    moves: back to back, or (``paced``) each start waited for by spinning to the next deadline
+    at the machine's rate.  Returns ((periods, 3) busy, compute and HAL [µs]; the final state)."""
     machine, _ = build_machine(str(config))
     try:
         row = np.empty(N_COLUMNS)
@@ -85,10 +87,16 @@ def machine_figures(config: Path, periods: int) -> dict[str, Any]:
         every = max(1, round(MOVE_EVERY_S / machine.dt_s))
         times = np.empty((periods, 3))
         clock = time.perf_counter
+        dt = machine.dt_s
+        deadline = phased(clock(), dt) + dt
         gc.collect()
         gc.disable()  # as in the loop process
         try:
             for i in range(periods):
+                if paced:
+                    while clock() < deadline:
+                        pass
+                    deadline += dt
                 if i % every == 0:
                     machine.handle(_move(i // every + 1))
                 start = clock()
@@ -101,62 +109,37 @@ def machine_figures(config: Path, periods: int) -> dict[str, Any]:
         state = machine.state.value
     finally:
         machine.hal.close()
-    us = times * 1e6
+    return times * 1e6, state
+
+
+def _figures(us: FloatArray) -> dict[str, dict[str, float]]:
+    """p50/p99/p99.9/max [µs] of busy, compute, outside and HAL from (n, 3) busy, compute, HAL."""
     return {
-        "periods": periods,
-        "final_state": state,
         "busy_us": _percentiles(us[:, 0]),
         "compute_us": _percentiles(us[:, 1]),
         "outside_us": _percentiles(us[:, 0] - us[:, 1]),
         "hal_us": _percentiles(us[:, 2]),
     }
+
+
+def machine_figures(config: Path, periods: int) -> dict[str, Any]:
+    """Machine.cycle_into back to back, ``periods`` times: p50/p99/p99.9/max [µs] of busy, compute, outside and HAL."""
+    us, state = _time_periods(config, periods, paced=False)
+    return {"periods": periods, "final_state": state, **_figures(us)}
 
 
 def paced_figures(config: Path, periods: int, priority: int) -> dict[str, Any]:
     """Machine.cycle_into once per period at the loop's rate for ``periods`` periods, each start
     waited for by spinning (see the module docstring, 2.), at SCHED_FIFO ``priority`` when
     granted: p50/p99/p99.9/max [µs] of busy, compute, outside and HAL, and whether it ran real-time."""
-    machine, _ = build_machine(str(config))
     previous = os.sched_getscheduler(0), os.sched_getparam(0)
     realtime = set_realtime(priority)
     try:
-        row = np.empty(N_COLUMNS)
-        machine.cycle_into(row)
-        machine.handle(Enable())
-        every = max(1, round(MOVE_EVERY_S / machine.dt_s))
-        times = np.empty((periods, 3))
-        clock = time.perf_counter
-        dt = machine.dt_s
-        deadline = phased(clock(), dt) + dt
-        gc.collect()
-        gc.disable()
-        try:
-            for i in range(periods):
-                while clock() < deadline:
-                    pass
-                deadline += dt
-                if i % every == 0:
-                    machine.handle(_move(i // every + 1))
-                start = clock()
-                machine.cycle_into(row)
-                elapsed = clock() - start
-                times[i] = (elapsed - machine.hal_time_s, machine.step_time_s, machine.hal_time_s)
-                machine.events = []
-        finally:
-            gc.enable()
+        us, _ = _time_periods(config, periods, paced=True)
     finally:
         if realtime:
             os.sched_setscheduler(0, previous[0], previous[1])
-        machine.hal.close()
-    us = times * 1e6
-    return {
-        "periods": periods,
-        "realtime": realtime,
-        "busy_us": _percentiles(us[:, 0]),
-        "compute_us": _percentiles(us[:, 1]),
-        "outside_us": _percentiles(us[:, 0] - us[:, 1]),
-        "hal_us": _percentiles(us[:, 2]),
-    }
+    return {"periods": periods, "realtime": realtime, **_figures(us)}
 
 
 def _histogram_p99_us(counts: FloatArray) -> float:
