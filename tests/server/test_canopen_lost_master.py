@@ -172,7 +172,11 @@ def test_a_silent_master_quick_stops_every_drive_within_two_consumer_periods(
         # The EMCY went out on the bus, with the code and the communication error register.
         code, register = struct.unpack_from("<HB", emcy[axis + 1].data)
         assert (code, register) == (first_code, 0x11)
-        assert emcy[axis + 1].timestamp == pytest.approx(e.acted_at, abs=0.01)
+        # Sent as the drive acted, never before.  The records above are on the emulated plant's
+        # time (the watch's look); the EMCY is stamped when the watch thread gets to send it, and
+        # in this busy test process that thread was once held 264 ms in between (CI), so the
+        # bound after the act is loose: it catches an EMCY that never went out with the stop.
+        assert e.acted_at - 1e-3 <= emcy[axis + 1].timestamp <= e.acted_at + 0.5, (axis, emcy[axis + 1], e)
         node = hal.emulator.drives[axis].node
         assert decode_state(struct.unpack("<H", node.get_data(0x6041, 0))[0]) is DriveState.SWITCH_ON_DISABLED
     at_rest = hal.emulator.true_position_mm
