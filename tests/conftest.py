@@ -12,7 +12,9 @@ push the suite past its 15-minute budget: they are skipped, saying so, unless ``
 
 from __future__ import annotations
 
+import gc
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -53,3 +55,21 @@ def reference_path() -> Path:
 def canopen_virtual_path() -> Path:
     """The CANopen config on python-can's virtual bus with emulated drives."""
     return CANOPEN_VIRTUAL
+
+
+@pytest.fixture
+def quiet_collector() -> Iterator[None]:
+    """The cyclic garbage collector collected once, then off, for a test whose own process is a
+    real-time party on a bus (a CANopen master or emulated drives on heartbeats of 50-200 ms).
+
+    The product's loop process collects and freezes before it brings drives up for the same
+    reason; here it is the test process, whose heap after hundreds of tests makes one full
+    collection a pause of a few hundred ms: twice, in CI, the first test of a CANopen file saw
+    its drives and its master each take the other for silent (310-374 ms without a heartbeat).
+    """
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()

@@ -24,6 +24,8 @@ from server.hal.canopen.hal import CanopenSettings, CanopenStartupError, Emulate
 from server.hal.canopen.settings import DEFAULT_EDS
 from tests.paths import CANOPEN_VIRTUAL
 
+pytestmark = pytest.mark.usefixtures("quiet_collector")  # this process is a bus master in real time
+
 PERIOD_S = 0.002
 HEARTBEAT_S = 0.05
 _, SCENARIO, _ = build(CANOPEN_VIRTUAL)

@@ -28,6 +28,8 @@ from server.hal.canopen.hal import CanopenSettings, CanopenStartupError, Emulate
 from server.hal.canopen.settings import DEFAULT_EDS
 from tests.server.test_canopen_hal import PLANT, UNITS, cycle, emulated_states
 
+pytestmark = pytest.mark.usefixtures("quiet_collector")  # this process is a bus master in real time
+
 PERIOD_S = 0.002
 MASTER_ID = 127
 CONSUMER_S = 0.2  # the product's default is 0.1 s; this test process is not real-time, its loop the master
