@@ -17,6 +17,8 @@ from arcsync_core.errors import ParameterError
 
 PARAMETER_NAMES = ("theta1", "theta2", "d")
 """The estimated parameters' names, in the column order of every (3 axes, 3 parameters) gain."""
+PARAMETER_UNITS = ("V·s²/mm", "V·s/mm", "V")
+"""Their units, in the same order: θ1 (inertia), θ2 (viscous friction), d (lumped disturbance)."""
 
 
 @dataclass(frozen=True)

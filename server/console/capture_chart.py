@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from arcsync_core.gain_ranges import PARAMETER_NAMES, PARAMETER_UNITS
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
@@ -36,8 +38,8 @@ EVENT_Y_LABEL = "e [µm]"
 MARK_POINTS = 4
 """Samples the trigger mark adds at x = 0 (rest, bottom, top, rest)."""
 
-ESTIMATE_UNITS = {"theta1": "V·s²/mm", "theta2": "V·s/mm", "d": "V"}
-"""The adaptive estimates' units (as server.service.figures labels them)."""
+ESTIMATE_UNITS = dict(zip(PARAMETER_NAMES, PARAMETER_UNITS, strict=True))
+"""The adaptive estimates' units by parameter name (the trace's ``estimate_<axis>_<name>``)."""
 
 
 @dataclass(frozen=True)

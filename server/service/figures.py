@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
+from arcsync_core.gain_ranges import PARAMETER_UNITS
 from arcsync_core.simulate import SimResult
 
 FloatArray = NDArray[np.float64]
@@ -41,7 +42,6 @@ AXIS_NAMES = ("X", "Y", "Z")
 AXIS_COLOURS = ("tab:blue", "tab:orange", "tab:green")
 # Column order matches the estimates' last dimension: (θ1, θ2, d).
 PARAMETER_SYMBOLS = ("θ1", "θ2", "d")
-PARAMETER_UNITS = ("V·s²/mm", "V·s/mm", "V")
 DISPLAY_NAMES = {"pid": "PID", "ac": "AC", "arc": "ARC"}
 
 # Bounds drawn on the trial-overlay figure [mm]: the paper's specification and our goal.
