@@ -75,10 +75,11 @@ once at the spin's start, the period's busy time p50 was 35 µs; rehearsed to th
 interleaved runs).  A rehearsal must never delay the period, so it also gives up
 :data:`REHEARSAL_MARGIN_S` before the deadline."""
 PIPE_BACKSTOP_PERIODS = 100
-"""The command pipe is polled in a period only when the API's count of messages sent
-(:attr:`StatusBlock.commands_sent`, raised after each send) changed since the last poll, and in
-every this-many-th period whatever the count says: a hang-up (the API gone) and a message sent
-without counting are found within this many periods.  A ``poll(0)`` on the pipe cost the loop
+"""The command pipe is polled at a period's start only when the API's count of messages sent
+(:attr:`StatusBlock.commands_sent`, raised after each send) changed since the last poll; after
+every this-many-th period's work it is polled whatever the count says, and what that finds is read
+at the next start: a hang-up (the API gone) and a message sent without counting are found within
+this many periods.  A ``poll(0)`` on the pipe cost the loop
 process's period p50 1.6 µs and p99 5.1 µs (a system call on a VM); the count is one read of
 shared memory."""
 REHEARSAL_MARGIN_S = 5e-5
@@ -211,7 +212,7 @@ def loop_main(commands: Connection, events: Connection) -> None:
                 changed = True
             sent = commands_sent[0]
             # Read before the poll: a message counted after this read is found in the next period.
-            if sent != polled_at_sent or cycles % PIPE_BACKSTOP_PERIODS == 0:
+            if sent != polled_at_sent:
                 polled_at_sent = sent
                 while pipe.poll(0):
                     changed = True
@@ -269,6 +270,11 @@ def loop_main(commands: Connection, events: Connection) -> None:
             if machine.tick % 100 == 0 and os.getppid() != spec.parent_pid:
                 log.error("loop: the API process (pid %d) is gone; disabling the HAL and exiting", spec.parent_pid)
                 break  # the API process died: stop driving (the HAL is disabled below)
+            if cycles % PIPE_BACKSTOP_PERIODS == 0 and pipe.poll(0):
+                # The backstop, after the period's work rather than in it (after the sleep, the
+                # system call cost the period 10+ µs, in 1 % of periods: the busy time's p99):
+                # what it finds is read at the next period's start, as a counted message would be.
+                polled_at_sent = float("nan")
             # The same wait as the bare-loop probe's (server.loop.timing): sleep, then spin, the
             # spin's start spent rehearsing the next period.
             next_deadline, overran = wait_period(next_deadline, dt, rehearse)

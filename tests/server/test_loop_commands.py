@@ -1,7 +1,8 @@
 """The command pipe between the API process and the real loop process (reference config, sim HAL).
 
 The loop polls the pipe only in periods that find the API's count of messages sent changed
-(:attr:`StatusBlock.commands_sent`), and every ``PIPE_BACKSTOP_PERIODS``-th period in any case.
+(:attr:`StatusBlock.commands_sent`); after every ``PIPE_BACKSTOP_PERIODS``-th period's work it
+polls in any case, and reads what that found at the next period's start.
 These check both halves: counted commands are each answered in turn, and a message that was never
 counted is still found and answered by the backstop poll.
 """
