@@ -139,6 +139,21 @@ def is_probe_process(pid: int) -> bool:
         return False
 
 
+def host_steal_s() -> float:
+    """CPU time [s] the hypervisor gave to others while this machine's CPUs wanted to run, so
+    far, summed over the CPUs (``/proc/stat``'s steal column); ``nan`` where there is none.
+
+    The host's own share of a stretch of time: a period whose vCPU was stolen is late, or busy
+    for longer, for reasons no code here can change."""
+    try:
+        with open("/proc/stat", encoding="ascii") as stat:
+            fields = stat.readline().split()
+        # "cpu user nice system idle iowait irq softirq steal ...": steal is the 8th count.
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" else math.nan
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
 def host_load() -> list[float]:
     """The 1, 5 and 15 min load averages (runnable processes), or nan where there are none."""
     try:

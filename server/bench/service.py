@@ -67,7 +67,15 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from arcsync_core.errors import ParameterError
 from server.bench.latency import MIN_SECONDS as MIN_PROBE_SECONDS
-from server.bench.latency import ProbeError, ProbeRun, is_probe_process, run_probe, summarise_probe
+from server.bench.latency import (
+    ProbeError,
+    ProbeRun,
+    host_load,
+    host_steal_s,
+    is_probe_process,
+    run_probe,
+    summarise_probe,
+)
 from server.bench.launcher import (
     ServiceBenchError,
     copy_config,
@@ -99,7 +107,6 @@ from server.bench.service_figures import (
 from server.bench.service_load import (
     BASELINE_POLL_HZ,
     child_pids,
-    host_load,
     listening_pids,
     process_cpu_s,
     run_segments,
@@ -186,6 +193,7 @@ async def _snapshot(client: httpx.AsyncClient, api_pids: list[int], loop_pids: l
         parse_counter(metrics.text, "arcsync_loop_cycles_total"),
         parse_counter(metrics.text, "arcsync_loop_late_periods_total"),
         dict(state.json()["loop"]),
+        host_steal_s(),
     )
 
 

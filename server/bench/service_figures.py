@@ -8,6 +8,7 @@ end (:class:`Snapshot`); a condition's figures are the sums over its segments' d
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -71,6 +72,8 @@ class Snapshot:
     cycles: int
     late: int
     loop: dict[str, Any]
+    steal_s: float = math.nan
+    """The hypervisor's steal time so far [s], summed over the CPUs (:func:`server.bench.latency.host_steal_s`)."""
 
 
 @dataclass
@@ -193,6 +196,7 @@ def sum_segments(segments: list[Phase]) -> tuple[Snapshot, Snapshot]:
         0,
         0,
         {"overruns": 0},
+        0.0,
     )
     summed = Snapshot(
         float(total(lambda s: s.t)),
@@ -208,6 +212,7 @@ def sum_segments(segments: list[Phase]) -> tuple[Snapshot, Snapshot]:
         int(total(lambda s: s.cycles)),
         int(total(lambda s: s.late)),
         {"overruns": int(total(lambda s: int(s.loop.get("overruns", 0))))},
+        float(total(lambda s: s.steal_s)),
     )
     return zero, summed
 
@@ -287,6 +292,10 @@ def phase_figures(
         "client_cpu_share": (b.client_cpu_s - a.client_cpu_s) / duration_s,
         "server_api_cpu_share": (b.server_cpu_s - a.server_cpu_s) / duration_s,
         "loop_cpu_share": (b.loop_cpu_s - a.loop_cpu_s) / duration_s,
+        # What the hypervisor took from this machine's CPUs meanwhile, a share of all of them: the
+        # host's part in the loop's late and long periods, measured while they happened (the
+        # bare-loop probe runs before and after, and the host's load comes and goes in between).
+        "host_steal_share": (b.steal_s - a.steal_s) / (duration_s * (os.cpu_count() or 1)),
     }
 
 

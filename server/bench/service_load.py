@@ -103,14 +103,6 @@ def listening_pids(port: int, pids: list[int]) -> list[int]:
     return found
 
 
-def host_load() -> list[float]:
-    """The 1, 5 and 15 min load averages (runnable processes), or nan where there are none."""
-    try:
-        return list(os.getloadavg())
-    except OSError:
-        return [math.nan] * 3
-
-
 # ---- the clients ------------------------------------------------------------------------
 
 

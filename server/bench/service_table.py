@@ -61,6 +61,10 @@ def format_service_bench(result: dict[str, Any]) -> str:
     def share(key: str) -> Callable[[dict[str, Any]], str]:
         return lambda ph: _fmt(100 * ph[key], ".0f", " %")
 
+    def plain_share(key: str) -> Callable[[dict[str, Any]], str]:
+        # Finer than share: the host's steal is a fraction of a percent on a good day.
+        return lambda ph: _fmt(100 * ph.get(key, math.nan), ".2f", " %")
+
     # (label, verdict key or "", cell of one phase, target)
     specs: list[tuple[str, str, Callable[[dict[str, Any]], str], str]] = [
         ("loop periods (histogram)", "", lambda ph: f"{ph['histogram_periods']}", ""),
@@ -154,6 +158,7 @@ def format_service_bench(result: dict[str, Any]) -> str:
         ("CPU, server API process (of one core)", "", share("server_api_cpu_share"), ""),
         ("CPU, loop process (of one core)", "", share("loop_cpu_share"), ""),
         ("CPU, bench client (of one core)", "", share("client_cpu_share"), ""),
+        ("CPU stolen by the hypervisor (of all CPUs)", "", plain_share("host_steal_share"), ""),
     ]
     if any("browser_scene_hz_min" in ph for ph in phases):
         specs += [

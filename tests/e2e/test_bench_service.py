@@ -58,6 +58,7 @@ PHASE_NUMBERS = (
     "client_cpu_share",
     "server_api_cpu_share",
     "loop_cpu_share",
+    "host_steal_share",
     "loop_late_share",
     "probe_late_share",
     "probe_p99_jitter_us",
@@ -98,6 +99,11 @@ def test_every_figure_is_present_and_finite(result: dict[str, Any], phase: str) 
         assert lat["n"] > 0 and math.isfinite(lat["p50"]) and math.isfinite(lat["p99"]), path
     expected = TIMING_VERDICTS | LOAD_VERDICTS | (WS_VERDICTS | OTHER_VERDICTS if phase == "loaded" else set())
     assert set(result["verdicts"][phase]) == expected
+
+
+def test_the_hosts_steal_is_a_share_of_the_machine(result: dict[str, Any]) -> None:
+    for figures in result["phases"].values():
+        assert 0.0 <= figures["host_steal_share"] <= 1.0
 
 
 def test_the_loop_ran_and_was_counted(result: dict[str, Any]) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from server.bench.canopen import loop_over_host_verdict
-from server.bench.latency import ProbeRun, exceeds_bound, host_warning, summarise_probe
+from server.bench.latency import ProbeRun, exceeds_bound, host_steal_s, host_warning, summarise_probe
 from server.bench.service_figures import TARGET_LATE_OVER_PROBE, missing_figures, phase_verdicts, probe_figures
 from server.loop.timing import DEADLINE_PHASE, LATE_FACTOR, phased, wait_period
 from tests.paths import ROOT
@@ -252,3 +252,12 @@ def test_a_probe_half_that_failed_is_reported_and_none_at_all_fails_the_verdict(
     phase = _phase(0, 10_000)
     probe_figures(phase, none)
     assert math.isnan(phase["probe_late_share"]) and "probe_late_share" in missing_figures(phase)
+
+
+def test_the_hosts_steal_time_is_read_and_only_grows() -> None:
+    # This machine is a VM whose kernel counts steal; a parse of the wrong column or line would
+    # give nan (refused below) or a count that can fall.
+    first = host_steal_s()
+    time.sleep(0.05)
+    second = host_steal_s()
+    assert math.isfinite(first) and 0.0 <= first <= second
