@@ -37,7 +37,10 @@ The host's own share of those figures is measured in the same run by the bare-lo
 (:mod:`server.bench.latency`: the loop's own timing and scheduling with no work, in a process of
 its own), for half of ``probe_seconds`` right before the server starts and half right after it
 stops, so that it never competes with the loop and brackets the run on a host whose load comes
-and goes.  Its figures are printed beside the loop's, pooled over both halves.
+and goes.  Its figures are printed beside the loop's, pooled over both halves.  On a host whose
+noise comes and goes by the minute, a few seconds of probe can miss what the phases met, so the
+share of the CPUs the hypervisor stole (``/proc/stat``) is printed for the probe and for each
+phase, measured while each ran.
 
 Targets (the period is 1 ms): p99 |period − 1 ms| ≤ 50 µs (5 %), periods > 1.5 ms ≤ 0.1 %,
 the loop's late periods no more than the probe's + 0.05 percentage points, compute p99 ≤ 20 µs
@@ -56,9 +59,9 @@ import os
 import secrets
 import tempfile
 import time
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 import numpy as np
@@ -113,6 +116,8 @@ from server.bench.service_load import (
 )
 from server.bench.service_table import format_service_bench
 from server.config import load_config
+
+T = TypeVar("T")
 
 PROBE_SECONDS = 6.0
 """The bare-loop probe's default length [s], half before the server starts and half after it stops."""
@@ -221,8 +226,8 @@ def run_service_bench(
     all hold) with the per-phase figures of :func:`phase_figures` and :func:`probe_figures`
     (units in the key names: ``_us``, ``_ms``, ``_s``, ``_hz``, ``_rps``), ``probe`` the probe's
     pooled figures (:func:`server.bench.latency.summarise_probe`) with ``before`` and ``after``, each
-    half's.  The server is always stopped, and its temporary directory
-    removed, whatever happens.
+    half's, and ``host_steal_share`` (the share of the CPUs the hypervisor stole while it ran).
+    The server is always stopped, and its temporary directory removed, whatever happens.
     """
     for name, value in (("seconds", seconds), ("rate_rps", rate_rps), ("ws_rate_hz", ws_rate_hz)):
         if not (math.isfinite(value) and value > 0):
@@ -238,7 +243,7 @@ def run_service_bench(
     period_s = cfg.sample_period_s
     priority = cfg.loop.realtime_priority
     # Alone on the host's side of the machine: no server (no loop) runs during either half.
-    probe_before = _probe_or_error(period_s, probe_seconds / 2, priority)
+    probe_before, steal_before = _stealing(lambda: _probe_or_error(period_s, probe_seconds / 2, priority))
     token = secrets.token_urlsafe(24)
     with tempfile.TemporaryDirectory(prefix="arcsync-bench-") as tmp:
         workdir = Path(tmp)
@@ -270,9 +275,13 @@ def run_service_bench(
             load_end = host_load()
         finally:
             stop_server(server)
-    probe_after = _probe_or_error(period_s, probe_seconds / 2, priority)
+    probe_after, steal_after = _stealing(lambda: _probe_or_error(period_s, probe_seconds / 2, priority))
     probe = _pooled_probe(probe_before, probe_after, period_s, priority)
     probe["seconds"] = probe_seconds
+    # Beside each phase's own (host_steal_share): whether the probe saw the host that the loop did.
+    probe["host_steal_share"] = (steal_before[0] + steal_after[0]) / (
+        (steal_before[1] + steal_after[1]) * (os.cpu_count() or 1)
+    )
     segments, logs = run["segments"], run["logs"]
     phases: dict[str, dict[str, Any]] = {
         "unloaded": phase_figures(
@@ -328,6 +337,14 @@ def run_service_bench(
         # The one answer: every target of every condition met, with the load that was offered.
         "passed": all(all(v.values()) for v in verdicts.values()),
     }
+
+
+def _stealing(run: Callable[[], T]) -> tuple[T, tuple[float, float]]:
+    """``run()``'s result, with (the hypervisor's steal meanwhile [s], summed over the CPUs; the
+    wall time it took [s])."""
+    steal_s, start_s = host_steal_s(), time.perf_counter()
+    result = run()
+    return result, (host_steal_s() - steal_s, time.perf_counter() - start_s)
 
 
 def _probe_or_error(period_s: float, seconds: float, priority: int) -> ProbeRun | str:

@@ -309,14 +309,14 @@ def probe_figures(phase: dict[str, Any], probe: dict[str, Any] | None) -> None:
     """Put the bare-loop probe's figures beside one phase's loop figures (in place).
 
     Adds ``loop_late_share`` (the loop's late-period counter over its cycles in the phase),
-    ``probe_late_share``, ``probe_p99_jitter_us``, ``probe_periods`` and
+    ``probe_late_share``, ``probe_p99_jitter_us``, ``probe_host_steal_share``, ``probe_periods`` and
     ``loop_late_share_over_probe`` (the difference); NaN where there is no probe, which fails
     the verdict (a missing probe is not a quiet host)."""
     cycles = phase.get("cycles", 0)
     phase["loop_late_share"] = phase["late_periods"] / cycles if cycles > 0 else math.nan
     probe = probe or {}
     phase["probe_periods"] = int(probe.get("periods", 0))
-    for key in ("late_share", "p99_jitter_us"):
+    for key in ("late_share", "p99_jitter_us", "host_steal_share"):
         value = probe.get(key)
         phase[f"probe_{key}"] = float(value) if isinstance(value, int | float) and phase["probe_periods"] else math.nan
     phase["loop_late_share_over_probe"] = phase["loop_late_share"] - phase["probe_late_share"]

@@ -159,6 +159,7 @@ def format_service_bench(result: dict[str, Any]) -> str:
         ("CPU, loop process (of one core)", "", share("loop_cpu_share"), ""),
         ("CPU, bench client (of one core)", "", share("client_cpu_share"), ""),
         ("CPU stolen by the hypervisor (of all CPUs)", "", plain_share("host_steal_share"), ""),
+        ("bare-loop probe: CPU stolen by the hypervisor", "", plain_share("probe_host_steal_share"), ""),
     ]
     if any("browser_scene_hz_min" in ph for ph in phases):
         specs += [

@@ -59,6 +59,7 @@ PHASE_NUMBERS = (
     "server_api_cpu_share",
     "loop_cpu_share",
     "host_steal_share",
+    "probe_host_steal_share",
     "loop_late_share",
     "probe_late_share",
     "probe_p99_jitter_us",
@@ -104,6 +105,8 @@ def test_every_figure_is_present_and_finite(result: dict[str, Any], phase: str) 
 def test_the_hosts_steal_is_a_share_of_the_machine(result: dict[str, Any]) -> None:
     for figures in result["phases"].values():
         assert 0.0 <= figures["host_steal_share"] <= 1.0
+        assert 0.0 <= figures["probe_host_steal_share"] <= 1.0
+    assert result["probe"]["host_steal_share"] == result["phases"]["loaded"]["probe_host_steal_share"]
 
 
 def test_the_loop_ran_and_was_counted(result: dict[str, Any]) -> None:
