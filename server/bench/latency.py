@@ -154,6 +154,12 @@ def host_steal_s() -> float:
         return math.nan
 
 
+def steal_share(steal_s: float, seconds: float) -> float:
+    """``steal_s`` [s] of :func:`host_steal_s`'s count over ``seconds`` [s] of wall time, as a share
+    of all this machine's CPUs (0 to 1)."""
+    return steal_s / (seconds * (os.cpu_count() or 1))
+
+
 def host_load() -> list[float]:
     """The 1, 5 and 15 min load averages (runnable processes), or nan where there are none."""
     try:

@@ -77,6 +77,7 @@ from server.bench.latency import (
     host_steal_s,
     is_probe_process,
     run_probe,
+    steal_share,
     summarise_probe,
 )
 from server.bench.launcher import (
@@ -279,9 +280,7 @@ def run_service_bench(
     probe = _pooled_probe(probe_before, probe_after, period_s, priority)
     probe["seconds"] = probe_seconds
     # Beside each phase's own (host_steal_share): whether the probe saw the host that the loop did.
-    probe["host_steal_share"] = (steal_before[0] + steal_after[0]) / (
-        (steal_before[1] + steal_after[1]) * (os.cpu_count() or 1)
-    )
+    probe["host_steal_share"] = steal_share(steal_before[0] + steal_after[0], steal_before[1] + steal_after[1])
     segments, logs = run["segments"], run["logs"]
     phases: dict[str, dict[str, Any]] = {
         "unloaded": phase_figures(

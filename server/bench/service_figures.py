@@ -8,13 +8,13 @@ end (:class:`Snapshot`); a condition's figures are the sums over its segments' d
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from server.bench.latency import steal_share
 from server.bench.launcher import ServiceBenchError
 
 TARGET_JITTER_US = 50.0
@@ -72,7 +72,7 @@ class Snapshot:
     cycles: int
     late: int
     loop: dict[str, Any]
-    steal_s: float = math.nan
+    steal_s: float
     """The hypervisor's steal time so far [s], summed over the CPUs (:func:`server.bench.latency.host_steal_s`)."""
 
 
@@ -295,7 +295,7 @@ def phase_figures(
         # What the hypervisor took from this machine's CPUs meanwhile, a share of all of them: the
         # host's part in the loop's late and long periods, measured while they happened (the
         # bare-loop probe runs before and after, and the host's load comes and goes in between).
-        "host_steal_share": (b.steal_s - a.steal_s) / (duration_s * (os.cpu_count() or 1)),
+        "host_steal_share": steal_share(b.steal_s - a.steal_s, duration_s),
     }
 
 

@@ -58,12 +58,8 @@ def format_service_bench(result: dict[str, Any]) -> str:
     def points(key: str) -> Callable[[dict[str, Any]], str]:
         return lambda ph: _fmt(100 * ph[key], "+.3f", " pp") if key in ph else "-"
 
-    def share(key: str) -> Callable[[dict[str, Any]], str]:
-        return lambda ph: _fmt(100 * ph[key], ".0f", " %")
-
-    def plain_share(key: str) -> Callable[[dict[str, Any]], str]:
-        # Finer than share: the host's steal is a fraction of a percent on a good day.
-        return lambda ph: _fmt(100 * ph.get(key, math.nan), ".2f", " %")
+    def share(key: str, spec: str = ".0f") -> Callable[[dict[str, Any]], str]:
+        return lambda ph: _fmt(100 * ph[key], spec, " %")
 
     # (label, verdict key or "", cell of one phase, target)
     specs: list[tuple[str, str, Callable[[dict[str, Any]], str], str]] = [
@@ -158,8 +154,8 @@ def format_service_bench(result: dict[str, Any]) -> str:
         ("CPU, server API process (of one core)", "", share("server_api_cpu_share"), ""),
         ("CPU, loop process (of one core)", "", share("loop_cpu_share"), ""),
         ("CPU, bench client (of one core)", "", share("client_cpu_share"), ""),
-        ("CPU stolen by the hypervisor (of all CPUs)", "", plain_share("host_steal_share"), ""),
-        ("bare-loop probe: CPU stolen by the hypervisor", "", plain_share("probe_host_steal_share"), ""),
+        ("CPU stolen by the hypervisor (of all CPUs)", "", share("host_steal_share", ".2f"), ""),
+        ("bare-loop probe: CPU stolen by the hypervisor", "", share("probe_host_steal_share", ".2f"), ""),
     ]
     if any("browser_scene_hz_min" in ph for ph in phases):
         specs += [
