@@ -96,7 +96,7 @@ class CanopenConfig(Strict):
     units: CanopenUnitsConfig
     heartbeat_period_s: Annotated[float, Field(ge=0.01, le=10.0, allow_inf_nan=False)] = 0.1
     tpdo_deadline_fraction: Annotated[float, Field(ge=0.2, le=0.95, allow_inf_nan=False)] = 0.9
-    # Late-TPDO cycles in a row that make the tpdo_timeout fault.  10 (20 ms blind at 500 Hz): a late
+    # Late-TPDO cycles in a row of one drive that make the tpdo_timeout fault.  10 (20 ms blind at 500 Hz): a late
     # cycle runs the controller on position + velocity·Ts, off by ½·a·t² after t blind, 0.04 mm at
     # the reference move's 188 mm/s² after 20 ms; this shared host showed runs of 4 in 20 s.
     late_tpdo_cycles_to_fault: Annotated[int, Field(ge=1, le=1000)] = 10

@@ -20,6 +20,7 @@ from server.config.building import build
 from server.hal.base import HalFault, HalState
 from server.hal.canopen.cia402 import DriveState
 from server.hal.canopen.drive_emulator import DriveEmulator, DriveUnits, SyncRecord
+from server.hal.canopen.faults import late_tpdo_fault
 from server.hal.canopen.hal import CanopenSettings, CanopenStartupError, EmulatedCanopenHal
 from server.hal.canopen.settings import DEFAULT_EDS
 from tests.paths import CANOPEN_VIRTUAL
@@ -240,6 +241,39 @@ def _late_tpdos(hal: EmulatedCanopenHal) -> None:
         for tick in range(15, 30):
             cycle(hal, tick)
     assert info.value.code == "tpdo_timeout" and "4 cycles in a row" in info.value.message
+
+
+def test_late_runs_are_counted_per_drive() -> None:
+    # Three late cycles of drive 0, then three of drive 1: six late cycles in a row on the bus, but
+    # no drive missed more than three, so a threshold of six is not reached (a stall of this host
+    # could lengthen one run by a cycle or two; the margin is for that).
+    hal = make_hal(late_tpdo_cycles_to_fault=6, period_s=0.01)
+    hal.start()
+    try:
+        hal.enable()
+        for tick in range(5):
+            cycle(hal, tick)
+        late_before = hal.counters[1]
+        hal.inject("late_tpdo", 0, cycles=3)
+        for tick in range(5, 8):
+            cycle(hal, tick)
+        hal.inject("late_tpdo", 1, cycles=3)
+        for tick in range(8, 20):
+            cycle(hal, tick)
+        assert hal.counters[1] - late_before >= 6
+        assert hal.state is HalState.ENABLED
+        assert 3 <= hal.counters[2] < 6
+    finally:
+        hal.close()
+
+
+def test_the_late_tpdo_fault_names_the_drive_with_the_longest_run() -> None:
+    fault = late_tpdo_fault([1, 0, 10], 10, (1, 2, 3), 0.0018, 19)
+    assert fault.axis == 2 and fault.code == "tpdo_timeout"
+    assert fault.message == "axis 2 (node 3): no TPDO within 1.80 ms of SYNC for 10 cycles in a row at tick 19"
+    both = late_tpdo_fault([11, 0, 12], 10, (1, 2, 3), 0.0018, 30)
+    assert both.axis == 2 and both.message.startswith("axis 2 (node 3), axis 0 (node 1): ")
+    assert "12 cycles in a row" in both.message
 
 
 def test_a_bus_load_above_70_percent_is_refused_with_the_figures() -> None:

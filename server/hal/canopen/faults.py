@@ -38,16 +38,15 @@ def lost_master_message(what: str, gap_s: float, s: CanopenSettings) -> str:
     return text
 
 
-def late_tpdo_fault(
-    missing: list[int], ids: tuple[int, ...], deadline_s: float, late_cycles: int, tick: int
-) -> HalFault:
-    """``tpdo_timeout``: the axes in ``missing`` sent no TPDO within ``deadline_s`` [s] of SYNC for
-    ``late_cycles`` cycles in a row (the first of them is the fault's axis)."""
-    nodes = ", ".join(where(a, ids[a]) for a in missing)
-    message = (
-        f"{nodes}: no TPDO within {deadline_s * 1e3:.2f} ms of SYNC for {late_cycles} cycles in a row at tick {tick}"
-    )
-    return HalFault("tpdo_timeout", message, missing[0])
+def late_tpdo_fault(late_run: list[int], to_fault: int, ids: tuple[int, ...], deadline_s: float, tick: int) -> HalFault:
+    """``tpdo_timeout``: the axes whose run in ``late_run`` (cycles in a row each axis's TPDOs
+    missed, one entry per axis) reached ``to_fault``, sent no TPDO within ``deadline_s`` [s] of SYNC
+    for that many cycles.  The fault's axis is the one with the longest run (the lowest on a tie)."""
+    axes = sorted((a for a, n in enumerate(late_run) if n >= to_fault), key=lambda a: (-late_run[a], a))
+    nodes = ", ".join(where(a, ids[a]) for a in axes)
+    cycles = late_run[axes[0]]
+    message = f"{nodes}: no TPDO within {deadline_s * 1e3:.2f} ms of SYNC for {cycles} cycles in a row at tick {tick}"
+    return HalFault("tpdo_timeout", message, axes[0])
 
 
 def emcy_fault(described: str, axis: int, code: int, gap_s: float, s: CanopenSettings) -> HalFault:

@@ -12,7 +12,9 @@ The cycle, with no SDO in it (a round trip is ~0.2 ms):
   statusword) or the per-cycle deadline (``tpdo_deadline_fraction`` × period after SYNC) passes.
   A late cycle is counted; its missing axes reuse their last position advanced by the drive's
   last reported velocity over one period (a held position would read as a sudden stop to the
-  velocity observer).  ``late_tpdo_cycles_to_fault`` late cycles in a row is a HalFault.
+  velocity observer).  A drive whose TPDOs miss ``late_tpdo_cycles_to_fault`` cycles in a row is
+  a HalFault naming that drive: the runs are counted per drive, so a stall of this host that makes
+  every drive late in one cycle neither lengthens another drive's run nor takes the blame for it.
   Then the EMCY queue (decoded into the fault's message; a drive's heartbeat or SYNC EMCY is
   ``drive_quick_stop``: it lost this master), the statuswords (a drive that faulted, quick-stops or
   left operation enabled) and the heartbeat watchdog (2 producer periods without one, or a node
@@ -111,7 +113,7 @@ class CanopenHal(HalBase):
         self._controlword = [cia402.CW_DISABLE_VOLTAGE] * N_AXES
         self._enabled = False
         self._fault: HalFault | None = None
-        self._consecutive_late = 0
+        self._late_run = [0] * N_AXES  # per axis: the cycles in a row its TPDOs missed
         self._sync_sent_at = 0.0  # wall clock [s] of the last SYNC, to tell late frames from current ones
         self._missing: list[int] = []  # the axes whose TPDOs the last exchange missed
         self._target: DriveState | None = None  # where enable/disable/reset are stepping the drives
@@ -394,12 +396,13 @@ class CanopenHal(HalBase):
             return out  # latched: the machine knows; keep the positions flowing for the display
         if missing:
             c[1] += 1
-            self._consecutive_late += 1
-            c[2] = max(c[2], self._consecutive_late)
-            if self._consecutive_late >= self.settings.late_tpdo_cycles_to_fault:
-                self._latch(late_tpdo_fault(missing, self._ids, self._deadline_s, self._consecutive_late, tick))
-        else:
-            self._consecutive_late = 0
+        run = self._late_run
+        for axis in range(N_AXES):
+            run[axis] = run[axis] + 1 if axis in missing else 0
+        longest, to_fault = max(run), self.settings.late_tpdo_cycles_to_fault
+        c[2] = max(c[2], longest)
+        if longest >= to_fault:
+            self._latch(late_tpdo_fault(run, to_fault, self._ids, self._deadline_s, tick))
         if self._emcy:
             axis, code, register = self._emcy.popleft()
             self.last_emcy = f"axis {axis} (node {self._ids[axis]}): {cia402.describe_emcy(code, register)}"
@@ -481,7 +484,7 @@ class CanopenHal(HalBase):
                 f"after {self.settings.state_change_timeout_s:g} s of enabling",
                 axis,
             )
-        self._consecutive_late = 0
+        self._late_run = [0] * N_AXES
         self._enabled = True
 
     def disable(self) -> None:
@@ -514,7 +517,7 @@ class CanopenHal(HalBase):
                     axis,
                 )
         self._fault = None
-        self._consecutive_late = 0
+        self._late_run = [0] * N_AXES
         self.last_emcy = None
 
     def close(self) -> None:

@@ -58,7 +58,7 @@ class CanopenSettings:
     ``node_ids`` per axis (3,); ``eds_path`` the drives' EDS; ``heartbeat_period_s`` [s] the
     producer time written to 0x1017; ``sample_period_s`` [s] the loop period (SYNC period);
     ``tpdo_deadline_fraction`` of the period after SYNC by which the TPDOs must be in;
-    ``late_tpdo_cycles_to_fault`` late cycles in a row that make the fault; ``sdo_timeout_s`` [s]
+    ``late_tpdo_cycles_to_fault`` late cycles in a row of one drive that make the fault; ``sdo_timeout_s`` [s]
     per SDO request at bring-up; ``command_limit_v`` [V] the controller's command range.
     ``master_node_id`` the node id of this master's heartbeat, sent every ``master_heartbeat_s`` [s];
     ``consumer_heartbeat_s`` [s] how long each drive waits without it (or without SYNC, enabled)
