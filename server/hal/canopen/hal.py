@@ -394,15 +394,17 @@ class CanopenHal(HalBase):
         if self._fault is not None:
             out = self._position_mm.copy()
             return out  # latched: the machine knows; keep the positions flowing for the display
+        run = self._late_run
         if missing:
             c[1] += 1
-        run = self._late_run
-        for axis in range(N_AXES):
-            run[axis] = run[axis] + 1 if axis in missing else 0
-        longest, to_fault = max(run), self.settings.late_tpdo_cycles_to_fault
-        c[2] = max(c[2], longest)
-        if longest >= to_fault:
-            self._latch(late_tpdo_fault(run, to_fault, self._ids, self._deadline_s, tick))
+            for axis in range(N_AXES):
+                run[axis] = run[axis] + 1 if axis in missing else 0
+            longest, to_fault = max(run), self.settings.late_tpdo_cycles_to_fault
+            c[2] = max(c[2], longest)
+            if longest >= to_fault:
+                self._latch(late_tpdo_fault(run, to_fault, self._ids, self._deadline_s, tick))
+        elif any(run):  # an on-time cycle ends every run; the common cycle does no more than this test
+            run[:] = [0] * N_AXES
         if self._emcy:
             axis, code, register = self._emcy.popleft()
             self.last_emcy = f"axis {axis} (node {self._ids[axis]}): {cia402.describe_emcy(code, register)}"
