@@ -44,10 +44,10 @@ FINISHED_MOVE_STATES = ("done", "aborted", "failed")
 class Server:
     """A running ``arcsync serve`` process and an HTTP client for it."""
 
-    def __init__(self, config: Path, *, wait_probe: bool = True) -> None:
+    def __init__(self, config: Path, *, wait_probe: bool = True, extra_args: tuple[str, ...] = ()) -> None:
         self.config = config
         # The server's output goes to ``server-<port>.log`` beside the config (read_log reads it).
-        self.server = start_server(config, TOKEN)
+        self.server = start_server(config, TOKEN, extra_args=extra_args)
         self.proc = self.server.proc
         self.port = self.server.port
         self.url = self.server.url

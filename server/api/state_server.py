@@ -25,7 +25,9 @@ It stays out of the way of everything else:
   while the API answers), an idle client connection is closed only with no byte of a next
   request received (and :data:`IDLE_GRACE_S` after the keep-alive time, so a client that keeps it
   that long never sends as it closes), and uvicorn keeps this process's idle connections
-  :data:`~server.api.state_process.BACKEND_KEEP_ALIVE_MARGIN_S` longer than this process reuses them.
+  :data:`~server.api.state_process.BACKEND_KEEP_ALIVE_MARGIN_S` longer than this process reuses them;
+- a connection that became a pipe is held to no timer of this process at all: a WebSocket quiet
+  for minutes (the console's, with the machine at rest) lives until one side closes it.
 
 The process exits when its parent (the API process) is gone.
 """
@@ -147,9 +149,11 @@ class _Link:
         self.done = asyncio.Event()
 
     async def _backend(self) -> asyncio.StreamWriter:
-        """The connection to the API, (re)opened if there is none or it has been idle too long."""
+        """The connection to the API, (re)opened if there is none or it has been idle too long.
+        A pipe's connection (``raw``) is never replaced: it is no HTTP connection any more, and
+        it lives until one side closes it, however long it is quiet."""
         idle_s = time.monotonic() - self.backend_used
-        if self.backend is not None and self.outstanding == 0 and idle_s > self.server.keep_alive_s:
+        if self.backend is not None and not self.raw and self.outstanding == 0 and idle_s > self.server.keep_alive_s:
             # uvicorn closes an idle connection BACKEND_KEEP_ALIVE_MARGIN_S (state_process) later than this: a
             # request passed on as it closes would get no answer.  (Asked before a new request is
             # counted in ``outstanding``, or this check could never hold.)
@@ -282,9 +286,15 @@ class _Link:
     async def _forward(self, data: bytes, *, fresh: bool = True) -> None:
         """Pass ``data`` to the API; ``fresh``: not part of a request already begun there, so it may
         open a connection to it (the rest of a request, a body or a pipe, must go where its head went)."""
-        if not fresh and self.backend is None:
+        if fresh:
+            backend = await self._backend()
+        elif self.backend is None:
             raise ConnectionResetError("the API closed the connection in the middle of a request")
-        backend = await self._backend()
+        else:
+            # A body, or a pipe's next bytes: never through _backend(), whose keep-alive logic
+            # would take a WebSocket quiet for longer than the keep-alive time for an idle HTTP
+            # connection, and send its next frame to a new API connection as a request.
+            backend = self.backend
         backend.write(data)
         await backend.drain()
 

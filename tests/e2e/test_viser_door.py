@@ -24,10 +24,9 @@ import msgspec.msgpack
 import pytest
 import viser
 import websockets.asyncio.server as ws_server
-import zstandard
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from starlette.websockets import WebSocket
-from viser._messages import GuiUpdateMessage, ViewerCameraMessage
+from viser._messages import GuiUpdateMessage
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection
 from websockets.sync.client import connect as ws_connect
@@ -37,8 +36,8 @@ from server.console.proxy import WATCHER_WRITE_CLOSE, origin_is_own
 from server.console.session import COOKIE
 from tests.browser import launch_or_fail
 from tests.service_harness import TOKEN, Server, write_config
+from tests.viser_wire import SUBPROTOCOL, camera_message, gui_messages
 
-SUBPROTOCOL = f"viser-v{viser.__version__}"
 OPEN_TIMEOUT_S = 10.0
 """How long a WebSocket handshake may take [s] (this VM is shared and often busy)."""
 FIND_BUTTON_TIMEOUT_S = 20.0
@@ -108,16 +107,6 @@ def browser() -> Iterator[Any]:
 # ---- the attack: a crafted GUI update ---------------------------------------------------
 
 
-def _gui_messages(frame: bytes) -> list[dict[str, Any]]:
-    """The messages of one viser server→client frame: two little-endian uint64 (the msgpack's
-    size, then its compressed size), the zstd-compressed msgpack, then binary buffers."""
-    size = int.from_bytes(frame[0:8], "little")
-    compressed = int.from_bytes(frame[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + compressed], max_output_size=size)
-    messages: list[dict[str, Any]] = msgspec.msgpack.decode(inner)["messages"]
-    return messages
-
-
 def _press(ws: ClientConnection, label: str) -> str:
     """Read the replayed GUI until the button ``label`` appears, then send the update a click sends;
     the button's uuid.  This is what any client of viser's socket can do: no browser is needed.
@@ -125,23 +114,12 @@ def _press(ws: ClientConnection, label: str) -> str:
     viser counts a client as connected (and runs its GUI callbacks) only after its first camera
     message, so one is sent first, as the browser's client does.
     """
-    camera = ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(0.0, 0.0, 1.0),
-        fov=1.0,
-        near=0.01,
-        far=100.0,
-        image_height=480,
-        image_width=640,
-        look_at=(0.0, 0.0, 0.0),
-        up_direction=(0.0, 0.0, 1.0),
-    )
-    ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+    ws.send(camera_message())
     deadline = time.monotonic() + FIND_BUTTON_TIMEOUT_S
     while time.monotonic() < deadline:
         frame = ws.recv(timeout=FIND_BUTTON_TIMEOUT_S)
         assert isinstance(frame, bytes)
-        for message in _gui_messages(frame):
+        for message in gui_messages(frame):
             if message.get("type") == "GuiButtonMessage" and message["props"]["label"] == label:
                 update = GuiUpdateMessage(uuid=message["uuid"], updates={"value": True})
                 ws.send(msgspec.msgpack.encode(update.as_serializable_dict()))
@@ -273,24 +251,13 @@ def test_the_relay_with_the_right_origin_and_cookie_drives_the_console(machine: 
 def _read_until(ws: ClientConnection, found: Any) -> list[dict[str, Any]]:
     """Send a camera message (viser counts the client as connected after it), then read viser's
     messages until ``found(message)``; every message read."""
-    camera = ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(0.0, 0.0, 1.0),
-        fov=1.0,
-        near=0.01,
-        far=100.0,
-        image_height=480,
-        image_width=640,
-        look_at=(0.0, 0.0, 0.0),
-        up_direction=(0.0, 0.0, 1.0),
-    )
-    ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+    ws.send(camera_message())
     seen: list[dict[str, Any]] = []
     deadline = time.monotonic() + FIND_BUTTON_TIMEOUT_S
     while time.monotonic() < deadline:
         frame = ws.recv(timeout=FIND_BUTTON_TIMEOUT_S)
         assert isinstance(frame, bytes)
-        for message in _gui_messages(frame):
+        for message in gui_messages(frame):
             seen.append(message)
             if found(message):
                 return seen
