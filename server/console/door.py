@@ -45,6 +45,8 @@ import websockets.asyncio.server as ws_server
 from websockets.asyncio.server import ServerConnection
 from websockets.http11 import Request, Response
 
+from server.console import wakeups
+
 VISER_VERSION = "1.1.1"
 """The viser release whose internals this module relies on (see the module docstring)."""
 DOOR_HEADER = "x-arcsync-door"
@@ -167,12 +169,15 @@ def start_viser(host: str, port: int, **kwargs: Any) -> tuple[viser.ViserServer,
     if viser.__version__ != VISER_VERSION:
         raise DoorError(f"viser {viser.__version__} installed; server.console.door relies on {VISER_VERSION}")
     secret = secrets.token_urlsafe(SECRET_BYTES)
+    wakeups.install()
     with _doors_on_viser_serve(secret) as guarded:
         server = viser.ViserServer(host=host, port=port, **kwargs)
     upstream = ViserUpstream(server.get_port(), secret)
     try:
         if not guarded:
             raise DoorError("viser started its server without websockets.asyncio.server.serve: no door")
+        if not wakeups.installed_on(server):
+            raise DoorError("viser's broadcast buffer is not server.console.wakeups' (viser's internals changed?)")
         try:
             answers = (knock(upstream.port, None), knock(upstream.port, secret))
         except OSError as exc:
