@@ -236,5 +236,16 @@ function checkFreshness() {
 setInterval(checkFreshness, FRESHNESS_POLL_MS);
 frame.addEventListener("load", () => { lastStamp = null; lastChangeMs = performance.now(); });
 
+// The console's own connection (viser's socket, which viser reconnects by itself), as the frame
+// reports it (viser-page.js): while it is down the whole page says so, above everything but the
+// E-STOP, which works through the REST API whatever the console's socket does.
+const disconnected = document.getElementById("disconnected");
+window.addEventListener("message", (event) => {
+  if (event.origin !== location.origin || event.source !== frame.contentWindow) return;
+  const what = event.data && event.data.arcsyncConsole;
+  if (what === "connected" || what === "disconnected") disconnected.hidden = what === "connected";
+});
+frame.addEventListener("load", () => { disconnected.hidden = true; });
+
 connect();
 session().then((ok) => (ok ? showConsole() : showLogin()));

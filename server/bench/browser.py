@@ -63,6 +63,45 @@ async (seconds) => {
 }
 """
 
+PLOTS_LIVE_INIT_JS = """
+// Added to a context before its pages load: in the console's frame (/viser/), notes on the
+// frame's own clock (ms since its navigation began) when it loaded and when all four charts
+// first showed live data (every uPlot canvas drawn, and each changed since the last look 20 ms
+// before: the charts' time axis moves with the loop, while a chart drawn with no data yet, or
+// with a dead socket's last data, stays as it is).
+if (location.pathname.startsWith("/viser")) {
+  window.arcsyncPlots = { load_ms: null, live_ms: null };
+  addEventListener("load", () => { window.arcsyncPlots.load_ms = performance.now(); });
+  let previous = null;
+  const look = setInterval(() => {
+    const canvases = document.querySelectorAll(".uplot canvas");
+    const signatures = [];
+    for (const canvas of canvases) {
+      if (!canvas.width || !canvas.height) return;
+      const data = canvas.getContext("2d").getImageData(0, 0, canvas.width, canvas.height).data;
+      let h = 0;
+      for (let i = 0; i < data.length; i += 16) h = (h * 31 + data[i] + data[i + 1] * 7 + data[i + 2] * 13) | 0;
+      signatures.push(h);
+    }
+    if (signatures.length !== 4) return;
+    if (previous !== null && signatures.every((h, i) => h !== previous[i])) {
+      window.arcsyncPlots.live_ms = performance.now();
+      clearInterval(look);
+    }
+    previous = signatures;
+  }, 20);
+}
+"""
+"""An init script (``BrowserContext.add_init_script``): ``window.arcsyncPlots`` in the console's
+frame says when it loaded and when its plots first drew live data (:func:`plots_live`)."""
+
+
+def plots_live(frame_window: dict[str, Any] | None) -> float | None:
+    """From the frame's ``window.arcsyncPlots``: ms from its load event to live plots; None if not yet."""
+    if not frame_window or frame_window.get("live_ms") is None or frame_window.get("load_ms") is None:
+        return None
+    return float(frame_window["live_ms"]) - float(frame_window["load_ms"])
+
 
 class ConsoleBrowser:
     """Chromium with the console unlocked; :meth:`measure` reports the rates the browser sees."""

@@ -28,7 +28,8 @@ import numpy as np
 from server.config import ConsoleConfig
 from server.console import shared
 from server.console.capture_chart import CaptureChart, capture_chart
-from server.console.door import OPERATOR, client_role, start_viser
+from server.console.door import OPERATOR, client_role, client_tab, start_viser
+from server.console.drafts import DraftBook, Form, RecordingGui
 from server.console.panel import Panel
 from server.console.plots import PLOT_COLUMNS, LivePlots
 from server.console.programs_view import CAPTURE_ROWS, PROGRAM_ROWS, ProgramsView
@@ -100,6 +101,9 @@ class Console:
         self._roles: dict[int, str] = {}
         self._panels: dict[int, Panel] = {}
         self._alerts: dict[int, list[Any]] = {}
+        # An operator's typed fields by client, kept by tab when its socket closes (server.console.drafts).
+        self._forms: dict[int, tuple[str, Form]] = {}
+        self._drafts = DraftBook()
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
         self._events: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
@@ -128,12 +132,20 @@ class Console:
     # ---- clients --------------------------------------------------------------------
     def _connected(self, client: Any) -> None:
         role = client_role(self.server, client.client_id)
+        tab = client_tab(self.server, client.client_id)
         panel = None
         try:
             if role == OPERATOR:
-                panel = Panel(client.gui, client, self.svc, self.cfg, self.gains_applied)
+                recording = RecordingGui(client.gui)
+                panel = Panel(recording, client, self.svc, self.cfg, self.gains_applied)
                 with self.plot_tab:  # an operator's own checkbox in the shared tab (a watcher has none)
                     panel.add_freeze(client.gui)
+                form = Form(recording.inputs)
+                if tab is not None:
+                    # The same tab's socket again (viser reconnected it): what was typed comes back.
+                    form.fill(self._drafts.take(tab))
+                    with self._clients_lock:
+                        self._forms[client.client_id] = (tab, form)
             else:
                 client.gui.add_markdown(WATCHER_NOTE, order=10.0)
         except Exception:  # a client that left while its panel was built
@@ -151,7 +163,11 @@ class Console:
             self._roles.pop(client.client_id, None)
             self._panels.pop(client.client_id, None)
             self._alerts.pop(client.client_id, None)
+            kept = self._forms.pop(client.client_id, None)
             roles = dict(self._roles)
+        if kept is not None:
+            tab, form = kept
+            self._drafts.keep(tab, form.typed())
         self.who.content = shared.who_markdown(roles)
 
     def panels(self) -> list[Panel]:

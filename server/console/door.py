@@ -54,6 +54,10 @@ DOOR_HEADER = "x-arcsync-door"
 ROLE_HEADER = "x-arcsync-role"
 """Request header by which the relay tells viser who a browser is: :data:`OPERATOR` (it showed the
 token cookie) or :data:`WATCHER`.  Trusted only because it arrives with the door's secret."""
+TAB_HEADER = "x-arcsync-tab"
+"""Request header by which the relay tells viser the browser tab a socket comes from (the page's
+``?arcsyncTab=``, see ``web_assets/viser-page.js``): a reconnected socket of the same tab gets
+back what its operator had typed (:mod:`server.console.drafts`)."""
 OPERATOR = "operator"
 WATCHER = "watcher"
 SECRET_BYTES = 32
@@ -81,9 +85,12 @@ class ViserUpstream:
     port: int
     secret: str
 
-    def headers(self, role: str = WATCHER) -> dict[str, str]:
-        """The headers of every relay request to viser's port, for a browser of ``role``."""
-        return {DOOR_HEADER: self.secret, ROLE_HEADER: role}
+    def headers(self, role: str = WATCHER, tab: str | None = None) -> dict[str, str]:
+        """The headers of every relay request to viser's port, for a browser of ``role`` (in ``tab``)."""
+        headers = {DOOR_HEADER: self.secret, ROLE_HEADER: role}
+        if tab is not None:
+            headers[TAB_HEADER] = tab
+        return headers
 
 
 def client_role(server: viser.ViserServer, client_id: int) -> str:
@@ -94,11 +101,21 @@ def client_role(server: viser.ViserServer, client_id: int) -> str:
     unexpected there (viser changed, the client already gone, no header) reads as a watcher: a
     console that cannot tell who it is talking to draws no controls.
     """
+    return OPERATOR if _handshake_header(server, client_id, ROLE_HEADER) == OPERATOR else WATCHER
+
+
+def client_tab(server: viser.ViserServer, client_id: int) -> str | None:
+    """The browser tab the relay said client ``client_id`` comes from; None if it said none."""
+    return _handshake_header(server, client_id, TAB_HEADER)
+
+
+def _handshake_header(server: viser.ViserServer, client_id: int, name: str) -> str | None:
+    """Header ``name`` of client ``client_id``'s handshake (the relay's, through the door)."""
     live = getattr(getattr(server, "_websock_server", None), "_live_connections", None)
     connection = live.get(client_id) if isinstance(live, dict) else None
     request = getattr(connection, "request", None)
-    role = request.headers.get(ROLE_HEADER) if request is not None else None
-    return OPERATOR if role == OPERATOR else WATCHER
+    value = request.headers.get(name) if request is not None else None
+    return value if isinstance(value, str) else None
 
 
 def secret_matches(expected: str, given: str | None) -> bool:

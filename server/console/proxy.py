@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -61,6 +62,10 @@ a page could lay the console under its own buttons (clickjacking)."""
 PAGE_SCRIPT = b'<script src="/assets/viser-page.js"></script>'
 """Put first in the head of viser's page: the console's own adjustments that must run before
 viser's bundle (``web_assets/viser-page.js``: no antialiasing on software WebGL)."""
+TAB_PARAM = "arcsyncTab"
+"""Query parameter of the console's socket naming its browser tab (``web_assets/viser-page.js``)."""
+TAB_ID = re.compile(r"[0-9a-f]{32}")
+"""What a tab id looks like (16 random bytes in hex); anything else is ignored, not relayed."""
 DEFAULT_PORTS = {"http": 80, "https": 443}
 """The port an origin or Host without one means, by scheme."""
 
@@ -155,11 +160,12 @@ async def viser_socket(ws: WebSocket) -> None:
     if viser is None or not viser_protocols:
         await ws.close(code=1002, reason="console: a viser client must offer its viser-v<version> subprotocol")
         return
+    tab = ws.query_params.get(TAB_PARAM)
     try:
         upstream = await ws_connect(
             f"ws://127.0.0.1:{viser.port}",
             subprotocols=viser_protocols,  # type: ignore[arg-type]
-            additional_headers=viser.headers(role),
+            additional_headers=viser.headers(role, tab if tab is not None and TAB_ID.fullmatch(tab) else None),
             max_size=MAX_MESSAGE_BYTES,
             compression=None,
             open_timeout=10.0,

@@ -5,7 +5,8 @@ nothing to a socket whose client has not been counted yet; before the fix, the s
 such a socket, quiet for longer than its keep-alive time, for an idle HTTP connection and sent
 its next frame to a fresh API connection as a request (the client got close code 1002 and the
 log "Invalid HTTP request received").  Each socket here is opened, left without a client message
-for ``quiet_s``, then sent one message that needs an answer from the far end (after 10 s; after a minute and more; after five minutes and more, marked slow):
+for ``quiet_s``, then sent one message that needs an answer from the far end (after 10 s; after
+a minute and more; after five minutes and more, marked slow):
 
 - ``/viser``: the first camera message, after which viser counts the client as connected and the
   console sends this socket alone its watcher note; nothing else sends that note, so it arriving
