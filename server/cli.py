@@ -136,14 +136,15 @@ def _parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print ratios measured side by side")
     bench.add_argument(
         "target",
-        choices=("core", "service", "canopen", "identify", "loop", "latency", "startup", "tune"),
+        choices=("core", "service", "canopen", "identify", "loop", "latency", "startup", "tune", "console"),
         help="what to measure: core (simulator, controller step), service (the running server), "
         "loop (the control loop's own cost per period, in process and in the loop process), "
         "canopen (the reference move on emulated CiA 402 drives against the sim HAL), "
         "identify (live identification against the sim plant's truth) or latency (the loop's "
         "own timing on this host with no work: what the platform alone does to the loop), "
         "startup (serve's time to its first 200 of GET /api/state, with and without the state server) "
-        "or tune (a tuning campaign on 1 and on 2 local workers: speed-up and the same best point)",
+        "tune (a tuning campaign on 1 and on 2 local workers: speed-up and the same best point) "
+        "or console (watcher page loads in Chromium: ms from the console's load to live plots)",
     )
     bench.add_argument(
         "--config",
@@ -195,6 +196,12 @@ def _parser() -> argparse.ArgumentParser:
         type=_bounded_int("--runs", 1, 50),
         default=5,
         help="startup: starts of serve in each mode (default 5; the figure is their median)",
+    )
+    bench.add_argument(
+        "--loads",
+        type=_bounded_int("--loads", 1, 200),
+        default=20,
+        help="console: watcher page loads, each in a fresh browser context (default 20)",
     )
     bench.add_argument(
         "--space", type=Path, default=None, help="tune: the space file (default configs/tune-bench.yaml)"
@@ -338,6 +345,10 @@ def _run_bench(args: argparse.Namespace) -> int:
         raise ParameterError(f"--period-ms: {args.period_ms:g} is for bench latency only, not bench {args.target}")
     if args.seconds is None:
         args.seconds = LATENCY_SECONDS if args.target == "latency" else BENCH_SECONDS
+    if args.target == "console":
+        from server.bench.console_load import format_console_bench, run_console_bench
+
+        return _emit(run_console_bench(args.config, args.loads), args.json, format_console_bench)
     if args.target == "latency":
         from server.bench.latency import format_latency, run_latency_bench
 

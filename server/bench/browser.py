@@ -66,13 +66,13 @@ async (seconds) => {
 PLOTS_LIVE_INIT_JS = """
 // Added to a context before its pages load: in the console's frame (/viser/), notes on the
 // frame's own clock (ms since its navigation began) when it loaded and when all four charts
-// first showed live data (every uPlot canvas drawn, and each changed since the last look 20 ms
-// before: the charts' time axis moves with the loop, while a chart drawn with no data yet, or
-// with a dead socket's last data, stays as it is).
+// first showed live data: every uPlot canvas drawn, and each one drawn anew since it was first
+// drawn (the charts' time axis moves with the loop, while a chart with no data yet, or with a
+// dead socket's last data, stays as it is).  Looked at every 20 ms.
 if (location.pathname.startsWith("/viser")) {
-  window.arcsyncPlots = { load_ms: null, live_ms: null };
+  window.arcsyncPlots = { load_ms: null, drawn_ms: null, live_ms: null };
   addEventListener("load", () => { window.arcsyncPlots.load_ms = performance.now(); });
-  let previous = null;
+  let first = null;
   const look = setInterval(() => {
     const canvases = document.querySelectorAll(".uplot canvas");
     const signatures = [];
@@ -84,11 +84,16 @@ if (location.pathname.startsWith("/viser")) {
       signatures.push(h);
     }
     if (signatures.length !== 4) return;
-    if (previous !== null && signatures.every((h, i) => h !== previous[i])) {
+    if (first === null) {
+      first = signatures;
+      window.arcsyncPlots.drawn_ms = performance.now();
+      first.changed = [false, false, false, false];
+    }
+    signatures.forEach((h, i) => { if (h !== first[i]) first.changed[i] = true; });
+    if (first.changed.every(Boolean)) {
       window.arcsyncPlots.live_ms = performance.now();
       clearInterval(look);
     }
-    previous = signatures;
   }, 20);
 }
 """

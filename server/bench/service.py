@@ -203,6 +203,10 @@ async def _snapshot(client: httpx.AsyncClient, api_pids: list[int], loop_pids: l
     )
 
 
+FRAME_FAILURE = "publishing a frame failed"
+"""What the console logs when one of its frames raised (``server.console.console``)."""
+
+
 def run_service_bench(
     config: Path,
     *,
@@ -276,6 +280,8 @@ def run_service_bench(
             load_end = host_load()
         finally:
             stop_server(server)
+        # Read before the folder goes: a console frame that raised is logged, not counted anywhere else.
+        frame_failures = server.log_path.read_text(errors="replace").count(FRAME_FAILURE)
     probe_after, steal_after = _stealing(lambda: _probe_or_error(period_s, probe_seconds / 2, priority))
     probe = _pooled_probe(probe_before, probe_after, period_s, priority)
     probe["seconds"] = probe_seconds
@@ -333,8 +339,10 @@ def run_service_bench(
         "probe": probe,
         "phases": phases,
         "verdicts": verdicts,
-        # The one answer: every target of every condition met, with the load that was offered.
-        "passed": all(all(v.values()) for v in verdicts.values()),
+        "frame_failures": frame_failures,
+        # The one answer: every target of every condition met, with the load that was offered, and
+        # no console frame that raised.
+        "passed": all(all(v.values()) for v in verdicts.values()) and frame_failures == 0,
     }
 
 

@@ -208,6 +208,10 @@ def format_service_bench(result: dict[str, Any]) -> str:
         for key, ok in v.items()
         if not ok
     ]
+    frame_failures = result.get("frame_failures", 0)
+    out.append(f"console frames that raised ('publishing a frame failed' in the server's log): {frame_failures}")
+    if frame_failures:
+        failed.append("console frames that raised")
     out.append("all targets met" if not failed else "FAILED: " + ", ".join(failed))
     for name, phase in zip(names, phases, strict=True):
         if phase["failures"]:

@@ -196,7 +196,10 @@ def test_the_verdicts_follow_the_measured_figures(result: dict[str, Any]) -> Non
     assert loaded["other_p99_ms_max"] == max(others.values())
     assert loaded["other_p99_worst_path"] in others
     assert result["verdicts"]["loaded"]["other_p99_ms_max"] is (max(others.values()) <= TARGET_OTHER_P99_MS)
-    assert result["passed"] is all(all(v.values()) for v in result["verdicts"].values())
+    assert result["frame_failures"] == 0  # no console frame raised (the console is on in the reference config)
+    assert result["passed"] is (
+        all(all(v.values()) for v in result["verdicts"].values()) and not result["frame_failures"]
+    )
     assert result["targets"]["achieved_share_of_offered"] == TARGET_ACHIEVED_SHARE
 
 
