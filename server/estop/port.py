@@ -8,11 +8,20 @@ and waits for the loop's acknowledgement (the tick it latched at) to answer.  It
 while the API is flooded, hung or stopped (SIGSTOP), and exits when the API process is gone.
 
 HTTP is kept to what an e-stop needs, and bounded like the API's edge: one request per
-connection (``connection: close``), request line and headers at most ``max_header_bytes``, no
-body (413), complete within ``header_timeout_s`` (408), at most ``max_connections`` open (the
-oldest is dropped for a new one, so clients that hold connections open cannot lock a real one
-out for longer than it takes to connect again).  ``GET /healthz`` answers whether the loop is
-acknowledging.  Authorisation is :func:`server.auth.estop_admitted`, the same as the API's.
+connection (``connection: close``), request line and headers at most ``max_header_bytes``,
+complete within ``header_timeout_s`` (408), at most ``max_connections`` open (the oldest is
+dropped for a new one, so clients that hold connections open cannot lock a real one out for
+longer than it takes to connect again).
+
+An e-stop acts on its request line: once ``POST /api/estop HTTP/1.x`` has arrived, the loop is
+asked to latch, before a header is read.  Whatever else is wrong with the request (a body, a
+content type, a malformed or oversized header, headers that never end) is answered after the
+latch, in the answer's ``ignored``: a script's ``httpx.post(url, json={})`` stops the machine as
+a bare POST does.  Only the method and the path decide (``GET /api/estop`` is still 405: a safe
+method must stay safe, or a browser's prefetch would stop a machine).  ``GET /healthz`` answers
+whether the loop is acknowledging.  Authorisation is :func:`server.auth.estop_admitted`, the same
+as the API's: it admits anyone, and only a site that tightens it makes the listener wait for the
+headers (and the token) before it latches.
 """
 
 from __future__ import annotations
@@ -80,6 +89,25 @@ class _Client:
     sock: socket.socket
     opened_s: float
     data: bytearray
+    latched: tuple[int, dict[str, object]] | None = None
+    """The e-stop's answer, once its request line asked for it and the loop was asked to latch."""
+
+
+ESTOP_METHOD, ESTOP_PATH = "POST", "/api/estop"
+
+
+def asks_estop(data: bytes | bytearray) -> bool:
+    """Whether ``data`` begins with a complete request line ``POST /api/estop[?...] HTTP/1.x``."""
+    end = data.find(b"\r\n")
+    if end < 0:
+        return False
+    parts = data[:end].decode("latin-1").split(" ")
+    return (
+        len(parts) == 3
+        and parts[0] == ESTOP_METHOD
+        and parts[1].split("?", 1)[0] == ESTOP_PATH
+        and parts[2].startswith("HTTP/1.")
+    )
 
 
 class EstopListener:
@@ -92,6 +120,8 @@ class EstopListener:
         self.selector = selectors.DefaultSelector()
         self.selector.register(sock, selectors.EVENT_READ)
         self.clients: dict[int, _Client] = {}
+        self.open_to_anyone = estop_admitted(settings.token, None)
+        """Whether anyone may e-stop (the default policy): then the request line alone latches."""
 
     def serve(self) -> None:
         """Run until the API process is gone."""
@@ -105,11 +135,8 @@ class EstopListener:
             now = time.monotonic()
             for fd, client in list(self.clients.items()):
                 if now - client.opened_s > self.settings.header_timeout_s:
-                    self._answer(
-                        fd,
-                        408,
-                        {"detail": f"headers: not complete within {self.settings.header_timeout_s:g} s, the limit"},
-                    )
+                    limit_s = self.settings.header_timeout_s
+                    self._refuse(fd, 408, f"headers: not complete within {limit_s:g} s, the limit")
             if now >= next_parent_check:
                 next_parent_check = now + PARENT_CHECK_S
                 if os.getppid() != self.settings.parent_pid:
@@ -146,21 +173,37 @@ class EstopListener:
             self._close(fd)
             return
         client.data += chunk
+        if client.latched is None and self.open_to_anyone and asks_estop(client.data):
+            client.latched = self._latch()  # first: nothing that follows can keep it from acting
         end = client.data.find(b"\r\n\r\n")
+        too_large = f"headers: more than {self.settings.max_header_bytes} bytes, the limit"
         if end < 0:
             if len(client.data) > self.settings.max_header_bytes:
-                self._answer(
-                    fd, 431, {"detail": f"headers: more than {self.settings.max_header_bytes} bytes, the limit"}
-                )
+                self._refuse(fd, 431, too_large)
             return
         if end + 4 > self.settings.max_header_bytes:
-            self._answer(fd, 431, {"detail": f"headers: more than {self.settings.max_header_bytes} bytes, the limit"})
+            self._refuse(fd, 431, too_large)
             return
-        status, body = self._handle(bytes(client.data[:end]))
+        status, body = self._handle(bytes(client.data[:end]), client.latched)
         self._answer(fd, status, body)
 
-    def _handle(self, head: bytes) -> tuple[int, dict[str, object]]:
-        """The answer to one request's head (request line and headers, without the blank line)."""
+    def _refuse(self, fd: int, status: int, detail: str) -> None:
+        """Answer ``status`` with ``detail``, or, if the request had already latched the e-stop,
+        the e-stop's answer with ``detail`` among what it ignored."""
+        client = self.clients.get(fd)
+        if client is not None and client.latched is not None:
+            latched_status, body = client.latched
+            self._answer(fd, latched_status, {**body, "ignored": [detail]})
+        else:
+            self._answer(fd, status, {"detail": detail})
+
+    def _handle(
+        self, head: bytes, latched: tuple[int, dict[str, object]] | None = None
+    ) -> tuple[int, dict[str, object]]:
+        """The answer to one request's head (request line and headers, without the blank line);
+        ``latched``: the e-stop's answer if the request line already latched it."""
+        if latched is not None:
+            return latched[0], {**latched[1], **self._ignored(head)}
         lines = head.decode("latin-1").split("\r\n")
         parts = lines[0].split(" ")
         if len(parts) != 3 or not parts[2].startswith("HTTP/1."):
@@ -174,14 +217,31 @@ class EstopListener:
             headers[name.lower()] = value.strip()
         if path == "/healthz" and method == "GET":
             return 200, {"ok": True, "pending": self.channel.pending()}
-        if path != "/api/estop":
+        if path.split("?", 1)[0] != ESTOP_PATH:
             return 404, {"detail": f"path: {path[:100]!r}: this port answers POST /api/estop only"}
-        if method != "POST":
+        if method != ESTOP_METHOD:
             return 405, {"detail": f"method: {method[:20]!r}: /api/estop takes POST"}
-        if "transfer-encoding" in headers or headers.get("content-length", "0") != "0":
-            return 413, {"detail": "body: the e-stop takes no body (content-length 0)"}
+        # Only where a site has tightened estop_admitted does an e-stop get here unlatched.
         if not estop_admitted(self.settings.token, headers.get("authorization")):
             return 401, {"detail": "authorization: a valid 'Bearer <token>' header is required to e-stop"}
+        status, body = self._latch()
+        return status, {**body, **self._ignored(head)}
+
+    def _ignored(self, head: bytes) -> dict[str, object]:
+        """What an e-stop request carried that it did not need, as ``{"ignored": [...]}`` (or nothing)."""
+        notes: list[str] = []
+        for line in head.decode("latin-1").split("\r\n")[1:]:
+            name, sep, value = line.partition(":")
+            if not sep or not name or name != name.strip():
+                notes.append(f"headers: {line[:60]!r} is not 'name: value'")
+                continue
+            name, value = name.lower(), value.strip()
+            if name == "transfer-encoding" or (name == "content-length" and value != "0"):
+                notes.append(f"body: {name} {value[:40]!r}: the e-stop takes no body; it was not looked at")
+        return {"ignored": notes} if notes else {}
+
+    def _latch(self) -> tuple[int, dict[str, object]]:
+        """Ask the loop to latch the e-stop and wait for its acknowledgement: the answer to give."""
         t0 = time.perf_counter()
         requested_tick = self.channel.tick()
         number = self.channel.request()

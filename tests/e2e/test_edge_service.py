@@ -308,3 +308,67 @@ def test_hal_estop_input_stops_the_axes_with_the_api_process_stopped(tmp_path: P
         if stopped:
             os.kill(srv.proc.pid, signal.SIGCONT)
         srv.stop()
+
+
+def _raw_estop_port(srv: Server, request: bytes) -> tuple[int, dict[str, Any]]:
+    """Send ``request`` as it is to the e-stop port; the answer's status and JSON body."""
+    assert srv.estop_port is not None
+    with socket.create_connection(("127.0.0.1", srv.estop_port), timeout=10) as sock:
+        sock.sendall(request)
+        answer = b""
+        while chunk := sock.recv(65536):
+            answer += chunk
+    head, _, body = answer.partition(b"\r\n\r\n")
+    return int(head.split(b" ", 2)[1]), json.loads(body)
+
+
+def _reset(srv: Server) -> None:
+    if srv.state()["state"] == "estop":
+        assert srv.post("/api/reset").status_code == 200
+    assert srv.state()["state"] != "estop"
+
+
+@pytest.mark.parametrize(
+    ("what", "request_bytes", "ignored"),
+    [
+        # curl -X POST -H 'content-type: application/json' -d '{}' <port>/api/estop, as the issue has it
+        (
+            "a JSON body",
+            b"POST /api/estop HTTP/1.1\r\nHost: x\r\ncontent-type: application/json\r\ncontent-length: 2\r\n\r\n{}",
+            "body: content-length",
+        ),
+        ("a chunked body", b"POST /api/estop HTTP/1.1\r\ntransfer-encoding: chunked\r\n\r\n0\r\n\r\n", "body"),
+        ("a malformed header", b"POST /api/estop HTTP/1.1\r\nnot a header\r\n\r\n", "is not 'name: value'"),
+        ("a query string", b"POST /api/estop?why=test HTTP/1.0\r\n\r\n", None),
+    ],
+)
+def test_any_post_that_reaches_the_estop_port_latches(
+    server: Server, what: str, request_bytes: bytes, ignored: str | None
+) -> None:
+    _reset(server)
+    status, body = _raw_estop_port(server, request_bytes)
+    assert status == 200, (what, body)
+    assert body["state"] == "estop" and body["source"] == "estop_port"
+    assert server.state()["state"] == "estop", what
+    if ignored is None:
+        assert "ignored" not in body
+    else:
+        assert any(ignored in note for note in body["ignored"]), body
+
+
+def test_headers_that_never_end_still_latch_and_say_what_was_wrong(server: Server) -> None:
+    _reset(server)
+    status, body = _raw_estop_port(server, b"POST /api/estop HTTP/1.1\r\nx-slow: still coming")
+    assert status == 200 and body["state"] == "estop", body
+    assert any("not complete within" in note for note in body["ignored"]), body
+    assert server.state()["state"] == "estop"
+
+
+def test_other_methods_and_paths_on_the_estop_port_do_not_latch(server: Server) -> None:
+    _reset(server)
+    status, body = _raw_estop_port(server, b"GET /api/estop HTTP/1.1\r\n\r\n")
+    assert status == 405 and "takes POST" in body["detail"]
+    status, body = _raw_estop_port(server, b"POST /api/estopx HTTP/1.1\r\n\r\n")
+    assert status == 404
+    time.sleep(0.2)
+    assert server.state()["state"] != "estop"
