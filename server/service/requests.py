@@ -35,14 +35,36 @@ def describe_errors(errors: Sequence[Mapping[str, Any]], whole: str = "body") ->
     for err in errors:
         loc = ".".join(str(p) for p in err["loc"] if p not in ("body", "query"))
         shown = "" if err["type"] == "missing" else f" {err.get('input')!r}:"
-        messages.append(f"{loc or whole}:{shown} {err['msg']}")
+        kind = str(err["type"])
+        wrong_type = kind.endswith("_type") or (kind == "literal_error" and not isinstance(err.get("input"), str))
+        got = f" (got {json_type(err.get('input'))})" if wrong_type else ""
+        messages.append(f"{loc or whole}:{shown} {err['msg']}{got}")
     return "; ".join(messages)
 
 
-# Every request refuses unknown fields.  (No docstring here or on the bodies without one:
-# pydantic puts a model's docstring in the OpenAPI document.)
+def json_type(value: object) -> str:
+    """The JSON type of a parsed value, as a client wrote it: ``string``, ``boolean``, ``number``..."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int | float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list | tuple):
+        return "array"
+    if isinstance(value, dict):
+        return "object"
+    return type(value).__name__
+
+
+# Every request refuses unknown fields, and takes each value as the type it is: strict mode, so
+# no string becomes a number ("5"), no boolean a number (true as 1) and nothing a boolean ("yes",
+# 1); an integer stays a valid number.  A motion API must mean what it was sent.  (No docstring
+# here or on the bodies without one: pydantic puts a model's docstring in the OpenAPI document.)
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class MoveCreate(Strict):
@@ -112,7 +134,8 @@ class JogCommand(Strict):
     button renews it faster than that, and when the renewals stop the axes ramp to rest.
     """
 
-    direction: Literal[-1, 0, 1]
+    # An integer in [-1, 1], not Literal[-1, 0, 1]: a literal compares by value, and true == 1.
+    direction: Annotated[int, Field(ge=-1, le=1)]
     speed_mm_s: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 10.0
     hold_s: Annotated[float, Field(gt=0, le=2, allow_inf_nan=False)] = 0.3
 
