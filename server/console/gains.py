@@ -137,5 +137,5 @@ class GainFields:
     @staticmethod
     def patch(svc: Service, controller: str, changed: dict[str, list[float]]) -> dict[str, Any]:
         """Apply ``changed`` to ``controller`` through the service (REST's bounds and audit)."""
-        patch = GainsPatch(controller=controller, gains=changed)
+        patch = GainsPatch.model_validate({"controller": controller, "gains": changed})
         return svc.patch_gains(patch, actor="console")

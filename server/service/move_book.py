@@ -1,4 +1,4 @@
-"""The move book: every move of this server's life, its id, what was asked and where it is now.
+"""The move book: every move of every start, its id, what was asked and where it is now.
 
 One owner for a move's record.  The service opens moves in it (ids are taken only for moves the
 loop accepts), the recorder advances them from the loop's events (running, with its run; done,
@@ -6,6 +6,13 @@ aborted or failed, with its metrics), identification follows its own moves in it
 API lists and shows them from it.  A move's state only moves forward, here and nowhere else: the
 loop's events reach the recorder up to a drain interval late, after the service may already have
 marked the move cancelled, and must not bring it back.
+
+Ids come from the storage's high-water mark (:meth:`MoveStore.take_ids`), never from this
+start's memory: an id is handed out once in the life of the database, across clean restarts and
+``kill -9`` alike (a batch the loop refuses leaves a gap; the audit log never names two moves by
+one id).  Every change of a record is written through to the storage while the book's lock is
+held, so the stored record is always the newest one; a move of an earlier start answers by id
+from there, and one that had not finished is marked aborted at start-up (a restart never resumes).
 """
 
 from __future__ import annotations
@@ -13,8 +20,8 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Iterator, Mapping
-from typing import Any
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any, Protocol
 
 from server.service.errors import LoopUnanswered
 
@@ -28,14 +35,25 @@ STATE_RANK: Mapping[str, int] = {"queued": 0, "running": 1, "stopping": 2, "done
 FINISHED: frozenset[str] = frozenset(s for s, rank in STATE_RANK.items() if rank == 3)
 
 
+RESTART_REASON = "the service stopped before the move finished; a restart never resumes one"
+
+
+class MoveStore(Protocol):
+    """Where the book keeps its records and takes its ids (:class:`server.service.storage.Storage`)."""
+
+    def take_ids(self, kind: str, count: int) -> list[int]: ...
+    def save_moves(self, records: Sequence[Mapping[str, Any]]) -> None: ...
+    def get_move(self, move_id: int) -> dict[str, Any] | None: ...
+    def recent_moves(self, limit: int) -> list[dict[str, Any]]: ...
+
+
 class MoveBook:
     """Thread-safe: the API's request threads, the recorder's thread and identification sessions share it."""
 
-    def __init__(self, first_id: int) -> None:
-        """``first_id``: the id the next accepted move gets (one past the last one stored)."""
+    def __init__(self, store: MoveStore) -> None:
+        self._store = store
         self._lock = threading.Lock()
         self._ids = threading.Lock()
-        self._next_id = first_id
         self._moves: dict[int, MoveRecord] = {}
 
     @contextlib.contextmanager
@@ -48,21 +66,27 @@ class MoveBook:
         The moves are entered before the block runs because the loop may start one, and the
         recorder see it running, before the loop's answer reaches the service."""
         with self._ids:
-            ids = list(range(self._next_id, self._next_id + len(asks)))
+            ids = self._store.take_ids("move", len(asks)) if asks else []
             with self._lock:
                 for move_id, ask in zip(ids, asks, strict=True):
                     self._moves[move_id] = {"id": move_id, "state": "queued", **ask, "created_at": time.time()}
             try:
                 yield ids
             except LoopUnanswered:
-                self._next_id = ids[-1] + 1 if ids else self._next_id
+                self._save(ids)  # the loop may have queued them
                 raise
             except BaseException:
                 with self._lock:
                     for move_id in ids:
                         self._moves.pop(move_id, None)
                 raise
-            self._next_id = ids[-1] + 1 if ids else self._next_id
+            self._save(ids)
+
+    def _save(self, ids: Sequence[int]) -> None:
+        with self._lock:
+            records = [dict(self._moves[i]) for i in ids if i in self._moves]
+            if records:
+                self._store.save_moves(records)
 
     def advance(self, move_id: int, state: str, **fields: Any) -> MoveRecord:
         """Set ``fields`` of a move and move it to ``state`` unless it is already further on;
@@ -73,16 +97,23 @@ class MoveBook:
             if STATE_RANK.get(state, 0) >= STATE_RANK.get(move.get("state", "queued"), 0):
                 move["state"] = state
             move.update({k: v for k, v in fields.items() if v is not None})
-            return dict(move)
+            record = dict(move)
+            record.setdefault("state", state)
+            self._store.save_moves([record])
+            return record
 
     def get(self, move_id: int) -> MoveRecord | None:
-        """A copy of the move's record, or None."""
+        """A copy of the move's record (this start's, or an earlier start's from the storage), or None."""
         with self._lock:
             move = self._moves.get(move_id)
-            return None if move is None else dict(move)
+            if move is not None:
+                return dict(move)
+        return self._store.get_move(move_id)
 
     def recent(self, limit: int) -> list[MoveRecord]:
-        """The ``limit`` newest moves, newest first (copies)."""
+        """The ``limit`` newest moves of every start, newest first (copies)."""
         with self._lock:
-            newest = sorted(self._moves, reverse=True)[:limit]
-            return [dict(self._moves[i]) for i in newest]
+            newest = {i: dict(self._moves[i]) for i in sorted(self._moves, reverse=True)[:limit]}
+        stored = {int(r["id"]): r for r in self._store.recent_moves(limit)} if limit > 0 else {}
+        merged = {**stored, **newest}  # this start's records are the newest of their moves
+        return [merged[i] for i in sorted(merged, reverse=True)[:limit]]

@@ -50,7 +50,7 @@ from server.service.errors import LoopUnanswered, ServiceError
 from server.service.experiments import ExperimentRunner
 from server.service.identify import IdentifyRunner
 from server.service.loop_view import LoopView
-from server.service.move_book import MoveBook
+from server.service.move_book import FINISHED, RESTART_REASON, MoveBook
 from server.service.programs import ProgramRunner
 from server.service.recorder import Recorder, state_of
 from server.service.requests import (
@@ -106,7 +106,8 @@ class Service:
         self.retention = RetentionPolicy(st.retention_days, st.max_trace_mb, st.min_free_disk_mb)
         # At start, before anything records: a restart after a long run frees its space first.
         enforce(self.storage, self.retention)
-        self.moves = MoveBook(self._first_move_id())
+        self.storage.end_unfinished_moves(sorted(FINISHED), RESTART_REASON)
+        self.moves = MoveBook(self.storage)
         self.loop = LoopClient(config_path, sample_period_s=self.dt_s)
         loop = self.loop
         self.view = LoopView(
@@ -182,10 +183,6 @@ class Service:
             e.realtime_priority,
         )
         return EstopPort(settings)
-
-    def _first_move_id(self) -> int:
-        runs = self.storage.list_runs(limit=1, kind="move")
-        return int(runs[0]["params"].get("move_id", 0)) + 1 if runs else 1
 
     def close(self) -> None:
         for runner in (self.tuning, self.experiments):

@@ -50,6 +50,8 @@ from server.service.storage_schema import (
     FINAL_STATES,
     INTERRUPTED_MESSAGE,
     MAX_LIMIT,
+    MIGRATIONS,
+    MOVES_SCHEMA,
     RUN_SELECT,
     RUN_STATES,
     SCHEMA,
@@ -147,10 +149,14 @@ class Storage:
                     raise StorageError(
                         f"{self.path}: has tables {names} but no schema_version: not an arcsync database"
                     )
-                for statement in SCHEMA:
+                for statement in (*SCHEMA, *MOVES_SCHEMA):
                     conn.execute(statement)
             else:
                 versions = [r[0] for r in conn.execute("SELECT version FROM schema_version")]
+                while len(versions) == 1 and versions[0] in MIGRATIONS:
+                    for statement in MIGRATIONS[versions[0]]:
+                        conn.execute(statement)
+                    versions = [r[0] for r in conn.execute("SELECT version FROM schema_version")]
                 if versions != [SCHEMA_VERSION]:
                     raise StorageError(
                         f"{self.path}: schema version {versions}, but this arcsync reads version {SCHEMA_VERSION}"
@@ -305,6 +311,61 @@ class Storage:
                 (INTERRUPTED_MESSAGE, now_iso()),
             )
         return ids
+
+    # ---- moves and ids ------------------------------------------------------------------
+    def take_ids(self, kind: str, count: int) -> list[int]:
+        """``count`` new ids of ``kind`` (``move``), consecutive, none ever handed out before:
+        the high-water mark advances in the transaction that reads it."""
+        check_text("kind", kind)
+        check_int("count", count, 1, MAX_LIMIT)
+        with self._transaction() as conn:
+            conn.execute("INSERT OR IGNORE INTO id_marks (kind, last_id) VALUES (?, 0)", (kind,))
+            conn.execute("UPDATE id_marks SET last_id = last_id + ? WHERE kind = ?", (count, kind))
+            last = int(conn.execute("SELECT last_id FROM id_marks WHERE kind = ?", (kind,)).fetchone()[0])
+        return list(range(last - count + 1, last + 1))
+
+    def save_moves(self, records: Sequence[Mapping[str, Any]]) -> None:
+        """Write moves' records as they are now (each has ``id`` and ``state``), in one transaction."""
+        rows = [
+            (check_id("move id", r["id"]), check_text("state", r["state"]), dumps(r, "move"), now_iso())
+            for r in records
+        ]
+        with self._transaction() as conn:
+            conn.executemany(
+                "INSERT INTO moves (id, state, record, updated_at) VALUES (?, ?, ?, ?) ON CONFLICT (id) DO UPDATE "
+                "SET state = excluded.state, record = excluded.record, updated_at = excluded.updated_at",
+                rows,
+            )
+
+    def get_move(self, move_id: int) -> dict[str, Any] | None:
+        """A stored move's record, or None."""
+        check_id("move_id", move_id)
+        with self._transaction(write=False) as conn:
+            row = conn.execute("SELECT record FROM moves WHERE id = ?", (move_id,)).fetchone()
+        return None if row is None else dict(json.loads(row[0]))
+
+    def recent_moves(self, limit: int) -> list[dict[str, Any]]:
+        """The ``limit`` newest stored moves, newest first."""
+        check_int("limit", limit, 1, MAX_LIMIT)
+        with self._transaction(write=False) as conn:
+            rows = conn.execute("SELECT record FROM moves ORDER BY id DESC LIMIT ?", (limit,)).fetchall()
+        return [dict(json.loads(r[0])) for r in rows]
+
+    def end_unfinished_moves(self, finished: Sequence[str], reason: str) -> list[int]:
+        """Mark every stored move not in a ``finished`` state as ``aborted`` with ``reason`` (at
+        start-up: it belonged to a server that stopped, and a restart never resumes a move)."""
+        marks = ", ".join("?" for _ in finished)
+        with self._transaction() as conn:
+            rows = conn.execute(
+                f"SELECT id, record FROM moves WHERE state NOT IN ({marks})", tuple(finished)
+            ).fetchall()
+            for move_id, text in rows:
+                record = {**json.loads(text), "state": "aborted", "reason": reason}
+                conn.execute(
+                    "UPDATE moves SET state = 'aborted', record = ?, updated_at = ? WHERE id = ?",
+                    (dumps(record, "move"), now_iso(), move_id),
+                )
+        return [int(r[0]) for r in rows]
 
     def get_run(self, run_id: int) -> dict[str, Any]:
         """The run as a dict (id, kind, state, params, columns, metrics, message, created_at,

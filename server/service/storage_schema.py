@@ -25,7 +25,7 @@ RunState = Literal["running", "done", "aborted", "failed", "interrupted"]
 RUN_STATES: Final[tuple[str, ...]] = get_args(RunState)
 FINAL_STATES: Final[tuple[str, ...]] = tuple(s for s in RUN_STATES if s != "running")
 
-SCHEMA_VERSION: Final = 1
+SCHEMA_VERSION: Final = 2
 MAX_LIMIT: Final = 10_000
 INTERRUPTED_MESSAGE: Final = "server stopped during the run"
 
@@ -80,6 +80,28 @@ SCHEMA: Final[tuple[str, ...]] = (
     "CREATE INDEX events_by_run ON events (run_id)",
     f"INSERT INTO schema_version (version) VALUES ({SCHEMA_VERSION})",
 )
+
+MOVES_SCHEMA: Final[tuple[str, ...]] = (
+    # Every move of every start, its record as GET /api/moves/{id} shows it (JSON).
+    """CREATE TABLE moves (
+        id         INTEGER PRIMARY KEY,
+        state      TEXT NOT NULL,
+        record     TEXT NOT NULL,
+        updated_at TEXT NOT NULL
+    )""",
+    # The last id handed out, per kind of record whose ids are not a table's AUTOINCREMENT: taken
+    # in the transaction that advances it, so no id is handed out twice, across restarts too.
+    "CREATE TABLE id_marks (kind TEXT PRIMARY KEY, last_id INTEGER NOT NULL)",
+    # Moves before version 2 were known only by their runs: their ids are not handed out again.
+    """INSERT INTO id_marks (kind, last_id)
+       SELECT 'move', COALESCE(MAX(CAST(json_extract(params, '$.move_id') AS INTEGER)), 0) FROM runs""",
+)
+"""Version 2's tables: created with a new database, and added to a version-1 one (:data:`MIGRATIONS`)."""
+
+MIGRATIONS: Final[dict[int, tuple[str, ...]]] = {
+    1: (*MOVES_SCHEMA, "UPDATE schema_version SET version = 2"),
+}
+"""From a version to the next: the statements, run in the transaction that checked the version."""
 
 RUN_SELECT: Final = """
 SELECT r.id, r.kind, r.state, r.params, r.columns, r.metrics, r.message, r.created_at, r.ended_at,

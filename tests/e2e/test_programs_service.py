@@ -249,7 +249,9 @@ def test_a_restart_never_resumes_a_program(tmp_path_factory: pytest.TempPathFact
             assert arc.get_run(started["id"])["state"] == "interrupted"
             state = arc.state()
             assert state["state"] == "disabled" and state["queue_length"] == 0
-            assert arc.moves() == []
+            # The earlier start's moves are still listed, every one finished: none runs again.
+            moves = arc.moves()
+            assert moves and all(m["state"] in ("done", "aborted") for m in moves), moves
     finally:
         second.stop()
 

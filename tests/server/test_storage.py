@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from arcsync_core.errors import ArcsyncError
-from server.service.storage import INTERRUPTED_MESSAGE, NotFound, Storage, StorageError
+from server.service.storage import INTERRUPTED_MESSAGE, SCHEMA_VERSION, NotFound, Storage, StorageError
 
 COLUMNS = ["t_s", "x_mm", "y_mm"]
 ISO_MS = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}\+00:00$")
@@ -135,7 +135,7 @@ def test_wal_and_pragmas_are_on(db: Storage) -> None:
     # journal_mode is a property of the file: another connection sees it.
     with sqlite3.connect(db.path) as other:
         assert other.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert other.execute("SELECT version FROM schema_version").fetchall() == [(1,)]
+        assert other.execute("SELECT version FROM schema_version").fetchall() == [(SCHEMA_VERSION,)]
     assert Path(str(db.path) + "-wal").exists()
     # synchronous and foreign_keys are per connection: check the storage's own.
     conn = db._conn
@@ -378,7 +378,7 @@ def test_foreign_files_are_refused(tmp_path: Path) -> None:
     newer = tmp_path / "newer.db"
     Storage(newer).close()
     with sqlite3.connect(newer) as raw:
-        raw.execute("UPDATE schema_version SET version = 2")
+        raw.execute(f"UPDATE schema_version SET version = {SCHEMA_VERSION + 1}")
     with pytest.raises(StorageError, match="schema version"):
         Storage(newer)
 
