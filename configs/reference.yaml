@@ -124,6 +124,7 @@ server:
   host: 127.0.0.1                  # bind address; a non-loopback address needs ARCSYNC_TOKEN set
   port: 8000                       # TCP port of the API and the console
   data_dir: ../data                # SQLite database and the generated token (relative to this file: the repo's data/)
+  trusted_proxies: []              # reverse proxies (IPs or networks) whose X-Forwarded-For is believed; none: the socket's peer
   console:                         # the operator console at http://HOST:PORT/ (viser behind /viser/)
     enabled: true                  # false: REST and telemetry only, no viser server
     viser_port: 0                  # viser's own port on 127.0.0.1 (0: any free one); reach it only through /viser/

@@ -488,6 +488,11 @@ def _serve_web(args: argparse.Namespace, cfg: ArcsyncConfig, host: str, port: in
         "ws_max_size": 65536,
         "http": protocol_class(edge),
         "timeout_keep_alive": limits.keep_alive_timeout_s,
+        # The client is the socket's peer (behind the state server: the peer it names); a
+        # forwarded header only from server.trusted_proxies (uvicorn's default believed any
+        # local client's X-Forwarded-For, and the audit log named whoever it claimed to be).
+        "proxy_headers": bool(cfg.server.trusted_proxies),
+        "forwarded_allow_ips": ",".join(cfg.server.trusted_proxies) or None,
     }
 
     class ProbingServer(uvicorn.Server):

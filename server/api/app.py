@@ -25,6 +25,7 @@ from arcsync_core.errors import ArcsyncError
 from server.api import handlers
 from server.api.body_limit import BodyLimit
 from server.api.prometheus import metrics_registry
+from server.api.query_tokens import RefuseQueryTokens, install_log_redaction
 from server.api.refusals import http_status
 from server.api.render_cache import RouteCaches
 from server.api.routes import ROUTERS, faults
@@ -98,8 +99,11 @@ def create_app(config_path: Path | str, estop_port: int | None = None, public: P
         redoc_url=None,
     )
 
+    # Innermost first: a token in a query is refused before anything reads the request.
+    app.add_middleware(RefuseQueryTokens)
     app.add_middleware(BodyLimit, max_bytes=cfg.server.limits.max_body_bytes)
     app.add_middleware(SecurityHeaders)
+    install_log_redaction()
 
     app.exception_handler(RequestValidationError)(handlers.validation_error)
     app.exception_handler(StarletteHTTPException)(handlers.http_error)

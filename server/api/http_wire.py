@@ -10,6 +10,7 @@ import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import SupportsIndex, cast
+from urllib.parse import parse_qsl
 
 _REASONS = {
     408: "Request Timeout",
@@ -39,6 +40,8 @@ class RequestHead:
     content_length: int
     simple: bool
     """Read to its end by its head and Content-Length alone (no chunks, upgrade, expect, HEAD)."""
+    query: str = ""
+    """The target's query string (after ``?``), raw."""
 
 
 def parse_head(head: bytes) -> RequestHead | None:
@@ -66,7 +69,21 @@ def parse_head(head: bytes) -> RequestHead | None:
     if not length_text.isdigit():
         return None
     simple = not ({"transfer-encoding", "upgrade", "expect"} & fields.keys()) and method not in ("HEAD", "CONNECT")
-    return RequestHead(method, target.split("?", 1)[0], keep_alive, int(length_text), simple)
+    path, _, query = target.partition("?")
+    return RequestHead(method, path, keep_alive, int(length_text), simple, query)
+
+
+TOKEN_PARAMS = frozenset({"token", "access_token", "auth", "authorization", "api_key", "apikey", "bearer"})
+"""Query parameter names (case-insensitive) read as carrying a token: never accepted
+(:mod:`server.api.query_tokens`)."""
+
+
+def token_param(query: str) -> str | None:
+    """The first token-like parameter name in ``query`` (a raw query string), or None."""
+    for name, _value in parse_qsl(query, keep_blank_values=True):
+        if name.lower() in TOKEN_PARAMS:
+            return name
+    return None
 
 
 class CountingReader(asyncio.StreamReader):

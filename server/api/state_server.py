@@ -52,7 +52,7 @@ from pathlib import Path
 
 import httptools
 
-from server.api.http_wire import CountingReader, RequestHead, parse_head, refusal
+from server.api.http_wire import CountingReader, RequestHead, parse_head, refusal, token_param
 from server.api.refusals import http_status
 from server.api.security_headers import DEFAULT_HEADERS
 from server.api.state_doc import render_json, state_document
@@ -425,6 +425,7 @@ class _Link:
             and request.method == "GET"
             and request.path == "/api/state"
             and request.content_length == 0
+            and token_param(request.query) is None  # the API refuses a token in a query (400)
             and self.outstanding == 0
             and len(head) <= self.server.max_header_bytes
             and head.count(b"\r\n") - 2 <= self.server.max_header_count

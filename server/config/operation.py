@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import ipaddress
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
 from arcsync_core.registry import ControllerName
 from server.config.fields import NonNegative, NonNegativePerAxis, PerAxis, Positive, PositivePerAxis, Strict
@@ -137,10 +138,25 @@ class EstopPortConfig(Strict):
     realtime_priority: Annotated[int, Field(ge=0, le=98)] = 40
 
 
+def _proxy_address(value: str) -> str:
+    """An IP address or network (``127.0.0.1``, ``10.0.0.0/8``), or ValueError naming it."""
+    try:
+        ipaddress.ip_network(value, strict=False)
+    except ValueError:
+        raise ValueError(f"{value!r} is not an IP address or network (e.g. 10.0.0.5 or 10.0.0.0/24)") from None
+    return value
+
+
+ProxyAddress = Annotated[str, AfterValidator(_proxy_address)]
+
+
 class ServerConfig(Strict):
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     data_dir: str = "data"
+    # The reverse proxies whose X-Forwarded-For and X-Forwarded-Proto are believed (addresses or
+    # networks); none by default: the client is the socket's peer, whatever a header claims.
+    trusted_proxies: Annotated[list[ProxyAddress], Field(max_length=64)] = []
     console: ConsoleConfig = ConsoleConfig()
     limits: LimitsConfig = LimitsConfig()
     estop: EstopPortConfig = EstopPortConfig()
