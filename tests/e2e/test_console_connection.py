@@ -112,7 +112,11 @@ def _go_and_wait(server: Server, frame: Any) -> dict[str, Any]:
     """Press Go; the move it queued, once it is done."""
     before = len(server.get("/api/moves").json())
     frame.get_by_role("button", name="Go").click()
-    _wait(lambda: len(server.get("/api/moves").json()) > before, 10.0, "Go to queue a move")
+    try:
+        _wait(lambda: len(server.get("/api/moves").json()) > before, 10.0, "Go to queue a move")
+    except AssertionError as exc:
+        said = frame.locator("[data-testid=message]").inner_text()
+        raise AssertionError(f"{exc}; the console said {said!r}, the machine is {server.state()['state']}") from None
     move = server.get("/api/moves").json()[0]
     return server.wait_move(int(move["id"]), timeout_s=20.0)
 
@@ -134,7 +138,6 @@ def test_every_one_of_twenty_watcher_loads_draws_live_plots(server: Server, brow
 
 
 def test_pages_left_untouched_for_a_minute_still_work(server: Server, browser: Any) -> None:
-    server.enable()
     watcher = _watcher(browser, server.url)
     operator = open_operator(browser, server.url, TOKEN)
     try:
@@ -145,7 +148,9 @@ def test_pages_left_untouched_for_a_minute_still_work(server: Server, browser: A
         first = frame.evaluate(SIGNATURES_JS)
         _wait(lambda: all(a != b for a, b in zip(frame.evaluate(SIGNATURES_JS), first, strict=True)), 5.0, "plots")
         assert watcher.locator("#freshness").get_attribute("data-stale") == "false"
-        # The operator: targets typed now, Go, and the move runs to them.
+        # The operator: targets typed now, Go, and the move runs to them.  (Enabled only now, over
+        # REST: an enabled machine left a minute is one host stall from a loop_stalled trip.)
+        server.enable()
         console = console_frame(operator)
         _type_targets(console, TARGETS)
         move = _go_and_wait(server, console)
@@ -157,7 +162,6 @@ def test_pages_left_untouched_for_a_minute_still_work(server: Server, browser: A
 
 
 def test_a_cut_connection_says_so_reconnects_and_keeps_what_was_typed(server: Server, browser: Any) -> None:
-    server.enable()
     with cut_proxy(server.port) as proxy:
         page = open_operator(browser, proxy.url, TOKEN)
         try:
@@ -174,6 +178,7 @@ def test_a_cut_connection_says_so_reconnects_and_keeps_what_was_typed(server: Se
             overlay.wait_for(state="hidden", timeout=RECONNECT_TIMEOUT_S * 1e3)
             fields = [console.get_by_label(f"target axis {axis} [mm]", exact=True) for axis in range(3)]
             _wait(lambda: tuple(f.input_value() for f in fields) == typed, 10.0, f"the typed targets {typed} back")
+            server.enable()
             move = _go_and_wait(server, console)
             assert move["state"] == "done", move
             assert move["targets_mm"] == [float(t) for t in typed]
