@@ -18,12 +18,22 @@ from arcsync_core.errors import ConfigError
 ENV_TOKEN = "ARCSYNC_TOKEN"
 
 
+MIN_TOKEN_CHARS = 16
+
+
+def env_token() -> str | None:
+    """``ARCSYNC_TOKEN`` if set, checked: :class:`ConfigError` if it is too short to be a secret.
+    ``serve`` asks at its very start, so a weak token is refused in a line, before anything runs."""
+    env = os.environ.get(ENV_TOKEN)
+    if env and len(env) < MIN_TOKEN_CHARS:
+        raise ConfigError(f"{ENV_TOKEN}: a token of {len(env)} characters is too short (at least {MIN_TOKEN_CHARS})")
+    return env or None
+
+
 def load_or_create_token(data_dir: Path) -> str:
     """The write token: the environment's, else the stored one, else a new one (printed once)."""
-    env = os.environ.get(ENV_TOKEN)
+    env = env_token()
     if env:
-        if len(env) < 16:
-            raise ConfigError(f"{ENV_TOKEN}: a token of {len(env)} characters is too short (at least 16)")
         return env
     path = data_dir / "token"
     if path.exists():

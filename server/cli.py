@@ -444,9 +444,10 @@ def _run_serve(args: argparse.Namespace) -> int:
 
 def _serve_settings(args: argparse.Namespace) -> tuple[ArcsyncConfig, str, int]:
     """``serve``'s config, host and port, each checked (ArcsyncError naming what is wrong)."""
-    from server.auth import check_bind
+    from server.auth import check_bind, env_token
     from server.config import load_config
 
+    env_token()  # a weak ARCSYNC_TOKEN is refused now, not after the loop and the web stack started
     cfg = load_config(args.config)
     if cfg.hal.kind == "canopen":
         from server.hal.canopen.settings import canopen_settings

@@ -33,6 +33,12 @@ def describe_errors(errors: Sequence[Mapping[str, Any]], whole: str = "body") ->
     the request's own ``body``/``query`` prefix dropped, and ``whole`` naming a top-level error."""
     messages = []
     for err in errors:
+        if err["type"] == "json_invalid":
+            # FastAPI puts the character's position where a field would be: say what it is.
+            at = next((p for p in err["loc"][1:] if isinstance(p, int)), None)
+            why = (err.get("ctx") or {}).get("error", err["msg"])
+            messages.append(f"{whole}: not valid JSON{f' at character {at}' if at is not None else ''}: {why}")
+            continue
         loc = ".".join(str(p) for p in err["loc"] if p not in ("body", "query"))
         shown = "" if err["type"] == "missing" else f" {err.get('input')!r}:"
         kind = str(err["type"])
@@ -104,6 +110,10 @@ class TuningCreate(Strict):
     workers: Annotated[int, Field(ge=1, le=MAX_TUNING_WORKERS)] = 1
 
 
+MAX_JUMP_MM = 1000.0
+"""Largest injected encoder jump [mm], either way."""
+
+
 class FaultInject(Strict):
     """``POST /api/sim/faults``: the sim HAL's kinds, and the emulated CANopen drives' (drive_fault
     with an EMCY code, node_loss, heartbeat_loss, late_tpdo for ``cycles`` cycles); on both,
@@ -122,7 +132,9 @@ class FaultInject(Strict):
         "estop_release",
     ]
     axis: Annotated[int, Field(ge=0, le=2)] | None = None
-    jump_mm: Finite = 1.0
+    # An encoder jump of up to a metre either way: beyond any travel, and still a number the
+    # loop's arithmetic and the trace can carry (1e308 was taken, and overflowed downstream).
+    jump_mm: Annotated[float, Field(ge=-MAX_JUMP_MM, le=MAX_JUMP_MM, allow_inf_nan=False)] = 1.0
     emcy_code: Annotated[int, Field(ge=0x1000, le=0xFFFF)] | None = None
     cycles: Annotated[int, Field(ge=1, le=100_000)] | None = None
 

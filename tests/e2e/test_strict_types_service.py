@@ -151,6 +151,14 @@ def test_the_issues_cases_are_refused_by_name(server: Server) -> None:
     assert move.status_code == 422 and "targets_mm.1: True" in move.json()["detail"]
     identify = server.post("/api/identify", {"apply": "yes"})
     assert identify.status_code == 422 and "apply: 'yes': Input should be a valid boolean" in identify.json()["detail"]
+    huge = server.post("/api/sim/faults", {"kind": "encoder_jump", "axis": 0, "jump_mm": 1e308})
+    assert huge.status_code == 422 and "jump_mm: 1e+308: Input should be less than or equal to 1000" in huge.text
+    broken = server.http.post(
+        "/api/moves", content=b'{"targets_mm": [1, 2', headers={**AUTH, "content-type": "application/json"}
+    )
+    assert broken.status_code == 422 and broken.json()["detail"].startswith("body: not valid JSON at character "), (
+        broken.text
+    )
     assert _snapshot(server) == before
     # And the right types still work: an integer is a valid number.
     ok = server.post("/api/moves", {"targets_mm": [1, 2, 3], "duration_s": 1})

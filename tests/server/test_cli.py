@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -121,3 +123,20 @@ def test_bench_identify_seeds_are_refused_before_any_server_starts(value: str, m
     out = arcsync("bench", "identify", f"--seeds={value}")
     assert out.returncode == 2
     assert message in out.stderr
+
+
+def test_a_weak_token_is_refused_in_one_line_before_serve_starts_anything(tmp_path: Path) -> None:
+    env = {**os.environ, "ARCSYNC_TOKEN": "short"}
+    t0 = time.monotonic()
+    out = subprocess.run(
+        [sys.executable, "-m", "server.cli", "serve", "--config", REF, "--port", "0"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+        check=False,
+        env=env,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip() == "arcsync: error: ARCSYNC_TOKEN: a token of 5 characters is too short (at least 16)"
+    assert time.monotonic() - t0 < 20  # (it took ~40 s, after the loop and the web stack had started)
