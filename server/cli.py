@@ -234,6 +234,11 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument(
         "--write-config", action="store_true", help="write the best point into a new config beside --config"
     )
+    tune.add_argument(
+        "--force",
+        action="store_true",
+        help="with --write-config: write it even if the tuned gains fail the held-out check (its header says so)",
+    )
     tune.add_argument("--no-progress", action="store_true", help="never show a progress bar")
 
     ident = sub.add_parser("identify", help="fit θ1, θ2 and Coulomb friction per axis to a recorded trace")
@@ -637,6 +642,8 @@ def _run_identify(args: argparse.Namespace) -> int:
 
 
 def _run_tune(args: argparse.Namespace) -> int:
+    if args.force and not args.write_config:
+        raise ParameterError("--force: only with --write-config (it writes a config that failed its held-out check)")
     from server.config import load_config
     from server.tuning.cluster import check_scheduler, dask_client, describe
     from server.tuning.space import load_space
@@ -676,16 +683,27 @@ def _run_tune(args: argparse.Namespace) -> int:
             bar.close()
         store.close()
     if args.write_config:
-        from server.tuning.write_config import write_beside
+        from server.tuning.write_config import holdout_failure, write_beside
 
-        header = (
-            f"Tuned by `arcsync tune` campaign {summary['campaign_id']} (space {args.space}, seed {args.seed}, "
-            f"budget {args.budget}, {args.trials} trials):\n{', '.join(summary['best']['point'])} set from its best "
-            f"point; everything else as in {args.config.name}."
-        )
-        summary["written_config"] = str(
-            write_beside(args.config, summary["best"]["point"], summary["campaign_id"], header)
-        )
+        failed = holdout_failure(summary)
+        summary["holdout_failure"] = failed
+        # A tuned config that failed its own held-out check is not written (and the exit status
+        # says so) unless --force, and then its header says what it failed.
+        summary["passed"] = failed is None or args.force
+        summary["written_config"] = None
+        if summary["passed"]:
+            header = (
+                f"Tuned by `arcsync tune` campaign {summary['campaign_id']} (space {args.space}, seed {args.seed}, "
+                f"budget {args.budget}, {args.trials} trials):\n{', '.join(summary['best']['point'])} set from its "
+                f"best point; everything else as in {args.config.name}."
+            )
+            if failed is not None:
+                header += f"\nWRITTEN WITH --force THOUGH IT FAILED ITS HELD-OUT CHECK: {failed}."
+            summary["written_config"] = str(
+                write_beside(args.config, summary["best"]["point"], summary["campaign_id"], header)
+            )
+        else:
+            print(f"arcsync: tune: no config written: {failed} (--force writes it anyway)", file=sys.stderr)
     return _emit(summary, args.json, format_campaign)
 
 

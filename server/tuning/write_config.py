@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -87,6 +88,18 @@ def check_written(text: str, point: dict[str, float], source: str) -> None:
         expect = [float(value)] * 3 if gain.per_axis else float(value)
         if got != expect:
             raise ConfigError(f"{source}: {gain.path}: wrote {got!r}, expected {expect!r}")
+
+
+def holdout_failure(summary: dict[str, Any]) -> str | None:
+    """Why a campaign's best point must not be written (None: it may): no held-out check, or a
+    family on which the tuned gains did worse than PID on the held-out seeds."""
+    holdout = summary.get("holdout")
+    if not holdout or not holdout.get("families"):
+        return "the campaign ran no held-out check"
+    worse = [row["family"] for row in holdout["families"] if not row.get("tuned_no_worse_than_pid")]
+    if worse:
+        return f"on held-out seeds the tuned gains did worse than PID on {', '.join(worse)}"
+    return None
 
 
 def write_beside(config_path: Path, point: dict[str, float], campaign_id: int, header: str) -> Path:

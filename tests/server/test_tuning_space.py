@@ -193,3 +193,48 @@ def test_tune_flags_and_space_are_refused_before_any_cluster_starts(args: list[s
     )
     assert out.returncode == 2, out.stderr
     assert message in out.stderr
+
+
+def test_a_config_is_written_only_after_a_passed_holdout_check() -> None:
+    from server.tuning.write_config import holdout_failure
+
+    row = {"family": "nominal", "tuned_no_worse_than_pid": True}
+    assert holdout_failure({"holdout": {"families": [row, {**row, "family": "heavy"}]}}) is None
+    failed = holdout_failure(
+        {"holdout": {"families": [row, {**row, "family": "heavy", "tuned_no_worse_than_pid": False}]}}
+    )
+    assert failed == "on held-out seeds the tuned gains did worse than PID on heavy"
+    assert holdout_failure({"holdout": None}) == "the campaign ran no held-out check"
+
+
+def test_force_is_refused_without_write_config() -> None:
+    import subprocess
+    import sys
+
+    from tests.paths import ROOT
+
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "tune",
+            "--config",
+            "configs/reference.yaml",
+            "--space",
+            "configs/tune-reference.yaml",
+            "--budget",
+            "1",
+            "--trials",
+            "1",
+            "--seed",
+            "0",
+            "--force",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 2 and "--force: only with --write-config" in out.stderr, out.stderr
