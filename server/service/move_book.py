@@ -9,10 +9,11 @@ marked the move cancelled, and must not bring it back.
 
 Ids come from the storage's high-water mark (:meth:`MoveStore.take_ids`), never from this
 start's memory: an id is handed out once in the life of the database, across clean restarts and
-``kill -9`` alike (a batch the loop refuses leaves a gap; the audit log never names two moves by
-one id).  Every change of a record is written through to the storage while the book's lock is
-held, so the stored record is always the newest one; a move of an earlier start answers by id
-from there, and one that had not finished is marked aborted at start-up (a restart never resumes).
+``kill -9`` alike (the audit log never names two moves by one id).  A batch the loop refuses
+gives its ids back, as nobody but this block saw them; the next accepted move gets them.  Every
+change of a record is written through to the storage while the book's lock is held, so the
+stored record is always the newest one; a move of an earlier start answers by id from there, and
+one that had not finished is marked aborted at start-up (a restart never resumes).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ class MoveStore(Protocol):
     """Where the book keeps its records and takes its ids (:class:`server.service.storage.Storage`)."""
 
     def take_ids(self, kind: str, count: int) -> list[int]: ...
+    def give_back_ids(self, kind: str, ids: Sequence[int]) -> bool: ...
     def save_moves(self, records: Sequence[Mapping[str, Any]]) -> None: ...
     def get_move(self, move_id: int) -> dict[str, Any] | None: ...
     def recent_moves(self, limit: int) -> list[dict[str, Any]]: ...
@@ -79,6 +81,9 @@ class MoveBook:
                 with self._lock:
                     for move_id in ids:
                         self._moves.pop(move_id, None)
+                # Refused: nobody outside this block saw the ids (the loop did not queue the
+                # moves), so they go back for the next accepted move; still under the id lock.
+                self._store.give_back_ids("move", ids)
                 raise
             self._save(ids)
 

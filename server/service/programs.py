@@ -413,7 +413,9 @@ class ProgramRunner:
             max(float(m.get("max_sync_error_mm", float("nan"))) for m in metrics),
             int(moves[0]["id"]),
             int(moves[0].get("started_tick", -1)),
-            int(self.svc.machine_status().get("tick", -1)),
+            # The cycle's own last move's end, not the machine's tick when the runner looked: by
+            # then the next cycle's first move (queued ahead) had started.
+            int(moves[-1].get("ended_tick", -1)),
         )
         program.cycles.append(cycle)
         self.svc.storage.append_trace(program.id, np.asarray([cycle.row()], dtype=np.float64))

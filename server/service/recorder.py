@@ -149,7 +149,10 @@ class Recorder:
         if kind == "move":
             move_id = int(event["id"])
             state = event["state"]
-            self.moves.advance(move_id, state, metrics=event.get("metrics"), reason=event.get("reason") or None)
+            ended_tick = event.get("tick") if state in FINISHED_STATES else None
+            self.moves.advance(
+                move_id, state, metrics=event.get("metrics"), reason=event.get("reason") or None, ended_tick=ended_tick
+            )
             run_id = self._run_of_move.get(move_id)
             if state in FINISHED_STATES and run_id is not None:
                 self.storage.finish_run(

@@ -324,6 +324,18 @@ class Storage:
             last = int(conn.execute("SELECT last_id FROM id_marks WHERE kind = ?", (kind,)).fetchone()[0])
         return list(range(last - count + 1, last + 1))
 
+    def give_back_ids(self, kind: str, ids: Sequence[int]) -> bool:
+        """Return the newest ids of ``kind`` (``ids``, as :meth:`take_ids` gave them) that nobody
+        was shown (the loop refused their moves): the mark goes back only if nothing was taken
+        since; whether it went back."""
+        if not ids:
+            return False
+        with self._transaction() as conn:
+            done = conn.execute(
+                "UPDATE id_marks SET last_id = ? WHERE kind = ? AND last_id = ?", (ids[0] - 1, kind, ids[-1])
+            ).rowcount
+        return bool(done)
+
     def save_moves(self, records: Sequence[Mapping[str, Any]]) -> None:
         """Write moves' records as they are now (each has ``id`` and ``state``), in one transaction."""
         rows = [

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -61,6 +62,11 @@ def test_a_program_runs_its_cycles_and_stores_one_row_per_cycle(arc: ArcsyncClie
         own = [m for m in moves if m["program"]["cycle"] == row["cycle"]]
         assert row["max_tracking_error_mm"] == max(m["metrics"]["max_tracking_error_mm"] for m in own)
         assert row["first_move_id"] == min(m["id"] for m in own)
+        # Its ticks are its own moves': from its first move's start to its last move's end.
+        assert row["started_tick"] == min(m["started_tick"] for m in own)
+        assert row["ended_tick"] == max(m["ended_tick"] for m in own)
+    for row, after in itertools.pairwise(rows):
+        assert row["started_tick"] < row["ended_tick"] <= after["started_tick"], (row, after)
     # Stored in SQLite: the program's run, whose trace is the per-cycle table.
     run = arc.get_run(started["id"])
     assert run["kind"] == "program" and run["state"] == "done" and run["n_samples"] == 5

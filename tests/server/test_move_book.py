@@ -20,7 +20,7 @@ def storage(tmp_path: Path) -> Storage:
     return Storage(tmp_path / "arcsync.sqlite3")
 
 
-def test_a_refused_move_leaves_the_book_and_its_id_is_never_handed_out_again(storage: Storage) -> None:
+def test_a_refused_move_leaves_the_book_and_its_id_goes_to_the_next_accepted_one(storage: Storage) -> None:
     book = MoveBook(storage)
     with pytest.raises(ServiceError), book.opening([{"targets_mm": [1.0, 1.0, 1.0]}]) as (move_id,):
         assert move_id == 1
@@ -29,8 +29,8 @@ def test_a_refused_move_leaves_the_book_and_its_id_is_never_handed_out_again(sto
     assert book.get(1) is None
     with book.opening([{"targets_mm": [2.0, 2.0, 2.0]}]) as (move_id,):
         pass
-    assert move_id == 2  # a gap, not a second move 1
-    record = book.get(2)
+    assert move_id == 1  # nobody was shown the refused one's id: it was never handed out
+    record = book.get(1)
     assert record is not None and record["targets_mm"] == [2.0, 2.0, 2.0] and record["state"] == "queued"
 
 
