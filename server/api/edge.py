@@ -13,8 +13,10 @@ So this module subclasses the httptools protocol (the parser the service has alw
 adds, per connection:
 
 - headers: the bytes from a request's first byte to the end of its headers, and their number,
-  bounded: 431 and close.  The count of bytes is checked after each chunk is parsed, so memory is
-  bounded by the limit plus one read (256 KB);
+  bounded: 431 and close.  The size is counted from the parser's own callbacks (the target, each
+  name and value, with their line overhead), so one read holding a whole oversized head is
+  refused as surely as many small ones; the bytes of a head not yet complete are also counted per
+  chunk, so memory is bounded by the limit plus one read (256 KB);
 - body: a Content-Length above the limit is refused at the end of the headers, before a byte of
   the body is read or the app is called; a chunked body is counted as it is parsed and refused
   the moment it passes the limit: 413 and close (the app, if already called, sees a disconnect);
@@ -62,6 +64,11 @@ class EdgeLimits:
 PEER_LINE_MAX_BYTES = 256
 """The ``ARCSYNC-PEER`` line of a Unix-socket connection is at most this long [bytes]."""
 
+REQUEST_LINE_OVERHEAD = b"GET  HTTP/1.1\r\n"
+"""What a request line adds to its target, at the least (the method counted as ``GET``)."""
+HEADER_OVERHEAD = b": \r\n"
+"""What a header line adds to its name and value."""
+
 REFUSAL_LINGER_S = 1.0
 """How long a refused connection from the state server stays open, reading and dropping, after
 the refusal [s] (see ``BoundedHttpToolsProtocol._refuse``)."""
@@ -81,6 +88,7 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         self._timer: asyncio.TimerHandle | None = None
         self._app_called = False  # the current request has been handed to the app
         self._peer_line: bytearray | None = None  # a Unix-socket connection's ARCSYNC-PEER line, until read
+        self._head_size = 0  # the current request's head, as parsed [bytes]
 
     # ---- the connection -----------------------------------------------------------------
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
@@ -153,15 +161,29 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
     def on_message_begin(self) -> None:
         if not self._refused:
             self._app_called = False
+            self._head_size = len(REQUEST_LINE_OVERHEAD)
             super().on_message_begin()
 
     def on_url(self, url: bytes) -> None:
+        if not self._refused:
+            self._count_head(len(url))
         if not self._refused:
             super().on_url(url)
 
     def on_header(self, name: bytes, value: bytes) -> None:
         if not self._refused:
+            self._count_head(len(name) + len(value) + len(HEADER_OVERHEAD))
+        if not self._refused:
             super().on_header(name, value)
+
+    def _count_head(self, size: int) -> None:
+        """The head's size counted from what the parser hands over, however the bytes arrived:
+        one read of a 65 KB head was accepted when only the reads' sizes were counted."""
+        self._head_size += size
+        if self._head_size > self.limits.max_header_bytes:
+            self._refuse(
+                431, f"headers: more than {self.limits.max_header_bytes} bytes (request line and headers), the limit"
+            )
 
     def on_headers_complete(self) -> None:
         if self._refused:

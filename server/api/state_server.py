@@ -331,12 +331,7 @@ class _Link:
                     if self.outstanding == 0:
                         # Refused here, with the edge's own answer, as the head timeout is: passed
                         # on, the API's 431 raced its own close of the socket and could be lost.
-                        detail = (
-                            f"headers: more than {limits.max_header_bytes} bytes (request line and headers), the limit"
-                        )
-                        self.writer.write(refusal(431, detail))
-                        await self.writer.drain()
-                        self.done.set()  # the client is likely still sending: linger, then close
+                        await self._head_too_large()
                         return
                     self.raw = True  # behind an answer still owed: the API's edge answers 431
                     continue
@@ -371,6 +366,11 @@ class _Link:
                 continue
             head = bytes(buf[: end + 4])
             del buf[: end + 4]
+            if len(head) > limits.max_header_bytes and self.outstanding == 0:
+                # As for a head still incomplete past the limit: a whole head in one read is held
+                # to the limit too (it was passed on, and the API's edge accepted it).
+                await self._head_too_large()
+                return
             request = parse_head(head)
             if request is not None and await self._answer_here(request, head):
                 if not request.keep_alive:
@@ -403,6 +403,13 @@ class _Link:
             if not request.keep_alive:
                 await self._end_of_client()  # the API answers, then closes; the client's connection too
                 return
+
+    async def _head_too_large(self) -> None:
+        """Refuse a head above the limit with the edge's own answer; the connection then ends."""
+        limit = self.server.max_header_bytes
+        self.writer.write(refusal(431, f"headers: more than {limit} bytes (request line and headers), the limit"))
+        await self.writer.drain()
+        self.done.set()  # the client is likely still sending: linger, then close
 
     async def _pass_body(self, length: int, buf: bytearray) -> None:
         """Pass a body of ``length`` bytes to the API: what is buffered first, then from the client."""

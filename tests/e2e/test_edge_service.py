@@ -372,3 +372,21 @@ def test_other_methods_and_paths_on_the_estop_port_do_not_latch(server: Server) 
     assert status == 404
     time.sleep(0.2)
     assert server.state()["state"] != "estop"
+
+
+@pytest.mark.parametrize("door", ["state server", "uvicorn alone"])
+def test_a_whole_oversized_head_in_one_read_is_refused(tmp_path: Path, door: str) -> None:
+    extra = ("--no-state-server",) if door == "uvicorn alone" else ()
+    srv = Server(write_config(tmp_path, server={"console": {"enabled": False}}), extra_args=extra)
+    try:
+        head = b"GET /api/moves HTTP/1.1\r\nHost: 127.0.0.1\r\nx-big: " + b"a" * 60_000 + b"\r\n\r\n"
+        with socket.create_connection(("127.0.0.1", srv.port), timeout=10) as sock:
+            sock.sendall(head)  # one segment, read at once (60 kB, under one read of 64 kB)
+            answer = b""
+            while chunk := sock.recv(65536):
+                answer += chunk
+        assert answer.startswith(b"HTTP/1.1 431"), answer[:200]
+        assert b"headers: more than" in answer
+        assert srv.get("/healthz").status_code == 200
+    finally:
+        srv.stop()
