@@ -472,7 +472,9 @@ def test_sync_error_trip(tmp_path: Path) -> None:
         ('{"direction": 1, "hold_s": Infinity}', "hold_s: inf: Input should be a finite number"),
         ('{"speed_mm_s": 5}', "direction: Field required"),
         ('{"direction": 1, "axis": 0}', "axis: 0: Extra inputs are not permitted"),
-        ('{"direction": 2}', "direction: 2: Input should be -1, 0 or 1"),
+        ('{"direction": 2}', "direction: 2: Input should be less than or equal to 1"),
+        ('{"direction": -2}', "direction: -2: Input should be greater than or equal to -1"),
+        ('{"direction": true}', "direction: True: Input should be a valid integer (got boolean)"),
     ],
 )
 def test_bad_jogs_get_422_naming_the_field_and_move_nothing(server: Server, raw: str, message: str) -> None:
