@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -132,7 +133,8 @@ class ConsoleBrowser:
         self.page = await self._context.new_page()
 
         def on_socket(ws: Any) -> None:
-            if ws.url.endswith("/viser"):
+            # The console's socket, with or without its ?arcsyncTab= (web_assets/viser-page.js).
+            if urlsplit(ws.url).path == "/viser":
                 ws.on("framereceived", lambda _payload: self._count_message())
 
         self.page.on("websocket", on_socket)
