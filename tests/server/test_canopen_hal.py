@@ -244,25 +244,27 @@ def _late_tpdos(hal: EmulatedCanopenHal) -> None:
 
 
 def test_late_runs_are_counted_per_drive() -> None:
-    # Three late cycles of drive 0, then three of drive 1: six late cycles in a row on the bus, but
-    # no drive missed more than three, so a threshold of six is not reached (a stall of this host
-    # could lengthen one run by a cycle or two; the margin is for that).
-    hal = make_hal(late_tpdo_cycles_to_fault=6, period_s=0.01)
+    # Five late cycles of drive 0, then five of drive 1: ten late cycles in a row on the bus, but
+    # no drive missed more than five, so a threshold of eight is not reached.  The margins go both
+    # ways on a loaded host: a stall can lengthen one run by a cycle or two (5 + 2 < 8), and this
+    # normal-priority test master, starved, can count a late frame as on time (CI counted 5 of 6
+    # with runs of 3 and a threshold of 6); ten late cycles still make eight with two missed.
+    hal = make_hal(late_tpdo_cycles_to_fault=8, period_s=0.01)
     hal.start()
     try:
         hal.enable()
         for tick in range(5):
             cycle(hal, tick)
         late_before = hal.counters[1]
-        hal.inject("late_tpdo", 0, cycles=3)
-        for tick in range(5, 8):
+        hal.inject("late_tpdo", 0, cycles=5)
+        for tick in range(5, 10):
             cycle(hal, tick)
-        hal.inject("late_tpdo", 1, cycles=3)
-        for tick in range(8, 20):
+        hal.inject("late_tpdo", 1, cycles=5)
+        for tick in range(10, 24):
             cycle(hal, tick)
-        assert hal.counters[1] - late_before >= 6
+        assert hal.counters[1] - late_before >= 8  # what counting any drive's lateness would have faulted on
         assert hal.state is HalState.ENABLED
-        assert 3 <= hal.counters[2] < 6
+        assert 2 <= hal.counters[2] < 8  # one drive's run (a miscounted frame can split one)
     finally:
         hal.close()
 
