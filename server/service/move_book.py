@@ -102,8 +102,7 @@ class MoveBook:
             if STATE_RANK.get(state, 0) >= STATE_RANK.get(move.get("state", "queued"), 0):
                 move["state"] = state
             move.update({k: v for k, v in fields.items() if v is not None})
-            record = dict(move)
-            record.setdefault("state", state)
+            record = dict(move)  # (a new record always takes ``state``: nothing ranks below queued)
             self._store.save_moves([record])
             return record
 
